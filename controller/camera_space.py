@@ -1,0 +1,301 @@
+"""LCM-CSM camera-space model: view parameters, projection, J_csm, triangulation.
+
+Paper §3–5, SPEC.md §2, §3 and §5. Per camera, 11 view parameters P (3 × 4, p34 = 1)
+map a base-frame point X (mm) to pixels (u, v), eq (9): ρ·[u, v, 1]ᵀ = P·[X, 1]ᵀ.
+Pixel coordinates start at the image's top-left corner.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "DegenerateSamplesError",
+    "JacobianMode",
+    "ViewParameterEstimator",
+    "csm_jacobian",
+    "fit_view_parameters",
+    "project",
+    "sample_weights",
+    "triangulate",
+]
+
+FloatArray = NDArray[np.float64]
+JacobianMode = Literal["paper", "exact"]
+
+MIN_SAMPLES = 6
+
+
+class DegenerateSamplesError(ValueError):
+    """Samples that cannot determine the view parameters (too few, coplanar, …)."""
+
+
+def _as_finite(x: ArrayLike, name: str) -> FloatArray:
+    arr = np.asarray(x, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or Inf")
+    return arr
+
+
+def _check_view_parameters(P: ArrayLike, name: str = "P") -> FloatArray:
+    arr = _as_finite(P, name)
+    if arr.shape != (3, 4):
+        raise ValueError(f"{name} must have shape (3, 4); got {arr.shape}")
+    return arr
+
+
+def _similarity_normalisation(points: FloatArray, target_rms: float) -> FloatArray:
+    """Hartley normalisation: (d+1)×(d+1) T that centres ``points`` (N, d) and scales
+    them to an RMS distance of ``target_rms`` from the origin."""
+    d = points.shape[1]
+    centre = points.mean(axis=0)
+    rms = float(np.sqrt(np.mean(np.sum((points - centre) ** 2, axis=1))))
+    if rms <= 0.0:
+        raise DegenerateSamplesError("all samples coincide")
+    s = target_rms / rms
+    T = np.eye(d + 1)
+    T[:d, :d] *= s
+    T[:d, d] = -s * centre
+    return T
+
+
+def fit_view_parameters(X: ArrayLike, uv: ArrayLike,
+                        weights: ArrayLike | None = None) -> FloatArray:
+    """Estimate one camera's view parameters by (weighted) linear least squares.
+
+    Implements eq (12)–(16): rows [x y z 1 0 0 0 0 −ux −uy −uz]·p = u and
+    [0 0 0 0 x y z 1 −vx −vy −vz]·p = v, each scaled by √w_i, solved with
+    ``numpy.linalg.lstsq`` after Hartley normalisation of the 3D points and the pixels.
+    The residual of eq (12) is ρ·(reprojection error). In normalised coordinates the
+    scale is fixed at the samples' centroid instead of the base origin, which rescales
+    that residual by 1/ρ(centroid): the same algebraic error, better conditioned.
+
+    Args:
+        X: sample positions, shape (N, 3), mm, base frame; N ≥ 6, not all on one plane.
+        uv: their image points, shape (N, 2), px.
+        weights: per-sample weights w_i ≥ 0, shape (N,) (eq 17); None for eq (14).
+    Returns:
+        P, shape (3, 4), with P[2, 3] = 1.
+    Raises:
+        DegenerateSamplesError: fewer than 6 (positively weighted) samples, coplanar
+            samples, or a rank-deficient system.
+        ValueError: wrong shapes, NaN / Inf, negative weights.
+    """
+    X_ = _as_finite(X, "X")
+    uv_ = _as_finite(uv, "uv")
+    if X_.ndim != 2 or X_.shape[1] != 3:
+        raise ValueError(f"X must have shape (N, 3); got {X_.shape}")
+    if uv_.shape != (X_.shape[0], 2):
+        raise ValueError(f"uv must have shape ({X_.shape[0]}, 2) to match X; got {uv_.shape}")
+    if weights is None:
+        w = np.ones(X_.shape[0])
+    else:
+        w = _as_finite(weights, "weights")
+        if w.shape != (X_.shape[0],):
+            raise ValueError(f"weights must have shape ({X_.shape[0]},); got {w.shape}")
+        if np.any(w < 0.0):
+            raise ValueError("weights must be non-negative")
+        keep = w > 0.0
+        X_, uv_, w = X_[keep], uv_[keep], w[keep]
+    n = X_.shape[0]
+    if n < MIN_SAMPLES:
+        raise DegenerateSamplesError(f"need at least {MIN_SAMPLES} samples with positive "
+                                     f"weight to fit 11 view parameters; got {n}")
+    T3 = _similarity_normalisation(X_, np.sqrt(3.0))
+    T2 = _similarity_normalisation(uv_, np.sqrt(2.0))
+    Xn = X_ @ T3[:3, :3].T + T3[:3, 3]
+    uvn = uv_ @ T2[:2, :2].T + T2[:2, 2]
+    sv_points = np.linalg.svd(Xn - Xn.mean(axis=0), compute_uv=False)
+    if sv_points[-1] < 1e-6 * sv_points[0]:
+        raise DegenerateSamplesError("the samples lie on one plane (or a line): 3D samples "
+                                     "spanning a volume are needed")
+    # eq (12), stacked as in eq (10): u rows then v rows of each sample.
+    ones, zeros = np.ones((n, 1)), np.zeros((n, 4))
+    Xh = np.hstack([Xn, ones])
+    A = np.empty((2 * n, 11))
+    A[0::2] = np.hstack([Xh, zeros, -uvn[:, :1] * Xn])
+    A[1::2] = np.hstack([zeros, Xh, -uvn[:, 1:] * Xn])
+    Y = uvn.reshape(-1)
+    sqrt_w = np.repeat(np.sqrt(w), 2)
+    # eq (16) via √W-scaled rows: P̂ = argmin ‖√W (A p − Y)‖
+    p, _, rank, sv = np.linalg.lstsq(A * sqrt_w[:, None], Y * sqrt_w, rcond=None)
+    if rank < 11 or sv[-1] < 1e-10 * sv[0]:
+        raise DegenerateSamplesError(f"the samples do not determine the view parameters "
+                                     f"(rank {rank} of 11)")
+    Pn = np.append(p, 1.0).reshape(3, 4)
+    # Undo the normalisation: uvn = T2·uv and Xn = T3·X, so P = T2⁻¹ Pn T3.
+    P = np.linalg.solve(T2, Pn @ T3)
+    if abs(P[2, 3]) < 1e-12 * np.abs(P).max():
+        raise DegenerateSamplesError("the fitted camera has p34 = 0 (the base origin lies on "
+                                     "its principal plane); p34 = 1 cannot be imposed")
+    result: FloatArray = P / P[2, 3]
+    return result
+
+
+def project(P: ArrayLike, X: ArrayLike) -> FloatArray:
+    """Project base-frame points with view parameters, eq (9).
+
+    Args:
+        P: shape (3, 4).
+        X: shape (3,) or (N, 3), mm, base frame.
+    Returns:
+        (u, v), shape (2,) or (N, 2), px.
+    Raises:
+        ValueError: NaN / Inf, wrong shapes, or a point on the camera's principal plane
+            (ρ = 0).
+    """
+    P_ = _check_view_parameters(P)
+    X_ = _as_finite(X, "X")
+    if X_.shape[-1:] != (3,) or X_.ndim > 2:
+        raise ValueError(f"X must have shape (3,) or (N, 3); got {X_.shape}")
+    h = X_ @ P_[:, :3].T + P_[:, 3]
+    rho = h[..., 2:3]
+    if np.any(np.abs(rho) < 1e-12):
+        raise ValueError("a point lies on the camera's principal plane (ρ = 0)")
+    uv: FloatArray = h[..., :2] / rho
+    return uv
+
+
+def sample_weights(uv_samples: ArrayLike, uv_target: ArrayLike, *, l_min: float = 1.0,
+                   k: float = 1.0) -> FloatArray:
+    """Eq (17): w_i = k / l_i, l_i = max(‖uv_i − uv_target‖, l_min) in pixels.
+
+    Args:
+        uv_samples: pre-plan samples' image points in one camera, shape (N, 2), px.
+        uv_target: the point of interest in that camera, shape (2,), px.
+        l_min: clamp on the distance, px (> 0).
+        k: numerator (> 0); it cancels out of eq (16).
+    Returns:
+        Weights, shape (N,).
+    """
+    S = _as_finite(uv_samples, "uv_samples")
+    t = _as_finite(uv_target, "uv_target")
+    if S.ndim != 2 or S.shape[1] != 2:
+        raise ValueError(f"uv_samples must have shape (N, 2); got {S.shape}")
+    if t.shape != (2,):
+        raise ValueError(f"uv_target must have shape (2,); got {t.shape}")
+    if not (np.isfinite(l_min) and l_min > 0.0 and np.isfinite(k) and k > 0.0):
+        raise ValueError(f"l_min and k must be positive and finite; got {l_min}, {k}")
+    l = np.maximum(np.linalg.norm(S - t, axis=1), l_min)
+    w: FloatArray = k / l
+    return w
+
+
+def _stack_views(Ps: Sequence[ArrayLike]) -> FloatArray:
+    arr = np.stack([_check_view_parameters(P, f"Ps[{i}]") for i, P in enumerate(Ps)])
+    if arr.shape[0] < 2:
+        raise ValueError(f"need at least 2 cameras; got {arr.shape[0]}")
+    return arr
+
+
+def csm_jacobian(Ps: Sequence[ArrayLike], X: ArrayLike,
+                 mode: JacobianMode = "exact") -> FloatArray:
+    """Velocity CSM matrix J_csm, shape (2N, 3), px/mm: ṡ = J_csm ẋ (eq 20).
+
+    Camera c contributes rows 2c and 2c + 1.
+
+    Args:
+        Ps: N ≥ 2 view parameter matrices, each shape (3, 4).
+        X: the point where the derivative is taken, shape (3,), mm, base frame
+            (unused in ``"paper"`` mode).
+        mode: ``"paper"`` stacks the constant blocks [p11 p12 p13; p21 p22 p23] of
+            eq (21); ``"exact"`` is the derivative of eq (9) at X,
+            (P[0:2, 0:3] − [u, v]ᵀ P[2, 0:3]) / ρ.
+    """
+    P = _stack_views(Ps)
+    if mode == "paper":
+        # eq (21), with SPEC.md's corrected superscripts
+        return P[:, :2, :3].reshape(-1, 3)
+    if mode != "exact":
+        raise ValueError(f"mode must be 'paper' or 'exact'; got {mode!r}")
+    X_ = _as_finite(X, "X")
+    if X_.shape != (3,):
+        raise ValueError(f"X must have shape (3,); got {X_.shape}")
+    h = P[:, :, :3] @ X_ + P[:, :, 3]  # (N, 3): ρ·[u, v, 1] per camera
+    rho = h[:, 2]
+    if np.any(np.abs(rho) < 1e-12):
+        raise ValueError("X lies on a camera's principal plane (ρ = 0)")
+    uv = h[:, :2] / rho[:, None]
+    J = (P[:, :2, :3] - uv[:, :, None] * P[:, 2:3, :3]) / rho[:, None, None]
+    return J.reshape(-1, 3)
+
+
+def triangulate(Ps: Sequence[ArrayLike], uvs: ArrayLike, *,
+                max_condition: float = 1e8) -> FloatArray:
+    """Recover base-frame points from their image points in N ≥ 2 cameras (SPEC.md §5).
+
+    Per camera: (p1 − u·p3)·X = u·p34 − p14 and (p2 − v·p3)·X = v·p34 − p24, solved by
+    least squares.
+
+    Args:
+        Ps: N view parameter matrices, each shape (3, 4).
+        uvs: image points, shape (N, 2) for one point or (N, M, 2) for M points, px.
+        max_condition: a system worse conditioned than this (parallel rays) raises.
+    Returns:
+        Shape (3,) or (M, 3), mm, base frame.
+    """
+    P = _stack_views(Ps)
+    uv = _as_finite(uvs, "uvs")
+    single = uv.ndim == 2
+    if single:
+        uv = uv[:, None, :]
+    if uv.ndim != 3 or uv.shape[0] != P.shape[0] or uv.shape[2] != 2:
+        raise ValueError(f"uvs must have shape ({P.shape[0]}, 2) or ({P.shape[0]}, M, 2); "
+                         f"got {np.shape(uvs)}")
+    u = uv[..., 0][..., None]  # (N, M, 1)
+    v = uv[..., 1][..., None]
+    p1, p2, p3 = (P[:, None, i, :] for i in range(3))  # each (N, 1, 4)
+    rows_u = p1 - u * p3  # (N, M, 4)
+    rows_v = p2 - v * p3
+    # (M, 2N, 4): [A | −b] per point
+    rows = np.concatenate([rows_u, rows_v], axis=0).transpose(1, 0, 2)
+    A, b = rows[..., :3], -rows[..., 3]
+    cond = np.linalg.cond(A)
+    if np.any(~np.isfinite(cond) | (cond > max_condition)):
+        raise ValueError("triangulation is ill-conditioned: the cameras' rays are (nearly) "
+                         "parallel")
+    X = np.linalg.pinv(A) @ b[..., None]
+    out: FloatArray = X[..., 0]
+    return out[0] if single else out
+
+
+class ViewParameterEstimator:
+    """One camera's pre-plan samples, re-fitted with eq (17) weights per target.
+
+    Args:
+        X: pre-plan sample positions, shape (N, 3), mm, base frame (nominal FK of the
+            encoder readings).
+        uv: their detected image points in this camera, shape (N, 2), px.
+        l_min: clamp of eq (17)'s distance, px.
+        weighted: False gives the unweighted fit of eq (14) for every target.
+    """
+
+    def __init__(self, X: ArrayLike, uv: ArrayLike, *, l_min: float = 1.0,
+                 weighted: bool = True) -> None:
+        self.X = _as_finite(X, "X").copy()
+        self.uv = _as_finite(uv, "uv").copy()
+        self.l_min = float(l_min)
+        self.weighted = weighted
+        self.global_P = fit_view_parameters(self.X, self.uv)  # validates shapes too
+        self._last_target: FloatArray | None = None
+        self._last_P = self.global_P
+
+    def fit(self, uv_target: ArrayLike | None) -> FloatArray:
+        """View parameters for a point of interest at ``uv_target`` (shape (2,), px).
+
+        The fit is redone only when the target moved (paper §5.4); ``None`` returns the
+        unweighted global fit.
+        """
+        if uv_target is None or not self.weighted:
+            return self.global_P
+        t = _as_finite(uv_target, "uv_target")
+        if self._last_target is not None and np.array_equal(t, self._last_target):
+            return self._last_P
+        w = sample_weights(self.uv, t, l_min=self.l_min)
+        self._last_P = fit_view_parameters(self.X, self.uv, w)
+        self._last_target = t.copy()
+        return self._last_P

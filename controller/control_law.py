@@ -1,0 +1,166 @@
+"""Velocity CSM control law, eq (26) (paper §4, SPEC.md §3).
+
+q̇ = J_q⁻¹ J_x J_csm⁺ [K (s* − s) + ṡ*], K = k·I_{2N}, for N ≥ 2 cameras, with
+whole-vector joint-speed saturation and the paper's 1 px convergence test.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controller.camera_space import JacobianMode, csm_jacobian
+from controller.kinematics import DeltaGeometry, forward_kinematics, inverse_jacobian
+
+__all__ = [
+    "ControlLawConfig",
+    "ControlOutput",
+    "compute_joint_velocity",
+    "is_converged",
+    "saturate",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ControlLawConfig:
+    """Parameters of eq (26).
+
+    Attributes:
+        k: scalar gain of K = k·I, 1/s (paper: 2.3 static, 2.3/2.7/3.1 conveyor,
+            2.7 freehand).
+        jacobian_mode: ``"paper"`` (constant blocks, eq 21) or ``"exact"`` (SPEC §3).
+        rcond: relative cut-off of the pseudo-inverse J_csm⁺ (numpy.linalg.pinv).
+        max_joint_speed: joint-speed limit, rad/s; the whole q̇ is scaled to respect it.
+        convergence_px: convergence threshold on every camera coordinate, px.
+        stop_at_convergence: the paper's rule (§5.4 step 6): command zero while every
+            coordinate is within ``convergence_px``.
+        feedforward: add the target's camera-space velocity ṡ* (eq 26); False sets it
+            to zero (the paper's "no KF" condition).
+    """
+
+    k: float = 2.3
+    jacobian_mode: JacobianMode = "exact"
+    rcond: float = 1e-6
+    max_joint_speed: float = 3.0
+    convergence_px: float = 1.0
+    stop_at_convergence: bool = False
+    feedforward: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("k", "rcond", "max_joint_speed", "convergence_px"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"ControlLawConfig.{name} must be positive and finite; "
+                                 f"got {value!r}")
+        if self.rcond >= 1.0:
+            raise ValueError(f"ControlLawConfig.rcond must be < 1; got {self.rcond}")
+        if self.jacobian_mode not in ("paper", "exact"):
+            raise ValueError(f"ControlLawConfig.jacobian_mode must be 'paper' or 'exact'; "
+                             f"got {self.jacobian_mode!r}")
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One evaluation of the law.
+
+    Attributes:
+        q_dot: joint-velocity command, shape (3,), rad/s (after saturation).
+        x_dot: the Cartesian velocity it realises, shape (3,), mm/s, base frame.
+        e: camera-space error s* − s, shape (2N,), px (eq 22).
+        converged: every |e_j| < convergence_px.
+        saturated: the command was scaled down to the joint-speed limit.
+    """
+
+    q_dot: FloatArray
+    x_dot: FloatArray
+    e: FloatArray
+    converged: bool
+    saturated: bool
+
+
+def is_converged(e: ArrayLike, threshold_px: float = 1.0) -> bool:
+    """Paper §5.4 step 2: every camera coordinate of ``e`` (px) is below the threshold."""
+    err = np.asarray(e, dtype=np.float64)
+    if not np.all(np.isfinite(err)):
+        raise ValueError("camera-space error contains NaN or Inf")
+    return bool(np.all(np.abs(err) < threshold_px))
+
+
+def saturate(q_dot: ArrayLike, limit: float) -> tuple[FloatArray, float]:
+    """Scale the whole joint-velocity vector (rad/s) so max |q̇_i| ≤ limit, keeping its
+    direction. Returns (q̇, the scale factor applied, 1.0 when within the limit)."""
+    q = np.asarray(q_dot, dtype=np.float64)
+    peak = float(np.max(np.abs(q)))
+    if peak <= limit:
+        return q, 1.0
+    scale = limit / peak
+    return q * scale, scale
+
+
+def _vector(x: ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}; got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or Inf: {arr!r}")
+    return arr
+
+
+def compute_joint_velocity(
+    theta: ArrayLike,
+    Ps: Sequence[ArrayLike],
+    s: ArrayLike,
+    s_star: ArrayLike,
+    s_star_dot: ArrayLike | None,
+    geom: DeltaGeometry,
+    config: ControlLawConfig,
+    p_base: ArrayLike | None = None,
+) -> ControlOutput:
+    """Evaluate eq (26) once.
+
+    Args:
+        theta: encoder reading θ_i1, shape (3,), rad.
+        Ps: view parameters of the N ≥ 2 cameras, each shape (3, 4).
+        s: end-effector marker in every camera [u¹ v¹ u² v² …], shape (2N,), px.
+        s_star: target in every camera, shape (2N,), px.
+        s_star_dot: target's camera-space velocity ṡ*, shape (2N,), px/s; None = 0.
+        geom: the *nominal* kinematic model.
+        config: gains and switches.
+        p_base: nominal FK of ``theta``, shape (3,), mm (computed when None). It is where
+            the exact J_csm is evaluated: the pre-plan's samples use the same model.
+    Raises:
+        ValueError: NaN / Inf or wrong shapes; SingularConfigurationError near a
+            singularity of the robot.
+    """
+    n_cams = len(Ps)
+    if n_cams < 2:
+        raise ValueError(f"eq (26) needs at least 2 cameras; got {n_cams}")
+    th = _vector(theta, (3,), "theta")
+    s_ = _vector(s, (2 * n_cams,), "s")
+    s_star_ = _vector(s_star, (2 * n_cams,), "s_star")
+    ff = (np.zeros(2 * n_cams) if s_star_dot is None or not config.feedforward
+          else _vector(s_star_dot, (2 * n_cams,), "s_star_dot"))
+    p = forward_kinematics(th, geom) if p_base is None else _vector(p_base, (3,), "p_base")
+
+    # eq (22)
+    e = s_star_ - s_
+    converged = is_converged(e, config.convergence_px)
+    if converged and config.stop_at_convergence:
+        zero = np.zeros(3)
+        return ControlOutput(q_dot=zero, x_dot=zero.copy(), e=e, converged=True,
+                             saturated=False)
+    J_csm = csm_jacobian(Ps, p, config.jacobian_mode)
+    # eq (26): ẋ = J_csm⁺ [K e + ṡ*], K = k·I
+    x_dot = np.linalg.pinv(J_csm, rcond=config.rcond) @ (config.k * e + ff)
+    # eq (5): q̇ = J_q⁻¹ J_x ẋ
+    q_dot, scale = saturate(inverse_jacobian(th, p, geom) @ x_dot, config.max_joint_speed)
+    if not np.all(np.isfinite(q_dot)):
+        raise ValueError(f"control law produced a non-finite command {q_dot!r}")
+    return ControlOutput(q_dot=q_dot, x_dot=x_dot * scale, e=e, converged=converged,
+                         saturated=scale < 1.0)

@@ -1,0 +1,195 @@
+"""Target velocity estimation in camera space (paper Appendix A, SPEC.md §4).
+
+One Kalman filter per image coordinate (four for two cameras), built on
+``filterpy.kalman.KalmanFilter``. State x = [u*, u̇*] (constant velocity) or
+[u*, u̇*, ü*] (constant acceleration, optional). Δt is the measured time between
+frames, so late or dropped frames are handled by the model instead of being assumed
+away. The paper's B·u term with u = u̇* is ill-posed (its input is the state itself),
+so the process model is driven by white noise only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["TargetEstimate", "TargetFilterConfig", "TargetVelocityFilter"]
+
+FloatArray = NDArray[np.float64]
+MotionModel = Literal["cv", "ca"]
+
+
+@dataclass(frozen=True)
+class TargetFilterConfig:
+    """Tuning of the per-coordinate filters.
+
+    Attributes:
+        model: ``"cv"`` constant velocity (the paper's) or ``"ca"`` constant acceleration.
+        measurement_noise_px: standard deviation of a detected centroid, px.
+        process_noise: variance of the white acceleration (cv, px²/s⁴) or jerk
+            (ca, px²/s⁶) in ``Q_discrete_white_noise``.
+        initial_velocity_std: prior standard deviation of u̇* at the first frame, px/s.
+        initial_acceleration_std: prior standard deviation of ü* (ca only), px/s².
+        max_gap_s: a gap between frames longer than this resets the filter.
+    """
+
+    model: MotionModel = "cv"
+    measurement_noise_px: float = 0.2
+    process_noise: float = 10.0
+    initial_velocity_std: float = 300.0
+    initial_acceleration_std: float = 300.0
+    max_gap_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.model not in ("cv", "ca"):
+            raise ValueError(f"TargetFilterConfig.model must be 'cv' or 'ca'; got {self.model!r}")
+        for name in ("measurement_noise_px", "process_noise", "initial_velocity_std",
+                     "initial_acceleration_std", "max_gap_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"TargetFilterConfig.{name} must be positive and finite; "
+                                 f"got {value!r}")
+
+    @property
+    def dim_x(self) -> int:
+        return 2 if self.model == "cv" else 3
+
+
+@dataclass(frozen=True)
+class TargetEstimate:
+    """Filtered target state at time ``t``.
+
+    Attributes:
+        t: time of the estimate, s (the caller's clock).
+        position: s*, shape (n,), px.
+        velocity: ṡ*, shape (n,), px/s.
+        position_std: 1σ of each position, shape (n,), px.
+        frames: measurements fused since the last reset.
+        coasting_s: time since the last measurement, s (0 right after an update).
+    """
+
+    t: float
+    position: FloatArray
+    velocity: FloatArray
+    position_std: FloatArray
+    frames: int
+    coasting_s: float
+
+
+def _transition(dim_x: int, dt: float) -> FloatArray:
+    if dim_x == 2:
+        return np.array([[1.0, dt], [0.0, 1.0]])
+    return np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+
+
+class TargetVelocityFilter:
+    """Kalman filters for the n camera coordinates of a target (n = 2 per camera).
+
+    ``update(s_star, t)`` fuses a measurement taken at time t (s); ``update(None, t)``
+    is a predict-only step for a frame where the target was not detected. Times must
+    increase strictly.
+    """
+
+    def __init__(self, n_coords: int = 4, config: TargetFilterConfig | None = None) -> None:
+        if not (isinstance(n_coords, int) and n_coords >= 1):
+            raise ValueError(f"n_coords must be a positive integer; got {n_coords!r}")
+        self.n_coords = n_coords
+        self.config = config or TargetFilterConfig()
+        self._filters: list[KalmanFilter] = []
+        self._t: float | None = None
+        self._t_measured: float | None = None
+        self._frames = 0
+
+    @property
+    def initialized(self) -> bool:
+        return bool(self._filters)
+
+    def reset(self) -> None:
+        """Forget the state; the next measurement re-initialises the filters."""
+        self._filters = []
+        self._t = None
+        self._t_measured = None
+        self._frames = 0
+
+    def _init_filters(self, z: FloatArray, t: float) -> None:
+        cfg = self.config
+        self._filters = []
+        for zi in z:
+            kf = KalmanFilter(dim_x=cfg.dim_x, dim_z=1)
+            kf.H = np.zeros((1, cfg.dim_x))
+            kf.H[0, 0] = 1.0
+            kf.R = np.array([[cfg.measurement_noise_px**2]])
+            kf.x = np.zeros((cfg.dim_x, 1))
+            kf.x[0, 0] = zi
+            prior = [cfg.measurement_noise_px**2, cfg.initial_velocity_std**2,
+                     cfg.initial_acceleration_std**2][: cfg.dim_x]
+            kf.P = np.diag(prior)
+            self._filters.append(kf)
+        self._t = t
+        self._t_measured = t
+        self._frames = 1
+
+    def _predict_to(self, t: float) -> None:
+        assert self._t is not None
+        dt = t - self._t
+        F = _transition(self.config.dim_x, dt)
+        Q = Q_discrete_white_noise(self.config.dim_x, dt=dt, var=self.config.process_noise)
+        for kf in self._filters:
+            # x = Fx; P = FPF' + Q
+            kf.predict(F=F, Q=Q)
+        self._t = t
+
+    def update(self, s_star: ArrayLike | None, t: float) -> TargetEstimate | None:
+        """Advance to time ``t`` (s) and fuse ``s_star`` (shape (n,), px) if given.
+
+        Returns the estimate, or None while no measurement has ever been fused.
+        Raises:
+            ValueError: NaN / Inf, wrong shape, or a time that does not increase.
+        """
+        if not math.isfinite(t):
+            raise ValueError(f"time must be finite; got {t!r}")
+        z = None
+        if s_star is not None:
+            z = np.asarray(s_star, dtype=np.float64)
+            if z.shape != (self.n_coords,):
+                raise ValueError(f"s_star must have shape ({self.n_coords},); got {z.shape}")
+            if not np.all(np.isfinite(z)):
+                raise ValueError(f"s_star contains NaN or Inf: {z!r}")
+        if self._t is not None and t <= self._t:
+            raise ValueError(f"time must increase: got t={t} after t={self._t}")
+        if self._t_measured is not None and t - self._t_measured > self.config.max_gap_s:
+            self.reset()
+        if not self.initialized:
+            if z is None:
+                return None
+            self._init_filters(z, t)
+            return self.estimate()
+        self._predict_to(t)
+        if z is not None:
+            for kf, zi in zip(self._filters, z, strict=True):
+                kf.update(np.array([[zi]]))
+            self._t_measured = t
+            self._frames += 1
+        return self.estimate()
+
+    def estimate(self, t: float | None = None) -> TargetEstimate | None:
+        """The current estimate, or its extrapolation to a later time ``t`` (s) without
+        changing the filter (used to compensate for latency)."""
+        if not self.initialized:
+            return None
+        assert self._t is not None and self._t_measured is not None
+        t_eval = self._t if t is None else float(t)
+        if not math.isfinite(t_eval) or t_eval < self._t:
+            raise ValueError(f"can only extrapolate forward from t={self._t}; got {t!r}")
+        F = _transition(self.config.dim_x, t_eval - self._t)
+        states = np.hstack([F @ kf.x for kf in self._filters])  # (dim_x, n)
+        var = np.array([(F @ kf.P @ F.T)[0, 0] for kf in self._filters])
+        return TargetEstimate(t=t_eval, position=states[0].copy(), velocity=states[1].copy(),
+                              position_std=np.sqrt(var), frames=self._frames,
+                              coasting_s=t_eval - self._t_measured)
