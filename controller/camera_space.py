@@ -63,8 +63,9 @@ def _similarity_normalisation(points: FloatArray, target_rms: float) -> FloatArr
     return T
 
 
-def fit_view_parameters(X: ArrayLike, uv: ArrayLike,
-                        weights: ArrayLike | None = None) -> FloatArray:
+def fit_view_parameters(
+    X: ArrayLike, uv: ArrayLike, weights: ArrayLike | None = None
+) -> FloatArray:
     """Estimate one camera's view parameters by (weighted) linear least squares.
 
     Implements eq (12)–(16): rows [x y z 1 0 0 0 0 −ux −uy −uz]·p = u and
@@ -103,16 +104,19 @@ def fit_view_parameters(X: ArrayLike, uv: ArrayLike,
         X_, uv_, w = X_[keep], uv_[keep], w[keep]
     n = X_.shape[0]
     if n < MIN_SAMPLES:
-        raise DegenerateSamplesError(f"need at least {MIN_SAMPLES} samples with positive "
-                                     f"weight to fit 11 view parameters; got {n}")
+        raise DegenerateSamplesError(
+            f"need at least {MIN_SAMPLES} samples with positive "
+            f"weight to fit 11 view parameters; got {n}"
+        )
     T3 = _similarity_normalisation(X_, np.sqrt(3.0))
     T2 = _similarity_normalisation(uv_, np.sqrt(2.0))
     Xn = X_ @ T3[:3, :3].T + T3[:3, 3]
     uvn = uv_ @ T2[:2, :2].T + T2[:2, 2]
     sv_points = np.linalg.svd(Xn - Xn.mean(axis=0), compute_uv=False)
     if sv_points[-1] < 1e-6 * sv_points[0]:
-        raise DegenerateSamplesError("the samples lie on one plane (or a line): 3D samples "
-                                     "spanning a volume are needed")
+        raise DegenerateSamplesError(
+            "the samples lie on one plane (or a line): 3D samples spanning a volume are needed"
+        )
     # eq (12), stacked as in eq (10): u rows then v rows of each sample.
     ones, zeros = np.ones((n, 1)), np.zeros((n, 4))
     Xh = np.hstack([Xn, ones])
@@ -124,14 +128,17 @@ def fit_view_parameters(X: ArrayLike, uv: ArrayLike,
     # eq (16) via √W-scaled rows: P̂ = argmin ‖√W (A p − Y)‖
     p, _, rank, sv = np.linalg.lstsq(A * sqrt_w[:, None], Y * sqrt_w, rcond=None)
     if rank < 11 or sv[-1] < 1e-10 * sv[0]:
-        raise DegenerateSamplesError(f"the samples do not determine the view parameters "
-                                     f"(rank {rank} of 11)")
+        raise DegenerateSamplesError(
+            f"the samples do not determine the view parameters (rank {rank} of 11)"
+        )
     Pn = np.append(p, 1.0).reshape(3, 4)
     # Undo the normalisation: uvn = T2·uv and Xn = T3·X, so P = T2⁻¹ Pn T3.
     P = np.linalg.solve(T2, Pn @ T3)
     if abs(P[2, 3]) < 1e-12 * np.abs(P).max():
-        raise DegenerateSamplesError("the fitted camera has p34 = 0 (the base origin lies on "
-                                     "its principal plane); p34 = 1 cannot be imposed")
+        raise DegenerateSamplesError(
+            "the fitted camera has p34 = 0 (the base origin lies on "
+            "its principal plane); p34 = 1 cannot be imposed"
+        )
     result: FloatArray = P / P[2, 3]
     return result
 
@@ -160,8 +167,9 @@ def project(P: ArrayLike, X: ArrayLike) -> FloatArray:
     return uv
 
 
-def sample_weights(uv_samples: ArrayLike, uv_target: ArrayLike, *, l_min: float = 1.0,
-                   k: float = 1.0) -> FloatArray:
+def sample_weights(
+    uv_samples: ArrayLike, uv_target: ArrayLike, *, l_min: float = 1.0, k: float = 1.0
+) -> FloatArray:
     """Eq (17): w_i = k / l_i, l_i = max(‖uv_i − uv_target‖, l_min) in pixels.
 
     Args:
@@ -180,8 +188,8 @@ def sample_weights(uv_samples: ArrayLike, uv_target: ArrayLike, *, l_min: float 
         raise ValueError(f"uv_target must have shape (2,); got {t.shape}")
     if not (np.isfinite(l_min) and l_min > 0.0 and np.isfinite(k) and k > 0.0):
         raise ValueError(f"l_min and k must be positive and finite; got {l_min}, {k}")
-    l = np.maximum(np.linalg.norm(S - t, axis=1), l_min)
-    w: FloatArray = k / l
+    l_i = np.maximum(np.linalg.norm(S - t, axis=1), l_min)
+    w: FloatArray = k / l_i
     return w
 
 
@@ -192,8 +200,7 @@ def _stack_views(Ps: Sequence[ArrayLike]) -> FloatArray:
     return arr
 
 
-def csm_jacobian(Ps: Sequence[ArrayLike], X: ArrayLike,
-                 mode: JacobianMode = "exact") -> FloatArray:
+def csm_jacobian(Ps: Sequence[ArrayLike], X: ArrayLike, mode: JacobianMode = "exact") -> FloatArray:
     """Velocity CSM matrix J_csm, shape (2N, 3), px/mm: ṡ = J_csm ẋ (eq 20).
 
     Camera c contributes rows 2c and 2c + 1.
@@ -224,8 +231,9 @@ def csm_jacobian(Ps: Sequence[ArrayLike], X: ArrayLike,
     return J.reshape(-1, 3)
 
 
-def triangulate(Ps: Sequence[ArrayLike], uvs: ArrayLike, *,
-                max_condition: float = 1e8) -> FloatArray:
+def triangulate(
+    Ps: Sequence[ArrayLike], uvs: ArrayLike, *, max_condition: float = 1e8
+) -> FloatArray:
     """Recover base-frame points from their image points in N ≥ 2 cameras (SPEC.md §5).
 
     Per camera: (p1 − u·p3)·X = u·p34 − p14 and (p2 − v·p3)·X = v·p34 − p24, solved by
@@ -244,8 +252,9 @@ def triangulate(Ps: Sequence[ArrayLike], uvs: ArrayLike, *,
     if single:
         uv = uv[:, None, :]
     if uv.ndim != 3 or uv.shape[0] != P.shape[0] or uv.shape[2] != 2:
-        raise ValueError(f"uvs must have shape ({P.shape[0]}, 2) or ({P.shape[0]}, M, 2); "
-                         f"got {np.shape(uvs)}")
+        raise ValueError(
+            f"uvs must have shape ({P.shape[0]}, 2) or ({P.shape[0]}, M, 2); got {np.shape(uvs)}"
+        )
     u = uv[..., 0][..., None]  # (N, M, 1)
     v = uv[..., 1][..., None]
     p1, p2, p3 = (P[:, None, i, :] for i in range(3))  # each (N, 1, 4)
@@ -256,8 +265,9 @@ def triangulate(Ps: Sequence[ArrayLike], uvs: ArrayLike, *,
     A, b = rows[..., :3], -rows[..., 3]
     cond = np.linalg.cond(A)
     if np.any(~np.isfinite(cond) | (cond > max_condition)):
-        raise ValueError("triangulation is ill-conditioned: the cameras' rays are (nearly) "
-                         "parallel")
+        raise ValueError(
+            "triangulation is ill-conditioned: the cameras' rays are (nearly) parallel"
+        )
     X = np.linalg.pinv(A) @ b[..., None]
     out: FloatArray = X[..., 0]
     return out[0] if single else out
@@ -274,8 +284,9 @@ class ViewParameterEstimator:
         weighted: False gives the unweighted fit of eq (14) for every target.
     """
 
-    def __init__(self, X: ArrayLike, uv: ArrayLike, *, l_min: float = 1.0,
-                 weighted: bool = True) -> None:
+    def __init__(
+        self, X: ArrayLike, uv: ArrayLike, *, l_min: float = 1.0, weighted: bool = True
+    ) -> None:
         self.X = _as_finite(X, "X").copy()
         self.uv = _as_finite(uv, "uv").copy()
         self.l_min = float(l_min)

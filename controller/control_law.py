@@ -56,13 +56,16 @@ class ControlLawConfig:
         for name in ("k", "rcond", "max_joint_speed", "convergence_px"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"ControlLawConfig.{name} must be positive and finite; "
-                                 f"got {value!r}")
+                raise ValueError(
+                    f"ControlLawConfig.{name} must be positive and finite; got {value!r}"
+                )
         if self.rcond >= 1.0:
             raise ValueError(f"ControlLawConfig.rcond must be < 1; got {self.rcond}")
         if self.jacobian_mode not in ("paper", "exact"):
-            raise ValueError(f"ControlLawConfig.jacobian_mode must be 'paper' or 'exact'; "
-                             f"got {self.jacobian_mode!r}")
+            raise ValueError(
+                f"ControlLawConfig.jacobian_mode must be 'paper' or 'exact'; "
+                f"got {self.jacobian_mode!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -144,8 +147,11 @@ def compute_joint_velocity(
     th = _vector(theta, (3,), "theta")
     s_ = _vector(s, (2 * n_cams,), "s")
     s_star_ = _vector(s_star, (2 * n_cams,), "s_star")
-    ff = (np.zeros(2 * n_cams) if s_star_dot is None or not config.feedforward
-          else _vector(s_star_dot, (2 * n_cams,), "s_star_dot"))
+    ff = (
+        np.zeros(2 * n_cams)
+        if s_star_dot is None or not config.feedforward
+        else _vector(s_star_dot, (2 * n_cams,), "s_star_dot")
+    )
     p = forward_kinematics(th, geom) if p_base is None else _vector(p_base, (3,), "p_base")
 
     # eq (22)
@@ -153,8 +159,7 @@ def compute_joint_velocity(
     converged = is_converged(e, config.convergence_px)
     if converged and config.stop_at_convergence:
         zero = np.zeros(3)
-        return ControlOutput(q_dot=zero, x_dot=zero.copy(), e=e, converged=True,
-                             saturated=False)
+        return ControlOutput(q_dot=zero, x_dot=zero.copy(), e=e, converged=True, saturated=False)
     J_csm = csm_jacobian(Ps, p, config.jacobian_mode)
     # eq (26): ẋ = J_csm⁺ [K e + ṡ*], K = k·I
     x_dot = np.linalg.pinv(J_csm, rcond=config.rcond) @ (config.k * e + ff)
@@ -162,5 +167,6 @@ def compute_joint_velocity(
     q_dot, scale = saturate(inverse_jacobian(th, p, geom) @ x_dot, config.max_joint_speed)
     if not np.all(np.isfinite(q_dot)):
         raise ValueError(f"control law produced a non-finite command {q_dot!r}")
-    return ControlOutput(q_dot=q_dot, x_dot=x_dot * scale, e=e, converged=converged,
-                         saturated=scale < 1.0)
+    return ControlOutput(
+        q_dot=q_dot, x_dot=x_dot * scale, e=e, converged=converged, saturated=scale < 1.0
+    )

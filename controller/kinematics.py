@@ -43,8 +43,9 @@ def _finite_array(x: ArrayLike, shape_tail: tuple[int, ...], name: str) -> Float
     """Return ``x`` as float64 with a trailing shape of ``shape_tail``, all finite."""
     arr = np.asarray(x, dtype=np.float64)
     if arr.shape[arr.ndim - len(shape_tail) :] != shape_tail or arr.ndim < len(shape_tail):
-        raise ValueError(f"{name} must have shape (..., {', '.join(map(str, shape_tail))}); "
-                         f"got {arr.shape}")
+        raise ValueError(
+            f"{name} must have shape (..., {', '.join(map(str, shape_tail))}); got {arr.shape}"
+        )
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains NaN or Inf: {arr!r}")
     return arr
@@ -83,19 +84,23 @@ class DeltaGeometry:
         for name in ("R", "r", "L1", "L2"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"DeltaGeometry.{name} must be a positive finite length in mm; "
-                                 f"got {value!r}")
+                raise ValueError(
+                    f"DeltaGeometry.{name} must be a positive finite length in mm; got {value!r}"
+                )
         if self.R <= self.r:
-            raise ValueError(f"DeltaGeometry needs R > r (fixed platform wider than the mobile "
-                             f"one); got R={self.R}, r={self.r}")
+            raise ValueError(
+                f"DeltaGeometry needs R > r (fixed platform wider than the mobile "
+                f"one); got R={self.R}, r={self.r}"
+            )
         for name, n in (("alpha", 3), ("workspace_center", 3), ("workspace_size", 3)):
             value = np.asarray(getattr(self, name), dtype=np.float64)
             if value.shape != (n,) or not np.all(np.isfinite(value)):
                 raise ValueError(f"DeltaGeometry.{name} must be {n} finite numbers; got {value!r}")
             object.__setattr__(self, name, tuple(float(v) for v in value))
         if min(self.workspace_size) <= 0:
-            raise ValueError(f"DeltaGeometry.workspace_size must be positive; "
-                             f"got {self.workspace_size}")
+            raise ValueError(
+                f"DeltaGeometry.workspace_size must be positive; got {self.workspace_size}"
+            )
         alpha = np.asarray(self.alpha)
         object.__setattr__(self, "_cos_alpha", np.cos(alpha))
         object.__setattr__(self, "_sin_alpha", np.sin(alpha))
@@ -118,8 +123,12 @@ class DeltaGeometry:
     def workspace_probe_points(self) -> FloatArray:
         """Corners, edge and face centres and centre of the box: shape (27, 3), mm."""
         lo, hi = self.workspace_bounds()
-        grid = np.stack(np.meshgrid(*[np.array([lo[k], 0.5 * (lo[k] + hi[k]), hi[k]])
-                                      for k in range(3)], indexing="ij"), axis=-1)
+        grid = np.stack(
+            np.meshgrid(
+                *[np.array([lo[k], 0.5 * (lo[k] + hi[k]), hi[k]]) for k in range(3)], indexing="ij"
+            ),
+            axis=-1,
+        )
         return grid.reshape(-1, 3)
 
     def contains(self, p_base: ArrayLike, margin: float = 0.0) -> bool:
@@ -140,15 +149,18 @@ def elbow_positions(theta: ArrayLike, geom: DeltaGeometry) -> FloatArray:
     th = np.asarray(theta, dtype=np.float64)
     reach = geom.R1 + geom.L1 * np.cos(th)  # (..., 3)
     # eq (2): C_i = ((R − r + L1 cos θ) cos α, (R − r + L1 cos θ) sin α, −L1 sin θ)
-    return np.stack([reach * geom._cos_alpha, reach * geom._sin_alpha, -geom.L1 * np.sin(th)],
-                    axis=-1)
+    return np.stack(
+        [reach * geom._cos_alpha, reach * geom._sin_alpha, -geom.L1 * np.sin(th)], axis=-1
+    )
 
 
 def _elbow_derivatives(theta: FloatArray, geom: DeltaGeometry) -> FloatArray:
     """∂C_i/∂θ_i1, shape (..., 3, 3), mm/rad."""
     s = np.sin(theta)
-    return np.stack([-geom.L1 * s * geom._cos_alpha, -geom.L1 * s * geom._sin_alpha,
-                     -geom.L1 * np.cos(theta)], axis=-1)
+    return np.stack(
+        [-geom.L1 * s * geom._cos_alpha, -geom.L1 * s * geom._sin_alpha, -geom.L1 * np.cos(theta)],
+        axis=-1,
+    )
 
 
 def forward_kinematics_batch(theta: ArrayLike, geom: DeltaGeometry) -> FloatArray:
@@ -188,7 +200,8 @@ def forward_kinematics_batch(theta: ArrayLike, geom: DeltaGeometry) -> FloatArra
     p_a = c1 + x[..., None] * ex + y[..., None] * ey + z[..., None] * ez
     p_b = c1 + x[..., None] * ex + y[..., None] * ey - z[..., None] * ez
     lower = (p_a[..., 2] <= p_b[..., 2])[..., None]
-    return np.where(lower, p_a, p_b)
+    p: FloatArray = np.where(lower, p_a, p_b)
+    return p
 
 
 def forward_kinematics(theta: ArrayLike, geom: DeltaGeometry) -> FloatArray:
@@ -217,8 +230,13 @@ def inverse_kinematics_batch(p_base: ArrayLike, geom: DeltaGeometry) -> FloatArr
     Q = 2.0 * X * geom._cos_alpha + 2.0 * Y * geom._sin_alpha
     S = (-X * X - Y * Y - Z * Z + L2 * L2 - L1 * L1 - R1 * R1) / L1
     # eq (3), corrected last term: Q_i(−2R1·S/L1 − 4R1)
-    D = (4.0 * Z * Z + 4.0 * R1 * R1 - S * S + Q * Q * (1.0 - R1 * R1 / (L1 * L1))
-         + Q * (-2.0 * R1 * S / L1 - 4.0 * R1))
+    D = (
+        4.0 * Z * Z
+        + 4.0 * R1 * R1
+        - S * S
+        + Q * Q * (1.0 - R1 * R1 / (L1 * L1))
+        + Q * (-2.0 * R1 * S / L1 - 4.0 * R1)
+    )
     if np.any(D < 0.0):
         bad = p[np.any(D < 0.0, axis=-1)] if p.ndim > 1 else p
         raise UnreachableError(f"point(s) {bad!r} mm are outside the reachable set (D < 0)")
@@ -247,8 +265,9 @@ def inverse_kinematics(p_base: ArrayLike, geom: DeltaGeometry) -> FloatArray:
 _SINGULAR_RTOL = 1e-9
 
 
-def jacobians(theta: ArrayLike, p_base: ArrayLike,
-              geom: DeltaGeometry) -> tuple[FloatArray, FloatArray]:
+def jacobians(
+    theta: ArrayLike, p_base: ArrayLike, geom: DeltaGeometry
+) -> tuple[FloatArray, FloatArray]:
     """Jacobians of eq (5)–(7) in SPEC.md §1's vector form: q̇ = J_q⁻¹ J_x ẋ.
 
     With n_i = P − C_i(θ) (link L2 of leg i): row i of J_x is n_iᵀ and
@@ -270,16 +289,20 @@ def jacobians(theta: ArrayLike, p_base: ArrayLike,
     n = p[None, :] - elbow_positions(th, geom)  # (3 legs, 3)
     leg_error = np.abs(np.linalg.norm(n, axis=1) - geom.L2)
     if np.any(leg_error > 1e-6 * geom.L2):
-        raise ValueError(f"p_base={p!r} is not the forward kinematics of theta={th!r} "
-                         f"(leg length errors {leg_error!r} mm)")
+        raise ValueError(
+            f"p_base={p!r} is not the forward kinematics of theta={th!r} "
+            f"(leg length errors {leg_error!r} mm)"
+        )
     b = np.sum(n * _elbow_derivatives(th, geom), axis=1)
     scale = geom.L1 * geom.L2
     if np.any(np.abs(b) < _SINGULAR_RTOL * scale):
-        raise SingularConfigurationError(f"J_q is singular at theta={th!r} (b_ii={b!r}): a leg is "
-                                         "fully stretched or folded")
+        raise SingularConfigurationError(
+            f"J_q is singular at theta={th!r} (b_ii={b!r}): a leg is fully stretched or folded"
+        )
     if abs(np.linalg.det(n)) < _SINGULAR_RTOL * geom.L2**3:
-        raise SingularConfigurationError(f"J_x is singular at p={p!r}: the legs' links are "
-                                         "coplanar (parallel singularity)")
+        raise SingularConfigurationError(
+            f"J_x is singular at p={p!r}: the legs' links are coplanar (parallel singularity)"
+        )
     return n, np.diag(b)
 
 

@@ -49,12 +49,18 @@ class TargetFilterConfig:
     def __post_init__(self) -> None:
         if self.model not in ("cv", "ca"):
             raise ValueError(f"TargetFilterConfig.model must be 'cv' or 'ca'; got {self.model!r}")
-        for name in ("measurement_noise_px", "process_noise", "initial_velocity_std",
-                     "initial_acceleration_std", "max_gap_s"):
+        for name in (
+            "measurement_noise_px",
+            "process_noise",
+            "initial_velocity_std",
+            "initial_acceleration_std",
+            "max_gap_s",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"TargetFilterConfig.{name} must be positive and finite; "
-                                 f"got {value!r}")
+                raise ValueError(
+                    f"TargetFilterConfig.{name} must be positive and finite; got {value!r}"
+                )
 
     @property
     def dim_x(self) -> int:
@@ -127,8 +133,11 @@ class TargetVelocityFilter:
             kf.R = np.array([[cfg.measurement_noise_px**2]])
             kf.x = np.zeros((cfg.dim_x, 1))
             kf.x[0, 0] = zi
-            prior = [cfg.measurement_noise_px**2, cfg.initial_velocity_std**2,
-                     cfg.initial_acceleration_std**2][: cfg.dim_x]
+            prior = [
+                cfg.measurement_noise_px**2,
+                cfg.initial_velocity_std**2,
+                cfg.initial_acceleration_std**2,
+            ][: cfg.dim_x]
             kf.P = np.diag(prior)
             self._filters.append(kf)
         self._t = t
@@ -190,6 +199,11 @@ class TargetVelocityFilter:
         F = _transition(self.config.dim_x, t_eval - self._t)
         states = np.hstack([F @ kf.x for kf in self._filters])  # (dim_x, n)
         var = np.array([(F @ kf.P @ F.T)[0, 0] for kf in self._filters])
-        return TargetEstimate(t=t_eval, position=states[0].copy(), velocity=states[1].copy(),
-                              position_std=np.sqrt(var), frames=self._frames,
-                              coasting_s=t_eval - self._t_measured)
+        return TargetEstimate(
+            t=t_eval,
+            position=states[0].copy(),
+            velocity=states[1].copy(),
+            position_std=np.sqrt(var),
+            frames=self._frames,
+            coasting_s=t_eval - self._t_measured,
+        )

@@ -65,9 +65,13 @@ class PinholeCamera:
     @property
     def intrinsics(self) -> FloatArray:
         """K, shape (3, 3), px."""
-        return np.array([[self.focal_px, 0.0, self.width / 2.0],
-                         [0.0, self.focal_px, self.height / 2.0],
-                         [0.0, 0.0, 1.0]])
+        return np.array(
+            [
+                [self.focal_px, 0.0, self.width / 2.0],
+                [0.0, self.focal_px, self.height / 2.0],
+                [0.0, 0.0, 1.0],
+            ]
+        )
 
     def projection_matrix(self) -> FloatArray:
         """The undistorted camera as view parameters: shape (3, 4), p34 = 1."""
@@ -98,11 +102,14 @@ class PinholeCamera:
         return uv
 
 
-def default_camera_pair(workspace_center: ArrayLike = (0.0, 0.0, -337.5), *,
-                        k1: float = -0.1) -> tuple[PinholeCamera, PinholeCamera]:
+def default_camera_pair(
+    workspace_center: ArrayLike = (0.0, 0.0, -337.5), *, k1: float = -0.1
+) -> tuple[PinholeCamera, PinholeCamera]:
     """SPEC.md §6 placement: at (±450, −1430, +300) mm from the workspace centre, looking
     at it (1.5 m away, 0.9 m apart)."""
     c = np.asarray(workspace_center, dtype=np.float64)
-    cams = tuple(PinholeCamera(position=tuple(c + np.array([dx, -1430.0, 300.0])),
-                               look_at=tuple(c), k1=k1) for dx in (-450.0, 450.0))
+    cams = tuple(
+        PinholeCamera(position=tuple(c + np.array([dx, -1430.0, 300.0])), look_at=tuple(c), k1=k1)
+        for dx in (-450.0, 450.0)
+    )
     return cams[0], cams[1]

@@ -133,8 +133,17 @@ def test_wrong_shapes_are_rejected(shape):
         inverse_kinematics(np.zeros(shape) - 300.0, GEOM)
 
 
-@pytest.mark.parametrize("kwargs", [{"R": -1.0}, {"L2": 0.0}, {"L1": math.nan}, {"R": 30.0},
-                                    {"L2": 250.0}, {"workspace_size": (250, 250, -1)}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"R": -1.0},
+        {"L2": 0.0},
+        {"L1": math.nan},
+        {"R": 30.0},
+        {"L2": 250.0},
+        {"workspace_size": (250, 250, -1)},
+    ],
+)
 def test_geometry_is_validated(kwargs):
     with pytest.raises(ValueError):
         DeltaGeometry(**kwargs)

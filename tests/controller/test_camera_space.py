@@ -1,0 +1,189 @@
+"""LCM-CSM view parameters, projection, J_csm and triangulation."""
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from controller.camera_space import (
+    DegenerateSamplesError,
+    ViewParameterEstimator,
+    csm_jacobian,
+    fit_view_parameters,
+    project,
+    sample_weights,
+    triangulate,
+)
+from controller.kinematics import DeltaGeometry
+from controller.preplan import preplan_grid
+from controller.sim.camera_model import default_camera_pair
+
+GEOM = DeltaGeometry()
+LO, HI = GEOM.workspace_bounds()
+CAMS = default_camera_pair(GEOM.workspace_center)
+PINHOLE = default_camera_pair(GEOM.workspace_center, k1=0.0)
+P_TRUE = [cam.projection_matrix() for cam in PINHOLE]
+GRID = preplan_grid(GEOM)
+
+
+def points(n, seed=0, margin=0.0):
+    return np.random.default_rng(seed).uniform(LO + margin, HI - margin, (n, 3))
+
+
+@pytest.mark.parametrize("cam", [0, 1])
+def test_fit_reproduces_a_noise_free_pinhole_camera(cam):
+    X = points(410, seed=cam)
+    uv = PINHOLE[cam].project(X)
+    P = fit_view_parameters(X, uv)
+    assert P[2, 3] == 1.0
+    X_test = points(500, seed=10 + cam)
+    assert np.max(np.abs(project(P, X_test) - PINHOLE[cam].project(X_test))) < 1e-6
+    np.testing.assert_allclose(P, P_TRUE[cam], atol=1e-9 * np.abs(P_TRUE[cam]).max())
+
+
+def test_fit_is_invariant_to_the_weights_scale():
+    uv = PINHOLE[0].project(GRID)
+    w = sample_weights(uv, np.array([330.0, 250.0]))
+    np.testing.assert_allclose(
+        fit_view_parameters(GRID, uv, w), fit_view_parameters(GRID, uv, 1000.0 * w), rtol=1e-9
+    )
+
+
+def test_weighting_lowers_reprojection_error_near_the_target_under_radial_distortion():
+    """Eq (17) weighting against the unweighted fit (eq 14), with the SPEC's k1 = −0.1."""
+    targets = points(30, seed=7, margin=10.0)
+    ratios = []
+    for cam in CAMS:
+        uv = cam.project(GRID)
+        P_global = fit_view_parameters(GRID, uv)
+        err_global, err_weighted = [], []
+        for X_t in targets:
+            uv_t = cam.project(X_t)
+            P_w = fit_view_parameters(GRID, uv, sample_weights(uv, uv_t))
+            err_global.append(np.linalg.norm(project(P_global, X_t) - uv_t))
+            err_weighted.append(np.linalg.norm(project(P_w, X_t) - uv_t))
+        ratio = np.mean(err_global) / np.mean(err_weighted)
+        print(
+            f"mean reprojection error at the target: unweighted {np.mean(err_global):.4f} px, "
+            f"weighted {np.mean(err_weighted):.4f} px, ratio {ratio:.2f}"
+        )
+        ratios.append(ratio)
+    assert min(ratios) > 1.3
+
+
+def test_estimator_refits_only_when_the_target_moves():
+    uv = CAMS[0].project(GRID)
+    est = ViewParameterEstimator(GRID, uv)
+    P1 = est.fit(np.array([300.0, 200.0]))
+    assert est.fit(np.array([300.0, 200.0])) is P1
+    P2 = est.fit(np.array([310.0, 200.0]))
+    assert P2 is not P1 and not np.allclose(P1, P2)
+    assert est.fit(None) is est.global_P
+
+
+def test_sample_weights_follow_eq17_with_l_min():
+    uv = np.array([[0.0, 0.0], [3.0, 4.0], [0.5, 0.0]])
+    w = sample_weights(uv, np.array([0.0, 0.0]), l_min=1.0, k=2.0)
+    np.testing.assert_allclose(w, [2.0, 0.4, 2.0])
+
+
+@given(st.integers(0, 10_000))
+def test_exact_jacobian_matches_finite_differences_of_project(seed):
+    X = points(1, seed=seed)[0]
+    J = csm_jacobian(P_TRUE, X, mode="exact")
+    h = 1e-3
+    fd = np.empty((4, 3))
+    for k in range(3):
+        dX = np.zeros(3)
+        dX[k] = h
+        fd[:, k] = np.concatenate(
+            [(project(P, X + dX) - project(P, X - dX)) / (2 * h) for P in P_TRUE]
+        )
+    assert np.max(np.abs(J - fd)) < 1e-7 * np.max(np.abs(fd))
+
+
+def test_paper_jacobian_is_the_stacked_blocks_of_eq21():
+    J = csm_jacobian(P_TRUE, np.zeros(3), mode="paper")
+    expected = np.vstack([P_TRUE[0][:2, :3], P_TRUE[1][:2, :3]])
+    np.testing.assert_array_equal(J, expected)
+    assert J.shape == (4, 3)
+
+
+def test_jacobian_stacks_any_number_of_cameras():
+    assert csm_jacobian(P_TRUE * 2, np.array([0, 0, -300.0])).shape == (8, 3)
+
+
+def test_triangulation_recovers_points_from_noise_free_projections():
+    X = points(200, seed=4)
+    uvs = np.stack([project(P, X) for P in P_TRUE])
+    assert np.max(np.abs(triangulate(P_TRUE, uvs) - X)) < 1e-6
+    single = triangulate(P_TRUE, uvs[:, 0, :])
+    assert single.shape == (3,)
+    assert np.max(np.abs(single - X[0])) < 1e-6
+
+
+# --- bad input: one clear exception each ---------------------------------------------
+
+
+def test_fewer_than_six_samples_raise():
+    X = points(5)
+    with pytest.raises(DegenerateSamplesError, match="at least 6"):
+        fit_view_parameters(X, PINHOLE[0].project(X))
+
+
+def test_zero_weights_count_as_missing_samples():
+    X = points(8)
+    w = np.array([1, 1, 1, 1, 1, 0, 0, 0.0])
+    with pytest.raises(DegenerateSamplesError, match="at least 6"):
+        fit_view_parameters(X, PINHOLE[0].project(X), w)
+
+
+def test_coplanar_samples_raise():
+    X = points(50)
+    X[:, 2] = -330.0
+    with pytest.raises(DegenerateSamplesError, match="one plane"):
+        fit_view_parameters(X, PINHOLE[0].project(X))
+
+
+@pytest.mark.parametrize("where", ["X", "uv", "weights"])
+def test_nan_and_inf_in_samples_raise(where):
+    X = points(20)
+    uv = PINHOLE[0].project(X)
+    w = np.ones(20)
+    {"X": X, "uv": uv, "weights": w}[where][3] = np.nan
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        fit_view_parameters(X, uv, w)
+
+
+def test_wrong_shapes_raise():
+    X = points(20)
+    with pytest.raises(ValueError, match="shape"):
+        fit_view_parameters(X, PINHOLE[0].project(X)[:-1])
+    with pytest.raises(ValueError, match="shape"):
+        fit_view_parameters(X[:, :2], PINHOLE[0].project(X))
+    with pytest.raises(ValueError, match="shape"):
+        project(P_TRUE[0][:2], X)
+    with pytest.raises(ValueError, match="shape"):
+        triangulate(P_TRUE, np.zeros((3, 2)))
+
+
+def test_negative_weights_raise():
+    X = points(20)
+    with pytest.raises(ValueError, match="non-negative"):
+        fit_view_parameters(X, PINHOLE[0].project(X), -np.ones(20))
+
+
+def test_single_camera_is_refused():
+    with pytest.raises(ValueError, match="at least 2 cameras"):
+        csm_jacobian(P_TRUE[:1], np.zeros(3))
+
+
+def test_unknown_jacobian_mode_is_refused():
+    with pytest.raises(ValueError, match="mode"):
+        csm_jacobian(P_TRUE, np.zeros(3), mode="approximate")  # type: ignore[arg-type]
+
+
+def test_parallel_rays_make_triangulation_refuse():
+    uvs = np.stack([project(P_TRUE[0], np.array([0, 0, -300.0]))] * 2)
+    with pytest.raises(ValueError, match="ill-conditioned"):
+        triangulate([P_TRUE[0], P_TRUE[0]], uvs)

@@ -1,0 +1,100 @@
+"""Kalman target-velocity estimation in camera space (Appendix A)."""
+
+import numpy as np
+import pytest
+
+from controller.target_filter import TargetFilterConfig, TargetVelocityFilter
+
+V_TRUE = np.array([75.0, -20.0, 72.0, -18.0])  # px/s: a 70 mm/s conveyor in the two cameras
+S0 = np.array([250.0, 260.0, 380.0, 255.0])
+
+
+def track(filt, n, rng, noise=0.2, period=0.048, jitter=0.003, t0=0.0):
+    t, est = t0, None
+    for _ in range(n):
+        t += period + rng.uniform(-jitter, jitter)
+        est = filt.update(S0 + V_TRUE * t + rng.normal(0.0, noise, 4), t)
+    return t, est
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_velocity_of_a_constant_speed_track_within_2_percent_after_20_frames(seed):
+    filt = TargetVelocityFilter(4)
+    _, est = track(filt, 20, np.random.default_rng(seed))
+    rel = np.linalg.norm(est.velocity - V_TRUE) / np.linalg.norm(V_TRUE)
+    print(f"seed {seed}: relative velocity error {rel:.4f}")
+    assert rel < 0.02
+
+
+def test_constant_acceleration_model_tracks_an_accelerating_target():
+    accel = np.array([40.0, 0.0, 38.0, 0.0])
+    rng = np.random.default_rng(1)
+    cv = TargetVelocityFilter(4)
+    ca = TargetVelocityFilter(4, TargetFilterConfig(model="ca", process_noise=100.0))
+    t = 0.0
+    for _ in range(40):
+        t += 0.048
+        z = S0 + V_TRUE * t + 0.5 * accel * t * t + rng.normal(0, 0.2, 4)
+        e_cv, e_ca = cv.update(z, t), ca.update(z, t)
+    v_true = V_TRUE + accel * t
+    assert np.linalg.norm(e_ca.velocity - v_true) < 0.5 * np.linalg.norm(e_cv.velocity - v_true)
+
+
+def test_missing_measurements_are_predicted_and_coast():
+    rng = np.random.default_rng(2)
+    filt = TargetVelocityFilter(4)
+    t, est = track(filt, 30, rng)
+    coast = filt.update(None, t + 0.048)
+    assert coast.coasting_s == pytest.approx(0.048)
+    assert coast.frames == est.frames
+    np.testing.assert_allclose(coast.position, est.position + est.velocity * 0.048, atol=1e-9)
+    assert np.all(coast.position_std > est.position_std)
+
+
+def test_measured_dt_is_used_for_irregular_frames():
+    """Frames at irregular times (dropped frames) still give the right velocity."""
+    rng = np.random.default_rng(3)
+    filt = TargetVelocityFilter(4)
+    t = 0.0
+    for k in range(40):
+        t += 0.048 * (1 + (k % 3))
+        est = filt.update(S0 + V_TRUE * t + rng.normal(0, 0.2, 4), t)
+    assert np.linalg.norm(est.velocity - V_TRUE) / np.linalg.norm(V_TRUE) < 0.02
+
+
+def test_extrapolation_does_not_change_the_filter():
+    rng = np.random.default_rng(4)
+    filt = TargetVelocityFilter(4)
+    t, est = track(filt, 10, rng)
+    ahead = filt.estimate(t + 0.1)
+    np.testing.assert_allclose(ahead.position, est.position + 0.1 * est.velocity)
+    np.testing.assert_array_equal(filt.estimate().position, est.position)
+
+
+def test_reset_and_long_gaps_reinitialise():
+    rng = np.random.default_rng(5)
+    filt = TargetVelocityFilter(4)
+    t, _ = track(filt, 10, rng)
+    est = filt.update(S0, t + 5.0)  # longer than max_gap_s
+    assert est.frames == 1
+    np.testing.assert_array_equal(est.velocity, 0.0)
+    filt.reset()
+    assert not filt.initialized
+    assert filt.update(None, t + 6.0) is None
+
+
+def test_bad_input_is_refused():
+    filt = TargetVelocityFilter(4)
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        filt.update(np.array([1.0, np.nan, 2.0, 3.0]), 0.0)
+    with pytest.raises(ValueError, match="shape"):
+        filt.update(np.zeros(3), 0.0)
+    filt.update(S0, 1.0)
+    with pytest.raises(ValueError, match="time must increase"):
+        filt.update(S0, 1.0)
+    with pytest.raises(ValueError, match="finite"):
+        filt.update(S0, float("nan"))
+    with pytest.raises(ValueError):
+        TargetFilterConfig(model="ukf")  # type: ignore[arg-type]
+    with pytest.raises(ValueError):
+        TargetFilterConfig(measurement_noise_px=-0.1)
