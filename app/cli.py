@@ -2,15 +2,25 @@
 
 from __future__ import annotations
 
-import argparse
-import sys
-from collections.abc import Sequence
+import os
 
-import numpy as np
+# One BLAS / OpenCV thread per process: the bench spreads trials over processes, and
+# the per-cycle compute time is specified on one core.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from controller.control_law import ControlLawConfig
-from controller.demo import toy_servo
-from controller.kinematics import DeltaGeometry
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import tomllib  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from controller.control_law import ControlLawConfig  # noqa: E402
+from controller.demo import toy_servo  # noqa: E402
+from controller.kinematics import DeltaGeometry  # noqa: E402
 
 __all__ = ["main"]
 
@@ -41,6 +51,63 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    import cv2
+
+    from controller.bench import BenchOptions, format_report, load_paper_results, run_bench
+    from controller.experiments import CONTROLLERS
+
+    cv2.setNumThreads(1)
+    controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+    unknown = [c for c in controllers if c not in CONTROLLERS]
+    if unknown or not controllers:
+        print(f"csm-console bench: unknown controller(s) {unknown}; choose from "
+              f"{', '.join(CONTROLLERS)}", file=sys.stderr)
+        return 2
+    overrides = None
+    if args.rig:
+        try:
+            overrides = tomllib.loads(Path(args.rig).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            print(f"csm-console bench: cannot read rig file {args.rig}: {exc}", file=sys.stderr)
+            return 2
+    options = BenchOptions(controllers=controllers, profile=args.profile, seed=args.seed,
+                           quick=args.quick, rig_overrides=overrides, workers=args.workers)
+    bar = _progress_bar()
+    try:
+        report, results = run_bench(options, progress=bar)
+    except ValueError as exc:
+        print(f"csm-console bench: {exc}", file=sys.stderr)
+        return 2
+    text = format_report(report, load_paper_results())
+    print(text)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1, allow_nan=True))
+    if args.md:
+        Path(args.md).write_text(text + "\n")
+    if args.figures:
+        from controller.figures import write_figures
+
+        for path in write_figures(results, Path(args.figures)):
+            print(f"figure: {path}")
+    return 0
+
+
+def _progress_bar():  # type: ignore[no-untyped-def]
+    from tqdm import tqdm
+
+    state: dict[str, tqdm] = {}
+
+    def update(done: int, total: int) -> None:
+        if "bar" not in state:
+            state["bar"] = tqdm(total=total, unit="trial", file=sys.stderr, mininterval=0.5)
+        state["bar"].update(done - state["bar"].n)
+        if done == total:
+            state["bar"].close()
+
+    return update
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="csm-console", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -48,6 +115,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     demo.add_argument("--targets", type=int, default=5, help="number of random targets")
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=_demo)
+    bench = sub.add_parser("bench", help="run the paper's experiments on the simulated rig")
+    bench.add_argument("--quick", action="store_true", help="a reduced set of trials (CI)")
+    bench.add_argument("--seed", type=int, default=0, help="draws the robot and every trial")
+    bench.add_argument("--profile", choices=("paper", "fast"), default="paper",
+                       help="realism profile: paper (48 ms) or fast (75 fps cameras)")
+    bench.add_argument("--rig", metavar="FILE.toml", help="override rig parameters (README)")
+    bench.add_argument("--controllers", default="paper,improved,kinematic",
+                       help="comma-separated: paper, improved, kinematic")
+    bench.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    bench.add_argument("--json", metavar="PATH", help="write the report as JSON")
+    bench.add_argument("--md", metavar="PATH", help="write the tables as Markdown")
+    bench.add_argument("--figures", metavar="DIR", help="write figures like the paper's 6-8")
+    bench.set_defaults(func=_bench)
     args = parser.parse_args(argv)
     result: int = args.func(args)
     return result

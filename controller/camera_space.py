@@ -108,39 +108,54 @@ def fit_view_parameters(
             f"need at least {MIN_SAMPLES} samples with positive "
             f"weight to fit 11 view parameters; got {n}"
         )
-    T3 = _similarity_normalisation(X_, np.sqrt(3.0))
-    T2 = _similarity_normalisation(uv_, np.sqrt(2.0))
-    Xn = X_ @ T3[:3, :3].T + T3[:3, 3]
-    uvn = uv_ @ T2[:2, :2].T + T2[:2, 2]
-    sv_points = np.linalg.svd(Xn - Xn.mean(axis=0), compute_uv=False)
-    if sv_points[-1] < 1e-6 * sv_points[0]:
-        raise DegenerateSamplesError(
-            "the samples lie on one plane (or a line): 3D samples spanning a volume are needed"
-        )
-    # eq (12), stacked as in eq (10): u rows then v rows of each sample.
-    ones, zeros = np.ones((n, 1)), np.zeros((n, 4))
-    Xh = np.hstack([Xn, ones])
-    A = np.empty((2 * n, 11))
-    A[0::2] = np.hstack([Xh, zeros, -uvn[:, :1] * Xn])
-    A[1::2] = np.hstack([zeros, Xh, -uvn[:, 1:] * Xn])
-    Y = uvn.reshape(-1)
-    sqrt_w = np.repeat(np.sqrt(w), 2)
-    # eq (16) via √W-scaled rows: P̂ = argmin ‖√W (A p − Y)‖
-    p, _, rank, sv = np.linalg.lstsq(A * sqrt_w[:, None], Y * sqrt_w, rcond=None)
-    if rank < 11 or sv[-1] < 1e-10 * sv[0]:
-        raise DegenerateSamplesError(
-            f"the samples do not determine the view parameters (rank {rank} of 11)"
-        )
-    Pn = np.append(p, 1.0).reshape(3, 4)
-    # Undo the normalisation: uvn = T2·uv and Xn = T3·X, so P = T2⁻¹ Pn T3.
-    P = np.linalg.solve(T2, Pn @ T3)
-    if abs(P[2, 3]) < 1e-12 * np.abs(P).max():
-        raise DegenerateSamplesError(
-            "the fitted camera has p34 = 0 (the base origin lies on "
-            "its principal plane); p34 = 1 cannot be imposed"
-        )
-    result: FloatArray = P / P[2, 3]
-    return result
+    return _NormalisedSystem(X_, uv_).solve(w)
+
+
+class _NormalisedSystem:
+    """Eq (12)'s rows for a fixed set of samples in Hartley-normalised coordinates.
+
+    The rows do not depend on the weights, so a re-fit with new eq (17) weights only
+    rescales them and solves: this is what makes the per-cycle re-estimation cheap.
+    """
+
+    def __init__(self, X: FloatArray, uv: FloatArray) -> None:
+        n = X.shape[0]
+        self.T3 = _similarity_normalisation(X, np.sqrt(3.0))
+        self.T2 = _similarity_normalisation(uv, np.sqrt(2.0))
+        Xn = X @ self.T3[:3, :3].T + self.T3[:3, 3]
+        uvn = uv @ self.T2[:2, :2].T + self.T2[:2, 2]
+        sv_points = np.linalg.svd(Xn - Xn.mean(axis=0), compute_uv=False)
+        if sv_points[-1] < 1e-6 * sv_points[0]:
+            raise DegenerateSamplesError(
+                "the samples lie on one plane (or a line): 3D samples spanning a volume are needed"
+            )
+        # eq (12), stacked as in eq (10): u rows then v rows of each sample.
+        ones, zeros = np.ones((n, 1)), np.zeros((n, 4))
+        Xh = np.hstack([Xn, ones])
+        self.A = np.empty((2 * n, 11))
+        self.A[0::2] = np.hstack([Xh, zeros, -uvn[:, :1] * Xn])
+        self.A[1::2] = np.hstack([zeros, Xh, -uvn[:, 1:] * Xn])
+        self.Y = uvn.reshape(-1)
+
+    def solve(self, w: FloatArray) -> FloatArray:
+        """P for per-sample weights ``w`` (shape (N,), all > 0)."""
+        sqrt_w = np.repeat(np.sqrt(w), 2)
+        # eq (16) via √W-scaled rows: P̂ = argmin ‖√W (A p − Y)‖
+        p, _, rank, sv = np.linalg.lstsq(self.A * sqrt_w[:, None], self.Y * sqrt_w, rcond=None)
+        if rank < 11 or sv[-1] < 1e-10 * sv[0]:
+            raise DegenerateSamplesError(
+                f"the samples do not determine the view parameters (rank {rank} of 11)"
+            )
+        Pn = np.append(p, 1.0).reshape(3, 4)
+        # Undo the normalisation: uvn = T2·uv and Xn = T3·X, so P = T2⁻¹ Pn T3.
+        P = np.linalg.solve(self.T2, Pn @ self.T3)
+        if abs(P[2, 3]) < 1e-12 * np.abs(P).max():
+            raise DegenerateSamplesError(
+                "the fitted camera has p34 = 0 (the base origin lies on "
+                "its principal plane); p34 = 1 cannot be imposed"
+            )
+        result: FloatArray = P / P[2, 3]
+        return result
 
 
 def project(P: ArrayLike, X: ArrayLike) -> FloatArray:
@@ -292,6 +307,7 @@ class ViewParameterEstimator:
         self.l_min = float(l_min)
         self.weighted = weighted
         self.global_P = fit_view_parameters(self.X, self.uv)  # validates shapes too
+        self._system = _NormalisedSystem(self.X, self.uv)
         self._last_target: FloatArray | None = None
         self._last_P = self.global_P
 
@@ -306,7 +322,6 @@ class ViewParameterEstimator:
         t = _as_finite(uv_target, "uv_target")
         if self._last_target is not None and np.array_equal(t, self._last_target):
             return self._last_P
-        w = sample_weights(self.uv, t, l_min=self.l_min)
-        self._last_P = fit_view_parameters(self.X, self.uv, w)
+        self._last_P = self._system.solve(sample_weights(self.uv, t, l_min=self.l_min))
         self._last_target = t.copy()
         return self._last_P

@@ -2,12 +2,31 @@
 
 from __future__ import annotations
 
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from controller.kinematics import DeltaGeometry
+from controller.camera_space import MIN_SAMPLES
+from controller.control_law import saturate
+from controller.cycle import CycleResult, LoopState
+from controller.hardware import Observation
+from controller.kinematics import (
+    DeltaGeometry,
+    forward_kinematics,
+    inverse_kinematics_batch,
+)
+from controller.vision import MarkerDetector
 
-__all__ = ["preplan_grid"]
+__all__ = ["PreplanRunner", "PreplanSamples", "preplan_grid", "serpentine"]
+
+FloatArray = NDArray[np.float64]
+FORMAT = "csm-console/preplan@1"
 
 
 def preplan_grid(
@@ -28,3 +47,197 @@ def preplan_grid(
     ]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     return grid
+
+
+@dataclass(frozen=True)
+class PreplanSamples:
+    """Pre-plan samples: where the end-effector marker was (nominal FK of the encoder
+    reading) and where each camera saw it.
+
+    Attributes:
+        X: shape (N, 3), mm, base frame.
+        uv: shape (n_cameras, N, 2), px.
+        rig_id: which rig (robot + nominal model) took them.
+        camera_ids: which camera produced each uv block.
+        created: ISO 8601 time of collection.
+    """
+
+    X: FloatArray
+    uv: FloatArray
+    rig_id: str
+    camera_ids: tuple[str, ...]
+    created: str = ""
+
+    def __post_init__(self) -> None:
+        X = np.asarray(self.X, dtype=np.float64)
+        uv = np.asarray(self.uv, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != 3:
+            raise ValueError(f"pre-plan X must have shape (N, 3); got {X.shape}")
+        if uv.ndim != 3 or uv.shape[1:] != (X.shape[0], 2):
+            raise ValueError(f"pre-plan uv must have shape (n_cameras, {X.shape[0]}, 2); "
+                             f"got {uv.shape}")
+        if uv.shape[0] < 2 or len(self.camera_ids) != uv.shape[0]:
+            raise ValueError("pre-plan needs ≥ 2 cameras, each with an id")
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(uv))):
+            raise ValueError("pre-plan samples contain NaN or Inf")
+        if X.shape[0] < MIN_SAMPLES:
+            raise ValueError(f"pre-plan needs at least {MIN_SAMPLES} samples; got {X.shape[0]}")
+        object.__setattr__(self, "X", X)
+        object.__setattr__(self, "uv", uv)
+
+    @property
+    def n_cameras(self) -> int:
+        return int(self.uv.shape[0])
+
+    def save(self, path: str | Path) -> None:
+        """Write the samples as JSON (with the rig and camera identities)."""
+        doc = {"format": FORMAT, "rig_id": self.rig_id, "camera_ids": list(self.camera_ids),
+               "created": self.created, "X_mm": self.X.tolist(), "uv_px": self.uv.tolist()}
+        tmp = Path(str(path) + ".tmp")
+        tmp.write_text(json.dumps(doc))
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: str | Path, *, rig_id: str | None = None,
+             camera_ids: Sequence[str] | None = None) -> PreplanSamples:
+        """Read samples saved by :meth:`save`; when ``rig_id`` / ``camera_ids`` are given,
+        refuse samples taken on another rig or with other cameras."""
+        try:
+            doc = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"cannot read pre-plan file {path}: {exc}") from None
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            raise ValueError(f"{path} is not a csm-console pre-plan file ({FORMAT})")
+        if rig_id is not None and doc["rig_id"] != rig_id:
+            raise ValueError(f"pre-plan {path} was taken on rig {doc['rig_id']!r}, "
+                             f"not {rig_id!r}")
+        if camera_ids is not None and list(doc["camera_ids"]) != list(camera_ids):
+            raise ValueError(f"pre-plan {path} was taken with cameras {doc['camera_ids']}, "
+                             f"not {list(camera_ids)}")
+        return cls(X=np.asarray(doc["X_mm"], dtype=np.float64),
+                   uv=np.asarray(doc["uv_px"], dtype=np.float64), rig_id=str(doc["rig_id"]),
+                   camera_ids=tuple(str(c) for c in doc["camera_ids"]),
+                   created=str(doc.get("created", "")))
+
+
+def serpentine(grid: FloatArray) -> FloatArray:
+    """Order grid poses so that consecutive poses are neighbours (short moves)."""
+    keys = np.round(grid, 6)
+    zs = np.unique(keys[:, 2])[::-1]  # top layer first
+    ordered = []
+    for iz, z in enumerate(zs):
+        layer = grid[keys[:, 2] == z]
+        xs = np.unique(np.round(layer[:, 0], 6))
+        if iz % 2:
+            xs = xs[::-1]
+        for ix, x in enumerate(xs):
+            row = layer[np.round(layer[:, 0], 6) == x]
+            row = row[np.argsort(row[:, 1])]
+            ordered.append(row[::-1] if (ix + iz) % 2 else row)
+    return np.vstack(ordered)
+
+
+class PreplanRunner:
+    """Executes the pre-plan grid on a rig as a controller of the loop: a planned joint
+    move to each pose's nominal IK, a proportional correction while the robot is still
+    and off by more than ``tolerance_rad``, then, once it stands still, a sample: the
+    nominal FK of the encoder reading and the disc detected in every camera.
+
+    Poses where the disc is not detected in every camera (or that time out) are skipped
+    and counted.
+    """
+
+    def __init__(self, geom: DeltaGeometry, poses: ArrayLike, detector: MarkerDetector | None
+                 = None, *, n_cameras: int = 2, period_s: float = 0.048,
+                 cruise_speed: float = 1.5, joint_gain: float = 3.0,
+                 max_joint_speed: float = 3.0, tolerance_rad: float = 3e-3,
+                 max_cycles_per_pose: int = 60) -> None:
+        self.geom = geom
+        self.poses = np.asarray(poses, dtype=np.float64)
+        self.goals = inverse_kinematics_batch(self.poses, geom)
+        self.detector = detector or MarkerDetector()
+        self.n_cameras = n_cameras
+        self.joint_gain = joint_gain
+        self.max_joint_speed = max_joint_speed
+        self.tolerance_rad = tolerance_rad
+        self.period_s = period_s
+        self.cruise_speed = cruise_speed
+        self._move = np.zeros(3)
+        self._move_left = 0
+        self.max_cycles_per_pose = max_cycles_per_pose
+        self.index = 0
+        self.skipped = 0
+        self._cycles_here = 0
+        self._X: list[FloatArray] = []
+        self._uv: list[FloatArray] = []
+        self.cancelled = False
+        self._hints: list[FloatArray | None] = [None] * n_cameras
+        self._last_theta: FloatArray | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.cancelled or self.index >= len(self.poses)
+
+    @property
+    def progress(self) -> float:
+        return min(1.0, self.index / len(self.poses))
+
+    def cancel(self) -> None:
+        self.cancelled = True
+
+    def step(self, obs: Observation) -> CycleResult:
+        t_start = time.perf_counter()
+        theta = np.asarray(obs.encoders, dtype=np.float64)
+        zero = np.zeros(3)
+        dets = tuple(self.detector.detect(f, hint) for f, hint in zip(obs.frames, self._hints,
+                                                                      strict=True))
+        self._hints = [d.disc.uv for d in dets]
+        if self.done:
+            return CycleResult(t=obs.t, state=LoopState.IDLE, q_dot=zero, theta=theta, s=None,
+                               s_star=None, s_star_dot=None, e=None, detections=dets,
+                               compute_s=time.perf_counter() - t_start, message="pre-plan done")
+        goal = self.goals[self.index]
+        err = goal - theta
+        self._cycles_here += 1
+        near = np.max(np.abs(err)) < self.tolerance_rad
+        still = self._last_theta is not None and np.max(np.abs(theta - self._last_theta)) < 1e-5
+        self._last_theta = theta
+        q_dot = zero
+        if self._move_left == 0 and self._cycles_here == 1 and not near:
+            # A planned move: constant joint speeds that cover the distance in whole
+            # periods (the servo lag delays the motion but keeps its integral).
+            cycles = max(2, int(np.ceil(np.max(np.abs(err)) / (self.cruise_speed
+                                                                * self.period_s))))
+            self._move = err / (cycles * self.period_s)
+            self._move_left = cycles
+        if self._move_left > 0:
+            self._move_left -= 1
+            q_dot = self._move
+        elif near and still:
+            # Record where the robot *is* (nominal FK of the encoders), not the goal.
+            if all(d.disc.uv is not None for d in dets):
+                self._X.append(forward_kinematics(theta, self.geom))
+                self._uv.append(np.stack([d.disc.uv for d in dets if d.disc.uv is not None]))
+            else:
+                self.skipped += 1
+            self.index += 1
+            self._cycles_here = 0
+        elif self._cycles_here > self.max_cycles_per_pose:
+            self.skipped += 1
+            self.index += 1
+            self._cycles_here = 0
+        elif not near and still:
+            q_dot, _ = saturate(self.joint_gain * err, self.max_joint_speed)
+        s = (np.concatenate([d.disc.uv for d in dets if d.disc.uv is not None])
+             if all(d.disc.uv is not None for d in dets) else None)
+        return CycleResult(t=obs.t, state=LoopState.PREPLAN, q_dot=q_dot, theta=theta, s=s,
+                           s_star=None, s_star_dot=None, e=None, detections=dets,
+                           compute_s=time.perf_counter() - t_start,
+                           message=f"pre-plan pose {self.index}/{len(self.poses)}")
+
+    def samples(self, rig_id: str, camera_ids: Sequence[str]) -> PreplanSamples:
+        if not self._X:
+            raise ValueError("the pre-plan recorded no samples")
+        return PreplanSamples(X=np.asarray(self._X), uv=np.asarray(self._uv).transpose(1, 0, 2),
+                              rig_id=rig_id, camera_ids=tuple(camera_ids),
+                              created=datetime.now(UTC).isoformat(timespec="seconds"))

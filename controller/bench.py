@@ -1,0 +1,261 @@
+"""``csm-console bench``: the paper's experiments for several controllers in one run.
+
+Draws one robot from the seed, runs its pre-plan once, then spreads SPEC §7's trials
+over all cores. Prints Tables 1–3 with the published numbers beside each controller's,
+and writes the JSON report (schema in the README), a Markdown copy and figures.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from importlib import resources
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.experiments import (
+    TrialResult,
+    TrialSpec,
+    profile_config,
+    protocol_trials,
+    run_preplan,
+    run_trial,
+    with_overrides,
+)
+from controller.preplan import preplan_grid
+from controller.sim.rig import RigConfig, SimRig
+from controller.sim.robot import TrueRobot
+
+__all__ = ["BenchOptions", "format_report", "load_paper_results", "run_bench"]
+
+
+@dataclass(frozen=True)
+class BenchOptions:
+    controllers: tuple[str, ...] = ("paper", "improved", "kinematic")
+    profile: str = "paper"
+    seed: int = 0
+    quick: bool = False
+    rig_overrides: dict[str, Any] | None = None
+    workers: int | None = None
+
+
+def load_paper_results() -> dict[str, Any]:
+    """The paper's Tables 1–4 (a copy of shared/paper_results.json shipped as data)."""
+    text = resources.files("controller.data").joinpath("paper_results.json").read_text()
+    data: dict[str, Any] = json.loads(text)
+    return data
+
+
+def _trial_worker(spec: TrialSpec, rig_config: RigConfig, robot: TrueRobot,
+                  preplan: Any) -> TrialResult:
+    return run_trial(spec, rig_config, robot, preplan)
+
+
+def _stats(values: Sequence[float]) -> dict[str, float]:
+    v = np.asarray(values, dtype=float)
+    return {"mean_mm": float(np.mean(v)), "max_mm": float(np.max(v)), "min_mm": float(np.min(v)),
+            "std_mm": float(np.std(v))}
+
+
+def _summarise(results: list[TrialResult]) -> dict[str, Any]:
+    """Aggregate one controller's trials into the report's schema."""
+    out: dict[str, Any] = {}
+    static: dict[str, list[TrialResult]] = defaultdict(list)
+    conveyor: dict[tuple[str, str, str], list[float]] = defaultdict(list)
+    conveyor_vms: dict[tuple[str, str, str], list[float]] = defaultdict(list)
+    freehand: dict[str, dict[str, dict[str, float]]] = defaultdict(dict)
+    for r in results:
+        s = r.spec
+        if s.protocol == "static":
+            static[s.gain_key].append(r)
+        elif s.protocol == "conveyor":
+            key = (f"{s.speed:g}", s.gain_key, "kf" if s.kalman else "no_kf")
+            conveyor[key].append(r.metrics["rms_mm"])
+            conveyor_vms[key].append(r.metrics["vms_rms_mm"])
+        else:
+            assert s.path is not None
+            freehand[s.gain_key][s.path] = {k: r.metrics[k] for k in
+                                             ("rms_mm", "final_mm", "vms_rms_mm",
+                                              "vms_final_mm")}
+    for gain_key, trials in static.items():
+        block: dict[str, Any] = _stats([t.metrics["error_mm"] for t in trials])
+        block["duration_s"] = float(np.mean([t.metrics["duration_s"] for t in trials]))
+        block["completed"] = int(sum(t.metrics["completed"] for t in trials))
+        block["trials"] = len(trials)
+        block["gain"] = trials[0].spec.gain
+        vms = [t.metrics["vms_error_mm"] for t in trials if math.isfinite(t.metrics["vms_error_mm"])]
+        block["vms_mean_mm"] = float(np.mean(vms)) if vms else math.nan
+        out["static" if gain_key == "2.3" else f"static_{gain_key}"] = block
+    conv: dict[str, dict[str, dict[str, float]]] = defaultdict(lambda: defaultdict(dict))
+    conv_vms: dict[str, dict[str, dict[str, float]]] = defaultdict(lambda: defaultdict(dict))
+    for (speed, gain, kf), values in sorted(conveyor.items()):
+        conv[speed][gain][kf] = float(np.mean(values))
+        conv_vms[speed][gain][kf] = float(np.nanmean(conveyor_vms[(speed, gain, kf)]))
+    if conv:
+        out["conveyor"] = {k: dict(v) for k, v in conv.items()}
+        out["conveyor_vms"] = {k: dict(v) for k, v in conv_vms.items()}
+    for gain_key, paths in freehand.items():
+        out["freehand" if gain_key == "2.7" else f"freehand_{gain_key}"] = {
+            p: {"rms_mm": m["rms_mm"], "final_mm": m["final_mm"]} for p, m in paths.items()}
+        out[("freehand" if gain_key == "2.7" else f"freehand_{gain_key}") + "_vms"] = {
+            p: {"rms_mm": m["vms_rms_mm"], "final_mm": m["vms_final_mm"]} for p, m in
+            paths.items()}
+    ms = np.concatenate([r.compute_ms for r in results]) if results else np.zeros(1)
+    out["cycle_ms"] = {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
+    return out
+
+
+def run_bench(options: BenchOptions,
+              progress: Callable[[int, int], None] | None = None) -> tuple[dict[str, Any],
+                                                                          list[TrialResult]]:
+    """Run the protocol; returns (report, every trial's records)."""
+    t0 = time.perf_counter()
+    rig_config = profile_config(options.profile)
+    if options.rig_overrides:
+        rig_config = with_overrides(rig_config, options.rig_overrides)
+    geom = rig_config.nominal
+    robot = SimRig.draw_robot(rig_config, options.seed)
+    open_loop = robot.open_loop_errors(geom, preplan_grid(geom))
+    preplan, preplan_cycles = run_preplan(rig_config, robot, options.seed,
+                                          rig_id=f"sim-seed{options.seed}")
+    specs = protocol_trials(options.controllers, geom, options.seed, quick=options.quick)
+    workers = options.workers or os.cpu_count() or 1
+    results: list[TrialResult] = []
+    done = 0
+    if workers == 1:
+        for spec in specs:
+            results.append(run_trial(spec, rig_config, robot, preplan))
+            done += 1
+            if progress:
+                progress(done, len(specs))
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("fork")) as pool:
+            futures = [pool.submit(_trial_worker, s, rig_config, robot, preplan) for s in specs]
+            for fut in as_completed(futures):
+                results.append(fut.result())
+                done += 1
+                if progress:
+                    progress(done, len(specs))
+    by_controller: dict[str, list[TrialResult]] = defaultdict(list)
+    for r in results:
+        by_controller[r.spec.controller].append(r)
+    report: dict[str, Any] = {
+        "profile": options.profile,
+        "seed": options.seed,
+        "quick": options.quick,
+        "wall_s": time.perf_counter() - t0,
+        "workers": workers,
+        "period_ms": 1e3 * rig_config.period_s,
+        "robot": {"open_loop_error_mm": {"mean": float(np.mean(open_loop)),
+                                         "max": float(np.max(open_loop))}},
+        "preplan": {"samples": int(preplan.X.shape[0]), "poses": len(preplan_grid(geom)),
+                    "cycles": preplan_cycles},
+        "controllers": {name: _summarise(by_controller[name]) for name in options.controllers},
+    }
+    return report, results
+
+
+# --- printing -----------------------------------------------------------------------------
+
+def _f(x: float | None, width: int = 8, digits: int = 2) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "—".rjust(width)
+    return f"{x:{width}.{digits}f}"
+
+
+def _ratio(published: float | None, ours: float | None) -> str:
+    if published is None or ours is None or not ours or not math.isfinite(ours):
+        return "—".rjust(7)
+    return f"{published / ours:6.1f}×"
+
+
+def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
+    """Tables 1–3 as Markdown-compatible text, published numbers beside ours."""
+    ctrl = report["controllers"]
+    names = list(ctrl)
+    lines = [f"# csm-console bench — profile {report['profile']}, seed {report['seed']}"
+             f"{' (quick)' if report.get('quick') else ''}", ""]
+    ol = report["robot"]["open_loop_error_mm"]
+    lines += [f"Drawn robot: open-loop (nominal IK) error mean {ol['mean']:.2f} mm, max "
+              f"{ol['max']:.2f} mm over the pre-plan grid (paper's kinematic control: "
+              f"{paper['open_loop_kinematic_error_mm']} mm). Pre-plan: "
+              f"{report['preplan']['samples']}/{report['preplan']['poses']} poses sampled. "
+              f"Wall time {report['wall_s']:.1f} s on {report['workers']} workers.", ""]
+
+    pub = paper["static"]
+    lines += ["## Table 1 — static positioning (ground-truth error, mm)", "",
+              "| controller | gain | mean | max | min | std | duration s | VMS mean | published/ours |",
+              "|---|---|---|---|---|---|---|---|---|",
+              f"| published | 2.3 | {pub['mean_mm']} | {pub['max_mm']} | {pub['min_mm']} | "
+              f"{pub['std_mm']} | {pub['mean_task_duration_s']} | — | — |"]
+    for name in names:
+        for key in [k for k in ctrl[name] if k.startswith("static")]:
+            b = ctrl[name][key]
+            lines.append(f"| {name} | {b['gain']:g} | {_f(b['mean_mm'])} | {_f(b['max_mm'])} | "
+                         f"{_f(b['min_mm'])} | {_f(b['std_mm'])} | {_f(b['duration_s'])} | "
+                         f"{_f(b['vms_mean_mm'])} | {_ratio(pub['mean_mm'], b['mean_mm'])} |")
+    lines.append("")
+
+    pconv = paper["conveyor_rms_mm"]
+    lines += ["## Table 2 — conveyor tracking (RMS ground-truth error over the second half, mm)",
+              "", "| speed mm/s | gain | published (KF) | " + " | ".join(
+                  f"{n} KF | {n} no KF" for n in names) + " | published/paper | paper/improved |",
+              "|---|---|---|" + "---|---|" * len(names) + "---|---|"]
+    speeds = sorted({s for n in names for s in ctrl[n].get("conveyor", {})}, key=float)
+    for speed in speeds:
+        gains = sorted({g for n in names for g in ctrl[n].get("conveyor", {}).get(speed, {})},
+                       key=lambda g: (not g[0].isdigit(), g))
+        for gain in gains:
+            published = pconv.get(speed, {}).get(gain)
+            cells = []
+            for n in names:
+                c = ctrl[n].get("conveyor", {}).get(speed, {}).get(gain, {})
+                cells += [_f(c.get("kf")), _f(c.get("no_kf"))]
+            pap = ctrl.get("paper", {}).get("conveyor", {}).get(speed, {}).get(gain, {}).get("kf")
+            imp = ctrl.get("improved", {}).get("conveyor", {}).get(speed, {}).get(gain, {}).get(
+                "kf")
+            lines.append(f"| {speed} | {gain} | {_f(published)} | " + " | ".join(cells)
+                         + f" | {_ratio(published, pap)} | {_ratio(pap, imp)} |")
+    lines.append("")
+
+    pf = paper["freehand"]
+    lines += ["## Table 3 — freehand (RMS during motion / final error after the stop, mm)", "",
+              "| path | published | " + " | ".join(
+                  k.replace("freehand", n) for n in names for k in ctrl[n]
+                  if k.startswith("freehand") and not k.endswith("_vms")) + " |",
+              "|---|---|" + "---|" * sum(1 for n in names for k in ctrl[n]
+                                         if k.startswith("freehand") and not k.endswith("_vms"))]
+    paths = [p for p in ("circle", "square", "figure_eight", "lemniscate", "zig_zag",
+                         "decreasing_spiral") if any(p in ctrl[n].get("freehand", {})
+                                                     for n in names)]
+    for path in paths:
+        p = pf.get(path)
+        cells = [f"{p['rms_mm']} / {p['final_mm']}" if p else "—"]
+        for n in names:
+            for key in [k for k in ctrl[n] if k.startswith("freehand") and not k.endswith("_vms")]:
+                m = ctrl[n][key].get(path)
+                cells.append(f"{_f(m['rms_mm'], 0)} / {_f(m['final_mm'], 0)}" if m else "—")
+        lines.append(f"| {path} | " + " | ".join(cells) + " |")
+    lines.append("")
+
+    lines += ["## Cycle compute time (detection of both markers in both images + weighted "
+              "re-estimation + law)", "",
+              f"| controller | median ms | p99 ms | period ms (published {paper['control_cycle_ms']}) |",
+              "|---|---|---|---|"]
+    for n in names:
+        c = ctrl[n]["cycle_ms"]
+        lines.append(f"| {n} | {_f(c['median'], 0, 3)} | {_f(c['p99'], 0, 3)} | "
+                     f"{report['period_ms']:.1f} |")
+    vms = paper["vision_measuring_system"]
+    lines += ["", f"Vision measuring system (SPEC §5) errors are reported beside ground truth; "
+              f"the paper validated its VMS at {vms['mean_mm']:.3f} ± {vms['std_mm']:.3f} mm.", ""]
+    return "\n".join(lines)

@@ -1,0 +1,60 @@
+"""The loop's state machine and the per-cycle result every controller returns."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.vision import FrameDetections
+
+__all__ = ["CycleResult", "LoopState"]
+
+FloatArray = NDArray[np.float64]
+
+
+class LoopState(enum.StrEnum):
+    """What the loop is doing; shown by the console."""
+
+    IDLE = "idle"
+    PREPLAN = "preplan"
+    APPROACHING = "approaching"
+    HOLDING = "holding"
+    TRACKING = "tracking"
+    LOST = "lost"
+    FAULT = "fault"
+
+
+@dataclass(frozen=True)
+class CycleResult:
+    """One cycle's outcome: the command and everything the console shows.
+
+    Attributes:
+        t: the observation's time, s.
+        state: loop state after this cycle.
+        q_dot: joint-velocity command, shape (3,), rad/s (zero unless servoing).
+        theta: encoder reading, shape (3,), rad.
+        s: end-effector image points [u¹ v¹ u² v²], px, or None when unknown.
+        s_star: target image points, px, or None.
+        s_star_dot: target image velocity, px/s, or None.
+        e: s* − s, px, or None.
+        detections: per camera.
+        compute_s: wall time spent in the cycle's computation, s.
+        message: why the state is what it is (for the operator).
+        Ps: view parameters used, one (3, 4) per camera, or None.
+    """
+
+    t: float
+    state: LoopState
+    q_dot: FloatArray
+    theta: FloatArray
+    s: FloatArray | None
+    s_star: FloatArray | None
+    s_star_dot: FloatArray | None
+    e: FloatArray | None
+    detections: tuple[FrameDetections, ...]
+    compute_s: float
+    message: str = ""
+    Ps: tuple[FloatArray, ...] | None = None

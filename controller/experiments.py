@@ -1,0 +1,328 @@
+"""The paper's three experiments on the simulated rig (SPEC.md §7) and their metrics.
+
+A trial runs the real control loop (rendered images, OpenCV detection, eq (17) weights,
+eq (26)) under a virtual clock; ground truth is recorded beside every cycle only to
+score it. The same trial seed gives the same target, image noise and belt ripple to every
+controller.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.camera_space import triangulate
+from controller.cycle import CycleResult, LoopState
+from controller.hardware import Observation
+from controller.kinematics import DeltaGeometry
+from controller.loop import (
+    ControllerConfig,
+    CSMController,
+    KinematicController,
+    VirtualClock,
+    improved_config,
+    paper_config,
+    run_loop,
+)
+from controller.preplan import PreplanRunner, PreplanSamples, preplan_grid, serpentine
+from controller.sim.rig import RigConfig, SimRig
+from controller.sim.robot import TrueRobot
+from controller.sim.scenes import FREEHAND_PATHS, ConveyorScene, FreehandScene, Scene, StaticScene
+
+__all__ = [
+    "CONTROLLERS",
+    "CONVEYOR_GAINS",
+    "CONVEYOR_SPEEDS",
+    "TrialResult",
+    "TrialSpec",
+    "make_controller",
+    "profile_config",
+    "protocol_trials",
+    "run_preplan",
+    "run_trial",
+    "static_targets",
+]
+
+FloatArray = NDArray[np.float64]
+Protocol = Literal["static", "conveyor", "freehand"]
+CONTROLLERS = ("paper", "improved", "kinematic")
+CONVEYOR_SPEEDS = (70.0, 95.0, 120.0)
+CONVEYOR_GAINS = (2.3, 2.7, 3.1)
+STATIC_GAIN = 2.3
+FREEHAND_GAIN = 2.7
+# improved's own gains (its latency compensation keeps higher gains stable)
+IMPROVED_TUNED_GAIN = {"static": 4.0, "conveyor": 4.0, "freehand": 4.0}
+
+
+def profile_config(name: str) -> RigConfig:
+    """Realism profiles: "paper" (48 ms period, SPEC §6) and "fast" (75 fps cameras)."""
+    if name == "paper":
+        return RigConfig()
+    if name == "fast":
+        return RigConfig(period_s=1.0 / 75.0)
+    raise ValueError(f"unknown profile {name!r}; choose 'paper' or 'fast'")
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial of a protocol.
+
+    Attributes:
+        controller: "paper", "improved" or "kinematic".
+        protocol: "static", "conveyor" or "freehand".
+        seed: trial seed (target, image noise, ripple phase, hand wander).
+        gain: k of eq (26); gain_key labels it in reports ("2.3", "tuned", …).
+        kalman: Kalman feedforward on.
+        target: static target, mm; speed: conveyor speed, mm/s; path: freehand path.
+        group: index of the static target (repetitions share it).
+    """
+
+    controller: str
+    protocol: Protocol
+    seed: int
+    gain: float
+    gain_key: str
+    kalman: bool = True
+    target: tuple[float, float, float] | None = None
+    speed: float | None = None
+    path: str | None = None
+    group: int = 0
+
+
+@dataclass
+class TrialResult:
+    """Per-cycle records of one trial and its score.
+
+    Attributes:
+        t: cycle times, s; true_err_mm: ground-truth 3D error; vms_err_mm: the vision
+        measuring system's 3D error (NaN where a marker was not seen); e_px: max |e| over
+        the camera coordinates (NaN where unknown); e_vec: e per coordinate, shape
+        (n, 2N), px; compute_ms: cycle compute time;
+        states: loop state per cycle; metrics: the protocol's score.
+    """
+
+    spec: TrialSpec
+    t: FloatArray
+    true_err_mm: FloatArray
+    vms_err_mm: FloatArray
+    e_px: FloatArray
+    e_vec: FloatArray
+    compute_ms: FloatArray
+    states: list[str]
+    ee_mm: FloatArray
+    target_mm: FloatArray
+    q_dot: FloatArray
+    metrics: dict[str, float] = field(default_factory=dict)
+
+
+def static_targets(geom: DeltaGeometry, n: int, seed: int,
+                   margin_mm: float = 15.0) -> FloatArray:
+    """n static targets drawn uniformly inside the workspace box, shape (n, 3), mm."""
+    lo, hi = geom.workspace_bounds()
+    out: FloatArray = np.random.default_rng(seed).uniform(lo + margin_mm, hi - margin_mm, (n, 3))
+    return out
+
+
+def _trial_seed(base: int, *parts: object) -> int:
+    """A stable seed per trial, identical across controllers."""
+    text = "/".join(str(p) for p in (base, *parts))
+    h = 1469598103934665603
+    for ch in text.encode():
+        h = ((h ^ ch) * 1099511628211) % 2**64
+    return h % 2**31
+
+
+def protocol_trials(controllers: Sequence[str], geom: DeltaGeometry, seed: int, *,
+                    quick: bool = False) -> list[TrialSpec]:
+    """SPEC §7's trials (30 static, 180 conveyor, 6 freehand per controller); ``quick``
+    keeps one of each kind. ``improved`` also runs its own tuned gain."""
+    n_targets, reps, conveyor_reps = (2, 1, 1) if quick else (10, 3, 10)
+    speeds = (70.0, 120.0) if quick else CONVEYOR_SPEEDS
+    gains = (3.1,) if quick else CONVEYOR_GAINS
+    paths = ("circle", "square") if quick else FREEHAND_PATHS
+    targets = static_targets(geom, n_targets, seed)
+    specs: list[TrialSpec] = []
+    for name in controllers:
+        extra = {"tuned": IMPROVED_TUNED_GAIN} if name == "improved" else {}
+        for i, target in enumerate(targets):
+            for rep in range(reps):
+                s = _trial_seed(seed, "static", i, rep)
+                specs.append(TrialSpec(name, "static", s, STATIC_GAIN, str(STATIC_GAIN),
+                                       target=tuple(float(v) for v in target), group=i))
+                for key, gains_by in extra.items():
+                    specs.append(TrialSpec(name, "static", s, gains_by["static"], key,
+                                           target=tuple(float(v) for v in target), group=i))
+        for speed in speeds:
+            gain_list = [(g, str(g)) for g in gains] + [(v["conveyor"], k) for k, v in
+                                                        extra.items()]
+            for gain, key in gain_list:
+                for rep in range(conveyor_reps):
+                    s = _trial_seed(seed, "conveyor", speed, rep)
+                    for kalman in (True, False):
+                        specs.append(TrialSpec(name, "conveyor", s, gain, key, kalman=kalman,
+                                               speed=speed))
+        for path in paths:
+            s = _trial_seed(seed, "freehand", path)
+            specs.append(TrialSpec(name, "freehand", s, FREEHAND_GAIN, str(FREEHAND_GAIN),
+                                   path=path))
+            for key, gains_by in extra.items():
+                specs.append(TrialSpec(name, "freehand", s, gains_by["freehand"], key, path=path))
+    return specs
+
+
+def make_controller(spec: TrialSpec, geom: DeltaGeometry, preplan: PreplanSamples,
+                    period_s: float) -> CSMController | KinematicController:
+    if spec.controller == "kinematic":
+        return KinematicController(geom, preplan)
+    config: ControllerConfig
+    if spec.controller == "paper":
+        config = paper_config(spec.gain, kalman=spec.kalman)
+    elif spec.controller == "improved":
+        config = improved_config(spec.gain, kalman=spec.kalman)
+    else:
+        raise ValueError(f"unknown controller {spec.controller!r}; choose from {CONTROLLERS}")
+    return CSMController(geom, preplan, config, period_s)
+
+
+def run_preplan(rig_config: RigConfig, true_robot: TrueRobot, noise_seed: int,
+                rig_id: str) -> tuple[PreplanSamples, int]:
+    """Execute the SPEC grid on the simulated robot. Returns (samples, cycles run)."""
+    geom = rig_config.nominal
+    rig = SimRig(rig_config, true_robot=true_robot, noise_seed=noise_seed)
+    rig.target_visible = False
+    runner = PreplanRunner(geom, serpentine(preplan_grid(geom)), n_cameras=len(rig.cameras),
+                           period_s=rig_config.period_s)
+    cycles = run_loop(rig, runner, VirtualClock(), rig_config.period_s, rig_config.exposure_s,
+                      should_stop=lambda t, last: runner.done)
+    ids = [f"sim-cam{c}" for c in range(len(rig.cameras))]
+    return runner.samples(rig_id, ids), cycles
+
+
+def _scene_for(spec: TrialSpec) -> tuple[Scene, float]:
+    """The scene and the trial's maximum duration, s."""
+    if spec.protocol == "static":
+        assert spec.target is not None
+        return StaticScene(position=spec.target, duration_s=12.0), 12.0
+    rng = np.random.default_rng(spec.seed)
+    if spec.protocol == "conveyor":
+        assert spec.speed is not None
+        conveyor = ConveyorScene(speed=spec.speed, phase=float(rng.uniform(0, 2 * math.pi)))
+        return conveyor, conveyor.duration_s
+    assert spec.path is not None
+    freehand = FreehandScene(path=spec.path, seed=spec.seed)
+    return freehand, freehand.duration_s
+
+
+def _vms_error(result: CycleResult) -> float:
+    """The vision measuring system's 3D error (SPEC §5): triangulate both markers."""
+    dets = result.detections
+    if result.Ps is None or not dets or not all(d.disc.uv is not None and d.ring.uv is not None
+                                                for d in dets):
+        return math.nan
+    disc = np.stack([d.disc.uv for d in dets if d.disc.uv is not None])
+    ring = np.stack([d.ring.uv for d in dets if d.ring.uv is not None])
+    pts = triangulate(result.Ps, np.stack([disc, ring], axis=1))
+    return float(np.linalg.norm(pts[0] - pts[1]))
+
+
+def run_trial(spec: TrialSpec, rig_config: RigConfig, true_robot: TrueRobot,
+              preplan: PreplanSamples) -> TrialResult:
+    """Run one trial under a virtual clock and score it."""
+    geom = rig_config.nominal
+    scene, max_s = _scene_for(spec)
+    rig = SimRig(rig_config, true_robot=true_robot, noise_seed=spec.seed, scene=scene)
+    controller = make_controller(spec, geom, preplan, rig_config.period_s)
+    controller.track_marker()
+    controller.start()
+    rec: dict[str, list[object]] = {k: [] for k in ("t", "true", "vms", "e", "e_vec", "ms",
+                                                     "state", "ee", "target", "q_dot")}
+    n_coords = 2 * len(rig.cameras)
+    hold = {"reached": -1}
+    t_mid = 0.5 * rig_config.exposure_s
+
+    def on_cycle(obs: Observation, result: CycleResult) -> None:
+        truth = rig.truth_at(obs.t + t_mid)
+        rec["t"].append(obs.t)
+        rec["true"].append(truth.error_mm)
+        rec["vms"].append(_vms_error(result))
+        rec["e"].append(float(np.max(np.abs(result.e))) if result.e is not None else math.nan)
+        rec["e_vec"].append(result.e if result.e is not None else np.full(n_coords, math.nan))
+        rec["ms"].append(1e3 * result.compute_s)
+        rec["state"].append(str(result.state))
+        rec["ee"].append(truth.end_effector)
+        rec["target"].append(truth.target)
+        rec["q_dot"].append(result.q_dot)
+        if spec.protocol == "static" and hold["reached"] < 0 and truth.error_mm < 2.0:
+            hold["reached"] = len(rec["t"]) - 1
+
+    def should_stop(t: float, last: CycleResult | None) -> bool:
+        if last is not None and last.state is LoopState.FAULT:
+            return True
+        if spec.protocol == "static" and hold["reached"] >= 0:
+            return len(rec["t"]) - 1 >= hold["reached"] + 50
+        return t >= max_s
+
+    run_loop(rig, controller, VirtualClock(), rig_config.period_s, rig_config.exposure_s,
+             should_stop=should_stop, on_cycle=on_cycle)
+    result = TrialResult(
+        spec=spec, t=np.asarray(rec["t"], float), true_err_mm=np.asarray(rec["true"], float),
+        vms_err_mm=np.asarray(rec["vms"], float), e_px=np.asarray(rec["e"], float),
+        e_vec=np.asarray(rec["e_vec"], float),
+        compute_ms=np.asarray(rec["ms"], float), states=[str(s) for s in rec["state"]],
+        ee_mm=np.asarray(rec["ee"], float), target_mm=np.asarray(rec["target"], float),
+        q_dot=np.asarray(rec["q_dot"], float))
+    result.metrics = score(result, scene, hold["reached"])
+    return result
+
+
+def _rms(x: FloatArray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
+
+
+def score(result: TrialResult, scene: Scene, reached: int) -> dict[str, float]:
+    """The protocol's metrics (SPEC §7)."""
+    err, vms, t = result.true_err_mm, result.vms_err_mm, result.t
+    spec = result.spec
+    if spec.protocol == "static":
+        ok = reached >= 0 and len(err) > reached + 50
+        return {"error_mm": float(err[-1]), "vms_error_mm": float(vms[-1]),
+                "duration_s": float(t[reached]) if reached >= 0 else float(t[-1]),
+                "completed": float(ok)}
+    if spec.protocol == "conveyor":
+        half = len(err) // 2
+        return {"rms_mm": _rms(err[half:]), "vms_rms_mm": _rms(vms[half:])}
+    moving = t < scene.moving_s
+    idx = np.flatnonzero(moving)
+    second = idx[len(idx) // 2:]
+    tail = slice(max(0, len(err) - 5), len(err))
+    return {"rms_mm": _rms(err[second]), "vms_rms_mm": _rms(vms[second]),
+            "final_mm": float(np.mean(err[tail])), "vms_final_mm": float(np.nanmean(vms[tail]))
+            if np.any(np.isfinite(vms[tail])) else math.nan}
+
+
+def with_overrides(config: RigConfig, overrides: dict[str, object]) -> RigConfig:
+    """Apply ``--rig`` overrides: top-level keys of RigConfig, and nested tables for its
+    dataclass fields (``[errors]``, ``[dynamics]``, ``[render]``, ``[nominal]``)."""
+    changes: dict[str, object] = {}
+    for key, value in overrides.items():
+        if not hasattr(config, key):
+            raise ValueError(f"unknown rig parameter {key!r}")
+        current = getattr(config, key)
+        if isinstance(value, dict):
+            if not hasattr(current, "__dataclass_fields__"):
+                raise ValueError(f"rig parameter {key!r} is not a table")
+            for sub in value:
+                if sub not in current.__dataclass_fields__ or sub.startswith("_"):
+                    raise ValueError(f"unknown rig parameter {key}.{sub}")
+            changes[key] = replace(current, **{k: tuple(v) if isinstance(v, list) else v
+                                               for k, v in value.items()})
+        else:
+            changes[key] = tuple(tuple(v) if isinstance(v, list) else v for v in value) if \
+                isinstance(value, list) else value
+    return replace(config, **changes)  # type: ignore[arg-type]

@@ -1,0 +1,458 @@
+"""One control cycle and the loop that runs it (paper §5.4, Fig. 5; SPEC.md §3, §6).
+
+A cycle: detect the markers → eq (17) weights → view parameters → J_csm → eq (26) →
+joint command, with a state machine the console displays. The same code runs under a
+virtual clock (benchmarks, as fast as the CPU allows) and a real clock (the console).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Literal, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controller.camera_space import ViewParameterEstimator, csm_jacobian, project, triangulate
+from controller.control_law import ControlLawConfig, compute_joint_velocity, saturate
+from controller.cycle import CycleResult, LoopState
+from controller.hardware import Observation, Rig
+from controller.kinematics import (
+    DeltaGeometry,
+    forward_kinematics,
+    inverse_jacobian,
+    inverse_kinematics,
+)
+from controller.preplan import PreplanSamples
+from controller.target_filter import TargetFilterConfig, TargetVelocityFilter
+from controller.vision import DetectorConfig, FrameDetections, MarkerDetector
+
+__all__ = [
+    "Clock",
+    "ControllerConfig",
+    "CSMController",
+    "CycleResult",
+    "KinematicController",
+    "LoopState",
+    "RealClock",
+    "VirtualClock",
+    "improved_config",
+    "paper_config",
+    "run_loop",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """A CSM controller variant. Every improvement over the paper is a switch.
+
+    Attributes:
+        name: label in reports.
+        law: eq (26) parameters (gain, J_csm mode, stop rule, saturation).
+        target_filter: Kalman filter tuning (Appendix A).
+        weighted: eq (17) weights (False: the unweighted fit of eq 14).
+        l_min_px: clamp on eq (17)'s distance, px.
+        latency_compensation: predict the end-effector (from the previous command) and
+            the target (from the filter) to the time the command takes effect.
+        lag_lead_s: extra prediction lead for the joints' velocity lag, s.
+        stiction_compensation: raise joint commands below this speed (rad/s) to it while
+            the error is above ``stiction_min_error_px`` (0 = off).
+        stiction_min_error_px: see ``stiction_compensation``.
+        dead_reckoning_mm: while the disc is hidden (e.g. crossing the ring), predict its
+            image position from the encoders through the view parameters, as long as the
+            nominal end-effector has moved less than this since it was last seen, mm.
+        dead_reckoning_s: … and for at most this long, s.
+        target_coast_s: while the target is hidden, coast on its filter prediction for at
+            most this long.
+        moving_threshold_px_s: target image speed above which the state is "tracking".
+        detector: marker detector settings.
+    """
+
+    name: str = "improved"
+    law: ControlLawConfig = field(default_factory=ControlLawConfig)
+    target_filter: TargetFilterConfig = field(default_factory=TargetFilterConfig)
+    weighted: bool = True
+    l_min_px: float = 1.0
+    latency_compensation: bool = False
+    lag_lead_s: float = 0.0
+    stiction_compensation: float = 0.0
+    stiction_min_error_px: float = 0.3
+    dead_reckoning_mm: float = 40.0
+    dead_reckoning_s: float = 3.0
+    target_coast_s: float = 0.5
+    moving_threshold_px_s: float = 5.0
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("l_min_px", "target_coast_s", "moving_threshold_px_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"ControllerConfig.{name} must be positive")
+        for name in ("lag_lead_s", "stiction_compensation", "stiction_min_error_px",
+                     "dead_reckoning_mm", "dead_reckoning_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"ControllerConfig.{name} must be ≥ 0; got {value!r}")
+
+
+def paper_config(k: float = 2.3, *, kalman: bool = True) -> ControllerConfig:
+    """The method as published: constant J_csm blocks (eq 21), Kalman feedforward, K = kI,
+    stop commanding while every coordinate is within 1 px."""
+    return ControllerConfig(
+        name="paper",
+        law=ControlLawConfig(k=k, jacobian_mode="paper", stop_at_convergence=True,
+                             feedforward=kalman),
+    )
+
+
+def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) -> ControllerConfig:
+    """Our best: exact J_csm, continuous servoing, latency-compensated prediction.
+    ``switches`` override any ControllerConfig field (e.g. ``latency_compensation=False``)."""
+    base = ControllerConfig(
+        name="improved",
+        law=ControlLawConfig(k=k, jacobian_mode="exact", stop_at_convergence=False,
+                             feedforward=kalman),
+        latency_compensation=True,
+        lag_lead_s=0.04,
+    )
+    return replace(base, **switches)  # type: ignore[arg-type]
+
+
+class Controller(Protocol):
+    """Anything the loop can run: one observation in, one command out."""
+
+    def step(self, obs: Observation) -> CycleResult: ...
+
+
+TargetMode = Literal["marker", "pixels"]
+
+
+class CSMController:
+    """The velocity CSM controller (paper §4) for N ≥ 2 cameras.
+
+    Args:
+        geom: the nominal kinematic model.
+        preplan: pre-plan samples (nominal FK of encoders ↔ detected disc per camera).
+        config: the variant and its switches.
+        period_s: the control period, s (the command acts one period after exposure).
+    """
+
+    def __init__(self, geom: DeltaGeometry, preplan: PreplanSamples, config: ControllerConfig,
+                 period_s: float) -> None:
+        self.geom = geom
+        self.config = config
+        self.period_s = period_s
+        self.n_cams = preplan.n_cameras
+        self.estimators = [ViewParameterEstimator(preplan.X, preplan.uv[c],
+                                                  l_min=config.l_min_px,
+                                                  weighted=config.weighted)
+                           for c in range(self.n_cams)]
+        self.detectors = [MarkerDetector(config.detector) for _ in range(self.n_cams)]
+        self.filter = TargetVelocityFilter(2 * self.n_cams, config.target_filter)
+        self.state = LoopState.IDLE
+        self.fault_message = ""
+        self._active = False
+        self._mode: TargetMode = "marker"
+        self._fixed_s_star: FloatArray | None = None
+        self._disc_hint: list[FloatArray | None] = [None] * self.n_cams
+        self._ring_hint: list[FloatArray | None] = [None] * self.n_cams
+        self._disc_offset: FloatArray | None = None  # s_measured − s_model, px
+        self._disc_seen: tuple[float, FloatArray] | None = None  # (t, p_nom) last seen
+        self._last_x_dot = np.zeros(3)
+        self._Ps = tuple(est.global_P for est in self.estimators)
+
+    # --- operator actions ---------------------------------------------------------------
+    def track_marker(self) -> None:
+        """Servo onto the detected target ring (s* from the images)."""
+        self._mode = "marker"
+        self._fixed_s_star = None
+        self.filter.reset()
+
+    def set_target_pixels(self, s_star: ArrayLike) -> None:
+        """Servo onto fixed image points s* (shape (2N,), px), e.g. from clicks."""
+        s = np.asarray(s_star, dtype=np.float64)
+        if s.shape != (2 * self.n_cams,) or not np.all(np.isfinite(s)):
+            raise ValueError(f"s_star must be {2 * self.n_cams} finite pixel coordinates")
+        self._mode = "pixels"
+        self._fixed_s_star = s.copy()
+        self.filter.reset()
+
+    def start(self) -> None:
+        if self.state is LoopState.FAULT:
+            raise RuntimeError(f"reset the fault first: {self.fault_message}")
+        self._active = True
+        self.state = LoopState.APPROACHING
+
+    def stop(self) -> None:
+        self._active = False
+        if self.state is not LoopState.FAULT:
+            self.state = LoopState.IDLE
+
+    def reset(self) -> None:
+        """Clear a fault; does not move and does not start."""
+        self._active = False
+        self.fault_message = ""
+        self.state = LoopState.IDLE
+        self.filter.reset()
+        self._disc_offset = None
+        self._disc_seen = None
+        self._last_x_dot = np.zeros(3)
+
+    # --- the cycle ------------------------------------------------------------------------
+    def _detect(self, obs: Observation) -> tuple[FrameDetections, ...]:
+        if len(obs.frames) != self.n_cams:
+            raise ValueError(f"expected {self.n_cams} frames; got {len(obs.frames)}")
+        dets = []
+        for c, (detector, frame) in enumerate(zip(self.detectors, obs.frames, strict=True)):
+            d = detector.detect(frame, self._disc_hint[c], self._ring_hint[c])
+            if d.disc.uv is not None:
+                self._disc_hint[c] = d.disc.uv
+            if d.ring.uv is not None:
+                self._ring_hint[c] = d.ring.uv
+            dets.append(d)
+        return tuple(dets)
+
+    def _end_effector(self, dets: tuple[FrameDetections, ...], p_nom: FloatArray,
+                      t: float) -> FloatArray | None:
+        """s from the images; while the disc is hidden, dead-reckon it from the encoders
+        through the view parameters, keeping the last measured offset."""
+        s_model = np.concatenate([project(P, p_nom) for P in self._Ps])
+        if all(d.disc.uv is not None for d in dets):
+            s = np.concatenate([d.disc.uv for d in dets if d.disc.uv is not None])
+            self._disc_offset = s - s_model
+            self._disc_seen = (t, p_nom)
+            return s
+        if self._disc_offset is None or self._disc_seen is None:
+            return None
+        t_seen, p_seen = self._disc_seen
+        if (t - t_seen > self.config.dead_reckoning_s
+                or float(np.linalg.norm(p_nom - p_seen)) > self.config.dead_reckoning_mm):
+            return None
+        out: FloatArray = s_model + self._disc_offset
+        return out
+
+    def _target(self, dets: tuple[FrameDetections, ...],
+                obs: Observation) -> tuple[FloatArray | None, FloatArray | None, float]:
+        """(s*, ṡ*, time of s*) — the fixed target or the filtered ring."""
+        if self._mode == "pixels":
+            assert self._fixed_s_star is not None
+            return self._fixed_s_star, np.zeros_like(self._fixed_s_star), obs.t
+        t_frame = float(np.mean(obs.frame_times))
+        ring = None
+        if all(d.ring.uv is not None for d in dets):
+            ring = np.concatenate([d.ring.uv for d in dets if d.ring.uv is not None])
+        est = self.filter.update(ring, t_frame)
+        if est is None or est.coasting_s > self.config.target_coast_s:
+            return None, None, t_frame
+        return est.position, est.velocity, t_frame
+
+    def step(self, obs: Observation) -> CycleResult:
+        """Run one cycle on ``obs``; never raises — a fault zeroes the command."""
+        t_start = time.perf_counter()
+        theta = np.asarray(obs.encoders, dtype=np.float64)
+        zero = np.zeros(3)
+        dets: tuple[FrameDetections, ...] = ()
+        s = s_star = s_star_dot = e = None
+        try:
+            if theta.shape != (3,) or not np.all(np.isfinite(theta)):
+                raise ValueError(f"encoder reading is not 3 finite angles: {theta!r}")
+            dets = self._detect(obs)
+            p_nom = forward_kinematics(theta, self.geom)
+            s = self._end_effector(dets, p_nom, obs.t)
+            s_star, s_star_dot, t_target = self._target(dets, obs)
+            if s_star is not None:
+                self._Ps = tuple(est.fit(s_star[2 * c: 2 * c + 2])
+                                 for c, est in enumerate(self.estimators))
+            if s is not None and s_star is not None:
+                e = s_star - s
+            q_dot, state, message = self._command(theta, p_nom, s, s_star, s_star_dot, t_target,
+                                                  obs)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            self.state = LoopState.FAULT
+            self.fault_message = f"{type(exc).__name__}: {exc}"
+            self._active = False
+            q_dot, state, message = zero, LoopState.FAULT, self.fault_message
+        self.state = state
+        return CycleResult(t=obs.t, state=state, q_dot=q_dot, theta=theta, s=s, s_star=s_star,
+                           s_star_dot=s_star_dot, e=e, detections=dets,
+                           compute_s=time.perf_counter() - t_start, message=message,
+                           Ps=self._Ps)
+
+    def _command(self, theta: FloatArray, p_nom: FloatArray, s: FloatArray | None,
+                 s_star: FloatArray | None, s_star_dot: FloatArray | None, t_target: float,
+                 obs: Observation) -> tuple[FloatArray, LoopState, str]:
+        zero = np.zeros(3)
+        if self.state is LoopState.FAULT:
+            return zero, LoopState.FAULT, self.fault_message
+        if not self._active:
+            self._last_x_dot = zero
+            return zero, LoopState.IDLE, "not started"
+        if s is None or s_star is None or s_star_dot is None:
+            self._last_x_dot = zero
+            what = "end-effector marker" if s is None else "target"
+            return zero, LoopState.LOST, f"{what} not visible in every camera"
+        cfg = self.config
+        s_eff, s_star_eff = s, s_star
+        if cfg.latency_compensation:
+            # The command acts from the next cycle's start; the previous one acts until then.
+            t_act = obs.t + self.period_s
+            J_now = csm_jacobian(self._Ps, p_nom, "exact")
+            s_eff = s + J_now @ self._last_x_dot * (t_act - float(np.mean(obs.frame_times)))
+            if cfg.law.feedforward:  # without the filter's velocity, no target prediction
+                s_star_eff = s_star + s_star_dot * (t_act - t_target + cfg.lag_lead_s)
+        out = compute_joint_velocity(theta, self._Ps, s_eff, s_star_eff, s_star_dot, self.geom,
+                                     cfg.law, p_nom)
+        q_dot = out.q_dot
+        if (cfg.stiction_compensation > 0 and not out.converged
+                and np.max(np.abs(out.e)) > cfg.stiction_min_error_px):
+            small = (np.abs(q_dot) > 0) & (np.abs(q_dot) < cfg.stiction_compensation)
+            q_dot = np.where(small, np.sign(q_dot) * cfg.stiction_compensation, q_dot)
+        self._last_x_dot = np.linalg.solve(inverse_jacobian(theta, p_nom, self.geom), q_dot)
+        moving = float(np.max(np.abs(s_star_dot))) > cfg.moving_threshold_px_s
+        err = s_star - s
+        if moving:
+            return q_dot, LoopState.TRACKING, "following the moving target"
+        if np.all(np.abs(err) < cfg.law.convergence_px):
+            return q_dot, LoopState.HOLDING, "within the convergence threshold"
+        return q_dot, LoopState.APPROACHING, "approaching the target"
+
+
+class KinematicController:
+    """The robot's original control (the paper's baseline): triangulate the target with
+    the view parameters (SPEC §5), take the nominal IK and servo the encoders onto it —
+    no visual feedback on the end-effector.
+
+    Args:
+        joint_gain: joint-space proportional gain, 1/s.
+        max_joint_speed: rad/s.
+    """
+
+    def __init__(self, geom: DeltaGeometry, preplan: PreplanSamples, *,
+                 joint_gain: float = 4.0, max_joint_speed: float = 3.0,
+                 target_filter: TargetFilterConfig | None = None,
+                 detector: DetectorConfig | None = None) -> None:
+        self.geom = geom
+        self.n_cams = preplan.n_cameras
+        self.estimators = [ViewParameterEstimator(preplan.X, preplan.uv[c])
+                           for c in range(self.n_cams)]
+        self.detectors = [MarkerDetector(detector or DetectorConfig())
+                          for _ in range(self.n_cams)]
+        self.filter = TargetVelocityFilter(2 * self.n_cams, target_filter)
+        self.joint_gain = joint_gain
+        self.max_joint_speed = max_joint_speed
+        self.state = LoopState.IDLE
+        self._ring_hint: list[FloatArray | None] = [None] * self.n_cams
+        self._active = False
+
+    def start(self) -> None:
+        self._active = True
+
+    def stop(self) -> None:
+        self._active = False
+
+    def track_marker(self) -> None:
+        self.filter.reset()
+
+    def step(self, obs: Observation) -> CycleResult:
+        t_start = time.perf_counter()
+        theta = np.asarray(obs.encoders, dtype=np.float64)
+        dets = tuple(det.detect(frame, None, self._ring_hint[c])
+                     for c, (det, frame) in enumerate(zip(self.detectors, obs.frames,
+                                                          strict=True)))
+        ring = None
+        if all(d.ring.uv is not None for d in dets):
+            ring = np.concatenate([d.ring.uv for d in dets if d.ring.uv is not None])
+            self._ring_hint = [d.ring.uv for d in dets]
+        est = self.filter.update(ring, float(np.mean(obs.frame_times)))
+        q_dot, state, message = np.zeros(3), LoopState.LOST, "target not visible"
+        s_star = s_star_dot = None
+        Ps = None
+        if not self._active:
+            state, message = LoopState.IDLE, "not started"
+        elif est is not None and est.coasting_s < 0.5:
+            s_star, s_star_dot = est.position, est.velocity
+            Ps = tuple(e.fit(s_star[2 * c: 2 * c + 2]) for c, e in enumerate(self.estimators))
+            try:
+                x_star = triangulate(Ps, s_star.reshape(self.n_cams, 2))
+                x_star_dot = np.linalg.pinv(csm_jacobian(Ps, x_star, "exact")) @ s_star_dot
+                theta_goal = inverse_kinematics(x_star, self.geom)
+                ff = inverse_jacobian(theta_goal, x_star, self.geom) @ x_star_dot
+                q_dot, _ = saturate(self.joint_gain * (theta_goal - theta) + ff,
+                                    self.max_joint_speed)
+                moving = float(np.max(np.abs(s_star_dot))) > 5.0
+                state = LoopState.TRACKING if moving else LoopState.APPROACHING
+                message = "moving to the triangulated target"
+            except ValueError as exc:
+                q_dot, state, message = np.zeros(3), LoopState.FAULT, str(exc)
+        self.state = state
+        return CycleResult(t=obs.t, state=state, q_dot=q_dot, theta=theta, s=None,
+                           s_star=s_star, s_star_dot=s_star_dot, e=None, detections=dets,
+                           compute_s=time.perf_counter() - t_start, message=message, Ps=Ps)
+
+
+# --- drivers of time ----------------------------------------------------------------------
+
+class Clock(Protocol):
+    def now(self) -> float: ...
+
+    def sleep_until(self, t: float) -> None: ...
+
+
+class VirtualClock:
+    """Time that jumps: ``sleep_until`` returns at once (benchmarks)."""
+
+    def __init__(self, t0: float = 0.0) -> None:
+        self._t = t0
+
+    def now(self) -> float:
+        return self._t
+
+    def sleep_until(self, t: float) -> None:
+        self._t = max(self._t, t)
+
+
+class RealClock:
+    """Monotonic wall time from construction (the console)."""
+
+    def __init__(self) -> None:
+        self._origin = time.monotonic()
+
+    def now(self) -> float:
+        return time.monotonic() - self._origin
+
+    def sleep_until(self, t: float) -> None:
+        delay = t - self.now()
+        if delay > 0:
+            time.sleep(delay)
+
+
+def run_loop(rig: Rig, controller: Controller, clock: Clock, period_s: float,
+             exposure_s: float, *, should_stop: Callable[[float, CycleResult | None], bool],
+             on_cycle: Callable[[Observation, CycleResult], None] | None = None) -> int:
+    """Run the control loop with absolute deadlines (next += period; resync on overrun).
+
+    Each cycle: wait for the frames exposed from the cycle's start, compute, and queue
+    the command to take effect at the next cycle's start (one period of latency).
+    Returns the number of cycles run.
+    """
+    t_k = clock.now()
+    cycles = 0
+    last: CycleResult | None = None
+    while not should_stop(t_k, last):
+        clock.sleep_until(t_k + exposure_s)
+        rig.advance_to(t_k + exposure_s)
+        obs = rig.capture(t_k)
+        last = controller.step(obs)
+        rig.command(last.q_dot, t_k + period_s)
+        if on_cycle is not None:
+            on_cycle(obs, last)
+        cycles += 1
+        t_k += period_s
+        if clock.now() > t_k:  # overrun: skip to now rather than run late cycles back to back
+            t_k = clock.now()
+        clock.sleep_until(t_k)
+    return cycles
