@@ -1,0 +1,528 @@
+"""Marker detection: the end-effector disc and the target ring in grey images (SPEC.md §6).
+
+Controller side: this module sees only images (it never imports the simulator). Per
+frame and camera, :class:`MarkerDetector` thresholds the image (fixed threshold or
+Otsu), finds the blobs' outer contours and their holes with
+``cv2.findContours(RETR_CCOMP)`` and tells the markers apart by the hierarchy:
+
+- a **ring** is a blob with exactly one hole, outer radius in the ring's range, radius
+  ratio hole/outer in the ring's range, and whose outer circle and hole are concentric
+  (intensity-weighted, to ~0.05 px for a clean ring; see ``ring_consistency_px``);
+- a **disc** is a blob without a hole whose radius is in the disc's range. At
+  convergence the disc sits in the ring's hole (disc Ø 8 mm in a Ø 14 mm hole, a
+  ~3 px gap): with RETR_CCOMP a blob inside a hole is a top-level blob of its own, so
+  both are still found.
+
+When the disc touches the ring the blobs merge: the merged blob is neither a disc nor
+a concentric ring, so both markers are reported LOST rather than guessed. Blobs too
+close to the edge of the searched region (a clipped marker, or one that does not fit
+in the search window) are discarded; elongated blobs (``max_aspect``) too.
+
+Sub-pixel position: the intensity-weighted centroid of the background-subtracted grey
+values over the marker's own region — its thresholded pixels (for the ring: the
+annulus only, without its hole or anything in it), grown through faint motion-blur
+tails (``tail_px``), dilated by ``dilate_px`` to take in the anti-aliased edge, less
+the pixels of or next to any other blob.
+
+Pixel convention (OpenCV's): ``image[v, u]`` is centred on the image point (u, v).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "DetectorConfig",
+    "FrameDetections",
+    "MarkerDetection",
+    "MarkerDetector",
+    "MarkerStatus",
+]
+
+FloatArray = NDArray[np.float64]
+UInt8Array = NDArray[np.uint8]
+
+# Holes smaller than this (px², polygon area) are ignored as noise.
+_MIN_HOLE_AREA_PX = 2.0
+
+
+def _check_range(value: tuple[float, float], name: str, upper: float = math.inf) -> None:
+    try:
+        lo, hi = (float(t) for t in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a (min, max) pair of numbers; got {value!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi <= upper):
+        bound = "" if math.isinf(upper) else f" ≤ {upper}"
+        raise ValueError(f"{name} must satisfy 0 < min < max{bound}; got {value!r}")
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Marker detector settings.
+
+    Attributes:
+        threshold: binarisation threshold, grey levels (pixels above it are marker);
+            default halfway between the expected background (40) and marker (220)
+            levels; ``None`` = Otsu's threshold, per searched region, but at least
+            ``background + min_contrast``.
+        background: expected background grey level, subtracted before the centroid.
+        window_half_px: half-size of the search window around a hint, px. A blob is
+            only accepted if it lies in the window (or the image) with a margin of
+            dilate_px + tail_px + 1 px, so the window must exceed the marker's radius
+            by that: with the defaults, a ring found in the window is at most ~23 px
+            from the hint, a disc ~30 px.
+        disc_radius_px: accepted disc radius range (min, max), px.
+        ring_outer_radius_px: accepted ring outer radius range (min, max), px.
+        ring_inner_ratio: accepted ratio hole radius / outer radius (min, max).
+        max_aspect: largest accepted ratio of a blob's principal axes (1 = circle).
+        ring_consistency_px: largest accepted distance between the centroids of a
+            ring's outer circle and of its hole, px (a blob merged with the ring, or
+            stuck to it, pulls them apart).
+        min_contrast: with Otsu, the lowest accepted threshold above ``background``,
+            grey levels (Otsu splits the read noise of a frame without markers).
+        dilate_px: dilation of a marker's region before the centroid, px, so that it
+            takes in the anti-aliased edge pixels.
+        tail_px, tail_fraction: before that dilation the region grows, up to tail_px
+            from the thresholded blob, through pixels brighter than background +
+            tail_fraction·(threshold − background): the faint tails of motion blur.
+
+    The radius of a blob is that of the circle with its contour's area, corrected by
+    half a pixel for the contour running through the boundary pixels' centres.
+    The default ranges cover Ø 8 mm and Ø 24 mm markers 1.3–1.7 m from a
+    1600 px camera with generous tolerances.
+    """
+
+    threshold: float | None = 130.0
+    background: float = 40.0
+    window_half_px: int = 40
+    disc_radius_px: tuple[float, float] = (2.5, 7.0)
+    ring_outer_radius_px: tuple[float, float] = (7.0, 20.0)
+    ring_inner_ratio: tuple[float, float] = (0.4, 0.8)
+    max_aspect: float = 2.0
+    ring_consistency_px: float = 0.15
+    min_contrast: float = 40.0
+    dilate_px: int = 1
+    tail_px: int = 3
+    tail_fraction: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.background) and 0.0 <= self.background < 255.0):
+            raise ValueError(f"background must be in [0, 255); got {self.background}")
+        if self.threshold is not None:
+            if not (math.isfinite(self.threshold) and 0.0 <= self.threshold < 255.0):
+                raise ValueError(f"threshold must be in [0, 255) or None; got {self.threshold}")
+            if self.threshold <= self.background:
+                raise ValueError(
+                    f"threshold ({self.threshold}) must be above background ({self.background})"
+                )
+        if not (math.isfinite(self.min_contrast) and self.min_contrast > 0.0):
+            raise ValueError(f"min_contrast must be positive; got {self.min_contrast}")
+        for name in ("window_half_px", "dilate_px", "tail_px"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{name} must be an int; got {value!r}")
+        if self.window_half_px < 1:
+            raise ValueError(f"window_half_px must be ≥ 1; got {self.window_half_px}")
+        if self.dilate_px < 0 or self.tail_px < 0:
+            raise ValueError(
+                f"dilate_px and tail_px must be ≥ 0; got {self.dilate_px}, {self.tail_px}"
+            )
+        if not (math.isfinite(self.tail_fraction) and 0.0 < self.tail_fraction < 1.0):
+            raise ValueError(f"tail_fraction must be in (0, 1); got {self.tail_fraction}")
+        _check_range(self.disc_radius_px, "disc_radius_px")
+        _check_range(self.ring_outer_radius_px, "ring_outer_radius_px")
+        _check_range(self.ring_inner_ratio, "ring_inner_ratio", upper=1.0)
+        if not (math.isfinite(self.max_aspect) and self.max_aspect >= 1.0):
+            raise ValueError(f"max_aspect must be ≥ 1; got {self.max_aspect}")
+        if not (math.isfinite(self.ring_consistency_px) and self.ring_consistency_px > 0.0):
+            raise ValueError(
+                f"ring_consistency_px must be positive; got {self.ring_consistency_px}"
+            )
+
+
+class MarkerStatus(enum.Enum):
+    """How a marker was found in a frame."""
+
+    FOUND_WINDOW = "found_window"
+    """In the search window around the hint."""
+    FOUND_FULL_FRAME = "found_full_frame"
+    """By the full-frame search (no hint, or not found in the window)."""
+    LOST = "lost"
+    """Not found (out of view, merged with the other marker, clipped, ambiguous)."""
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerDetection:
+    """One marker in one frame (compared by identity: it holds an array).
+
+    Attributes:
+        status: how it was found, or LOST.
+        uv: its sub-pixel image position, shape (2,), px; None when LOST.
+        area_px: its thresholded area (pixels above the threshold; for the ring the
+            annulus only), px²; 0 when LOST.
+    """
+
+    status: MarkerStatus
+    uv: FloatArray | None
+    area_px: float = 0.0
+
+    def __post_init__(self) -> None:
+        if (self.status is MarkerStatus.LOST) != (self.uv is None):
+            raise ValueError("uv must be None exactly when the status is LOST")
+        if self.uv is not None:
+            uv = np.array(self.uv, dtype=np.float64)
+            if uv.shape != (2,) or not (math.isfinite(uv[0]) and math.isfinite(uv[1])):
+                raise ValueError(f"uv must be a finite (2,) array; got {self.uv!r}")
+            uv.setflags(write=False)
+            object.__setattr__(self, "uv", uv)
+
+    @property
+    def found(self) -> bool:
+        """True unless LOST."""
+        return self.status is not MarkerStatus.LOST
+
+
+LOST = MarkerDetection(MarkerStatus.LOST, None, 0.0)
+
+
+@dataclass(frozen=True)
+class FrameDetections:
+    """Both markers in one frame of one camera."""
+
+    disc: MarkerDetection
+    ring: MarkerDetection
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    kind: str  # "disc" | "ring"
+    uv: tuple[float, float]  # px, image coordinates
+    area_px: float
+
+
+def _hint(hint: ArrayLike | None, name: str) -> tuple[float, float] | None:
+    if hint is None:
+        return None
+    arr = np.asarray(hint, dtype=np.float64)
+    if arr.shape != (2,):
+        raise ValueError(f"{name} must have shape (2,); got {arr.shape}")
+    u, v = float(arr[0]), float(arr[1])
+    if not (math.isfinite(u) and math.isfinite(v)):
+        raise ValueError(f"{name} contains NaN or Inf")
+    return u, v
+
+
+def _moment_shape(m: dict[str, float]) -> tuple[float, float, float]:
+    """Centroid (u, v) and principal-axis ratio of a contour's polygon moments."""
+    m00 = m["m00"]
+    mu20, mu02, mu11 = m["mu20"] / m00, m["mu02"] / m00, m["mu11"] / m00
+    half_trace = 0.5 * (mu20 + mu02)
+    root = math.sqrt(0.25 * (mu20 - mu02) ** 2 + mu11 * mu11)
+    lam_min = half_trace - root
+    aspect = math.inf if lam_min <= 0.0 else math.sqrt((half_trace + root) / lam_min)
+    return m["m10"] / m00, m["m01"] / m00, aspect
+
+
+class MarkerDetector:
+    """Finds the disc and the ring in uint8 grey images (one camera or several: it keeps
+    no state between frames; the caller passes hints)."""
+
+    def __init__(self, config: DetectorConfig = DetectorConfig()) -> None:
+        if not isinstance(config, DetectorConfig):
+            raise ValueError(f"config must be a DetectorConfig; got {type(config).__name__}")
+        self.config = config
+        d, t = config.dilate_px, config.tail_px
+        self._kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * d + 1, 2 * d + 1))
+        self._kernel_tail = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * t + 1, 2 * t + 1))
+        self._kernel3 = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
+        # A blob's patch: its bounding box grown by this, px.
+        self._pad = d + t + 1
+
+    def detect(
+        self,
+        image: NDArray[np.uint8],
+        disc_hint: ArrayLike | None = None,
+        ring_hint: ArrayLike | None = None,
+    ) -> FrameDetections:
+        """Find both markers in one image.
+
+        Args:
+            image: grey image, shape (height, width), uint8, ``image[v, u]``.
+            disc_hint, ring_hint: last or predicted position of each marker, shape (2,),
+                px, or None. With a hint the marker is first searched in the window of
+                half-size ``window_half_px`` around it (the nearest match wins); if not
+                found there, or without a hint, in the full frame, where with a hint
+                the match nearest to it wins and without one a unique match is needed.
+
+        Returns:
+            Both detections; a marker not found is LOST (never a guess).
+
+        Raises:
+            ValueError: for a non-uint8 or non-2D image, or a malformed hint.
+        """
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
+            raise ValueError(
+                "image must be a 2-D uint8 array; got "
+                + (
+                    f"{image.dtype} array of shape {image.shape}"
+                    if isinstance(image, np.ndarray)
+                    else type(image).__name__
+                )
+            )
+        if image.shape[0] < 3 or image.shape[1] < 3:
+            raise ValueError(f"image is too small: {image.shape}")
+        hints = {"disc": _hint(disc_hint, "disc_hint"), "ring": _hint(ring_hint, "ring_hint")}
+        H, W = image.shape
+        half = self.config.window_half_px
+
+        windows: dict[str, tuple[int, int, int, int]] = {}
+        for kind, h in hints.items():
+            if h is None:
+                continue
+            u, v = round(h[0]), round(h[1])
+            box = (max(0, u - half), max(0, v - half), min(W, u + half + 1), min(H, v + half + 1))
+            if box[0] < box[2] and box[1] < box[3]:
+                windows[kind] = box
+        regions = list(windows.values())
+        if len(regions) == 2 and _intersects(regions[0], regions[1]):
+            regions = [_union(regions[0], regions[1])]
+        window_cands: list[_Candidate] = []
+        for region in regions:
+            window_cands.extend(self._candidates(image, region))
+
+        result: dict[str, MarkerDetection] = {}
+        full_cands: list[_Candidate] | None = None
+        for kind in ("disc", "ring"):
+            h = hints[kind]
+            if kind in windows:
+                box = windows[kind]
+                inside = [
+                    c
+                    for c in window_cands
+                    if c.kind == kind
+                    and box[0] - 0.5 <= c.uv[0] < box[2] - 0.5
+                    and box[1] - 0.5 <= c.uv[1] < box[3] - 0.5
+                ]
+                best = _nearest(inside, h)
+                if best is not None:
+                    result[kind] = _detection(MarkerStatus.FOUND_WINDOW, best)
+                    continue
+            if full_cands is None:
+                full_cands = self._candidates(image, (0, 0, W, H))
+            matches = [c for c in full_cands if c.kind == kind]
+            best = _nearest(matches, h)
+            result[kind] = LOST if best is None else _detection(MarkerStatus.FOUND_FULL_FRAME, best)
+        return FrameDetections(disc=result["disc"], ring=result["ring"])
+
+    # -- internals ----------------------------------------------------------------------
+
+    def _candidates(self, image: UInt8Array, region: tuple[int, int, int, int]) -> list[_Candidate]:
+        """All disc and ring candidates wholly inside ``region`` = (u0, v0, u1, v1)."""
+        cfg = self.config
+        u0, v0, u1, v1 = region
+        roi = image[v0:v1, u0:u1]
+        if roi.shape[0] < 3 or roi.shape[1] < 3:
+            return []
+        if cfg.threshold is None:
+            threshold, binary = cv2.threshold(roi, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+            if threshold < cfg.background + cfg.min_contrast:
+                threshold = cfg.background + cfg.min_contrast
+                _, binary = cv2.threshold(roi, threshold, 255, cv2.THRESH_BINARY)
+        else:
+            threshold = cfg.threshold
+            _, binary = cv2.threshold(roi, threshold, 255, cv2.THRESH_BINARY)
+        # Tail level, background subtracted.
+        low = np.float32(cfg.tail_fraction * (float(threshold) - cfg.background))
+        contours, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        if hierarchy is None:
+            return []
+        links = hierarchy[0]  # (N, 4): next, previous, first child, parent
+        rh, rw = roi.shape
+        margin = self._pad  # room for the blob's patch
+        disc_lo, disc_hi = cfg.disc_radius_px
+        ring_lo, ring_hi = cfg.ring_outer_radius_px
+        out: list[_Candidate] = []
+        for i, contour in enumerate(contours):
+            if links[i][3] != -1:
+                continue  # a hole; handled with its blob
+            x, y, w, h = cv2.boundingRect(contour)
+            if x < margin or y < margin or x + w + margin > rw or y + h + margin > rh:
+                continue  # clipped by the region's edge
+            m = cv2.moments(contour)
+            if m["m00"] <= 0.0:
+                continue
+            radius = math.sqrt(m["m00"] / math.pi) + 0.5
+            if radius < disc_lo or (radius > disc_hi and radius < ring_lo) or radius > ring_hi:
+                continue
+            holes: list[tuple[int, float]] = []
+            child = int(links[i][2])
+            while child != -1:
+                hole_area = cv2.contourArea(contours[child])
+                if hole_area >= _MIN_HOLE_AREA_PX:
+                    holes.append((child, hole_area))
+                child = int(links[child][0])
+            if _moment_shape(m)[2] > cfg.max_aspect:
+                continue
+            hole = None
+            if not holes and disc_lo <= radius <= disc_hi:
+                kind = "disc"
+            elif len(holes) == 1 and ring_lo <= radius <= ring_hi:
+                hole_radius = math.sqrt(holes[0][1] / math.pi) - 0.5
+                ratio = hole_radius / radius
+                if not (cfg.ring_inner_ratio[0] <= ratio <= cfg.ring_inner_ratio[1]):
+                    continue
+                hole = contours[holes[0][0]]
+                kind = "ring"
+            else:
+                continue
+            if hole is None:
+                found = self._disc_centroid(roi, binary, low, contour, (x, y, w, h))
+            else:
+                found = self._ring_centroid(roi, binary, low, contour, hole, (x, y, w, h))
+            if found is not None:
+                (u, v), area = found
+                out.append(_Candidate(kind, (u + u0, v + v0), area))
+        return out
+
+    def _patch(
+        self, roi: UInt8Array, binary: NDArray[Any], rect: tuple[int, int, int, int]
+    ) -> tuple[int, int, NDArray[np.float32], NDArray[np.bool_]]:
+        """A blob's bounding box grown by the patch padding: its corner (bx, by), roi px,
+        its background-subtracted grey values (float32) and its thresholded pixels."""
+        pad = self._pad
+        x, y, w, h = rect
+        bx, by = x - pad, y - pad
+        sl = (slice(by, by + h + 2 * pad), slice(bx, bx + w + 2 * pad))
+        grey = roi[sl].astype(np.float32)
+        grey -= np.float32(self.config.background)
+        return bx, by, grey, binary[sl] > 0
+
+    def _region(
+        self,
+        own: NDArray[np.uint8],
+        grey: NDArray[np.float32],
+        fg: NDArray[np.bool_],
+        low: np.float32,
+    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_] | None]:
+        """A blob's centroid region and the pixels next to other blobs (None if none).
+
+        The blob's thresholded pixels ``own`` (0/1), grown through pixels above the tail
+        level up to tail_px away (motion-blur tails), dilated by dilate_px
+        (anti-aliased edges), less the pixels of or next to another thresholded blob.
+        """
+        region = own
+        if self.config.tail_px > 0:
+            region = own | (cv2.dilate(own, self._kernel_tail) & (grey > low).view(np.uint8))
+        grown: NDArray[np.bool_] = cv2.dilate(region, self._kernel) > 0
+        other = fg & (own == 0)
+        if not other.any():
+            return grown, None
+        near: NDArray[np.bool_] = cv2.dilate(other.view(np.uint8), self._kernel3) > 0
+        grown &= ~near
+        return grown, near
+
+    def _disc_centroid(
+        self,
+        roi: UInt8Array,
+        binary: NDArray[Any],
+        low: np.float32,
+        contour: NDArray[Any],
+        rect: tuple[int, int, int, int],
+    ) -> tuple[tuple[float, float], float] | None:
+        """Intensity-weighted centroid (roi px) and thresholded area (px²) of a disc."""
+        bx, by, grey, fg = self._patch(roi, binary, rect)
+        own = np.zeros(grey.shape, dtype=np.uint8)
+        cv2.drawContours(own, [contour], -1, 1, thickness=cv2.FILLED, offset=(-bx, -by))
+        region, _ = self._region(own, grey, fg, low)
+        m = cv2.moments(np.where(region, grey, np.float32(0.0)))
+        if not m["m00"] > 0.0:
+            return None
+        return (m["m10"] / m["m00"] + bx, m["m01"] / m["m00"] + by), float(np.count_nonzero(own))
+
+    def _ring_centroid(
+        self,
+        roi: UInt8Array,
+        binary: NDArray[Any],
+        low: np.float32,
+        outer: NDArray[Any],
+        hole: NDArray[Any],
+        rect: tuple[int, int, int, int],
+    ) -> tuple[tuple[float, float], float] | None:
+        """Intensity-weighted centroid (roi px) and thresholded area (px²) of a ring over
+        its annulus, or None when its outer circle and its hole are not concentric.
+
+        The concentricity check: with c = (grey − background)/(ring level − background)
+        the pixels' coverage (the ring level measured on the annulus's inner pixels),
+        the annulus's coverage is c_out − c_in, c_out being the outer circle's (c on its
+        edge, 1 inside) and c_in the hole's (1 − c on its edge, 1 inside whatever the
+        hole holds, e.g. the disc at convergence); edge pixels next to another blob
+        count as outside the ring for c_out and inside the hole for c_in. For a clean
+        ring the centroids of c_out and c_in agree to ~0.05 px; a blob stuck to either
+        edge pulls one of them away.
+        """
+        cfg = self.config
+        bx, by, grey, fg = self._patch(roi, binary, rect)
+        off = (-bx, -by)
+        filled = np.zeros(grey.shape, dtype=np.uint8)
+        cv2.drawContours(filled, [outer], -1, 1, thickness=cv2.FILLED, offset=off)
+        inside = np.zeros(grey.shape, dtype=np.uint8)  # strictly inside the hole
+        cv2.drawContours(inside, [hole], -1, 1, thickness=cv2.FILLED, offset=off)
+        cv2.drawContours(inside, [hole], -1, 0, thickness=1, offset=off)
+        annulus = filled - inside
+        region, near = self._region(annulus, grey, fg, low)
+        m = cv2.moments(np.where(region, grey, np.float32(0.0)))
+        core = cv2.erode(annulus, self._kernel3)
+        if not m["m00"] > 0.0 or cv2.countNonZero(core) < 3:
+            return None
+        level = float(cv2.mean(grey, mask=core)[0])
+        if level <= 0.0:
+            return None
+        c = grey * np.float32(1.0 / level)
+        # c_out: 1 inside, c on the edge band, 0 next to another blob outside the ring.
+        core_out = cv2.erode(filled, self._kernel3) > 0
+        band = cv2.dilate(filled, self._kernel3) > 0
+        if near is not None:
+            band &= ~near | (filled > 0)
+        w_out = np.where(core_out, np.float32(1.0), np.where(band, c, np.float32(0.0)))
+        # c_in: 1 inside (and next to a blob in the hole), 1 − c on the edge band.
+        core_in = cv2.erode(inside, self._kernel3) > 0
+        if near is not None:
+            core_in |= near & (inside > 0)
+        band = cv2.dilate(inside, self._kernel3) > 0
+        w_in = np.where(core_in, np.float32(1.0), np.where(band, 1.0 - c, np.float32(0.0)))
+        m_out, m_in = cv2.moments(w_out), cv2.moments(w_in)
+        if not (m_out["m00"] > 0.0 and m_in["m00"] > 0.0):
+            return None
+        du = m_out["m10"] / m_out["m00"] - m_in["m10"] / m_in["m00"]
+        dv = m_out["m01"] / m_out["m00"] - m_in["m01"] / m_in["m00"]
+        if math.hypot(du, dv) > cfg.ring_consistency_px:
+            return None
+        u, v = m["m10"] / m["m00"], m["m01"] / m["m00"]
+        return (u + bx, v + by), float(cv2.countNonZero(annulus))
+
+
+def _intersects(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def _union(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
+
+
+def _nearest(cands: list[_Candidate], hint: tuple[float, float] | None) -> _Candidate | None:
+    if not cands:
+        return None
+    if hint is None or len(cands) == 1:
+        return cands[0] if len(cands) == 1 else None
+    return min(cands, key=lambda c: (c.uv[0] - hint[0]) ** 2 + (c.uv[1] - hint[1]) ** 2)
+
+
+def _detection(status: MarkerStatus, cand: _Candidate) -> MarkerDetection:
+    return MarkerDetection(status, np.array(cand.uv), cand.area_px)
