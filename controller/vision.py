@@ -68,11 +68,15 @@ class DetectorConfig:
     """Marker detector settings.
 
     Attributes:
-        threshold: binarisation threshold, grey levels (pixels above it are marker);
-            default halfway between the expected background (40) and marker (220)
-            levels; ``None`` = Otsu's threshold, per searched region, but at least
+        threshold: the ring's binarisation threshold, grey levels (pixels above it are
+            marker); default halfway between the expected background (40) and ring
+            (150) levels; ``None`` = Otsu's threshold, per searched region, but at least
             ``background + min_contrast``.
         background: expected background grey level, subtracted before the centroid.
+        disc_threshold: the disc's binarisation threshold, between the ring's level
+            (150) and the disc's (250): the bright disc is found even over the ring.
+        disc_floor: grey level subtracted before the disc's centroid (the ring level
+            plus a few noise σ), so that ring pixels next to the disc weigh nothing.
         window_half_px: half-size of the search window around a hint, px. A blob is
             only accepted if it lies in the window (or the image) with a margin of
             dilate_px + tail_px + 1 px, so the window must exceed the marker's radius
@@ -99,8 +103,10 @@ class DetectorConfig:
     1600 px camera with generous tolerances.
     """
 
-    threshold: float | None = 130.0
+    threshold: float | None = 95.0
     background: float = 40.0
+    disc_threshold: float = 200.0
+    disc_floor: float = 156.0
     window_half_px: int = 40
     disc_radius_px: tuple[float, float] = (2.5, 7.0)
     ring_outer_radius_px: tuple[float, float] = (7.0, 20.0)
@@ -122,6 +128,11 @@ class DetectorConfig:
                 raise ValueError(
                     f"threshold ({self.threshold}) must be above background ({self.background})"
                 )
+        if not (self.background < self.disc_floor < self.disc_threshold < 255.0):
+            raise ValueError(
+                "need background < disc_floor < disc_threshold < 255; got "
+                f"{self.background}, {self.disc_floor}, {self.disc_threshold}"
+            )
         if not (math.isfinite(self.min_contrast) and self.min_contrast > 0.0):
             raise ValueError(f"min_contrast must be positive; got {self.min_contrast}")
         for name in ("window_half_px", "dilate_px", "tail_px"):
@@ -167,11 +178,14 @@ class MarkerDetection:
         uv: its sub-pixel image position, shape (2,), px; None when LOST.
         area_px: its thresholded area (pixels above the threshold; for the ring the
             annulus only), px²; 0 when LOST.
+        occluded: the ring was partly covered by the disc and its centre comes from
+            circles fitted to its visible edges (less precise than a clean centroid).
     """
 
     status: MarkerStatus
     uv: FloatArray | None
     area_px: float = 0.0
+    occluded: bool = False
 
     def __post_init__(self) -> None:
         if (self.status is MarkerStatus.LOST) != (self.uv is None):
@@ -282,55 +296,144 @@ class MarkerDetector:
         H, W = image.shape
         half = self.config.window_half_px
 
-        windows: dict[str, tuple[int, int, int, int]] = {}
-        for kind, h in hints.items():
-            if h is None:
-                continue
-            u, v = round(h[0]), round(h[1])
-            box = (max(0, u - half), max(0, v - half), min(W, u + half + 1), min(H, v + half + 1))
-            if box[0] < box[2] and box[1] < box[3]:
-                windows[kind] = box
-        regions = list(windows.values())
-        if len(regions) == 2 and _intersects(regions[0], regions[1]):
-            regions = [_union(regions[0], regions[1])]
-        window_cands: list[_Candidate] = []
-        for region in regions:
-            window_cands.extend(self._candidates(image, region))
-
         result: dict[str, MarkerDetection] = {}
-        full_cands: list[_Candidate] | None = None
+        discs: list[_Candidate] = []
         for kind in ("disc", "ring"):
+            if kind == "disc":
+                searched = image
+            else:
+                # The bright disc occludes the ring: blank it (and its anti-aliased rim)
+                # out of the ring's search, so that a disc in the hole or on the band
+                # neither merges with the ring nor counts as ring.
+                searched = image.copy()
+                for c in discs:
+                    radius = math.sqrt(c.area_px / math.pi) + 1.5
+                    cv2.circle(searched, (round(c.uv[0]), round(c.uv[1])), math.ceil(radius),
+                               int(self.config.background), thickness=-1)
             h = hints[kind]
-            if kind in windows:
-                box = windows[kind]
-                inside = [
-                    c
-                    for c in window_cands
-                    if c.kind == kind
-                    and box[0] - 0.5 <= c.uv[0] < box[2] - 0.5
-                    and box[1] - 0.5 <= c.uv[1] < box[3] - 0.5
-                ]
-                best = _nearest(inside, h)
-                if best is not None:
-                    result[kind] = _detection(MarkerStatus.FOUND_WINDOW, best)
-                    continue
-            if full_cands is None:
-                full_cands = self._candidates(image, (0, 0, W, H))
-            matches = [c for c in full_cands if c.kind == kind]
-            best = _nearest(matches, h)
-            result[kind] = LOST if best is None else _detection(MarkerStatus.FOUND_FULL_FRAME, best)
+            found: MarkerDetection | None = None
+            if h is not None:
+                u, v = round(h[0]), round(h[1])
+                box = (max(0, u - half), max(0, v - half), min(W, u + half + 1),
+                       min(H, v + half + 1))
+                if box[0] < box[2] and box[1] < box[3]:
+                    inside = [c for c in self._candidates(searched, box, kind)
+                              if box[0] - 0.5 <= c.uv[0] < box[2] - 0.5
+                              and box[1] - 0.5 <= c.uv[1] < box[3] - 0.5]
+                    discs += inside if kind == "disc" else []
+                    best = _nearest(inside, h)
+                    if best is not None:
+                        found = _detection(MarkerStatus.FOUND_WINDOW, best)
+                    elif kind == "ring" and (near := [
+                            c for c in discs if math.hypot(c.uv[0] - h[0], c.uv[1] - h[1])
+                            < self.config.ring_outer_radius_px[1] + self.config.disc_radius_px[1]
+                    ]):
+                        fit = self._occluded_ring(searched, box, h, near)
+                        if fit is not None:
+                            found = _detection(MarkerStatus.FOUND_WINDOW, fit, occluded=True)
+            if found is None:
+                matches = self._candidates(searched, (0, 0, W, H), kind)
+                discs += matches if kind == "disc" else []
+                best = _nearest(matches, h)
+                found = LOST if best is None else _detection(MarkerStatus.FOUND_FULL_FRAME, best)
+            result[kind] = found
         return FrameDetections(disc=result["disc"], ring=result["ring"])
+
+    def _occluded_ring(self, image: UInt8Array, box: tuple[int, int, int, int],
+                       hint: tuple[float, float],
+                       discs: list[_Candidate]) -> _Candidate | None:
+        """The ring's centre when the disc covers part of its band: circles fitted to the
+        visible outer and inner edges of the ring's blob (edge points next to the blanked
+        disc left out). None unless both fits are good, concentric and of a ring's size."""
+        cfg = self.config
+        u0, v0, u1, v1 = box
+        roi = image[v0:v1, u0:u1]
+        threshold = cfg.threshold if cfg.threshold is not None else (
+            cfg.background + cfg.min_contrast)
+        _, binary = cv2.threshold(roi, threshold, 255, cv2.THRESH_BINARY)
+        contours, _ = cv2.findContours(binary, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+        if not contours:
+            return None
+        pts = np.vstack([c.reshape(-1, 2) for c in contours if len(c) >= 8]).astype(np.float64) \
+            if any(len(c) >= 8 for c in contours) else None
+        if pts is None:
+            return None
+        pts += (u0, v0)
+        for c in discs:  # drop the edge the blanking cut
+            radius = math.sqrt(c.area_px / math.pi) + 4.0
+            pts = pts[np.hypot(pts[:, 0] - c.uv[0], pts[:, 1] - c.uv[1]) > radius]
+        lo, hi = cfg.ring_outer_radius_px
+        pts = pts[np.hypot(pts[:, 0] - hint[0], pts[:, 1] - hint[1]) < hi + 4.0]
+        centre = np.array(hint)
+        fit = None
+        for _ in range(3):
+            d = np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1])
+            if len(d) < 24:
+                return None
+            split = 0.5 * (np.percentile(d, 5) + np.percentile(d, 95))
+            fit = _fit_concentric(pts[d > split], pts[d <= split])
+            if fit is None:
+                return None
+            centre = fit[0]
+        assert fit is not None
+        centre, r_out, r_in, rms = fit
+        ratio = r_in / r_out
+        if not (lo <= r_out + 0.5 <= hi and cfg.ring_inner_ratio[0] <= ratio
+                <= cfg.ring_inner_ratio[1] and rms < 0.8):
+            return None
+        # Refine: the intensity-weighted centroid of the annulus, its blanked part filled
+        # in with the fitted ring (anti-aliased). The fill's error is only the fit's
+        # error times the occluded fraction, so two passes leave ~0.05 px.
+        r_out_t, r_in_t = r_out + 0.5, r_in - 0.5  # contours run through edge pixel centres
+        grey = roi.astype(np.float64) - cfg.background
+        vv, uu = np.mgrid[v0:v1, u0:u1]
+        blank = np.zeros(roi.shape, dtype=bool)
+        for c in discs:
+            radius = math.ceil(math.sqrt(c.area_px / math.pi) + 1.5) + 0.5
+            blank |= np.hypot(uu - c.uv[0], vv - c.uv[1]) <= radius
+        rr = np.hypot(uu - centre[0], vv - centre[1])
+        core = (rr > r_in_t + 1.0) & (rr < r_out_t - 1.0) & ~blank
+        if np.count_nonzero(core) < 10:
+            return None
+        level = float(np.median(grey[core]))
+        cov = grey / level
+        mid = 0.5 * (r_in_t + r_out_t)
+        for _ in range(3):
+            rr = np.hypot(uu - centre[0], vv - centre[1])
+            # sub-pixel radii from the visible edge pixels' coverage (c = r_out − r + ½ on
+            # the outer edge, c = r − r_in + ½ on the inner one)
+            edge = ~blank & (cov > 0.1) & (cov < 0.9) & (np.abs(rr - mid) < 0.5 * (
+                r_out_t - r_in_t) + 1.5)
+            outer_edge, inner_edge = edge & (rr > mid), edge & (rr < mid)
+            if np.count_nonzero(outer_edge) >= 8 and np.count_nonzero(inner_edge) >= 8:
+                r_out_t = float(np.median(cov[outer_edge] + rr[outer_edge] - 0.5))
+                r_in_t = float(np.median(rr[inner_edge] + 0.5 - cov[inner_edge]))
+            model = np.clip(rr - r_in_t + 0.5, 0.0, 1.0) * np.clip(r_out_t - rr + 0.5, 0.0, 1.0)
+            band = (rr > r_in_t - 1.5) & (rr < r_out_t + 1.5)
+            w = np.where(blank, model * level, np.maximum(grey, 0.0)) * band
+            total = float(w.sum())
+            if total <= 0.0:
+                return None
+            centre = np.array([float((w * uu).sum()) / total, float((w * vv).sum()) / total])
+        return _Candidate("ring", (float(centre[0]), float(centre[1])),
+                          math.pi * (r_out_t**2 - r_in_t**2))
 
     # -- internals ----------------------------------------------------------------------
 
-    def _candidates(self, image: UInt8Array, region: tuple[int, int, int, int]) -> list[_Candidate]:
-        """All disc and ring candidates wholly inside ``region`` = (u0, v0, u1, v1)."""
+    def _candidates(self, image: UInt8Array, region: tuple[int, int, int, int],
+                    want: str) -> list[_Candidate]:
+        """The ``want`` ("disc" or "ring") candidates wholly inside ``region`` =
+        (u0, v0, u1, v1)."""
         cfg = self.config
         u0, v0, u1, v1 = region
         roi = image[v0:v1, u0:u1]
         if roi.shape[0] < 3 or roi.shape[1] < 3:
             return []
-        if cfg.threshold is None:
+        background = cfg.disc_floor if want == "disc" else cfg.background
+        if want == "disc":
+            threshold = cfg.disc_threshold
+            _, binary = cv2.threshold(roi, threshold, 255, cv2.THRESH_BINARY)
+        elif cfg.threshold is None:
             threshold, binary = cv2.threshold(roi, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
             if threshold < cfg.background + cfg.min_contrast:
                 threshold = cfg.background + cfg.min_contrast
@@ -339,7 +442,7 @@ class MarkerDetector:
             threshold = cfg.threshold
             _, binary = cv2.threshold(roi, threshold, 255, cv2.THRESH_BINARY)
         # Tail level, background subtracted.
-        low = np.float32(cfg.tail_fraction * (float(threshold) - cfg.background))
+        low = np.float32(cfg.tail_fraction * (float(threshold) - background))
         contours, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
         if hierarchy is None:
             return []
@@ -371,7 +474,9 @@ class MarkerDetector:
             if _moment_shape(m)[2] > cfg.max_aspect:
                 continue
             hole = None
-            if not holes and disc_lo <= radius <= disc_hi:
+            if want == "disc":
+                if holes or not disc_lo <= radius <= disc_hi:
+                    continue
                 kind = "disc"
             elif len(holes) == 1 and ring_lo <= radius <= ring_hi:
                 hole_radius = math.sqrt(holes[0][1] / math.pi) - 0.5
@@ -383,7 +488,7 @@ class MarkerDetector:
             else:
                 continue
             if hole is None:
-                found = self._disc_centroid(roi, binary, low, contour, (x, y, w, h))
+                found = self._disc_centroid(roi, binary, low, contour, (x, y, w, h), background)
             else:
                 found = self._ring_centroid(roi, binary, low, contour, hole, (x, y, w, h))
             if found is not None:
@@ -392,16 +497,19 @@ class MarkerDetector:
         return out
 
     def _patch(
-        self, roi: UInt8Array, binary: NDArray[Any], rect: tuple[int, int, int, int]
+        self, roi: UInt8Array, binary: NDArray[Any], rect: tuple[int, int, int, int],
+        background: float | None = None,
     ) -> tuple[int, int, NDArray[np.float32], NDArray[np.bool_]]:
         """A blob's bounding box grown by the patch padding: its corner (bx, by), roi px,
-        its background-subtracted grey values (float32) and its thresholded pixels."""
+        its grey values less ``background`` (default: the configured background; float32,
+        clipped at 0) and its thresholded pixels."""
         pad = self._pad
         x, y, w, h = rect
         bx, by = x - pad, y - pad
         sl = (slice(by, by + h + 2 * pad), slice(bx, bx + w + 2 * pad))
         grey = roi[sl].astype(np.float32)
-        grey -= np.float32(self.config.background)
+        grey -= np.float32(self.config.background if background is None else background)
+        np.maximum(grey, np.float32(0.0), out=grey)
         return bx, by, grey, binary[sl] > 0
 
     def _region(
@@ -435,9 +543,10 @@ class MarkerDetector:
         low: np.float32,
         contour: NDArray[Any],
         rect: tuple[int, int, int, int],
+        background: float,
     ) -> tuple[tuple[float, float], float] | None:
         """Intensity-weighted centroid (roi px) and thresholded area (px²) of a disc."""
-        bx, by, grey, fg = self._patch(roi, binary, rect)
+        bx, by, grey, fg = self._patch(roi, binary, rect, background)
         own = np.zeros(grey.shape, dtype=np.uint8)
         cv2.drawContours(own, [contour], -1, 1, thickness=cv2.FILLED, offset=(-bx, -by))
         region, _ = self._region(own, grey, fg, low)
@@ -524,5 +633,29 @@ def _nearest(cands: list[_Candidate], hint: tuple[float, float] | None) -> _Cand
     return min(cands, key=lambda c: (c.uv[0] - hint[0]) ** 2 + (c.uv[1] - hint[1]) ** 2)
 
 
-def _detection(status: MarkerStatus, cand: _Candidate) -> MarkerDetection:
-    return MarkerDetection(status, np.array(cand.uv), cand.area_px)
+def _detection(status: MarkerStatus, cand: _Candidate, *,
+               occluded: bool = False) -> MarkerDetection:
+    return MarkerDetection(status, np.array(cand.uv), cand.area_px, occluded=occluded)
+
+
+def _fit_concentric(outer: FloatArray,
+                    inner: FloatArray) -> tuple[FloatArray, float, float, float] | None:
+    """Algebraic (Kåsa) fit of two concentric circles to edge points (N, 2), px:
+    (centre (2,), outer radius, inner radius, RMS residual), or None for fewer than 8
+    points on either circle."""
+    if len(outer) < 8 or len(inner) < 8:
+        return None
+    pts = np.vstack([outer, inner])
+    A = np.zeros((len(pts), 4))
+    A[:, :2] = 2.0 * pts
+    A[: len(outer), 2] = 1.0
+    A[len(outer):, 3] = 1.0
+    sol, *_ = np.linalg.lstsq(A, np.sum(pts * pts, axis=1), rcond=None)
+    centre = sol[:2]
+    r2 = sol[2:] + centre @ centre
+    if np.any(r2 <= 0.0):
+        return None
+    r_out, r_in = (math.sqrt(float(v)) for v in r2)
+    resid = np.concatenate([np.hypot(*(outer - centre).T) - r_out,
+                            np.hypot(*(inner - centre).T) - r_in])
+    return centre, r_out, r_in, float(np.sqrt(np.mean(resid * resid)))

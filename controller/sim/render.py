@@ -22,8 +22,11 @@ Image formation, per frame:
   is symmetric about the boundary, so the coverage centroid is unbiased (≤ 0.02 px);
 - exposure blur: the coverage is averaged over the marker's positions at the S instants
   the caller gives across the exposure (J is taken once, at their mean);
-- overlapping markers take the maximum coverage; intensity =
-  background + (marker − background)·coverage + N(0, σ²) read noise, rounded and
+- each marker kind has its own grey level: the end-effector disc is a bright
+  (saturating) marker, the target ring a white print of lower level, so that the
+  detector can tell them apart by brightness when they overlap in the image; the disc
+  is drawn over the ring (it occludes it). Intensity = background + Σ (level_k −
+  background)·coverage_k, composited front to back, + N(0, σ²) read noise, rounded and
   clipped to uint8.
 
 Speed ("reuse noise, draw only what changes"): the background and its read noise come
@@ -153,24 +156,28 @@ class RenderConfig:
 
     Attributes:
         background: background grey level, in [0, 255).
-        marker_level: grey level of a fully covered marker pixel, in (background, 255].
+        disc_level: grey level of a fully covered end-effector disc pixel.
+        ring_level: grey level of a fully covered target ring pixel; need
+            background < ring_level < disc_level ≤ 255.
         read_noise: standard deviation of the Gaussian read noise, grey levels, ≥ 0.
         noise_bank: number of precomputed background + noise frames, ≥ 1.
     """
 
     background: float = 40.0
-    marker_level: float = 220.0
+    disc_level: float = 250.0
+    ring_level: float = 150.0
     read_noise: float = 2.0
     noise_bank: int = 8
 
     def __post_init__(self) -> None:
-        for name in ("background", "marker_level", "read_noise"):
+        for name in ("background", "disc_level", "ring_level", "read_noise"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite; got {getattr(self, name)}")
-        if not (0.0 <= self.background < self.marker_level <= 255.0):
+        if not (0.0 <= self.background < self.ring_level < self.disc_level <= 255.0):
             raise ValueError(
-                "need 0 ≤ background < marker_level ≤ 255; got "
-                f"background={self.background}, marker_level={self.marker_level}"
+                "need 0 ≤ background < ring_level < disc_level ≤ 255; got "
+                f"background={self.background}, ring_level={self.ring_level}, "
+                f"disc_level={self.disc_level}"
             )
         if self.read_noise < 0.0:
             raise ValueError(f"read_noise must be ≥ 0; got {self.read_noise}")
@@ -178,6 +185,10 @@ class RenderConfig:
             raise ValueError(f"noise_bank must be an int; got {self.noise_bank!r}")
         if self.noise_bank < 1:
             raise ValueError(f"noise_bank must be ≥ 1; got {self.noise_bank}")
+
+    def level(self, kind: str) -> float:
+        """Grey level of a fully covered pixel of a marker kind ("disc" or "ring")."""
+        return self.disc_level if kind == "disc" else self.ring_level
 
 
 @dataclass(frozen=True, eq=False)
@@ -398,8 +409,10 @@ class CameraRenderer:
         cfg = self.config
         bank_index = int(self._rng.integers(self._bank.shape[0]))
         image: UInt8Array = self._bank[bank_index].copy()
-        patches: list[tuple[int, int, FloatArray]] = []
-        for marker in markers:
+        patches: list[tuple[int, int, FloatArray, FloatArray]] = []
+        # back to front: the ring first, the disc over it
+        for marker in sorted(markers, key=lambda m: m.shape.kind == "disc"
+                             if isinstance(m, MarkerPose) else False):
             if not isinstance(marker, MarkerPose):
                 raise ValueError(f"markers must be MarkerPose; got {type(marker).__name__}")
             geometry = self._ellipse(marker)
@@ -407,10 +420,12 @@ class CameraRenderer:
                 continue
             patch = self._coverage(marker, *geometry)
             if patch is not None:
-                patches.append(patch)
-        for u0, v0, cov in _merge_overlapping(patches):
-            h, w = cov.shape
-            level = cfg.background + (cfg.marker_level - cfg.background) * cov
+                u0, v0, cov = patch
+                contrast = cfg.level(marker.shape.kind) - cfg.background
+                patches.append((u0, v0, contrast * cov, cov))
+        for u0, v0, above, _ in _composite(patches):
+            h, w = above.shape
+            level = cfg.background + above
             if cfg.read_noise > 0.0:
                 level += cfg.read_noise * self._rng.standard_normal((h, w))
             level += 0.5  # rounding: + 0.5, clip to [0, 255], truncate
@@ -420,38 +435,34 @@ class CameraRenderer:
         return image
 
 
-def _merge_overlapping(
-    patches: list[tuple[int, int, FloatArray]],
-) -> list[tuple[int, int, FloatArray]]:
-    """Merge coverage patches whose boxes intersect into their union box, taking the
-    maximum coverage where they overlap; each patch is (u0, v0, coverage (h, w))."""
-    merged = list(patches)
-    changed = True
-    while changed and len(merged) > 1:
-        changed = False
-        for i in range(len(merged)):
-            for j in range(i + 1, len(merged)):
-                ui, vi, ci = merged[i]
-                uj, vj, cj = merged[j]
-                if (
-                    ui < uj + cj.shape[1]
-                    and uj < ui + ci.shape[1]
-                    and vi < vj + cj.shape[0]
-                    and vj < vi + ci.shape[0]
-                ):
-                    u0, v0 = min(ui, uj), min(vi, vj)
-                    u1 = max(ui + ci.shape[1], uj + cj.shape[1])
-                    v1 = max(vi + ci.shape[0], vj + cj.shape[0])
-                    union = np.zeros((v1 - v0, u1 - u0))
-                    for uk, vk, ck in ((ui, vi, ci), (uj, vj, cj)):
-                        sub = union[
-                            vk - v0 : vk - v0 + ck.shape[0], uk - u0 : uk - u0 + ck.shape[1]
-                        ]
-                        np.maximum(sub, ck, out=sub)
-                    merged[j] = (u0, v0, union)
-                    del merged[i]
-                    changed = True
-                    break
-            if changed:
-                break
+def _composite(
+    patches: list[tuple[int, int, FloatArray, FloatArray]],
+) -> list[tuple[int, int, FloatArray, FloatArray]]:
+    """Composite patches given back to front, each (u0, v0, brightness above background
+    (h, w), coverage (h, w)): where boxes intersect they merge into their union box, the
+    front patch covering the back one (value = front + back·(1 − front coverage))."""
+    merged: list[tuple[int, int, FloatArray, FloatArray]] = []
+    for patch in patches:
+        u0, v0, val, cov = patch
+        i = 0
+        while i < len(merged):
+            ub, vb, valb, covb = merged[i]
+            if not (ub < u0 + val.shape[1] and u0 < ub + valb.shape[1]
+                    and vb < v0 + val.shape[0] and v0 < vb + valb.shape[0]):
+                i += 1
+                continue
+            uu, vv = min(u0, ub), min(v0, vb)
+            u1 = max(u0 + val.shape[1], ub + valb.shape[1])
+            v1 = max(v0 + val.shape[0], vb + valb.shape[0])
+            val_u = np.zeros((v1 - vv, u1 - uu))
+            cov_u = np.zeros_like(val_u)
+            sb = (slice(vb - vv, vb - vv + valb.shape[0]), slice(ub - uu, ub - uu + valb.shape[1]))
+            val_u[sb], cov_u[sb] = valb, covb
+            sf = (slice(v0 - vv, v0 - vv + val.shape[0]), slice(u0 - uu, u0 - uu + val.shape[1]))
+            val_u[sf] = val + val_u[sf] * (1.0 - cov)
+            cov_u[sf] = cov + cov_u[sf] * (1.0 - cov)
+            u0, v0, val, cov = uu, vv, val_u, cov_u
+            del merged[i]
+            i = 0
+        merged.append((u0, v0, val, cov))
     return merged

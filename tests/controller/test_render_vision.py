@@ -239,12 +239,17 @@ def test_marker_out_of_view_is_lost(detector: MarkerDetector) -> None:
             assert not found.disc.found and not found.ring.found
 
 
-def test_disc_overlapping_ring_is_lost_not_guessed(
+def test_disc_overlapping_ring_both_found_by_brightness(
     clean: list[CameraRenderer], detector: MarkerDetector
 ) -> None:
+    """The bright disc over the ring's band (as while tracking with a few mm of error):
+    the disc is found by its brightness, the ring by circles fitted to its visible edges
+    (flagged occluded) — both within 0.3 px, never a merged-blob guess."""
     q = np.array([30.0, -20.0, -380.0])
     ring = pose(RING, q)
     e1, e2 = plane_basis(ring.normal)
+    worst = {"disc": 0.0, "ring": 0.0}
+    occluded = 0
     for ren in clean:
         tr = ren.true_centroid(ring)
         for angle in np.linspace(0.0, 2.0 * np.pi, 12, endpoint=False):
@@ -253,14 +258,17 @@ def test_disc_overlapping_ring_is_lost_not_guessed(
                 disc = pose(DISC, q + rho * direction)
                 td = ren.true_centroid(disc)
                 found = detector.detect(ren.render([disc, ring]), td, tr)
-                if 2.5 <= rho <= 15.5:  # the disc overlaps the annulus: blobs merge
-                    assert not found.disc.found, (rho, angle)
-                    assert not found.ring.found, (rho, angle)
-                # Touching or nearly: each marker is LOST or right, never wrong.
-                if found.disc.found:
-                    assert error(found.disc, td) < TOL_PX, (rho, angle)
-                if found.ring.found:
-                    assert error(found.ring, tr) < TOL_PX, (rho, angle)
+                assert found.disc.found and found.ring.found, (rho, angle)
+                worst["disc"] = max(worst["disc"], error(found.disc, td))
+                worst["ring"] = max(worst["ring"], error(found.ring, tr))
+                occluded += found.ring.occluded
+                if 4.0 <= rho <= 14.0:
+                    assert found.ring.occluded, (rho, angle)
+    print(f"overlap: worst disc {worst['disc']:.3f} px, worst ring {worst['ring']:.3f} px, "
+          f"{occluded} occluded ring fits")
+    # the occluded-ring fit models the ring as a circle; its ~4 % perspective
+    # ellipticity leaves up to ~0.3 px while the disc sits on the band
+    assert worst["disc"] < 0.3 and worst["ring"] < 0.35
 
 
 # -- search modes -----------------------------------------------------------------------
@@ -359,15 +367,16 @@ def test_rendered_area_and_levels_match_the_projection() -> None:
                 ]
             )
             image = ren.render([marker]).astype(np.float64)
-            coverage = (image - 40.0) / (220.0 - 40.0)
+            level = NOISE_FREE.level(shape.kind)
+            coverage = (image - 40.0) / (level - 40.0)
             expected = math.pi * (shape.outer_radius_mm**2 - shape.inner_radius_mm**2)
             expected *= abs(np.linalg.det(J))
             expected += math.pi / 12.0 if shape.kind == "disc" else 0.0
             assert coverage.sum() == pytest.approx(expected, abs=1.0)
-            assert image.min() == 40.0 and image.max() == 220.0
-    # Overlapping markers take the max coverage, not the sum.
+            assert image.min() == 40.0 and image.max() == level
+    # The disc occludes the ring: where they overlap, the disc's level, not a sum.
     overlap = ren.render([pose(RING, [0.0, 0.0, -300.0]), pose(DISC, [9.0, 0.0, -300.0])])
-    assert overlap.max() == 220
+    assert overlap.max() == NOISE_FREE.disc_level
 
 
 def test_read_noise_level() -> None:
@@ -405,8 +414,9 @@ def test_marker_pose_and_normal_helpers() -> None:
         lambda: MarkerShape("ring", 24.0),
         lambda: MarkerShape("ring", 24.0, 24.0),
         lambda: RenderConfig(background=-1.0),
-        lambda: RenderConfig(marker_level=30.0),
-        lambda: RenderConfig(marker_level=300.0),
+        lambda: RenderConfig(disc_level=30.0),
+        lambda: RenderConfig(disc_level=300.0),
+        lambda: RenderConfig(ring_level=250.0),
         lambda: RenderConfig(read_noise=-1.0),
         lambda: RenderConfig(read_noise=float("inf")),
         lambda: RenderConfig(noise_bank=0),
