@@ -245,7 +245,10 @@ class CSMController:
         ring = None
         if all(d.ring.uv is not None for d in dets):
             ring = np.concatenate([d.ring.uv for d in dets if d.ring.uv is not None])
-        est = self.filter.update(ring, t_frame)
+        if self.filter.t is not None and t_frame <= self.filter.t:
+            est = self.filter.estimate()  # a repeated (stale) frame: nothing new to fuse
+        else:
+            est = self.filter.update(ring, t_frame)
         if est is None or est.coasting_s > self.config.target_coast_s:
             return None, None, t_frame
         return est.position, est.velocity, t_frame
@@ -323,8 +326,8 @@ class CSMController:
 
 class KinematicController:
     """The robot's original control (the paper's baseline): triangulate the target with
-    the view parameters (SPEC §5), take the nominal IK and servo the encoders onto it —
-    no visual feedback on the end-effector.
+    the globally fitted view parameters (SPEC §5), take the nominal IK and servo the
+    encoders onto it — no visual feedback on the end-effector.
 
     Args:
         joint_gain: joint-space proportional gain, 1/s.
@@ -367,7 +370,9 @@ class KinematicController:
         if all(d.ring.uv is not None for d in dets):
             ring = np.concatenate([d.ring.uv for d in dets if d.ring.uv is not None])
             self._ring_hint = [d.ring.uv for d in dets]
-        est = self.filter.update(ring, float(np.mean(obs.frame_times)))
+        t_frame = float(np.mean(obs.frame_times))
+        est = (self.filter.estimate() if self.filter.t is not None and t_frame <= self.filter.t
+               else self.filter.update(ring, t_frame))
         q_dot, state, message = np.zeros(3), LoopState.LOST, "target not visible"
         s_star = s_star_dot = None
         Ps = None
@@ -375,7 +380,9 @@ class KinematicController:
             state, message = LoopState.IDLE, "not started"
         elif est is not None and est.coasting_s < 0.5:
             s_star, s_star_dot = est.position, est.velocity
-            Ps = tuple(e.fit(s_star[2 * c: 2 * c + 2]) for c, e in enumerate(self.estimators))
+            # one global calibration of the cameras (no local weighting): the kinematic
+            # baseline trusts the nominal model, not the camera-space neighbourhood
+            Ps = tuple(e.global_P for e in self.estimators)
             try:
                 x_star = triangulate(Ps, s_star.reshape(self.n_cams, 2))
                 x_star_dot = np.linalg.pinv(csm_jacobian(Ps, x_star, "exact")) @ s_star_dot

@@ -113,6 +113,11 @@ class TargetVelocityFilter:
         self._frames = 0
 
     @property
+    def t(self) -> float | None:
+        """Time of the last update, s (None before the first measurement)."""
+        return self._t
+
+    @property
     def initialized(self) -> bool:
         return bool(self._filters)
 

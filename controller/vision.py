@@ -346,7 +346,14 @@ class MarkerDetector:
         visible outer and inner edges of the ring's blob (edge points next to the blanked
         disc left out). None unless both fits are good, concentric and of a ring's size."""
         cfg = self.config
-        u0, v0, u1, v1 = box
+        # only the ring's neighbourhood: the hint ± the largest ring radius
+        reach = math.ceil(cfg.ring_outer_radius_px[1]) + 4
+        u0 = max(box[0], math.floor(hint[0]) - reach)
+        v0 = max(box[1], math.floor(hint[1]) - reach)
+        u1 = min(box[2], math.ceil(hint[0]) + reach + 1)
+        v1 = min(box[3], math.ceil(hint[1]) + reach + 1)
+        if u1 - u0 < 8 or v1 - v0 < 8:
+            return None
         roi = image[v0:v1, u0:u1]
         threshold = cfg.threshold if cfg.threshold is not None else (
             cfg.background + cfg.min_contrast)
@@ -366,11 +373,13 @@ class MarkerDetector:
         pts = pts[np.hypot(pts[:, 0] - hint[0], pts[:, 1] - hint[1]) < hi + 4.0]
         centre = np.array(hint)
         fit = None
-        for _ in range(3):
+        for _ in range(2):
             d = np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1])
             if len(d) < 24:
                 return None
-            split = 0.5 * (np.percentile(d, 5) + np.percentile(d, 95))
+            lo_d, hi_d = np.partition(d, (len(d) // 20, len(d) - 1 - len(d) // 20))[
+                [len(d) // 20, len(d) - 1 - len(d) // 20]]
+            split = 0.5 * (lo_d + hi_d)
             fit = _fit_concentric(pts[d > split], pts[d <= split])
             if fit is None:
                 return None
@@ -395,10 +404,10 @@ class MarkerDetector:
         core = (rr > r_in_t + 1.0) & (rr < r_out_t - 1.0) & ~blank
         if np.count_nonzero(core) < 10:
             return None
-        level = float(np.median(grey[core]))
+        level = float(np.mean(grey[core]))
         cov = grey / level
         mid = 0.5 * (r_in_t + r_out_t)
-        for _ in range(3):
+        for _ in range(2):
             rr = np.hypot(uu - centre[0], vv - centre[1])
             # sub-pixel radii from the visible edge pixels' coverage (c = r_out − r + ½ on
             # the outer edge, c = r − r_in + ½ on the inner one)
@@ -406,8 +415,8 @@ class MarkerDetector:
                 r_out_t - r_in_t) + 1.5)
             outer_edge, inner_edge = edge & (rr > mid), edge & (rr < mid)
             if np.count_nonzero(outer_edge) >= 8 and np.count_nonzero(inner_edge) >= 8:
-                r_out_t = float(np.median(cov[outer_edge] + rr[outer_edge] - 0.5))
-                r_in_t = float(np.median(rr[inner_edge] + 0.5 - cov[inner_edge]))
+                r_out_t = float(np.mean(cov[outer_edge] + rr[outer_edge] - 0.5))
+                r_in_t = float(np.mean(rr[inner_edge] + 0.5 - cov[inner_edge]))
             model = np.clip(rr - r_in_t + 0.5, 0.0, 1.0) * np.clip(r_out_t - rr + 0.5, 0.0, 1.0)
             band = (rr > r_in_t - 1.5) & (rr < r_out_t + 1.5)
             w = np.where(blank, model * level, np.maximum(grey, 0.0)) * band
@@ -645,17 +654,20 @@ def _fit_concentric(outer: FloatArray,
     points on either circle."""
     if len(outer) < 8 or len(inner) < 8:
         return None
-    pts = np.vstack([outer, inner])
+    origin = outer.mean(axis=0)  # centred coordinates keep the 4 × 4 system well-conditioned
+    pts = np.vstack([outer, inner]) - origin
     A = np.zeros((len(pts), 4))
     A[:, :2] = 2.0 * pts
     A[: len(outer), 2] = 1.0
     A[len(outer):, 3] = 1.0
-    sol, *_ = np.linalg.lstsq(A, np.sum(pts * pts, axis=1), rcond=None)
-    centre = sol[:2]
-    r2 = sol[2:] + centre @ centre
+    try:
+        sol = np.linalg.solve(A.T @ A, A.T @ np.sum(pts * pts, axis=1))
+    except np.linalg.LinAlgError:
+        return None
+    r2 = sol[2:] + sol[:2] @ sol[:2]
     if np.any(r2 <= 0.0):
         return None
     r_out, r_in = (math.sqrt(float(v)) for v in r2)
-    resid = np.concatenate([np.hypot(*(outer - centre).T) - r_out,
-                            np.hypot(*(inner - centre).T) - r_in])
-    return centre, r_out, r_in, float(np.sqrt(np.mean(resid * resid)))
+    resid = np.concatenate([np.hypot(*(pts[: len(outer)] - sol[:2]).T) - r_out,
+                            np.hypot(*(pts[len(outer):] - sol[:2]).T) - r_in])
+    return sol[:2] + origin, r_out, r_in, float(np.sqrt(np.mean(resid * resid)))

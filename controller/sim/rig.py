@@ -42,6 +42,10 @@ class RigConfig:
         focal_px, k1, width, height: the two cameras' intrinsics.
         camera_offsets: camera positions relative to the workspace centre, mm.
         exposure_s: exposure time (motion blur), s.
+        camera_latency_s: age of the newest frame at the start of a cycle, s: the
+            camera runs free at its own rate and its frame still has to cross the USB
+            link, so the frame a cycle gets was exposed this long before the encoders
+            were latched (0 = exposed exactly at the cycle's start).
         exposure_samples: sub-positions averaged over the exposure.
         render: image formation (levels, read noise).
         disc: end-effector marker; ring: target marker.
@@ -58,6 +62,7 @@ class RigConfig:
     camera_offsets: tuple[tuple[float, float, float], ...] = ((-450.0, -1430.0, 300.0),
                                                               (450.0, -1430.0, 300.0))
     exposure_s: float = 0.010
+    camera_latency_s: float = 0.0
     exposure_samples: int = 5
     render: RenderConfig = field(default_factory=RenderConfig)
     disc: MarkerShape = field(default_factory=lambda: MarkerShape("disc", 8.0))
@@ -69,6 +74,8 @@ class RigConfig:
             raise ValueError(f"RigConfig.period_s must be positive; got {self.period_s}")
         if not (0 <= self.exposure_s < self.period_s):
             raise ValueError("RigConfig.exposure_s must be in [0, period_s)")
+        if not (0 <= self.camera_latency_s < 0.5):
+            raise ValueError("RigConfig.camera_latency_s must be in [0, 0.5)")
         if self.exposure_samples < 1:
             raise ValueError("RigConfig.exposure_samples must be ≥ 1")
         if len(self.camera_offsets) < 2:
@@ -148,18 +155,20 @@ class SimRig:
         self.robot.advance_to(t)
 
     def capture(self, t: float) -> Observation:
-        """Frames exposed over [t, t + exposure] and the encoders latched at t.
+        """Frames exposed over [t − latency, t − latency + exposure] and the encoders
+        latched at t.
 
         The robot must have been advanced to at least t + exposure.
         """
         cfg = self.config
-        times = t + np.linspace(0.0, cfg.exposure_s, cfg.exposure_samples)
+        start = max(t - cfg.camera_latency_s, self.robot.t_start)
+        times = start + np.linspace(0.0, cfg.exposure_s, cfg.exposure_samples)
         ee = self.robot.positions_at(times)
         markers = [MarkerPose(cfg.disc, ee, self.marker_normal)]
         if self.target_visible:
             markers.append(MarkerPose(cfg.ring, self.target_at(times), self.marker_normal))
         frames = tuple(r.render(markers) for r in self.renderers)
-        t_mid = t + 0.5 * cfg.exposure_s
+        t_mid = start + 0.5 * cfg.exposure_s
         return Observation(t=t, frames=frames, frame_times=tuple(t_mid for _ in frames),
                            encoders=self.robot.encoders_at(t))
 

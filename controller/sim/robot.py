@@ -138,6 +138,7 @@ class SimRobot:
         self._theta = [float(v) for v in inverse_kinematics(start_p, true_robot.geometry)]
         self._omega = [0.0, 0.0, 0.0]
         self.t = float(t0)
+        self.t_start = float(t0)  # the robot stood still here before t0
         self._command: tuple[float, ...] = (0.0, 0.0, 0.0)
         self._pending: list[tuple[float, tuple[float, ...]]] = []
         self._history_t: list[float] = [self.t]
