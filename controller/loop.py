@@ -69,6 +69,8 @@ class ControllerConfig:
         dead_reckoning_s: … and for at most this long, s.
         target_coast_s: while the target is hidden, coast on its filter prediction for at
             most this long.
+        filtered_target: servo onto the filter's position estimate instead of the
+            measured ring (the paper uses the measurement and filters only ṡ*).
         moving_threshold_px_s: target image speed above which the state is "tracking".
         detector: marker detector settings.
     """
@@ -85,6 +87,7 @@ class ControllerConfig:
     dead_reckoning_mm: float = 40.0
     dead_reckoning_s: float = 3.0
     target_coast_s: float = 0.5
+    filtered_target: bool = False
     moving_threshold_px_s: float = 5.0
     detector: DetectorConfig = field(default_factory=DetectorConfig)
 
@@ -203,12 +206,30 @@ class CSMController:
         self._last_x_dot = np.zeros(3)
 
     # --- the cycle ------------------------------------------------------------------------
-    def _detect(self, obs: Observation) -> tuple[FrameDetections, ...]:
+    def _hints(self, obs: Observation, p_nom: FloatArray) -> tuple[list[FloatArray | None],
+                                                                    list[FloatArray | None]]:
+        """Where to look first: the disc where the encoders put it (through the view
+        parameters, with the last measured offset), the ring where its filter predicts
+        it for this frame; otherwise where each was last seen."""
+        disc: list[FloatArray | None] = list(self._disc_hint)
+        ring: list[FloatArray | None] = list(self._ring_hint)
+        if self._disc_offset is not None:
+            for c, P in enumerate(self._Ps):
+                disc[c] = project(P, p_nom) + self._disc_offset[2 * c: 2 * c + 2]
+        t_frame = float(np.mean(obs.frame_times))
+        if self.filter.t is not None and t_frame >= self.filter.t:
+            est = self.filter.estimate(t_frame)
+            if est is not None and est.coasting_s <= self.config.target_coast_s:
+                ring = [est.position[2 * c: 2 * c + 2] for c in range(self.n_cams)]
+        return disc, ring
+
+    def _detect(self, obs: Observation, p_nom: FloatArray) -> tuple[FrameDetections, ...]:
         if len(obs.frames) != self.n_cams:
             raise ValueError(f"expected {self.n_cams} frames; got {len(obs.frames)}")
+        disc_hints, ring_hints = self._hints(obs, p_nom)
         dets = []
         for c, (detector, frame) in enumerate(zip(self.detectors, obs.frames, strict=True)):
-            d = detector.detect(frame, self._disc_hint[c], self._ring_hint[c])
+            d = detector.detect(frame, disc_hints[c], ring_hints[c])
             if d.disc.uv is not None:
                 self._disc_hint[c] = d.disc.uv
             if d.ring.uv is not None:
@@ -251,7 +272,10 @@ class CSMController:
             est = self.filter.update(ring, t_frame)
         if est is None or est.coasting_s > self.config.target_coast_s:
             return None, None, t_frame
-        return est.position, est.velocity, t_frame
+        # The paper measures s* and estimates only ṡ* (§4); while the ring is hidden the
+        # filter's prediction stands in for the measurement.
+        use_filtered = self.config.filtered_target or ring is None
+        return (est.position if use_filtered else ring), est.velocity, t_frame
 
     def step(self, obs: Observation) -> CycleResult:
         """Run one cycle on ``obs``; never raises — a fault zeroes the command."""
@@ -263,8 +287,8 @@ class CSMController:
         try:
             if theta.shape != (3,) or not np.all(np.isfinite(theta)):
                 raise ValueError(f"encoder reading is not 3 finite angles: {theta!r}")
-            dets = self._detect(obs)
             p_nom = forward_kinematics(theta, self.geom)
+            dets = self._detect(obs, p_nom)
             s = self._end_effector(dets, p_nom, obs.t)
             s_star, s_star_dot, t_target = self._target(dets, obs)
             if s_star is not None:

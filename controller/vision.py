@@ -293,61 +293,82 @@ class MarkerDetector:
         if image.shape[0] < 3 or image.shape[1] < 3:
             raise ValueError(f"image is too small: {image.shape}")
         hints = {"disc": _hint(disc_hint, "disc_hint"), "ring": _hint(ring_hint, "ring_hint")}
+        disc = self._find("disc", image, hints["disc"], [])
+        discs = [disc[1]] if disc[1] is not None else []
+        ring = self._find("ring", image, hints["ring"], discs)
+        return FrameDetections(disc=disc[0], ring=ring[0])
+
+    def _window(self, image: UInt8Array,
+                hint: tuple[float, float]) -> tuple[int, int, int, int] | None:
         H, W = image.shape
         half = self.config.window_half_px
+        u, v = round(hint[0]), round(hint[1])
+        box = (max(0, u - half), max(0, v - half), min(W, u + half + 1), min(H, v + half + 1))
+        return box if box[0] < box[2] and box[1] < box[3] else None
 
-        result: dict[str, MarkerDetection] = {}
-        discs: list[_Candidate] = []
-        for kind in ("disc", "ring"):
-            if kind == "disc":
-                searched = image
-            else:
-                # The bright disc occludes the ring: blank it (and its anti-aliased rim)
-                # out of the ring's search, so that a disc in the hole or on the band
-                # neither merges with the ring nor counts as ring.
-                searched = image.copy()
-                for c in discs:
-                    radius = math.sqrt(c.area_px / math.pi) + 1.5
-                    cv2.circle(searched, (round(c.uv[0]), round(c.uv[1])), math.ceil(radius),
-                               int(self.config.background), thickness=-1)
-            h = hints[kind]
-            found: MarkerDetection | None = None
-            if h is not None:
-                u, v = round(h[0]), round(h[1])
-                box = (max(0, u - half), max(0, v - half), min(W, u + half + 1),
-                       min(H, v + half + 1))
-                if box[0] < box[2] and box[1] < box[3]:
-                    inside = [c for c in self._candidates(searched, box, kind)
-                              if box[0] - 0.5 <= c.uv[0] < box[2] - 0.5
-                              and box[1] - 0.5 <= c.uv[1] < box[3] - 0.5]
-                    discs += inside if kind == "disc" else []
-                    best = _nearest(inside, h)
-                    if best is not None:
-                        found = _detection(MarkerStatus.FOUND_WINDOW, best)
-                    elif kind == "ring" and (near := [
-                            c for c in discs if math.hypot(c.uv[0] - h[0], c.uv[1] - h[1])
-                            < self.config.ring_outer_radius_px[1] + self.config.disc_radius_px[1]
-                    ]):
-                        fit = self._occluded_ring(searched, box, h, near)
-                        if fit is not None:
-                            found = _detection(MarkerStatus.FOUND_WINDOW, fit, occluded=True)
-            if found is None:
-                matches = self._candidates(searched, (0, 0, W, H), kind)
-                discs += matches if kind == "disc" else []
-                best = _nearest(matches, h)
-                found = LOST if best is None else _detection(MarkerStatus.FOUND_FULL_FRAME, best)
-            result[kind] = found
-        return FrameDetections(disc=result["disc"], ring=result["ring"])
+    def _blanked(self, image: UInt8Array, discs: list[_Candidate]) -> UInt8Array:
+        """A copy of ``image`` with the discs (and their anti-aliased rims) painted over
+        with the background: the bright disc occludes the ring, and once blanked it
+        neither merges with the ring nor counts as ring."""
+        out = image.copy()
+        for c in discs:
+            radius = math.sqrt(c.area_px / math.pi) + 1.5
+            cv2.circle(out, (round(c.uv[0]), round(c.uv[1])), math.ceil(radius),
+                       int(self.config.background), thickness=-1)
+        return out
+
+    def _find(self, kind: str, image: UInt8Array, hint: tuple[float, float] | None,
+              discs: list[_Candidate]) -> tuple[MarkerDetection, _Candidate | None]:
+        """One marker: in the window around the hint, then in the full frame. For the
+        ring, where the disc may cover it: as seen, then with the disc blanked out, then
+        by the occluded-ring fit. Returns the detection and its candidate."""
+        H, W = image.shape
+        cfg = self.config
+        box = self._window(image, hint) if hint is not None else None
+        near = [c for c in discs if hint is not None and math.hypot(
+            c.uv[0] - hint[0], c.uv[1] - hint[1]) < cfg.ring_outer_radius_px[1]
+            + cfg.disc_radius_px[1]]
+        blanked: UInt8Array | None = None
+        if box is not None:
+            assert hint is not None
+            views = [image] if kind == "disc" or not near else [image, None]
+            for view in views:
+                if view is None:
+                    view = blanked = self._blanked(image, near)
+                inside = [c for c in self._candidates(view, box, kind)
+                          if box[0] - 0.5 <= c.uv[0] < box[2] - 0.5
+                          and box[1] - 0.5 <= c.uv[1] < box[3] - 0.5]
+                best = _nearest(inside, hint)
+                if best is not None:
+                    return _detection(MarkerStatus.FOUND_WINDOW, best), best
+            if blanked is not None:
+                fit = self._occluded_ring(blanked, box, hint, near)
+                if fit is not None:
+                    return _detection(MarkerStatus.FOUND_WINDOW, fit, occluded=True), fit
+        for view in ([image] if kind == "disc" or not discs else [image, None]):
+            if view is None:
+                view = self._blanked(image, discs)
+            best = _nearest(self._candidates(view, (0, 0, W, H), kind), hint)
+            if best is not None:
+                return _detection(MarkerStatus.FOUND_FULL_FRAME, best), best
+        return LOST, None
 
     def _occluded_ring(self, image: UInt8Array, box: tuple[int, int, int, int],
                        hint: tuple[float, float],
                        discs: list[_Candidate]) -> _Candidate | None:
-        """The ring's centre when the disc covers part of its band: circles fitted to the
-        visible outer and inner edges of the ring's blob (edge points next to the blanked
-        disc left out). None unless both fits are good, concentric and of a ring's size."""
+        """The ring's centre when the disc covers part of its band (the disc already
+        blanked out of ``image``).
+
+        A first centre comes from two concentric circles fitted to the visible outer and
+        inner edge points of the ring's blob (edge points next to the blanked disc left
+        out), split by their distance from the hint (the filter's prediction). It is then
+        refined by the intensity-weighted centroid of the annulus with its blanked part
+        filled in by the ring model (radii from the visible edge pixels' coverage): the
+        fill's error is the estimate's error times the occluded fraction, so each pass
+        shrinks it. None unless the ring's size and edges are consistent.
+        """
         cfg = self.config
-        # only the ring's neighbourhood: the hint ± the largest ring radius
-        reach = math.ceil(cfg.ring_outer_radius_px[1]) + 4
+        reach = math.ceil(cfg.ring_outer_radius_px[1]) + 4  # the hint ± the largest ring
         u0 = max(box[0], math.floor(hint[0]) - reach)
         v0 = max(box[1], math.floor(hint[1]) - reach)
         u1 = min(box[2], math.ceil(hint[0]) + reach + 1)
@@ -359,75 +380,76 @@ class MarkerDetector:
             cfg.background + cfg.min_contrast)
         _, binary = cv2.threshold(roi, threshold, 255, cv2.THRESH_BINARY)
         contours, _ = cv2.findContours(binary, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
-        if not contours:
+        long_contours = [c.reshape(-1, 2) for c in contours if len(c) >= 8]
+        if not long_contours:
             return None
-        pts = np.vstack([c.reshape(-1, 2) for c in contours if len(c) >= 8]).astype(np.float64) \
-            if any(len(c) >= 8 for c in contours) else None
-        if pts is None:
+        pts = np.vstack(long_contours).astype(np.float64) + (u0, v0)
+        blank_radii = [math.ceil(math.sqrt(c.area_px / math.pi) + 1.5) + 0.5 for c in discs]
+        for c, radius in zip(discs, blank_radii, strict=True):  # drop the cut edge
+            pts = pts[np.hypot(pts[:, 0] - c.uv[0], pts[:, 1] - c.uv[1]) > radius + 2.0]
+        pts = pts[np.hypot(pts[:, 0] - hint[0], pts[:, 1] - hint[1])
+                  < cfg.ring_outer_radius_px[1] + 4.0]
+        if len(pts) < 24:
             return None
-        pts += (u0, v0)
-        for c in discs:  # drop the edge the blanking cut
-            radius = math.sqrt(c.area_px / math.pi) + 4.0
-            pts = pts[np.hypot(pts[:, 0] - c.uv[0], pts[:, 1] - c.uv[1]) > radius]
-        lo, hi = cfg.ring_outer_radius_px
-        pts = pts[np.hypot(pts[:, 0] - hint[0], pts[:, 1] - hint[1]) < hi + 4.0]
-        centre = np.array(hint)
+        # Start from the circle enclosing the ring's blob: its outer edge survives the
+        # blanking wherever the disc does not cross it (the hint may be a few px off).
+        outline = max(contours, key=cv2.contourArea)
+        (cu, cv), _ = cv2.minEnclosingCircle(outline)
+        centre = np.array([cu + u0, cv + v0])
         fit = None
-        for _ in range(2):
+        for _ in range(3):  # split the edge points into outer and inner, fit, re-split
             d = np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1])
-            if len(d) < 24:
-                return None
-            lo_d, hi_d = np.partition(d, (len(d) // 20, len(d) - 1 - len(d) // 20))[
-                [len(d) // 20, len(d) - 1 - len(d) // 20]]
-            split = 0.5 * (lo_d + hi_d)
-            fit = _fit_concentric(pts[d > split], pts[d <= split])
+            k = len(d) // 20
+            lo_d, hi_d = np.partition(d, (k, len(d) - 1 - k))[[k, len(d) - 1 - k]]
+            fit = _fit_concentric(pts[d > 0.5 * (lo_d + hi_d)], pts[d <= 0.5 * (lo_d + hi_d)])
             if fit is None:
                 return None
+            moved = float(np.hypot(*(fit[0] - centre)))
             centre = fit[0]
-        assert fit is not None
-        centre, r_out, r_in, rms = fit
-        ratio = r_in / r_out
-        if not (lo <= r_out + 0.5 <= hi and cfg.ring_inner_ratio[0] <= ratio
-                <= cfg.ring_inner_ratio[1] and rms < 0.8):
+            if moved < 0.2:
+                break
+        if fit is None or fit[3] > 1.5:
             return None
-        # Refine: the intensity-weighted centroid of the annulus, its blanked part filled
-        # in with the fitted ring (anti-aliased). The fill's error is only the fit's
-        # error times the occluded fraction, so two passes leave ~0.05 px.
-        r_out_t, r_in_t = r_out + 0.5, r_in - 0.5  # contours run through edge pixel centres
+        _, r_out, r_in, _ = fit
+        r_out, r_in = r_out + 0.5, r_in - 0.5  # contours run through edge pixel centres
+
         grey = roi.astype(np.float64) - cfg.background
-        vv, uu = np.mgrid[v0:v1, u0:u1]
+        uu = np.arange(u0, u1, dtype=np.float64)[None, :]
+        vv = np.arange(v0, v1, dtype=np.float64)[:, None]
         blank = np.zeros(roi.shape, dtype=bool)
-        for c in discs:
-            radius = math.ceil(math.sqrt(c.area_px / math.pi) + 1.5) + 0.5
+        for c, radius in zip(discs, blank_radii, strict=True):
             blank |= np.hypot(uu - c.uv[0], vv - c.uv[1]) <= radius
-        rr = np.hypot(uu - centre[0], vv - centre[1])
-        core = (rr > r_in_t + 1.0) & (rr < r_out_t - 1.0) & ~blank
-        if np.count_nonzero(core) < 10:
-            return None
-        level = float(np.mean(grey[core]))
-        cov = grey / level
-        mid = 0.5 * (r_in_t + r_out_t)
-        for _ in range(2):
+        visible = ~blank
+        level = 0.0
+        for _ in range(3):
             rr = np.hypot(uu - centre[0], vv - centre[1])
+            mid, half = 0.5 * (r_in + r_out), 0.5 * (r_out - r_in)
+            core = visible & (np.abs(rr - mid) < half - 1.0)
+            if np.count_nonzero(core) < 10:
+                return None
+            level = float(np.mean(grey[core]))
+            cov = grey * (1.0 / level)
             # sub-pixel radii from the visible edge pixels' coverage (c = r_out − r + ½ on
             # the outer edge, c = r − r_in + ½ on the inner one)
-            edge = ~blank & (cov > 0.1) & (cov < 0.9) & (np.abs(rr - mid) < 0.5 * (
-                r_out_t - r_in_t) + 1.5)
-            outer_edge, inner_edge = edge & (rr > mid), edge & (rr < mid)
-            if np.count_nonzero(outer_edge) >= 8 and np.count_nonzero(inner_edge) >= 8:
-                r_out_t = float(np.mean(cov[outer_edge] + rr[outer_edge] - 0.5))
-                r_in_t = float(np.mean(rr[inner_edge] + 0.5 - cov[inner_edge]))
-            model = np.clip(rr - r_in_t + 0.5, 0.0, 1.0) * np.clip(r_out_t - rr + 0.5, 0.0, 1.0)
-            band = (rr > r_in_t - 1.5) & (rr < r_out_t + 1.5)
+            edge = visible & (cov > 0.1) & (cov < 0.9) & (np.abs(rr - mid) < half + 1.5)
+            outer, inner = edge & (rr > mid), edge & (rr < mid)
+            if np.count_nonzero(outer) < 8 or np.count_nonzero(inner) < 8:
+                return None
+            r_out = float(np.mean(cov[outer] + rr[outer] - 0.5))
+            r_in = float(np.mean(rr[inner] + 0.5 - cov[inner]))
+            model = np.clip(rr - r_in + 0.5, 0.0, 1.0) * np.clip(r_out - rr + 0.5, 0.0, 1.0)
+            band = np.abs(rr - 0.5 * (r_in + r_out)) < 0.5 * (r_out - r_in) + 1.5
             w = np.where(blank, model * level, np.maximum(grey, 0.0)) * band
             total = float(w.sum())
             if total <= 0.0:
                 return None
             centre = np.array([float((w * uu).sum()) / total, float((w * vv).sum()) / total])
+        ratio = r_in / r_out
+        if not (cfg.ring_outer_radius_px[0] <= r_out <= cfg.ring_outer_radius_px[1]
+                and cfg.ring_inner_ratio[0] <= ratio <= cfg.ring_inner_ratio[1]):
+            return None
         return _Candidate("ring", (float(centre[0]), float(centre[1])),
-                          math.pi * (r_out_t**2 - r_in_t**2))
-
-    # -- internals ----------------------------------------------------------------------
+                          math.pi * (r_out**2 - r_in**2))
 
     def _candidates(self, image: UInt8Array, region: tuple[int, int, int, int],
                     want: str) -> list[_Candidate]:
