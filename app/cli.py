@@ -61,8 +61,11 @@ def _bench(args: argparse.Namespace) -> int:
     controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
     unknown = [c for c in controllers if c not in CONTROLLERS]
     if unknown or not controllers:
-        print(f"csm-console bench: unknown controller(s) {unknown}; choose from "
-              f"{', '.join(CONTROLLERS)}", file=sys.stderr)
+        print(
+            f"csm-console bench: unknown controller(s) {unknown}; choose from "
+            f"{', '.join(CONTROLLERS)}",
+            file=sys.stderr,
+        )
         return 2
     overrides = None
     if args.rig:
@@ -71,8 +74,14 @@ def _bench(args: argparse.Namespace) -> int:
         except (OSError, tomllib.TOMLDecodeError) as exc:
             print(f"csm-console bench: cannot read rig file {args.rig}: {exc}", file=sys.stderr)
             return 2
-    options = BenchOptions(controllers=controllers, profile=args.profile, seed=args.seed,
-                           quick=args.quick, rig_overrides=overrides, workers=args.workers)
+    options = BenchOptions(
+        controllers=controllers,
+        profile=args.profile,
+        seed=args.seed,
+        quick=args.quick,
+        rig_overrides=overrides,
+        workers=args.workers,
+    )
     bar = _progress_bar()
     try:
         report, results = run_bench(options, progress=bar)
@@ -100,7 +109,12 @@ def _progress_bar():  # type: ignore[no-untyped-def]
 
     def update(done: int, total: int) -> None:
         if "bar" not in state:
-            state["bar"] = tqdm(total=total, unit="trial", file=sys.stderr, mininterval=0.5)
+            state["bar"] = tqdm(
+                total=total,
+                unit="trial",
+                file=sys.stderr,
+                mininterval=0.5 if sys.stderr.isatty() else 15.0,
+            )
         state["bar"].update(done - state["bar"].n)
         if done == total:
             state["bar"].close()
@@ -118,11 +132,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     bench = sub.add_parser("bench", help="run the paper's experiments on the simulated rig")
     bench.add_argument("--quick", action="store_true", help="a reduced set of trials (CI)")
     bench.add_argument("--seed", type=int, default=0, help="draws the robot and every trial")
-    bench.add_argument("--profile", choices=("paper", "fast"), default="paper",
-                       help="realism profile: paper (48 ms) or fast (75 fps cameras)")
+    bench.add_argument(
+        "--profile",
+        choices=("paper", "fast"),
+        default="paper",
+        help="realism profile: paper (48 ms) or fast (75 fps cameras)",
+    )
     bench.add_argument("--rig", metavar="FILE.toml", help="override rig parameters (README)")
-    bench.add_argument("--controllers", default="paper,improved,kinematic",
-                       help="comma-separated: paper, improved, kinematic")
+    bench.add_argument(
+        "--controllers",
+        default="paper,improved,kinematic",
+        help="comma-separated: paper, improved, kinematic",
+    )
     bench.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
     bench.add_argument("--json", metavar="PATH", help="write the report as JSON")
     bench.add_argument("--md", metavar="PATH", help="write the tables as Markdown")

@@ -17,7 +17,6 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from importlib import resources
 from multiprocessing import get_context
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -55,15 +54,20 @@ def load_paper_results() -> dict[str, Any]:
     return data
 
 
-def _trial_worker(spec: TrialSpec, rig_config: RigConfig, robot: TrueRobot,
-                  preplan: Any) -> TrialResult:
+def _trial_worker(
+    spec: TrialSpec, rig_config: RigConfig, robot: TrueRobot, preplan: Any
+) -> TrialResult:
     return run_trial(spec, rig_config, robot, preplan)
 
 
 def _stats(values: Sequence[float]) -> dict[str, float]:
     v = np.asarray(values, dtype=float)
-    return {"mean_mm": float(np.mean(v)), "max_mm": float(np.max(v)), "min_mm": float(np.min(v)),
-            "std_mm": float(np.std(v))}
+    return {
+        "mean_mm": float(np.mean(v)),
+        "max_mm": float(np.max(v)),
+        "min_mm": float(np.min(v)),
+        "std_mm": float(np.std(v)),
+    }
 
 
 def _summarise(results: list[TrialResult]) -> dict[str, Any]:
@@ -83,16 +87,18 @@ def _summarise(results: list[TrialResult]) -> dict[str, Any]:
             conveyor_vms[key].append(r.metrics["vms_rms_mm"])
         else:
             assert s.path is not None
-            freehand[s.gain_key][s.path] = {k: r.metrics[k] for k in
-                                             ("rms_mm", "final_mm", "vms_rms_mm",
-                                              "vms_final_mm")}
+            freehand[s.gain_key][s.path] = {
+                k: r.metrics[k] for k in ("rms_mm", "final_mm", "vms_rms_mm", "vms_final_mm")
+            }
     for gain_key, trials in static.items():
         block: dict[str, Any] = _stats([t.metrics["error_mm"] for t in trials])
         block["duration_s"] = float(np.mean([t.metrics["duration_s"] for t in trials]))
         block["completed"] = int(sum(t.metrics["completed"] for t in trials))
         block["trials"] = len(trials)
         block["gain"] = trials[0].spec.gain
-        vms = [t.metrics["vms_error_mm"] for t in trials if math.isfinite(t.metrics["vms_error_mm"])]
+        vms = [
+            t.metrics["vms_error_mm"] for t in trials if math.isfinite(t.metrics["vms_error_mm"])
+        ]
         block["vms_mean_mm"] = float(np.mean(vms)) if vms else math.nan
         out["static" if gain_key == "2.3" else f"static_{gain_key}"] = block
     conv: dict[str, dict[str, dict[str, float]]] = defaultdict(lambda: defaultdict(dict))
@@ -105,18 +111,19 @@ def _summarise(results: list[TrialResult]) -> dict[str, Any]:
         out["conveyor_vms"] = {k: dict(v) for k, v in conv_vms.items()}
     for gain_key, paths in freehand.items():
         out["freehand" if gain_key == "2.7" else f"freehand_{gain_key}"] = {
-            p: {"rms_mm": m["rms_mm"], "final_mm": m["final_mm"]} for p, m in paths.items()}
+            p: {"rms_mm": m["rms_mm"], "final_mm": m["final_mm"]} for p, m in paths.items()
+        }
         out[("freehand" if gain_key == "2.7" else f"freehand_{gain_key}") + "_vms"] = {
-            p: {"rms_mm": m["vms_rms_mm"], "final_mm": m["vms_final_mm"]} for p, m in
-            paths.items()}
+            p: {"rms_mm": m["vms_rms_mm"], "final_mm": m["vms_final_mm"]} for p, m in paths.items()
+        }
     ms = np.concatenate([r.compute_ms for r in results]) if results else np.zeros(1)
     out["cycle_ms"] = {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
     return out
 
 
-def run_bench(options: BenchOptions,
-              progress: Callable[[int, int], None] | None = None) -> tuple[dict[str, Any],
-                                                                          list[TrialResult]]:
+def run_bench(
+    options: BenchOptions, progress: Callable[[int, int], None] | None = None
+) -> tuple[dict[str, Any], list[TrialResult]]:
     """Run the protocol; returns (report, every trial's records)."""
     t0 = time.perf_counter()
     rig_config = profile_config(options.profile)
@@ -125,8 +132,9 @@ def run_bench(options: BenchOptions,
     geom = rig_config.nominal
     robot = SimRig.draw_robot(rig_config, options.seed)
     open_loop = robot.open_loop_errors(geom, preplan_grid(geom))
-    preplan, preplan_cycles = run_preplan(rig_config, robot, options.seed,
-                                          rig_id=f"sim-seed{options.seed}")
+    preplan, preplan_cycles = run_preplan(
+        rig_config, robot, options.seed, rig_id=f"sim-seed{options.seed}"
+    )
     specs = protocol_trials(options.controllers, geom, options.seed, quick=options.quick)
     workers = options.workers or os.cpu_count() or 1
     results: list[TrialResult] = []
@@ -155,16 +163,24 @@ def run_bench(options: BenchOptions,
         "wall_s": time.perf_counter() - t0,
         "workers": workers,
         "period_ms": 1e3 * rig_config.period_s,
-        "robot": {"open_loop_error_mm": {"mean": float(np.mean(open_loop)),
-                                         "max": float(np.max(open_loop))}},
-        "preplan": {"samples": int(preplan.X.shape[0]), "poses": len(preplan_grid(geom)),
-                    "cycles": preplan_cycles},
+        "robot": {
+            "open_loop_error_mm": {
+                "mean": float(np.mean(open_loop)),
+                "max": float(np.max(open_loop)),
+            }
+        },
+        "preplan": {
+            "samples": int(preplan.X.shape[0]),
+            "poses": len(preplan_grid(geom)),
+            "cycles": preplan_cycles,
+        },
         "controllers": {name: _summarise(by_controller[name]) for name in options.controllers},
     }
     return report, results
 
 
 # --- printing -----------------------------------------------------------------------------
+
 
 def _f(x: float | None, width: int = 8, digits: int = 2) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
@@ -182,38 +198,55 @@ def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
     """Tables 1–3 as Markdown-compatible text, published numbers beside ours."""
     ctrl = report["controllers"]
     names = list(ctrl)
-    lines = [f"# csm-console bench — profile {report['profile']}, seed {report['seed']}"
-             f"{' (quick)' if report.get('quick') else ''}", ""]
+    lines = [
+        f"# csm-console bench — profile {report['profile']}, seed {report['seed']}"
+        f"{' (quick)' if report.get('quick') else ''}",
+        "",
+    ]
     ol = report["robot"]["open_loop_error_mm"]
-    lines += [f"Drawn robot: open-loop (nominal IK) error mean {ol['mean']:.2f} mm, max "
-              f"{ol['max']:.2f} mm over the pre-plan grid (paper's kinematic control: "
-              f"{paper['open_loop_kinematic_error_mm']} mm). Pre-plan: "
-              f"{report['preplan']['samples']}/{report['preplan']['poses']} poses sampled. "
-              f"Wall time {report['wall_s']:.1f} s on {report['workers']} workers.", ""]
+    lines += [
+        f"Drawn robot: open-loop (nominal IK) error mean {ol['mean']:.2f} mm, max "
+        f"{ol['max']:.2f} mm over the pre-plan grid (paper's kinematic control: "
+        f"{paper['open_loop_kinematic_error_mm']} mm). Pre-plan: "
+        f"{report['preplan']['samples']}/{report['preplan']['poses']} poses sampled. "
+        f"Wall time {report['wall_s']:.1f} s on {report['workers']} workers.",
+        "",
+    ]
 
     pub = paper["static"]
-    lines += ["## Table 1 — static positioning (ground-truth error, mm)", "",
-              "| controller | gain | mean | max | min | std | duration s | VMS mean | published/ours |",
-              "|---|---|---|---|---|---|---|---|---|",
-              f"| published | 2.3 | {pub['mean_mm']} | {pub['max_mm']} | {pub['min_mm']} | "
-              f"{pub['std_mm']} | {pub['mean_task_duration_s']} | — | — |"]
+    lines += [
+        "## Table 1 — static positioning (ground-truth error, mm)",
+        "",
+        "| controller | gain | mean | max | min | std | duration s | VMS mean | published/ours |",
+        "|---|---|---|---|---|---|---|---|---|",
+        f"| published | 2.3 | {pub['mean_mm']} | {pub['max_mm']} | {pub['min_mm']} | "
+        f"{pub['std_mm']} | {pub['mean_task_duration_s']} | — | — |",
+    ]
     for name in names:
         for key in [k for k in ctrl[name] if k.startswith("static")]:
             b = ctrl[name][key]
-            lines.append(f"| {name} | {b['gain']:g} | {_f(b['mean_mm'])} | {_f(b['max_mm'])} | "
-                         f"{_f(b['min_mm'])} | {_f(b['std_mm'])} | {_f(b['duration_s'])} | "
-                         f"{_f(b['vms_mean_mm'])} | {_ratio(pub['mean_mm'], b['mean_mm'])} |")
+            lines.append(
+                f"| {name} | {b['gain']:g} | {_f(b['mean_mm'])} | {_f(b['max_mm'])} | "
+                f"{_f(b['min_mm'])} | {_f(b['std_mm'])} | {_f(b['duration_s'])} | "
+                f"{_f(b['vms_mean_mm'])} | {_ratio(pub['mean_mm'], b['mean_mm'])} |"
+            )
     lines.append("")
 
     pconv = paper["conveyor_rms_mm"]
-    lines += ["## Table 2 — conveyor tracking (RMS ground-truth error over the second half, mm)",
-              "", "| speed mm/s | gain | published (KF) | " + " | ".join(
-                  f"{n} KF | {n} no KF" for n in names) + " | published/paper | paper/improved |",
-              "|---|---|---|" + "---|---|" * len(names) + "---|---|"]
+    lines += [
+        "## Table 2 — conveyor tracking (RMS ground-truth error over the second half, mm)",
+        "",
+        "| speed mm/s | gain | published (KF) | "
+        + " | ".join(f"{n} KF | {n} no KF" for n in names)
+        + " | published/paper | paper/improved |",
+        "|---|---|---|" + "---|---|" * len(names) + "---|---|",
+    ]
     speeds = sorted({s for n in names for s in ctrl[n].get("conveyor", {})}, key=float)
     for speed in speeds:
-        gains = sorted({g for n in names for g in ctrl[n].get("conveyor", {}).get(speed, {})},
-                       key=lambda g: (not g[0].isdigit(), g))
+        gains = sorted(
+            {g for n in names for g in ctrl[n].get("conveyor", {}).get(speed, {})},
+            key=lambda g: (not g[0].isdigit(), g),
+        )
         for gain in gains:
             published = pconv.get(speed, {}).get(gain)
             cells = []
@@ -221,22 +254,39 @@ def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
                 c = ctrl[n].get("conveyor", {}).get(speed, {}).get(gain, {})
                 cells += [_f(c.get("kf")), _f(c.get("no_kf"))]
             pap = ctrl.get("paper", {}).get("conveyor", {}).get(speed, {}).get(gain, {}).get("kf")
-            imp = ctrl.get("improved", {}).get("conveyor", {}).get(speed, {}).get(gain, {}).get(
-                "kf")
-            lines.append(f"| {speed} | {gain} | {_f(published)} | " + " | ".join(cells)
-                         + f" | {_ratio(published, pap)} | {_ratio(pap, imp)} |")
+            imp = (
+                ctrl.get("improved", {}).get("conveyor", {}).get(speed, {}).get(gain, {}).get("kf")
+            )
+            lines.append(
+                f"| {speed} | {gain} | {_f(published)} | "
+                + " | ".join(cells)
+                + f" | {_ratio(published, pap)} | {_ratio(pap, imp)} |"
+            )
     lines.append("")
 
     pf = paper["freehand"]
-    lines += ["## Table 3 — freehand (RMS during motion / final error after the stop, mm)", "",
-              "| path | published | " + " | ".join(
-                  k.replace("freehand", n) for n in names for k in ctrl[n]
-                  if k.startswith("freehand") and not k.endswith("_vms")) + " |",
-              "|---|---|" + "---|" * sum(1 for n in names for k in ctrl[n]
-                                         if k.startswith("freehand") and not k.endswith("_vms"))]
-    paths = [p for p in ("circle", "square", "figure_eight", "lemniscate", "zig_zag",
-                         "decreasing_spiral") if any(p in ctrl[n].get("freehand", {})
-                                                     for n in names)]
+    lines += [
+        "## Table 3 — freehand (RMS during motion / final error after the stop, mm)",
+        "",
+        "| path | published | "
+        + " | ".join(
+            k.replace("freehand", n)
+            for n in names
+            for k in ctrl[n]
+            if k.startswith("freehand") and not k.endswith("_vms")
+        )
+        + " |",
+        "|---|---|"
+        + "---|"
+        * sum(
+            1 for n in names for k in ctrl[n] if k.startswith("freehand") and not k.endswith("_vms")
+        ),
+    ]
+    paths = [
+        p
+        for p in ("circle", "square", "figure_eight", "lemniscate", "zig_zag", "decreasing_spiral")
+        if any(p in ctrl[n].get("freehand", {}) for n in names)
+    ]
     for path in paths:
         p = pf.get(path)
         cells = [f"{p['rms_mm']} / {p['final_mm']}" if p else "—"]
@@ -247,15 +297,23 @@ def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
         lines.append(f"| {path} | " + " | ".join(cells) + " |")
     lines.append("")
 
-    lines += ["## Cycle compute time (detection of both markers in both images + weighted "
-              "re-estimation + law)", "",
-              f"| controller | median ms | p99 ms | period ms (published {paper['control_cycle_ms']}) |",
-              "|---|---|---|---|"]
+    lines += [
+        "## Cycle compute time (detection of both markers in both images + weighted "
+        "re-estimation + law)",
+        "",
+        f"| controller | median ms | p99 ms | period ms (published {paper['control_cycle_ms']}) |",
+        "|---|---|---|---|",
+    ]
     for n in names:
         c = ctrl[n]["cycle_ms"]
-        lines.append(f"| {n} | {_f(c['median'], 0, 3)} | {_f(c['p99'], 0, 3)} | "
-                     f"{report['period_ms']:.1f} |")
+        lines.append(
+            f"| {n} | {_f(c['median'], 0, 3)} | {_f(c['p99'], 0, 3)} | {report['period_ms']:.1f} |"
+        )
     vms = paper["vision_measuring_system"]
-    lines += ["", f"Vision measuring system (SPEC §5) errors are reported beside ground truth; "
-              f"the paper validated its VMS at {vms['mean_mm']:.3f} ± {vms['std_mm']:.3f} mm.", ""]
+    lines += [
+        "",
+        f"Vision measuring system (SPEC §5) errors are reported beside ground truth; "
+        f"the paper validated its VMS at {vms['mean_mm']:.3f} ± {vms['std_mm']:.3f} mm.",
+        "",
+    ]
     return "\n".join(lines)

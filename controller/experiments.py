@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from controller.camera_space import triangulate
 from controller.cycle import CycleResult, LoopState
 from controller.hardware import Observation
-from controller.kinematics import DeltaGeometry
+from controller.kinematics import DeltaGeometry, as_point
 from controller.loop import (
     ControllerConfig,
     CSMController,
@@ -56,7 +56,7 @@ CONVEYOR_GAINS = (2.3, 2.7, 3.1)
 STATIC_GAIN = 2.3
 FREEHAND_GAIN = 2.7
 # improved's own gains (its latency compensation keeps higher gains stable)
-IMPROVED_TUNED_GAIN = {"static": 4.0, "conveyor": 4.0, "freehand": 4.0}
+IMPROVED_TUNED_GAIN = {"static": 5.0, "conveyor": 5.0, "freehand": 5.0}
 
 
 def profile_config(name: str) -> RigConfig:
@@ -120,8 +120,7 @@ class TrialResult:
     metrics: dict[str, float] = field(default_factory=dict)
 
 
-def static_targets(geom: DeltaGeometry, n: int, seed: int,
-                   margin_mm: float = 15.0) -> FloatArray:
+def static_targets(geom: DeltaGeometry, n: int, seed: int, margin_mm: float = 15.0) -> FloatArray:
     """n static targets drawn uniformly inside the workspace box, shape (n, 3), mm."""
     lo, hi = geom.workspace_bounds()
     out: FloatArray = np.random.default_rng(seed).uniform(lo + margin_mm, hi - margin_mm, (n, 3))
@@ -137,8 +136,9 @@ def _trial_seed(base: int, *parts: object) -> int:
     return h % 2**31
 
 
-def protocol_trials(controllers: Sequence[str], geom: DeltaGeometry, seed: int, *,
-                    quick: bool = False) -> list[TrialSpec]:
+def protocol_trials(
+    controllers: Sequence[str], geom: DeltaGeometry, seed: int, *, quick: bool = False
+) -> list[TrialSpec]:
     """SPEC §7's trials (30 static, 180 conveyor, 6 freehand per controller); ``quick``
     keeps one of each kind. ``improved`` also runs its own tuned gain."""
     n_targets, reps, conveyor_reps = (2, 1, 1) if quick else (10, 3, 10)
@@ -152,31 +152,53 @@ def protocol_trials(controllers: Sequence[str], geom: DeltaGeometry, seed: int, 
         for i, target in enumerate(targets):
             for rep in range(reps):
                 s = _trial_seed(seed, "static", i, rep)
-                specs.append(TrialSpec(name, "static", s, STATIC_GAIN, str(STATIC_GAIN),
-                                       target=tuple(float(v) for v in target), group=i))
+                specs.append(
+                    TrialSpec(
+                        name,
+                        "static",
+                        s,
+                        STATIC_GAIN,
+                        str(STATIC_GAIN),
+                        target=as_point(target),
+                        group=i,
+                    )
+                )
                 for key, gains_by in extra.items():
-                    specs.append(TrialSpec(name, "static", s, gains_by["static"], key,
-                                           target=tuple(float(v) for v in target), group=i))
+                    specs.append(
+                        TrialSpec(
+                            name,
+                            "static",
+                            s,
+                            gains_by["static"],
+                            key,
+                            target=as_point(target),
+                            group=i,
+                        )
+                    )
         for speed in speeds:
-            gain_list = [(g, str(g)) for g in gains] + [(v["conveyor"], k) for k, v in
-                                                        extra.items()]
+            gain_list = [(g, str(g)) for g in gains] + [
+                (v["conveyor"], k) for k, v in extra.items()
+            ]
             for gain, key in gain_list:
                 for rep in range(conveyor_reps):
                     s = _trial_seed(seed, "conveyor", speed, rep)
                     for kalman in (True, False):
-                        specs.append(TrialSpec(name, "conveyor", s, gain, key, kalman=kalman,
-                                               speed=speed))
+                        specs.append(
+                            TrialSpec(name, "conveyor", s, gain, key, kalman=kalman, speed=speed)
+                        )
         for path in paths:
             s = _trial_seed(seed, "freehand", path)
-            specs.append(TrialSpec(name, "freehand", s, FREEHAND_GAIN, str(FREEHAND_GAIN),
-                                   path=path))
+            specs.append(
+                TrialSpec(name, "freehand", s, FREEHAND_GAIN, str(FREEHAND_GAIN), path=path)
+            )
             for key, gains_by in extra.items():
                 specs.append(TrialSpec(name, "freehand", s, gains_by["freehand"], key, path=path))
     return specs
 
 
-def make_controller(spec: TrialSpec, geom: DeltaGeometry, preplan: PreplanSamples,
-                    period_s: float) -> CSMController | KinematicController:
+def make_controller(
+    spec: TrialSpec, geom: DeltaGeometry, preplan: PreplanSamples, period_s: float
+) -> CSMController | KinematicController:
     if spec.controller == "kinematic":
         return KinematicController(geom, preplan)
     config: ControllerConfig
@@ -189,16 +211,27 @@ def make_controller(spec: TrialSpec, geom: DeltaGeometry, preplan: PreplanSample
     return CSMController(geom, preplan, config, period_s)
 
 
-def run_preplan(rig_config: RigConfig, true_robot: TrueRobot, noise_seed: int,
-                rig_id: str) -> tuple[PreplanSamples, int]:
+def run_preplan(
+    rig_config: RigConfig, true_robot: TrueRobot, noise_seed: int, rig_id: str
+) -> tuple[PreplanSamples, int]:
     """Execute the SPEC grid on the simulated robot. Returns (samples, cycles run)."""
     geom = rig_config.nominal
     rig = SimRig(rig_config, true_robot=true_robot, noise_seed=noise_seed)
     rig.target_visible = False
-    runner = PreplanRunner(geom, serpentine(preplan_grid(geom)), n_cameras=len(rig.cameras),
-                           period_s=rig_config.period_s)
-    cycles = run_loop(rig, runner, VirtualClock(), rig_config.period_s, rig_config.exposure_s,
-                      should_stop=lambda t, last: runner.done)
+    runner = PreplanRunner(
+        geom,
+        serpentine(preplan_grid(geom)),
+        n_cameras=len(rig.cameras),
+        period_s=rig_config.period_s,
+    )
+    cycles = run_loop(
+        rig,
+        runner,
+        VirtualClock(),
+        rig_config.period_s,
+        rig_config.exposure_s,
+        should_stop=lambda t, last: runner.done,
+    )
     ids = [f"sim-cam{c}" for c in range(len(rig.cameras))]
     return runner.samples(rig_id, ids), cycles
 
@@ -221,8 +254,11 @@ def _scene_for(spec: TrialSpec) -> tuple[Scene, float]:
 def _vms_error(result: CycleResult) -> float:
     """The vision measuring system's 3D error (SPEC §5): triangulate both markers."""
     dets = result.detections
-    if result.Ps is None or not dets or not all(d.disc.uv is not None and d.ring.uv is not None
-                                                for d in dets):
+    if (
+        result.Ps is None
+        or not dets
+        or not all(d.disc.uv is not None and d.ring.uv is not None for d in dets)
+    ):
         return math.nan
     disc = np.stack([d.disc.uv for d in dets if d.disc.uv is not None])
     ring = np.stack([d.ring.uv for d in dets if d.ring.uv is not None])
@@ -230,8 +266,9 @@ def _vms_error(result: CycleResult) -> float:
     return float(np.linalg.norm(pts[0] - pts[1]))
 
 
-def run_trial(spec: TrialSpec, rig_config: RigConfig, true_robot: TrueRobot,
-              preplan: PreplanSamples) -> TrialResult:
+def run_trial(
+    spec: TrialSpec, rig_config: RigConfig, true_robot: TrueRobot, preplan: PreplanSamples
+) -> TrialResult:
     """Run one trial under a virtual clock and score it."""
     geom = rig_config.nominal
     scene, max_s = _scene_for(spec)
@@ -239,8 +276,9 @@ def run_trial(spec: TrialSpec, rig_config: RigConfig, true_robot: TrueRobot,
     controller = make_controller(spec, geom, preplan, rig_config.period_s)
     controller.track_marker()
     controller.start()
-    rec: dict[str, list[object]] = {k: [] for k in ("t", "true", "vms", "e", "e_vec", "ms",
-                                                     "state", "ee", "target", "q_dot")}
+    rec: dict[str, list[object]] = {
+        k: [] for k in ("t", "true", "vms", "e", "e_vec", "ms", "state", "ee", "target", "q_dot")
+    }
     n_coords = 2 * len(rig.cameras)
     hold = {"reached": -1}
     t_mid = 0.5 * rig_config.exposure_s
@@ -267,15 +305,28 @@ def run_trial(spec: TrialSpec, rig_config: RigConfig, true_robot: TrueRobot,
             return len(rec["t"]) - 1 >= hold["reached"] + 50
         return t >= max_s
 
-    run_loop(rig, controller, VirtualClock(), rig_config.period_s, rig_config.exposure_s,
-             should_stop=should_stop, on_cycle=on_cycle)
+    run_loop(
+        rig,
+        controller,
+        VirtualClock(),
+        rig_config.period_s,
+        rig_config.exposure_s,
+        should_stop=should_stop,
+        on_cycle=on_cycle,
+    )
     result = TrialResult(
-        spec=spec, t=np.asarray(rec["t"], float), true_err_mm=np.asarray(rec["true"], float),
-        vms_err_mm=np.asarray(rec["vms"], float), e_px=np.asarray(rec["e"], float),
+        spec=spec,
+        t=np.asarray(rec["t"], float),
+        true_err_mm=np.asarray(rec["true"], float),
+        vms_err_mm=np.asarray(rec["vms"], float),
+        e_px=np.asarray(rec["e"], float),
         e_vec=np.asarray(rec["e_vec"], float),
-        compute_ms=np.asarray(rec["ms"], float), states=[str(s) for s in rec["state"]],
-        ee_mm=np.asarray(rec["ee"], float), target_mm=np.asarray(rec["target"], float),
-        q_dot=np.asarray(rec["q_dot"], float))
+        compute_ms=np.asarray(rec["ms"], float),
+        states=[str(s) for s in rec["state"]],
+        ee_mm=np.asarray(rec["ee"], float),
+        target_mm=np.asarray(rec["target"], float),
+        q_dot=np.asarray(rec["q_dot"], float),
+    )
     result.metrics = score(result, scene, hold["reached"])
     return result
 
@@ -291,19 +342,27 @@ def score(result: TrialResult, scene: Scene, reached: int) -> dict[str, float]:
     spec = result.spec
     if spec.protocol == "static":
         ok = reached >= 0 and len(err) > reached + 50
-        return {"error_mm": float(err[-1]), "vms_error_mm": float(vms[-1]),
-                "duration_s": float(t[reached]) if reached >= 0 else float(t[-1]),
-                "completed": float(ok)}
+        return {
+            "error_mm": float(err[-1]),
+            "vms_error_mm": float(vms[-1]),
+            "duration_s": float(t[reached]) if reached >= 0 else float(t[-1]),
+            "completed": float(ok),
+        }
     if spec.protocol == "conveyor":
         half = len(err) // 2
         return {"rms_mm": _rms(err[half:]), "vms_rms_mm": _rms(vms[half:])}
     moving = t < scene.moving_s
     idx = np.flatnonzero(moving)
-    second = idx[len(idx) // 2:]
+    second = idx[len(idx) // 2 :]
     tail = slice(max(0, len(err) - 5), len(err))
-    return {"rms_mm": _rms(err[second]), "vms_rms_mm": _rms(vms[second]),
-            "final_mm": float(np.mean(err[tail])), "vms_final_mm": float(np.nanmean(vms[tail]))
-            if np.any(np.isfinite(vms[tail])) else math.nan}
+    return {
+        "rms_mm": _rms(err[second]),
+        "vms_rms_mm": _rms(vms[second]),
+        "final_mm": float(np.mean(err[tail])),
+        "vms_final_mm": float(np.nanmean(vms[tail]))
+        if np.any(np.isfinite(vms[tail]))
+        else math.nan,
+    }
 
 
 def with_overrides(config: RigConfig, overrides: dict[str, object]) -> RigConfig:
@@ -320,9 +379,13 @@ def with_overrides(config: RigConfig, overrides: dict[str, object]) -> RigConfig
             for sub in value:
                 if sub not in current.__dataclass_fields__ or sub.startswith("_"):
                     raise ValueError(f"unknown rig parameter {key}.{sub}")
-            changes[key] = replace(current, **{k: tuple(v) if isinstance(v, list) else v
-                                               for k, v in value.items()})
+            changes[key] = replace(
+                current, **{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
+            )
         else:
-            changes[key] = tuple(tuple(v) if isinstance(v, list) else v for v in value) if \
-                isinstance(value, list) else value
+            changes[key] = (
+                tuple(tuple(v) if isinstance(v, list) else v for v in value)
+                if isinstance(value, list)
+                else value
+            )
     return replace(config, **changes)  # type: ignore[arg-type]

@@ -8,21 +8,25 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from controller.experiments import TrialResult  # noqa: E402
+from controller.experiments import TrialResult
 
 __all__ = ["write_figures"]
 
 _COORDS = ("u¹", "v¹", "u²", "v²")
 
 
-def _pick(results: Sequence[TrialResult], controller: str, protocol: str,
-          **match: object) -> TrialResult | None:
+def _pick(
+    results: Sequence[TrialResult], controller: str, protocol: str, **match: object
+) -> TrialResult | None:
     for r in results:
         s = r.spec
-        if s.controller == controller and s.protocol == protocol and all(
-                getattr(s, k) == v for k, v in match.items()):
+        if (
+            s.controller == controller
+            and s.protocol == protocol
+            and all(getattr(s, k) == v for k, v in match.items())
+        ):
             return r
     return None
 
@@ -40,8 +44,10 @@ def _static(r: TrialResult, path: Path) -> None:
     ax_q.set_xlabel("time (s)")
     ax_q.legend(fontsize=8)
     ax_q.grid(alpha=0.3)
-    fig.suptitle(f"Static positioning — {r.spec.controller}, k = {r.spec.gain:g}, "
-                 f"final error {r.metrics['error_mm']:.2f} mm")
+    fig.suptitle(
+        f"Static positioning — {r.spec.controller}, k = {r.spec.gain:g}, "
+        f"final error {r.metrics['error_mm']:.2f} mm"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -83,8 +89,9 @@ def _freehand(trials: Sequence[TrialResult], path: Path) -> None:
     axes[0, 0].set_ylabel("y (mm)")
     axes[1, 0].set_ylabel("3D error (mm)")
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle(f"Freehand trajectories — {trials[0].spec.controller}, "
-                 f"k = {trials[0].spec.gain:g}")
+    fig.suptitle(
+        f"Freehand trajectories — {trials[0].spec.controller}, k = {trials[0].spec.gain:g}"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -102,15 +109,31 @@ def write_figures(results: Sequence[TrialResult], directory: Path) -> list[Path]
         if static is not None:
             written.append(directory / f"fig6_static_{name}.png")
             _static(static, written[-1])
-        speeds = sorted({r.spec.speed for r in results if r.spec.protocol == "conveyor"
-                         and r.spec.speed is not None})
-        conveyor = [c for c in (_pick(results, name, "conveyor", speed=v, kalman=True,
-                                      gain_key="3.1") for v in speeds) if c is not None]
+        speeds = sorted(
+            {
+                r.spec.speed
+                for r in results
+                if r.spec.protocol == "conveyor" and r.spec.speed is not None
+            }
+        )
+        conveyor = [
+            c
+            for c in (
+                _pick(results, name, "conveyor", speed=v, kalman=True, gain_key="3.1")
+                for v in speeds
+            )
+            if c is not None
+        ]
         if conveyor:
             written.append(directory / f"fig7_conveyor_{name}.png")
             _conveyor(conveyor, written[-1])
-        freehand = [r for r in results if r.spec.controller == name
-                    and r.spec.protocol == "freehand" and r.spec.gain_key == "2.7"]
+        freehand = [
+            r
+            for r in results
+            if r.spec.controller == name
+            and r.spec.protocol == "freehand"
+            and r.spec.gain_key == "2.7"
+        ]
         if freehand:
             written.append(directory / f"fig8_freehand_{name}.png")
             _freehand(freehand, written[-1])

@@ -18,6 +18,7 @@ __all__ = [
     "DeltaGeometry",
     "SingularConfigurationError",
     "UnreachableError",
+    "as_point",
     "condition_number",
     "elbow_positions",
     "forward_kinematics",
@@ -29,6 +30,14 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+
+def as_point(x: ArrayLike) -> tuple[float, float, float]:
+    """Three numbers as a plain tuple (for frozen dataclass fields), e.g. a point in mm."""
+    a = np.asarray(x, dtype=np.float64).reshape(-1)
+    if a.shape != (3,):
+        raise ValueError(f"expected 3 numbers; got shape {np.shape(x)}")
+    return float(a[0]), float(a[1]), float(a[2])
 
 
 class UnreachableError(ValueError):

@@ -31,9 +31,9 @@ from controller.target_filter import TargetFilterConfig, TargetVelocityFilter
 from controller.vision import DetectorConfig, FrameDetections, MarkerDetector
 
 __all__ = [
+    "CSMController",
     "Clock",
     "ControllerConfig",
-    "CSMController",
     "CycleResult",
     "KinematicController",
     "LoopState",
@@ -57,9 +57,6 @@ class ControllerConfig:
         target_filter: Kalman filter tuning (Appendix A).
         weighted: eq (17) weights (False: the unweighted fit of eq 14).
         l_min_px: clamp on eq (17)'s distance, px.
-        latency_compensation: predict the end-effector (from the previous command) and
-            the target (from the filter) to the time the command takes effect.
-        lag_lead_s: extra prediction lead for the joints' velocity lag, s.
         stiction_compensation: raise joint commands below this speed (rad/s) to it while
             the error is above ``stiction_min_error_px`` (0 = off).
         stiction_min_error_px: see ``stiction_compensation``.
@@ -67,6 +64,9 @@ class ControllerConfig:
             image position from the encoders through the view parameters, as long as the
             nominal end-effector has moved less than this since it was last seen, mm.
         dead_reckoning_s: … and for at most this long, s.
+        feedforward_lead_s: feed forward the target's velocity predicted this far ahead
+            (ṡ* + s̈*·lead, constant-acceleration filter): the command acts a period after
+            the frame and the joints lag it by their time constant. 0 = the paper's ṡ*.
         target_coast_s: while the target is hidden, coast on its filter prediction for at
             most this long.
         filtered_target: servo onto the filter's position estimate instead of the
@@ -80,12 +80,11 @@ class ControllerConfig:
     target_filter: TargetFilterConfig = field(default_factory=TargetFilterConfig)
     weighted: bool = True
     l_min_px: float = 1.0
-    latency_compensation: bool = False
-    lag_lead_s: float = 0.0
     stiction_compensation: float = 0.0
     stiction_min_error_px: float = 0.3
     dead_reckoning_mm: float = 40.0
     dead_reckoning_s: float = 3.0
+    feedforward_lead_s: float = 0.0
     target_coast_s: float = 0.5
     filtered_target: bool = False
     moving_threshold_px_s: float = 5.0
@@ -95,8 +94,13 @@ class ControllerConfig:
         for name in ("l_min_px", "target_coast_s", "moving_threshold_px_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ControllerConfig.{name} must be positive")
-        for name in ("lag_lead_s", "stiction_compensation", "stiction_min_error_px",
-                     "dead_reckoning_mm", "dead_reckoning_s"):
+        for name in (
+            "feedforward_lead_s",
+            "stiction_compensation",
+            "stiction_min_error_px",
+            "dead_reckoning_mm",
+            "dead_reckoning_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"ControllerConfig.{name} must be ≥ 0; got {value!r}")
@@ -107,20 +111,24 @@ def paper_config(k: float = 2.3, *, kalman: bool = True) -> ControllerConfig:
     stop commanding while every coordinate is within 1 px."""
     return ControllerConfig(
         name="paper",
-        law=ControlLawConfig(k=k, jacobian_mode="paper", stop_at_convergence=True,
-                             feedforward=kalman),
+        law=ControlLawConfig(
+            k=k, jacobian_mode="paper", stop_at_convergence=True, feedforward=kalman
+        ),
     )
 
 
 def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) -> ControllerConfig:
-    """Our best: exact J_csm, continuous servoing, latency-compensated prediction.
-    ``switches`` override any ControllerConfig field (e.g. ``latency_compensation=False``)."""
+    """Our best: exact J_csm (SPEC §3), continuous servoing instead of the stop rule, a
+    constant-acceleration target filter tuned for hand motion, and its velocity fed
+    forward as predicted for when the command acts (``feedforward_lead_s``).
+    ``switches`` override any ControllerConfig field (e.g. ``stiction_compensation=0``)."""
     base = ControllerConfig(
         name="improved",
-        law=ControlLawConfig(k=k, jacobian_mode="exact", stop_at_convergence=False,
-                             feedforward=kalman),
-        latency_compensation=True,
-        lag_lead_s=0.04,
+        law=ControlLawConfig(
+            k=k, jacobian_mode="exact", stop_at_convergence=False, feedforward=kalman
+        ),
+        target_filter=TargetFilterConfig(model="ca", process_noise=30000.0),
+        feedforward_lead_s=0.07,
     )
     return replace(base, **switches)  # type: ignore[arg-type]
 
@@ -144,16 +152,23 @@ class CSMController:
         period_s: the control period, s (the command acts one period after exposure).
     """
 
-    def __init__(self, geom: DeltaGeometry, preplan: PreplanSamples, config: ControllerConfig,
-                 period_s: float) -> None:
+    def __init__(
+        self,
+        geom: DeltaGeometry,
+        preplan: PreplanSamples,
+        config: ControllerConfig,
+        period_s: float,
+    ) -> None:
         self.geom = geom
         self.config = config
         self.period_s = period_s
         self.n_cams = preplan.n_cameras
-        self.estimators = [ViewParameterEstimator(preplan.X, preplan.uv[c],
-                                                  l_min=config.l_min_px,
-                                                  weighted=config.weighted)
-                           for c in range(self.n_cams)]
+        self.estimators = [
+            ViewParameterEstimator(
+                preplan.X, preplan.uv[c], l_min=config.l_min_px, weighted=config.weighted
+            )
+            for c in range(self.n_cams)
+        ]
         self.detectors = [MarkerDetector(config.detector) for _ in range(self.n_cams)]
         self.filter = TargetVelocityFilter(2 * self.n_cams, config.target_filter)
         self.state = LoopState.IDLE
@@ -165,7 +180,6 @@ class CSMController:
         self._ring_hint: list[FloatArray | None] = [None] * self.n_cams
         self._disc_offset: FloatArray | None = None  # s_measured − s_model, px
         self._disc_seen: tuple[float, FloatArray] | None = None  # (t, p_nom) last seen
-        self._last_x_dot = np.zeros(3)
         self._Ps = tuple(est.global_P for est in self.estimators)
 
     # --- operator actions ---------------------------------------------------------------
@@ -203,11 +217,11 @@ class CSMController:
         self.filter.reset()
         self._disc_offset = None
         self._disc_seen = None
-        self._last_x_dot = np.zeros(3)
 
     # --- the cycle ------------------------------------------------------------------------
-    def _hints(self, obs: Observation, p_nom: FloatArray) -> tuple[list[FloatArray | None],
-                                                                    list[FloatArray | None]]:
+    def _hints(
+        self, obs: Observation, p_nom: FloatArray
+    ) -> tuple[list[FloatArray | None], list[FloatArray | None]]:
         """Where to look first: the disc where the encoders put it (through the view
         parameters, with the last measured offset), the ring where its filter predicts
         it for this frame; otherwise where each was last seen."""
@@ -215,12 +229,12 @@ class CSMController:
         ring: list[FloatArray | None] = list(self._ring_hint)
         if self._disc_offset is not None:
             for c, P in enumerate(self._Ps):
-                disc[c] = project(P, p_nom) + self._disc_offset[2 * c: 2 * c + 2]
+                disc[c] = project(P, p_nom) + self._disc_offset[2 * c : 2 * c + 2]
         t_frame = float(np.mean(obs.frame_times))
         if self.filter.t is not None and t_frame >= self.filter.t:
             est = self.filter.estimate(t_frame)
             if est is not None and est.coasting_s <= self.config.target_coast_s:
-                ring = [est.position[2 * c: 2 * c + 2] for c in range(self.n_cams)]
+                ring = [est.position[2 * c : 2 * c + 2] for c in range(self.n_cams)]
         return disc, ring
 
     def _detect(self, obs: Observation, p_nom: FloatArray) -> tuple[FrameDetections, ...]:
@@ -237,8 +251,9 @@ class CSMController:
             dets.append(d)
         return tuple(dets)
 
-    def _end_effector(self, dets: tuple[FrameDetections, ...], p_nom: FloatArray,
-                      t: float) -> FloatArray | None:
+    def _end_effector(
+        self, dets: tuple[FrameDetections, ...], p_nom: FloatArray, t: float
+    ) -> FloatArray | None:
         """s from the images; while the disc is hidden, dead-reckon it from the encoders
         through the view parameters, keeping the last measured offset."""
         s_model = np.concatenate([project(P, p_nom) for P in self._Ps])
@@ -250,18 +265,21 @@ class CSMController:
         if self._disc_offset is None or self._disc_seen is None:
             return None
         t_seen, p_seen = self._disc_seen
-        if (t - t_seen > self.config.dead_reckoning_s
-                or float(np.linalg.norm(p_nom - p_seen)) > self.config.dead_reckoning_mm):
+        if (
+            t - t_seen > self.config.dead_reckoning_s
+            or float(np.linalg.norm(p_nom - p_seen)) > self.config.dead_reckoning_mm
+        ):
             return None
         out: FloatArray = s_model + self._disc_offset
         return out
 
-    def _target(self, dets: tuple[FrameDetections, ...],
-                obs: Observation) -> tuple[FloatArray | None, FloatArray | None, float]:
-        """(s*, ṡ*, time of s*) — the fixed target or the filtered ring."""
+    def _target(
+        self, dets: tuple[FrameDetections, ...], obs: Observation
+    ) -> tuple[FloatArray | None, FloatArray | None]:
+        """(s*, ṡ*): the fixed target, or the measured ring with its filtered velocity."""
         if self._mode == "pixels":
             assert self._fixed_s_star is not None
-            return self._fixed_s_star, np.zeros_like(self._fixed_s_star), obs.t
+            return self._fixed_s_star, np.zeros_like(self._fixed_s_star)
         t_frame = float(np.mean(obs.frame_times))
         ring = None
         if all(d.ring.uv is not None for d in dets):
@@ -271,11 +289,12 @@ class CSMController:
         else:
             est = self.filter.update(ring, t_frame)
         if est is None or est.coasting_s > self.config.target_coast_s:
-            return None, None, t_frame
+            return None, None
         # The paper measures s* and estimates only ṡ* (§4); while the ring is hidden the
         # filter's prediction stands in for the measurement.
         use_filtered = self.config.filtered_target or ring is None
-        return (est.position if use_filtered else ring), est.velocity, t_frame
+        velocity = est.velocity + est.acceleration * self.config.feedforward_lead_s
+        return (est.position if use_filtered else ring), velocity
 
     def step(self, obs: Observation) -> CycleResult:
         """Run one cycle on ``obs``; never raises — a fault zeroes the command."""
@@ -290,55 +309,63 @@ class CSMController:
             p_nom = forward_kinematics(theta, self.geom)
             dets = self._detect(obs, p_nom)
             s = self._end_effector(dets, p_nom, obs.t)
-            s_star, s_star_dot, t_target = self._target(dets, obs)
+            s_star, s_star_dot = self._target(dets, obs)
             if s_star is not None:
-                self._Ps = tuple(est.fit(s_star[2 * c: 2 * c + 2])
-                                 for c, est in enumerate(self.estimators))
+                self._Ps = tuple(
+                    est.fit(s_star[2 * c : 2 * c + 2]) for c, est in enumerate(self.estimators)
+                )
             if s is not None and s_star is not None:
                 e = s_star - s
-            q_dot, state, message = self._command(theta, p_nom, s, s_star, s_star_dot, t_target,
-                                                  obs)
+            q_dot, state, message = self._command(theta, p_nom, s, s_star, s_star_dot)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             self.state = LoopState.FAULT
             self.fault_message = f"{type(exc).__name__}: {exc}"
             self._active = False
             q_dot, state, message = zero, LoopState.FAULT, self.fault_message
         self.state = state
-        return CycleResult(t=obs.t, state=state, q_dot=q_dot, theta=theta, s=s, s_star=s_star,
-                           s_star_dot=s_star_dot, e=e, detections=dets,
-                           compute_s=time.perf_counter() - t_start, message=message,
-                           Ps=self._Ps)
+        return CycleResult(
+            t=obs.t,
+            state=state,
+            q_dot=q_dot,
+            theta=theta,
+            s=s,
+            s_star=s_star,
+            s_star_dot=s_star_dot,
+            e=e,
+            detections=dets,
+            compute_s=time.perf_counter() - t_start,
+            message=message,
+            Ps=self._Ps,
+        )
 
-    def _command(self, theta: FloatArray, p_nom: FloatArray, s: FloatArray | None,
-                 s_star: FloatArray | None, s_star_dot: FloatArray | None, t_target: float,
-                 obs: Observation) -> tuple[FloatArray, LoopState, str]:
+    def _command(
+        self,
+        theta: FloatArray,
+        p_nom: FloatArray,
+        s: FloatArray | None,
+        s_star: FloatArray | None,
+        s_star_dot: FloatArray | None,
+    ) -> tuple[FloatArray, LoopState, str]:
         zero = np.zeros(3)
         if self.state is LoopState.FAULT:
             return zero, LoopState.FAULT, self.fault_message
         if not self._active:
-            self._last_x_dot = zero
             return zero, LoopState.IDLE, "not started"
         if s is None or s_star is None or s_star_dot is None:
-            self._last_x_dot = zero
             what = "end-effector marker" if s is None else "target"
             return zero, LoopState.LOST, f"{what} not visible in every camera"
         cfg = self.config
-        s_eff, s_star_eff = s, s_star
-        if cfg.latency_compensation:
-            # The command acts from the next cycle's start; the previous one acts until then.
-            t_act = obs.t + self.period_s
-            J_now = csm_jacobian(self._Ps, p_nom, "exact")
-            s_eff = s + J_now @ self._last_x_dot * (t_act - float(np.mean(obs.frame_times)))
-            if cfg.law.feedforward:  # without the filter's velocity, no target prediction
-                s_star_eff = s_star + s_star_dot * (t_act - t_target + cfg.lag_lead_s)
-        out = compute_joint_velocity(theta, self._Ps, s_eff, s_star_eff, s_star_dot, self.geom,
-                                     cfg.law, p_nom)
+        out = compute_joint_velocity(
+            theta, self._Ps, s, s_star, s_star_dot, self.geom, cfg.law, p_nom
+        )
         q_dot = out.q_dot
-        if (cfg.stiction_compensation > 0 and not out.converged
-                and np.max(np.abs(out.e)) > cfg.stiction_min_error_px):
+        if (
+            cfg.stiction_compensation > 0
+            and not out.converged
+            and np.max(np.abs(out.e)) > cfg.stiction_min_error_px
+        ):
             small = (np.abs(q_dot) > 0) & (np.abs(q_dot) < cfg.stiction_compensation)
             q_dot = np.where(small, np.sign(q_dot) * cfg.stiction_compensation, q_dot)
-        self._last_x_dot = np.linalg.solve(inverse_jacobian(theta, p_nom, self.geom), q_dot)
         moving = float(np.max(np.abs(s_star_dot))) > cfg.moving_threshold_px_s
         err = s_star - s
         if moving:
@@ -358,16 +385,22 @@ class KinematicController:
         max_joint_speed: rad/s.
     """
 
-    def __init__(self, geom: DeltaGeometry, preplan: PreplanSamples, *,
-                 joint_gain: float = 4.0, max_joint_speed: float = 3.0,
-                 target_filter: TargetFilterConfig | None = None,
-                 detector: DetectorConfig | None = None) -> None:
+    def __init__(
+        self,
+        geom: DeltaGeometry,
+        preplan: PreplanSamples,
+        *,
+        joint_gain: float = 4.0,
+        max_joint_speed: float = 3.0,
+        target_filter: TargetFilterConfig | None = None,
+        detector: DetectorConfig | None = None,
+    ) -> None:
         self.geom = geom
         self.n_cams = preplan.n_cameras
-        self.estimators = [ViewParameterEstimator(preplan.X, preplan.uv[c])
-                           for c in range(self.n_cams)]
-        self.detectors = [MarkerDetector(detector or DetectorConfig())
-                          for _ in range(self.n_cams)]
+        self.estimators = [
+            ViewParameterEstimator(preplan.X, preplan.uv[c]) for c in range(self.n_cams)
+        ]
+        self.detectors = [MarkerDetector(detector or DetectorConfig()) for _ in range(self.n_cams)]
         self.filter = TargetVelocityFilter(2 * self.n_cams, target_filter)
         self.joint_gain = joint_gain
         self.max_joint_speed = max_joint_speed
@@ -387,16 +420,20 @@ class KinematicController:
     def step(self, obs: Observation) -> CycleResult:
         t_start = time.perf_counter()
         theta = np.asarray(obs.encoders, dtype=np.float64)
-        dets = tuple(det.detect(frame, None, self._ring_hint[c])
-                     for c, (det, frame) in enumerate(zip(self.detectors, obs.frames,
-                                                          strict=True)))
+        dets = tuple(
+            det.detect(frame, None, self._ring_hint[c])
+            for c, (det, frame) in enumerate(zip(self.detectors, obs.frames, strict=True))
+        )
         ring = None
         if all(d.ring.uv is not None for d in dets):
             ring = np.concatenate([d.ring.uv for d in dets if d.ring.uv is not None])
             self._ring_hint = [d.ring.uv for d in dets]
         t_frame = float(np.mean(obs.frame_times))
-        est = (self.filter.estimate() if self.filter.t is not None and t_frame <= self.filter.t
-               else self.filter.update(ring, t_frame))
+        est = (
+            self.filter.estimate()
+            if self.filter.t is not None and t_frame <= self.filter.t
+            else self.filter.update(ring, t_frame)
+        )
         q_dot, state, message = np.zeros(3), LoopState.LOST, "target not visible"
         s_star = s_star_dot = None
         Ps = None
@@ -412,20 +449,33 @@ class KinematicController:
                 x_star_dot = np.linalg.pinv(csm_jacobian(Ps, x_star, "exact")) @ s_star_dot
                 theta_goal = inverse_kinematics(x_star, self.geom)
                 ff = inverse_jacobian(theta_goal, x_star, self.geom) @ x_star_dot
-                q_dot, _ = saturate(self.joint_gain * (theta_goal - theta) + ff,
-                                    self.max_joint_speed)
+                q_dot, _ = saturate(
+                    self.joint_gain * (theta_goal - theta) + ff, self.max_joint_speed
+                )
                 moving = float(np.max(np.abs(s_star_dot))) > 5.0
                 state = LoopState.TRACKING if moving else LoopState.APPROACHING
                 message = "moving to the triangulated target"
             except ValueError as exc:
                 q_dot, state, message = np.zeros(3), LoopState.FAULT, str(exc)
         self.state = state
-        return CycleResult(t=obs.t, state=state, q_dot=q_dot, theta=theta, s=None,
-                           s_star=s_star, s_star_dot=s_star_dot, e=None, detections=dets,
-                           compute_s=time.perf_counter() - t_start, message=message, Ps=Ps)
+        return CycleResult(
+            t=obs.t,
+            state=state,
+            q_dot=q_dot,
+            theta=theta,
+            s=None,
+            s_star=s_star,
+            s_star_dot=s_star_dot,
+            e=None,
+            detections=dets,
+            compute_s=time.perf_counter() - t_start,
+            message=message,
+            Ps=Ps,
+        )
 
 
 # --- drivers of time ----------------------------------------------------------------------
+
 
 class Clock(Protocol):
     def now(self) -> float: ...
@@ -461,9 +511,16 @@ class RealClock:
             time.sleep(delay)
 
 
-def run_loop(rig: Rig, controller: Controller, clock: Clock, period_s: float,
-             exposure_s: float, *, should_stop: Callable[[float, CycleResult | None], bool],
-             on_cycle: Callable[[Observation, CycleResult], None] | None = None) -> int:
+def run_loop(
+    rig: Rig,
+    controller: Controller,
+    clock: Clock,
+    period_s: float,
+    exposure_s: float,
+    *,
+    should_stop: Callable[[float, CycleResult | None], bool],
+    on_cycle: Callable[[Observation, CycleResult], None] | None = None,
+) -> int:
     """Run the control loop with absolute deadlines (next += period; resync on overrun).
 
     Each cycle: wait for the frames exposed from the cycle's start, compute, and queue

@@ -74,8 +74,9 @@ class PreplanSamples:
         if X.ndim != 2 or X.shape[1] != 3:
             raise ValueError(f"pre-plan X must have shape (N, 3); got {X.shape}")
         if uv.ndim != 3 or uv.shape[1:] != (X.shape[0], 2):
-            raise ValueError(f"pre-plan uv must have shape (n_cameras, {X.shape[0]}, 2); "
-                             f"got {uv.shape}")
+            raise ValueError(
+                f"pre-plan uv must have shape (n_cameras, {X.shape[0]}, 2); got {uv.shape}"
+            )
         if uv.shape[0] < 2 or len(self.camera_ids) != uv.shape[0]:
             raise ValueError("pre-plan needs ≥ 2 cameras, each with an id")
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(uv))):
@@ -91,15 +92,22 @@ class PreplanSamples:
 
     def save(self, path: str | Path) -> None:
         """Write the samples as JSON (with the rig and camera identities)."""
-        doc = {"format": FORMAT, "rig_id": self.rig_id, "camera_ids": list(self.camera_ids),
-               "created": self.created, "X_mm": self.X.tolist(), "uv_px": self.uv.tolist()}
+        doc = {
+            "format": FORMAT,
+            "rig_id": self.rig_id,
+            "camera_ids": list(self.camera_ids),
+            "created": self.created,
+            "X_mm": self.X.tolist(),
+            "uv_px": self.uv.tolist(),
+        }
         tmp = Path(str(path) + ".tmp")
         tmp.write_text(json.dumps(doc))
         tmp.replace(path)
 
     @classmethod
-    def load(cls, path: str | Path, *, rig_id: str | None = None,
-             camera_ids: Sequence[str] | None = None) -> PreplanSamples:
+    def load(
+        cls, path: str | Path, *, rig_id: str | None = None, camera_ids: Sequence[str] | None = None
+    ) -> PreplanSamples:
         """Read samples saved by :meth:`save`; when ``rig_id`` / ``camera_ids`` are given,
         refuse samples taken on another rig or with other cameras."""
         try:
@@ -109,15 +117,19 @@ class PreplanSamples:
         if not isinstance(doc, dict) or doc.get("format") != FORMAT:
             raise ValueError(f"{path} is not a csm-console pre-plan file ({FORMAT})")
         if rig_id is not None and doc["rig_id"] != rig_id:
-            raise ValueError(f"pre-plan {path} was taken on rig {doc['rig_id']!r}, "
-                             f"not {rig_id!r}")
+            raise ValueError(f"pre-plan {path} was taken on rig {doc['rig_id']!r}, not {rig_id!r}")
         if camera_ids is not None and list(doc["camera_ids"]) != list(camera_ids):
-            raise ValueError(f"pre-plan {path} was taken with cameras {doc['camera_ids']}, "
-                             f"not {list(camera_ids)}")
-        return cls(X=np.asarray(doc["X_mm"], dtype=np.float64),
-                   uv=np.asarray(doc["uv_px"], dtype=np.float64), rig_id=str(doc["rig_id"]),
-                   camera_ids=tuple(str(c) for c in doc["camera_ids"]),
-                   created=str(doc.get("created", "")))
+            raise ValueError(
+                f"pre-plan {path} was taken with cameras {doc['camera_ids']}, "
+                f"not {list(camera_ids)}"
+            )
+        return cls(
+            X=np.asarray(doc["X_mm"], dtype=np.float64),
+            uv=np.asarray(doc["uv_px"], dtype=np.float64),
+            rig_id=str(doc["rig_id"]),
+            camera_ids=tuple(str(c) for c in doc["camera_ids"]),
+            created=str(doc.get("created", "")),
+        )
 
 
 def serpentine(grid: FloatArray) -> FloatArray:
@@ -147,11 +159,20 @@ class PreplanRunner:
     and counted.
     """
 
-    def __init__(self, geom: DeltaGeometry, poses: ArrayLike, detector: MarkerDetector | None
-                 = None, *, n_cameras: int = 2, period_s: float = 0.048,
-                 cruise_speed: float = 1.5, joint_gain: float = 3.0,
-                 max_joint_speed: float = 3.0, tolerance_rad: float = 3e-3,
-                 max_cycles_per_pose: int = 60) -> None:
+    def __init__(
+        self,
+        geom: DeltaGeometry,
+        poses: ArrayLike,
+        detector: MarkerDetector | None = None,
+        *,
+        n_cameras: int = 2,
+        period_s: float = 0.048,
+        cruise_speed: float = 1.5,
+        joint_gain: float = 3.0,
+        max_joint_speed: float = 3.0,
+        tolerance_rad: float = 3e-3,
+        max_cycles_per_pose: int = 60,
+    ) -> None:
         self.geom = geom
         self.poses = np.asarray(poses, dtype=np.float64)
         self.goals = inverse_kinematics_batch(self.poses, geom)
@@ -189,13 +210,24 @@ class PreplanRunner:
         t_start = time.perf_counter()
         theta = np.asarray(obs.encoders, dtype=np.float64)
         zero = np.zeros(3)
-        dets = tuple(self.detector.detect(f, hint) for f, hint in zip(obs.frames, self._hints,
-                                                                      strict=True))
+        dets = tuple(
+            self.detector.detect(f, hint) for f, hint in zip(obs.frames, self._hints, strict=True)
+        )
         self._hints = [d.disc.uv for d in dets]
         if self.done:
-            return CycleResult(t=obs.t, state=LoopState.IDLE, q_dot=zero, theta=theta, s=None,
-                               s_star=None, s_star_dot=None, e=None, detections=dets,
-                               compute_s=time.perf_counter() - t_start, message="pre-plan done")
+            return CycleResult(
+                t=obs.t,
+                state=LoopState.IDLE,
+                q_dot=zero,
+                theta=theta,
+                s=None,
+                s_star=None,
+                s_star_dot=None,
+                e=None,
+                detections=dets,
+                compute_s=time.perf_counter() - t_start,
+                message="pre-plan done",
+            )
         goal = self.goals[self.index]
         err = goal - theta
         self._cycles_here += 1
@@ -206,8 +238,7 @@ class PreplanRunner:
         if self._move_left == 0 and self._cycles_here == 1 and not near:
             # A planned move: constant joint speeds that cover the distance in whole
             # periods (the servo lag delays the motion but keeps its integral).
-            cycles = max(2, int(np.ceil(np.max(np.abs(err)) / (self.cruise_speed
-                                                                * self.period_s))))
+            cycles = max(2, int(np.ceil(np.max(np.abs(err)) / (self.cruise_speed * self.period_s))))
             self._move = err / (cycles * self.period_s)
             self._move_left = cycles
         if self._move_left > 0:
@@ -228,16 +259,32 @@ class PreplanRunner:
             self._cycles_here = 0
         elif not near and still:
             q_dot, _ = saturate(self.joint_gain * err, self.max_joint_speed)
-        s = (np.concatenate([d.disc.uv for d in dets if d.disc.uv is not None])
-             if all(d.disc.uv is not None for d in dets) else None)
-        return CycleResult(t=obs.t, state=LoopState.PREPLAN, q_dot=q_dot, theta=theta, s=s,
-                           s_star=None, s_star_dot=None, e=None, detections=dets,
-                           compute_s=time.perf_counter() - t_start,
-                           message=f"pre-plan pose {self.index}/{len(self.poses)}")
+        s = (
+            np.concatenate([d.disc.uv for d in dets if d.disc.uv is not None])
+            if all(d.disc.uv is not None for d in dets)
+            else None
+        )
+        return CycleResult(
+            t=obs.t,
+            state=LoopState.PREPLAN,
+            q_dot=q_dot,
+            theta=theta,
+            s=s,
+            s_star=None,
+            s_star_dot=None,
+            e=None,
+            detections=dets,
+            compute_s=time.perf_counter() - t_start,
+            message=f"pre-plan pose {self.index}/{len(self.poses)}",
+        )
 
     def samples(self, rig_id: str, camera_ids: Sequence[str]) -> PreplanSamples:
         if not self._X:
             raise ValueError("the pre-plan recorded no samples")
-        return PreplanSamples(X=np.asarray(self._X), uv=np.asarray(self._uv).transpose(1, 0, 2),
-                              rig_id=rig_id, camera_ids=tuple(camera_ids),
-                              created=datetime.now(UTC).isoformat(timespec="seconds"))
+        return PreplanSamples(
+            X=np.asarray(self._X),
+            uv=np.asarray(self._uv).transpose(1, 0, 2),
+            rig_id=rig_id,
+            camera_ids=tuple(camera_ids),
+            created=datetime.now(UTC).isoformat(timespec="seconds"),
+        )

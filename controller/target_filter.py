@@ -75,6 +75,7 @@ class TargetEstimate:
         t: time of the estimate, s (the caller's clock).
         position: s*, shape (n,), px.
         velocity: ṡ*, shape (n,), px/s.
+        acceleration: s̈*, shape (n,), px/s² (zero for the constant-velocity model).
         position_std: 1σ of each position, shape (n,), px.
         frames: measurements fused since the last reset.
         coasting_s: time since the last measurement, s (0 right after an update).
@@ -83,6 +84,7 @@ class TargetEstimate:
     t: float
     position: FloatArray
     velocity: FloatArray
+    acceleration: FloatArray
     position_std: FloatArray
     frames: int
     coasting_s: float
@@ -97,6 +99,10 @@ def _transition(dim_x: int, dt: float) -> FloatArray:
 class TargetVelocityFilter:
     """Kalman filters for the n camera coordinates of a target (n = 2 per camera).
 
+    The n per-coordinate filters are independent; they run as one filterpy
+    ``KalmanFilter`` whose matrices are block-diagonal (one block per coordinate), which
+    is the same arithmetic with one call per cycle instead of n.
+
     ``update(s_star, t)`` fuses a measurement taken at time t (s); ``update(None, t)``
     is a predict-only step for a frame where the target was not detected. Times must
     increase strictly.
@@ -107,7 +113,7 @@ class TargetVelocityFilter:
             raise ValueError(f"n_coords must be a positive integer; got {n_coords!r}")
         self.n_coords = n_coords
         self.config = config or TargetFilterConfig()
-        self._filters: list[KalmanFilter] = []
+        self._kf: KalmanFilter | None = None
         self._t: float | None = None
         self._t_measured: float | None = None
         self._frames = 0
@@ -119,45 +125,50 @@ class TargetVelocityFilter:
 
     @property
     def initialized(self) -> bool:
-        return bool(self._filters)
+        return self._kf is not None
 
     def reset(self) -> None:
         """Forget the state; the next measurement re-initialises the filters."""
-        self._filters = []
+        self._kf = None
         self._t = None
         self._t_measured = None
         self._frames = 0
 
+    def _blocks(self, block: FloatArray) -> FloatArray:
+        """The block-diagonal matrix with one ``block`` per coordinate."""
+        out: FloatArray = np.kron(np.eye(self.n_coords), block).astype(np.float64)
+        return out
+
     def _init_filters(self, z: FloatArray, t: float) -> None:
         cfg = self.config
-        self._filters = []
-        for zi in z:
-            kf = KalmanFilter(dim_x=cfg.dim_x, dim_z=1)
-            kf.H = np.zeros((1, cfg.dim_x))
-            kf.H[0, 0] = 1.0
-            kf.R = np.array([[cfg.measurement_noise_px**2]])
-            kf.x = np.zeros((cfg.dim_x, 1))
-            kf.x[0, 0] = zi
-            prior = [
-                cfg.measurement_noise_px**2,
-                cfg.initial_velocity_std**2,
-                cfg.initial_acceleration_std**2,
-            ][: cfg.dim_x]
-            kf.P = np.diag(prior)
-            self._filters.append(kf)
+        d, n = cfg.dim_x, self.n_coords
+        kf = KalmanFilter(dim_x=d * n, dim_z=n)
+        h = np.zeros((1, d))
+        h[0, 0] = 1.0
+        kf.H = self._blocks(h)
+        kf.R = np.eye(n) * cfg.measurement_noise_px**2
+        x = np.zeros((n, d))
+        x[:, 0] = z
+        kf.x = x.reshape(-1, 1)
+        prior = [
+            cfg.measurement_noise_px**2,
+            cfg.initial_velocity_std**2,
+            cfg.initial_acceleration_std**2,
+        ][:d]
+        kf.P = self._blocks(np.diag(prior))
+        self._kf = kf
         self._t = t
         self._t_measured = t
         self._frames = 1
 
-    def _predict_to(self, t: float) -> None:
-        assert self._t is not None
-        dt = t - self._t
-        F = _transition(self.config.dim_x, dt)
-        Q = Q_discrete_white_noise(self.config.dim_x, dt=dt, var=self.config.process_noise)
-        for kf in self._filters:
-            # x = Fx; P = FPF' + Q
-            kf.predict(F=F, Q=Q)
-        self._t = t
+    def _states(self, dt: float) -> tuple[FloatArray, FloatArray]:
+        """Each coordinate's state extrapolated by dt, shape (n, dim_x), and the
+        variance of its position, shape (n,)."""
+        assert self._kf is not None
+        F = self._blocks(_transition(self.config.dim_x, dt))
+        x = (F @ self._kf.x).reshape(self.n_coords, self.config.dim_x)
+        var = np.diag(F @ self._kf.P @ F.T).reshape(self.n_coords, self.config.dim_x)[:, 0]
+        return x, var
 
     def update(self, s_star: ArrayLike | None, t: float) -> TargetEstimate | None:
         """Advance to time ``t`` (s) and fuse ``s_star`` (shape (n,), px) if given.
@@ -179,15 +190,22 @@ class TargetVelocityFilter:
             raise ValueError(f"time must increase: got t={t} after t={self._t}")
         if self._t_measured is not None and t - self._t_measured > self.config.max_gap_s:
             self.reset()
-        if not self.initialized:
+        if self._kf is None:
             if z is None:
                 return None
             self._init_filters(z, t)
             return self.estimate()
-        self._predict_to(t)
+        assert self._t is not None
+        dt = t - self._t
+        F = self._blocks(_transition(self.config.dim_x, dt))
+        Q = self._blocks(
+            Q_discrete_white_noise(self.config.dim_x, dt=dt, var=self.config.process_noise)
+        )
+        # x = Fx; P = FPF' + Q  (the measured Δt, not the nominal period)
+        self._kf.predict(F=F, Q=Q)
+        self._t = t
         if z is not None:
-            for kf, zi in zip(self._filters, z, strict=True):
-                kf.update(np.array([[zi]]))
+            self._kf.update(z.reshape(-1, 1))
             self._t_measured = t
             self._frames += 1
         return self.estimate()
@@ -195,19 +213,19 @@ class TargetVelocityFilter:
     def estimate(self, t: float | None = None) -> TargetEstimate | None:
         """The current estimate, or its extrapolation to a later time ``t`` (s) without
         changing the filter (used to compensate for latency)."""
-        if not self.initialized:
+        if self._kf is None:
             return None
         assert self._t is not None and self._t_measured is not None
         t_eval = self._t if t is None else float(t)
         if not math.isfinite(t_eval) or t_eval < self._t:
             raise ValueError(f"can only extrapolate forward from t={self._t}; got {t!r}")
-        F = _transition(self.config.dim_x, t_eval - self._t)
-        states = np.hstack([F @ kf.x for kf in self._filters])  # (dim_x, n)
-        var = np.array([(F @ kf.P @ F.T)[0, 0] for kf in self._filters])
+        x, var = self._states(t_eval - self._t)
+        accel = x[:, 2].copy() if self.config.dim_x == 3 else np.zeros(self.n_coords)
         return TargetEstimate(
             t=t_eval,
-            position=states[0].copy(),
-            velocity=states[1].copy(),
+            position=x[:, 0].copy(),
+            velocity=x[:, 1].copy(),
+            acceleration=accel,
             position_std=np.sqrt(var),
             frames=self._frames,
             coasting_s=t_eval - self._t_measured,

@@ -298,8 +298,9 @@ class MarkerDetector:
         ring = self._find("ring", image, hints["ring"], discs)
         return FrameDetections(disc=disc[0], ring=ring[0])
 
-    def _window(self, image: UInt8Array,
-                hint: tuple[float, float]) -> tuple[int, int, int, int] | None:
+    def _window(
+        self, image: UInt8Array, hint: tuple[float, float]
+    ) -> tuple[int, int, int, int] | None:
         H, W = image.shape
         half = self.config.window_half_px
         u, v = round(hint[0]), round(hint[1])
@@ -313,21 +314,35 @@ class MarkerDetector:
         out = image.copy()
         for c in discs:
             radius = math.sqrt(c.area_px / math.pi) + 1.5
-            cv2.circle(out, (round(c.uv[0]), round(c.uv[1])), math.ceil(radius),
-                       int(self.config.background), thickness=-1)
+            cv2.circle(
+                out,
+                (round(c.uv[0]), round(c.uv[1])),
+                math.ceil(radius),
+                int(self.config.background),
+                thickness=-1,
+            )
         return out
 
-    def _find(self, kind: str, image: UInt8Array, hint: tuple[float, float] | None,
-              discs: list[_Candidate]) -> tuple[MarkerDetection, _Candidate | None]:
+    def _find(
+        self,
+        kind: str,
+        image: UInt8Array,
+        hint: tuple[float, float] | None,
+        discs: list[_Candidate],
+    ) -> tuple[MarkerDetection, _Candidate | None]:
         """One marker: in the window around the hint, then in the full frame. For the
         ring, where the disc may cover it: as seen, then with the disc blanked out, then
         by the occluded-ring fit. Returns the detection and its candidate."""
         H, W = image.shape
         cfg = self.config
         box = self._window(image, hint) if hint is not None else None
-        near = [c for c in discs if hint is not None and math.hypot(
-            c.uv[0] - hint[0], c.uv[1] - hint[1]) < cfg.ring_outer_radius_px[1]
-            + cfg.disc_radius_px[1]]
+        near = [
+            c
+            for c in discs
+            if hint is not None
+            and math.hypot(c.uv[0] - hint[0], c.uv[1] - hint[1])
+            < cfg.ring_outer_radius_px[1] + cfg.disc_radius_px[1]
+        ]
         blanked: UInt8Array | None = None
         if box is not None:
             assert hint is not None
@@ -335,9 +350,12 @@ class MarkerDetector:
             for view in views:
                 if view is None:
                     view = blanked = self._blanked(image, near)
-                inside = [c for c in self._candidates(view, box, kind)
-                          if box[0] - 0.5 <= c.uv[0] < box[2] - 0.5
-                          and box[1] - 0.5 <= c.uv[1] < box[3] - 0.5]
+                inside = [
+                    c
+                    for c in self._candidates(view, box, kind)
+                    if box[0] - 0.5 <= c.uv[0] < box[2] - 0.5
+                    and box[1] - 0.5 <= c.uv[1] < box[3] - 0.5
+                ]
                 best = _nearest(inside, hint)
                 if best is not None:
                     return _detection(MarkerStatus.FOUND_WINDOW, best), best
@@ -345,7 +363,7 @@ class MarkerDetector:
                 fit = self._occluded_ring(blanked, box, hint, near)
                 if fit is not None:
                     return _detection(MarkerStatus.FOUND_WINDOW, fit, occluded=True), fit
-        for view in ([image] if kind == "disc" or not discs else [image, None]):
+        for view in [image] if kind == "disc" or not discs else [image, None]:
             if view is None:
                 view = self._blanked(image, discs)
             best = _nearest(self._candidates(view, (0, 0, W, H), kind), hint)
@@ -353,9 +371,13 @@ class MarkerDetector:
                 return _detection(MarkerStatus.FOUND_FULL_FRAME, best), best
         return LOST, None
 
-    def _occluded_ring(self, image: UInt8Array, box: tuple[int, int, int, int],
-                       hint: tuple[float, float],
-                       discs: list[_Candidate]) -> _Candidate | None:
+    def _occluded_ring(
+        self,
+        image: UInt8Array,
+        box: tuple[int, int, int, int],
+        hint: tuple[float, float],
+        discs: list[_Candidate],
+    ) -> _Candidate | None:
         """The ring's centre when the disc covers part of its band (the disc already
         blanked out of ``image``).
 
@@ -376,8 +398,9 @@ class MarkerDetector:
         if u1 - u0 < 8 or v1 - v0 < 8:
             return None
         roi = image[v0:v1, u0:u1]
-        threshold = cfg.threshold if cfg.threshold is not None else (
-            cfg.background + cfg.min_contrast)
+        threshold = (
+            cfg.threshold if cfg.threshold is not None else (cfg.background + cfg.min_contrast)
+        )
         _, binary = cv2.threshold(roi, threshold, 255, cv2.THRESH_BINARY)
         contours, _ = cv2.findContours(binary, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
         long_contours = [c.reshape(-1, 2) for c in contours if len(c) >= 8]
@@ -387,8 +410,9 @@ class MarkerDetector:
         blank_radii = [math.ceil(math.sqrt(c.area_px / math.pi) + 1.5) + 0.5 for c in discs]
         for c, radius in zip(discs, blank_radii, strict=True):  # drop the cut edge
             pts = pts[np.hypot(pts[:, 0] - c.uv[0], pts[:, 1] - c.uv[1]) > radius + 2.0]
-        pts = pts[np.hypot(pts[:, 0] - hint[0], pts[:, 1] - hint[1])
-                  < cfg.ring_outer_radius_px[1] + 4.0]
+        pts = pts[
+            np.hypot(pts[:, 0] - hint[0], pts[:, 1] - hint[1]) < cfg.ring_outer_radius_px[1] + 4.0
+        ]
         if len(pts) < 24:
             return None
         # Start from the circle enclosing the ring's blob: its outer edge survives the
@@ -445,14 +469,18 @@ class MarkerDetector:
                 return None
             centre = np.array([float((w * uu).sum()) / total, float((w * vv).sum()) / total])
         ratio = r_in / r_out
-        if not (cfg.ring_outer_radius_px[0] <= r_out <= cfg.ring_outer_radius_px[1]
-                and cfg.ring_inner_ratio[0] <= ratio <= cfg.ring_inner_ratio[1]):
+        if not (
+            cfg.ring_outer_radius_px[0] <= r_out <= cfg.ring_outer_radius_px[1]
+            and cfg.ring_inner_ratio[0] <= ratio <= cfg.ring_inner_ratio[1]
+        ):
             return None
-        return _Candidate("ring", (float(centre[0]), float(centre[1])),
-                          math.pi * (r_out**2 - r_in**2))
+        return _Candidate(
+            "ring", (float(centre[0]), float(centre[1])), math.pi * (r_out**2 - r_in**2)
+        )
 
-    def _candidates(self, image: UInt8Array, region: tuple[int, int, int, int],
-                    want: str) -> list[_Candidate]:
+    def _candidates(
+        self, image: UInt8Array, region: tuple[int, int, int, int], want: str
+    ) -> list[_Candidate]:
         """The ``want`` ("disc" or "ring") candidates wholly inside ``region`` =
         (u0, v0, u1, v1)."""
         cfg = self.config
@@ -528,7 +556,10 @@ class MarkerDetector:
         return out
 
     def _patch(
-        self, roi: UInt8Array, binary: NDArray[Any], rect: tuple[int, int, int, int],
+        self,
+        roi: UInt8Array,
+        binary: NDArray[Any],
+        rect: tuple[int, int, int, int],
         background: float | None = None,
     ) -> tuple[int, int, NDArray[np.float32], NDArray[np.bool_]]:
         """A blob's bounding box grown by the patch padding: its corner (bx, by), roi px,
@@ -664,13 +695,15 @@ def _nearest(cands: list[_Candidate], hint: tuple[float, float] | None) -> _Cand
     return min(cands, key=lambda c: (c.uv[0] - hint[0]) ** 2 + (c.uv[1] - hint[1]) ** 2)
 
 
-def _detection(status: MarkerStatus, cand: _Candidate, *,
-               occluded: bool = False) -> MarkerDetection:
+def _detection(
+    status: MarkerStatus, cand: _Candidate, *, occluded: bool = False
+) -> MarkerDetection:
     return MarkerDetection(status, np.array(cand.uv), cand.area_px, occluded=occluded)
 
 
-def _fit_concentric(outer: FloatArray,
-                    inner: FloatArray) -> tuple[FloatArray, float, float, float] | None:
+def _fit_concentric(
+    outer: FloatArray, inner: FloatArray
+) -> tuple[FloatArray, float, float, float] | None:
     """Algebraic (Kåsa) fit of two concentric circles to edge points (N, 2), px:
     (centre (2,), outer radius, inner radius, RMS residual), or None for fewer than 8
     points on either circle."""
@@ -681,7 +714,7 @@ def _fit_concentric(outer: FloatArray,
     A = np.zeros((len(pts), 4))
     A[:, :2] = 2.0 * pts
     A[: len(outer), 2] = 1.0
-    A[len(outer):, 3] = 1.0
+    A[len(outer) :, 3] = 1.0
     try:
         sol = np.linalg.solve(A.T @ A, A.T @ np.sum(pts * pts, axis=1))
     except np.linalg.LinAlgError:
@@ -690,6 +723,10 @@ def _fit_concentric(outer: FloatArray,
     if np.any(r2 <= 0.0):
         return None
     r_out, r_in = (math.sqrt(float(v)) for v in r2)
-    resid = np.concatenate([np.hypot(*(pts[: len(outer)] - sol[:2]).T) - r_out,
-                            np.hypot(*(pts[len(outer):] - sol[:2]).T) - r_in])
+    resid = np.concatenate(
+        [
+            np.hypot(*(pts[: len(outer)] - sol[:2]).T) - r_out,
+            np.hypot(*(pts[len(outer) :] - sol[:2]).T) - r_in,
+        ]
+    )
     return sol[:2] + origin, r_out, r_in, float(np.sqrt(np.mean(resid * resid)))

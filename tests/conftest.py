@@ -14,3 +14,19 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile("ci" if os.environ.get("CI") == "true" else "dev")
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def sim_rig_and_preplan():
+    """The default rig, the robot drawn with seed 0 and its pre-plan, executed once per
+    test session on the simulated robot (about 10 s)."""
+    from controller.experiments import profile_config, run_preplan
+    from controller.sim.rig import SimRig
+
+    config = profile_config("paper")
+    robot = SimRig.draw_robot(config, 0)
+    samples, _ = run_preplan(config, robot, 0, rig_id="sim-seed0")
+    return config, robot, samples

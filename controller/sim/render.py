@@ -411,8 +411,9 @@ class CameraRenderer:
         image: UInt8Array = self._bank[bank_index].copy()
         patches: list[tuple[int, int, FloatArray, FloatArray]] = []
         # back to front: the ring first, the disc over it
-        for marker in sorted(markers, key=lambda m: m.shape.kind == "disc"
-                             if isinstance(m, MarkerPose) else False):
+        for marker in sorted(
+            markers, key=lambda m: m.shape.kind == "disc" if isinstance(m, MarkerPose) else False
+        ):
             if not isinstance(marker, MarkerPose):
                 raise ValueError(f"markers must be MarkerPose; got {type(marker).__name__}")
             geometry = self._ellipse(marker)
@@ -447,8 +448,12 @@ def _composite(
         i = 0
         while i < len(merged):
             ub, vb, valb, covb = merged[i]
-            if not (ub < u0 + val.shape[1] and u0 < ub + valb.shape[1]
-                    and vb < v0 + val.shape[0] and v0 < vb + valb.shape[0]):
+            if not (
+                ub < u0 + val.shape[1]
+                and u0 < ub + valb.shape[1]
+                and vb < v0 + val.shape[0]
+                and v0 < vb + valb.shape[0]
+            ):
                 i += 1
                 continue
             uu, vv = min(u0, ub), min(v0, vb)

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controller.hardware import Observation
-from controller.kinematics import DeltaGeometry
+from controller.kinematics import DeltaGeometry, as_point
 from controller.sim.camera_model import PinholeCamera
 from controller.sim.render import (
     CameraRenderer,
@@ -50,6 +50,9 @@ class RigConfig:
         render: image formation (levels, read noise).
         disc: end-effector marker; ring: target marker.
         period_s: control period, s (48 ms; 13.3 ms in the "fast" profile).
+        home_mm: where the robot waits at the start of every trial, mm, base frame;
+            None = the centre of the workspace box's top face (arms raised, out of the
+            way of the belt and the operator's hand).
     """
 
     nominal: DeltaGeometry = field(default_factory=DeltaGeometry)
@@ -59,8 +62,10 @@ class RigConfig:
     k1: float = -0.1
     width: int = 640
     height: int = 480
-    camera_offsets: tuple[tuple[float, float, float], ...] = ((-450.0, -1430.0, 300.0),
-                                                              (450.0, -1430.0, 300.0))
+    camera_offsets: tuple[tuple[float, float, float], ...] = (
+        (-450.0, -1430.0, 300.0),
+        (450.0, -1430.0, 300.0),
+    )
     exposure_s: float = 0.010
     camera_latency_s: float = 0.0
     exposure_samples: int = 5
@@ -68,6 +73,7 @@ class RigConfig:
     disc: MarkerShape = field(default_factory=lambda: MarkerShape("disc", 8.0))
     ring: MarkerShape = field(default_factory=lambda: MarkerShape("ring", 24.0, 14.0))
     period_s: float = 0.048
+    home_mm: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period_s) and self.period_s > 0):
@@ -81,13 +87,27 @@ class RigConfig:
         if len(self.camera_offsets) < 2:
             raise ValueError("the rig needs at least 2 cameras")
 
+    def home(self) -> FloatArray:
+        """The robot's start position, shape (3,), mm, base frame."""
+        if self.home_mm is not None:
+            return np.asarray(self.home_mm, dtype=np.float64)
+        lo, hi = self.nominal.workspace_bounds()
+        return np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2]])
+
     def cameras(self) -> tuple[PinholeCamera, ...]:
         """The true cameras, each looking at the workspace centre from its offset."""
         c = np.asarray(self.nominal.workspace_center)
-        return tuple(PinholeCamera(position=tuple(float(v) for v in c + np.asarray(off)),
-                                   look_at=tuple(float(v) for v in c), focal_px=self.focal_px,
-                                   width=self.width, height=self.height, k1=self.k1)
-                     for off in self.camera_offsets)
+        return tuple(
+            PinholeCamera(
+                position=as_point(c + np.asarray(off)),
+                look_at=as_point(c),
+                focal_px=self.focal_px,
+                width=self.width,
+                height=self.height,
+                k1=self.k1,
+            )
+            for off in self.camera_offsets
+        )
 
 
 @dataclass(frozen=True)
@@ -112,15 +132,24 @@ class SimRig:
             robot across trials — and seeds image noise (``noise_seed``).
     """
 
-    def __init__(self, config: RigConfig, *, true_robot: TrueRobot, noise_seed: int,
-                 scene: Scene | None = None, start_p: ArrayLike | None = None,
-                 t0: float = 0.0) -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        *,
+        true_robot: TrueRobot,
+        noise_seed: int,
+        scene: Scene | None = None,
+        start_p: ArrayLike | None = None,
+        t0: float = 0.0,
+    ) -> None:
         self.config = config
         self.true_robot = true_robot
         self.cameras = config.cameras()
         rng = np.random.default_rng(noise_seed)
-        self.renderers = [CameraRenderer(cam, config.render, rng=np.random.default_rng(
-            rng.integers(2**63))) for cam in self.cameras]
+        self.renderers = [
+            CameraRenderer(cam, config.render, rng=np.random.default_rng(rng.integers(2**63)))
+            for cam in self.cameras
+        ]
         cam_positions = np.array([cam.position for cam in self.cameras])
         centre = np.asarray(config.nominal.workspace_center)
         # Both markers are mounted facing the cameras; a Delta platform only translates.
@@ -128,7 +157,7 @@ class SimRig:
         self.scene: Scene = scene or StaticScene()
         self.target_visible = True
         self.t0 = t0
-        start = np.asarray(start_p if start_p is not None else centre, dtype=np.float64)
+        start = np.asarray(start_p if start_p is not None else config.home(), dtype=np.float64)
         self.robot = SimRobot(true_robot, config.dynamics, start, t0=t0)
 
     @staticmethod
@@ -169,12 +198,15 @@ class SimRig:
             markers.append(MarkerPose(cfg.ring, self.target_at(times), self.marker_normal))
         frames = tuple(r.render(markers) for r in self.renderers)
         t_mid = start + 0.5 * cfg.exposure_s
-        return Observation(t=t, frames=frames, frame_times=tuple(t_mid for _ in frames),
-                           encoders=self.robot.encoders_at(t))
+        return Observation(
+            t=t,
+            frames=frames,
+            frame_times=tuple(t_mid for _ in frames),
+            encoders=self.robot.encoders_at(t),
+        )
 
     def truth_at(self, t: float) -> Truth:
-        return Truth(t=t, end_effector=self.robot.positions_at(t)[0],
-                     target=self.target_at(t)[0])
+        return Truth(t=t, end_effector=self.robot.positions_at(t)[0], target=self.target_at(t)[0])
 
     def true_image_points(self, X: ArrayLike) -> FloatArray:
         """True (distorted) projections of base-frame points in every camera,

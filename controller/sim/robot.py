@@ -13,6 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.kinematics import (
     DeltaGeometry,
+    as_point,
     forward_kinematics,
     forward_kinematics_batch,
     inverse_kinematics,
@@ -58,21 +59,27 @@ class TrueRobot:
     encoder_offsets: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @classmethod
-    def draw(cls, nominal: DeltaGeometry, errors: RobotErrors,
-             rng: np.random.Generator) -> TrueRobot:
+    def draw(
+        cls, nominal: DeltaGeometry, errors: RobotErrors, rng: np.random.Generator
+    ) -> TrueRobot:
         """A robot whose dimensions deviate from ``nominal`` as ``errors`` says."""
-        lengths = {name: getattr(nominal, name) + rng.normal(0.0, errors.length_mm)
-                   for name in ("R", "r", "L1", "L2")}
+        lengths = {
+            name: getattr(nominal, name) + rng.normal(0.0, errors.length_mm)
+            for name in ("R", "r", "L1", "L2")
+        }
         alpha = np.asarray(nominal.alpha) + np.radians(rng.normal(0.0, errors.arm_angle_deg, 3))
-        geometry = replace(nominal, alpha=tuple(float(a) for a in alpha), **lengths)
+        geometry = replace(nominal, alpha=as_point(alpha), **lengths)
         offsets = np.radians(rng.normal(0.0, errors.encoder_offset_deg, 3))
-        return cls(geometry=geometry, encoder_offsets=(float(offsets[0]), float(offsets[1]),
-                                                       float(offsets[2])))
+        return cls(
+            geometry=geometry,
+            encoder_offsets=as_point(offsets),
+        )
 
     def true_angles(self, encoder_theta: ArrayLike) -> FloatArray:
         """True joint angles for encoder readings, shape (..., 3), rad."""
         out: FloatArray = np.asarray(encoder_theta, dtype=np.float64) - np.asarray(
-            self.encoder_offsets)
+            self.encoder_offsets
+        )
         return out
 
     def open_loop_errors(self, nominal: DeltaGeometry, points: ArrayLike) -> FloatArray:
@@ -118,8 +125,9 @@ class JointDynamics:
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"JointDynamics.{name} must be ≥ 0; got {value!r}")
         if not self.joint_limits[0] < self.joint_limits[1]:
-            raise ValueError(f"JointDynamics.joint_limits must be (min, max); "
-                             f"got {self.joint_limits}")
+            raise ValueError(
+                f"JointDynamics.joint_limits must be (min, max); got {self.joint_limits}"
+            )
 
 
 class SimRobot:
@@ -131,8 +139,9 @@ class SimRobot:
     exposure (``positions_between``).
     """
 
-    def __init__(self, true_robot: TrueRobot, dynamics: JointDynamics,
-                 start_p: ArrayLike, t0: float = 0.0) -> None:
+    def __init__(
+        self, true_robot: TrueRobot, dynamics: JointDynamics, start_p: ArrayLike, t0: float = 0.0
+    ) -> None:
         self.true_robot = true_robot
         self.dynamics = dynamics
         self._theta = [float(v) for v in inverse_kinematics(start_p, true_robot.geometry)]
@@ -212,8 +221,10 @@ class SimRobot:
         times = np.asarray(self._history_t)
         tt = np.atleast_1d(np.asarray(t, dtype=np.float64))
         if tt.min() < times[0] - 1e-9 or tt.max() > times[-1] + 1e-9:
-            raise ValueError(f"times {tt.min()}…{tt.max()} s are outside the recorded "
-                             f"history {times[0]}…{times[-1]} s")
+            raise ValueError(
+                f"times {tt.min()}…{tt.max()} s are outside the recorded "
+                f"history {times[0]}…{times[-1]} s"
+            )
         V = np.asarray(self._history_theta)
         out: FloatArray = np.stack([np.interp(tt, times, V[:, k]) for k in range(3)], axis=-1)
         return out
@@ -230,5 +241,5 @@ class SimRobot:
         step = math.radians(self.dynamics.encoder_resolution_deg)
         if step > 0:
             reading = np.round(reading / step) * step
-        return reading
-
+        out: FloatArray = reading
+        return out

@@ -22,8 +22,7 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
-FREEHAND_PATHS = ("circle", "square", "figure_eight", "lemniscate", "zig_zag",
-                  "decreasing_spiral")
+FREEHAND_PATHS = ("circle", "square", "figure_eight", "lemniscate", "zig_zag", "decreasing_spiral")
 
 
 class Scene:
@@ -90,8 +89,9 @@ class ConveyorScene(Scene):
     def _x(self, t: FloatArray) -> FloatArray:
         w = 2.0 * math.pi * self.ripple_hz
         # x(t) = ∫ v (1 + a sin(w t + φ)) dt
-        travelled = self.speed * (t + self.ripple / w * (math.cos(self.phase)
-                                                         - np.cos(w * t + self.phase)))
+        travelled = self.speed * (
+            t + self.ripple / w * (math.cos(self.phase) - np.cos(w * t + self.phase))
+        )
         out: FloatArray = self.x_start + travelled
         return out
 
@@ -134,13 +134,49 @@ def freehand_path(name: str, n: int = 2000) -> FloatArray:
     return pts
 
 
+_CLOSED_PATHS = ("circle", "square", "figure_eight", "lemniscate")
+
+
+def _smooth_path(pts: FloatArray, closed: bool, sigma_mm: float) -> FloatArray:
+    """Resample a polyline to 1 mm steps and smooth it with a Gaussian of ``sigma_mm``
+    of arc length: a hand rounds the corners of a drawn square or zig-zag."""
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.arange(0.0, arc[-1], 1.0)
+    dense = np.stack([np.interp(s, arc, pts[:, k]) for k in range(2)], axis=-1)
+    half = int(4 * sigma_mm)
+    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_mm) ** 2)
+    kernel /= kernel.sum()
+    padded = (
+        np.pad(dense, ((half, half), (0, 0)), mode="wrap")
+        if closed
+        else np.pad(dense, ((half, half), (0, 0)), mode="edge")
+    )
+    out: FloatArray = np.stack(
+        [np.convolve(padded[:, k], kernel, mode="valid") for k in range(2)], axis=-1
+    )
+    return out
+
+
+def _curvature(pts: FloatArray) -> FloatArray:
+    """Unsigned curvature along a 1 mm-step polyline, shape (n,), 1/mm."""
+    d = np.gradient(pts, axis=0)
+    dd = np.gradient(d, axis=0)
+    num = np.abs(d[:, 0] * dd[:, 1] - d[:, 1] * dd[:, 0])
+    out: FloatArray = num / np.maximum(np.linalg.norm(d, axis=1) ** 3, 1e-12)
+    return out
+
+
 @dataclass
 class FreehandScene(Scene):
     """A hand moving the target along a named path in the horizontal plane z = ``z`` at
     about ``speed`` mm/s with ±``wander`` relative speed wander and a ``tremor_mm``
     tremor at ``tremor_hz``, then stopping and holding for ``hold_s``.
 
-    The wander and tremor are seeded by ``seed`` (different per trial).
+    Like a hand, it rounds corners (the path is smoothed over ``corner_mm`` of arc
+    length) and slows down in tight curves by the two-thirds power law of human drawing
+    movements (speed ∝ curvature^(−1/3)), at full speed on curves wider than
+    ``full_speed_radius_mm``. The wander and tremor are seeded by ``seed``.
     """
 
     path: str = "circle"
@@ -152,16 +188,21 @@ class FreehandScene(Scene):
     center: tuple[float, float] = (0.0, 0.0)
     z: float = -380.0
     seed: int = 0
+    corner_mm: float = 8.0
+    full_speed_radius_mm: float = 60.0
     name: str = field(init=False)
     duration_s: float = field(init=False)
     moving_s: float = field(init=False)
 
     def __post_init__(self) -> None:
         self.name = self.path
-        pts = freehand_path(self.path)
+        pts = _smooth_path(freehand_path(self.path), self.path in _CLOSED_PATHS, self.corner_mm)
         seglen = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         self._arc = np.concatenate([[0.0], np.cumsum(seglen)])
         self._pts = pts
+        # two-thirds power law: v ∝ κ^(−1/3), capped at full speed
+        kappa0 = 1.0 / self.full_speed_radius_mm
+        self._slow = (kappa0 / np.maximum(_curvature(pts), kappa0)) ** (1.0 / 3.0)
         rng = np.random.default_rng(self.seed)
         # Speed wander: a sum of three slow sinusoids, scaled to ±wander.
         self._wander_f = rng.uniform(0.15, 0.6, 3)
@@ -174,7 +215,8 @@ class FreehandScene(Scene):
         t_grid, s_grid = [0.0], [0.0]
         while s_grid[-1] < self._arc[-1]:
             t = t_grid[-1]
-            s_grid.append(s_grid[-1] + self._speed(t) * dt)
+            slow = float(np.interp(s_grid[-1], self._arc, self._slow))
+            s_grid.append(s_grid[-1] + self._speed(t) * slow * dt)
             t_grid.append(t + dt)
         self._t_grid = np.asarray(t_grid)
         self._s_grid = np.minimum(np.asarray(s_grid), self._arc[-1])

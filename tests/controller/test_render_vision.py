@@ -264,8 +264,10 @@ def test_disc_overlapping_ring_both_found_by_brightness(
                 occluded += found.ring.occluded
                 if 4.0 <= rho <= 14.0:
                     assert found.ring.occluded, (rho, angle)
-    print(f"overlap: worst disc {worst['disc']:.3f} px, worst ring {worst['ring']:.3f} px, "
-          f"{occluded} occluded ring fits")
+    print(
+        f"overlap: worst disc {worst['disc']:.3f} px, worst ring {worst['ring']:.3f} px, "
+        f"{occluded} occluded ring fits"
+    )
     # the occluded-ring fit models the ring as a circle; its ~4 % perspective
     # ellipticity leaves up to ~0.3 px while the disc sits on the band
     assert worst["disc"] < 0.3 and worst["ring"] < 0.35

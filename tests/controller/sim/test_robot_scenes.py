@@ -81,8 +81,9 @@ def test_positions_are_the_true_forward_kinematics():
     sim = make_robot()
     sim.command([0.3, -0.2, 0.1], 0.0)
     sim.advance_to(0.2)
-    np.testing.assert_allclose(sim.positions_at(sim.t)[0],
-                               forward_kinematics(sim.theta, sim.true_robot.geometry))
+    np.testing.assert_allclose(
+        sim.positions_at(sim.t)[0], forward_kinematics(sim.theta, sim.true_robot.geometry)
+    )
 
 
 def test_nan_command_is_refused():
