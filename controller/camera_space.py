@@ -297,15 +297,21 @@ class ViewParameterEstimator:
         uv: their detected image points in this camera, shape (N, 2), px.
         l_min: clamp of eq (17)'s distance, px.
         weighted: False gives the unweighted fit of eq (14) for every target.
+        refit_px: re-fit only when the target moved more than this, px (0 = any move;
+            eq (17)'s weights hardly change over a fraction of l_min).
     """
 
     def __init__(
-        self, X: ArrayLike, uv: ArrayLike, *, l_min: float = 1.0, weighted: bool = True
+        self, X: ArrayLike, uv: ArrayLike, *, l_min: float = 1.0, weighted: bool = True,
+        refit_px: float = 0.0,
     ) -> None:
         self.X = _as_finite(X, "X").copy()
         self.uv = _as_finite(uv, "uv").copy()
         self.l_min = float(l_min)
         self.weighted = weighted
+        if not (np.isfinite(refit_px) and refit_px >= 0.0):
+            raise ValueError(f"refit_px must be ≥ 0; got {refit_px}")
+        self.refit_px = float(refit_px)
         self.global_P = fit_view_parameters(self.X, self.uv)  # validates shapes too
         self._system = _NormalisedSystem(self.X, self.uv)
         self._last_target: FloatArray | None = None
@@ -314,13 +320,16 @@ class ViewParameterEstimator:
     def fit(self, uv_target: ArrayLike | None) -> FloatArray:
         """View parameters for a point of interest at ``uv_target`` (shape (2,), px).
 
-        The fit is redone only when the target moved (paper §5.4); ``None`` returns the
-        unweighted global fit.
+        The fit is redone only when the target moved (paper §5.4) by more than
+        ``refit_px`` since the last fit; ``None`` returns the unweighted global fit.
         """
         if uv_target is None or not self.weighted:
             return self.global_P
         t = _as_finite(uv_target, "uv_target")
-        if self._last_target is not None and np.array_equal(t, self._last_target):
+        if self._last_target is not None and (
+            np.array_equal(t, self._last_target)
+            or float(np.hypot(*(t - self._last_target))) < self.refit_px
+        ):
             return self._last_P
         self._last_P = self._system.solve(sample_weights(self.uv, t, l_min=self.l_min))
         self._last_target = t.copy()

@@ -57,6 +57,8 @@ class ControllerConfig:
         target_filter: Kalman filter tuning (Appendix A).
         weighted: eq (17) weights (False: the unweighted fit of eq 14).
         l_min_px: clamp on eq (17)'s distance, px.
+        refit_px: re-estimate the view parameters when the target moved more than this
+            since the last fit, px (0 = whenever it moved, as the paper does).
         stiction_compensation: raise joint commands below this speed (rad/s) to it while
             the error is above ``stiction_min_error_px`` (0 = off).
         stiction_min_error_px: see ``stiction_compensation``.
@@ -80,6 +82,7 @@ class ControllerConfig:
     target_filter: TargetFilterConfig = field(default_factory=TargetFilterConfig)
     weighted: bool = True
     l_min_px: float = 1.0
+    refit_px: float = 0.0
     stiction_compensation: float = 0.0
     stiction_min_error_px: float = 0.3
     dead_reckoning_mm: float = 40.0
@@ -99,6 +102,7 @@ class ControllerConfig:
             "stiction_compensation",
             "stiction_min_error_px",
             "dead_reckoning_mm",
+            "refit_px",
             "dead_reckoning_s",
         ):
             value = getattr(self, name)
@@ -129,6 +133,7 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         ),
         target_filter=TargetFilterConfig(model="ca", process_noise=30000.0),
         feedforward_lead_s=0.07,
+        refit_px=0.25,
     )
     return replace(base, **switches)  # type: ignore[arg-type]
 
@@ -165,7 +170,8 @@ class CSMController:
         self.n_cams = preplan.n_cameras
         self.estimators = [
             ViewParameterEstimator(
-                preplan.X, preplan.uv[c], l_min=config.l_min_px, weighted=config.weighted
+                preplan.X, preplan.uv[c], l_min=config.l_min_px, weighted=config.weighted,
+                refit_px=config.refit_px,
             )
             for c in range(self.n_cams)
         ]

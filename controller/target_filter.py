@@ -165,9 +165,12 @@ class TargetVelocityFilter:
         """Each coordinate's state extrapolated by dt, shape (n, dim_x), and the
         variance of its position, shape (n,)."""
         assert self._kf is not None
-        F = self._blocks(_transition(self.config.dim_x, dt))
-        x = (F @ self._kf.x).reshape(self.n_coords, self.config.dim_x)
-        var = np.diag(F @ self._kf.P @ F.T).reshape(self.n_coords, self.config.dim_x)[:, 0]
+        d, n = self.config.dim_x, self.n_coords
+        F1 = _transition(d, dt)
+        x = self._kf.x.reshape(n, d) @ F1.T
+        # the coordinates' diagonal blocks of P, shape (n, d, d)
+        blocks = self._kf.P.reshape(n, d, n, d)[np.arange(n), :, np.arange(n), :]
+        var = np.einsum("j,ijk,k->i", F1[0], blocks, F1[0])
         return x, var
 
     def update(self, s_star: ArrayLike | None, t: float) -> TargetEstimate | None:
