@@ -81,6 +81,7 @@ def _bench(args: argparse.Namespace) -> int:
         quick=args.quick,
         rig_overrides=overrides,
         workers=args.workers,
+        ablation=args.ablation,
     )
     bar = _progress_bar()
     try:
@@ -145,6 +146,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="comma-separated: paper, improved, kinematic",
     )
     bench.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    bench.add_argument(
+        "--ablation",
+        action="store_true",
+        help="also run improved with each of its switches reverted in turn (125 trials)",
+    )
     bench.add_argument("--json", metavar="PATH", help="write the report as JSON")
     bench.add_argument("--md", metavar="PATH", help="write the tables as Markdown")
     bench.add_argument("--figures", metavar="DIR", help="write figures like the paper's 6-8")

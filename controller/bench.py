@@ -22,8 +22,11 @@ from typing import Any
 import numpy as np
 
 from controller.experiments import (
+    ABLATIONS,
+    ALL_ON,
     TrialResult,
     TrialSpec,
+    ablation_trials,
     profile_config,
     protocol_trials,
     run_preplan,
@@ -45,6 +48,7 @@ class BenchOptions:
     quick: bool = False
     rig_overrides: dict[str, Any] | None = None
     workers: int | None = None
+    ablation: bool = False
 
 
 def load_paper_results() -> dict[str, Any]:
@@ -90,7 +94,7 @@ def _summarise(results: list[TrialResult]) -> dict[str, Any]:
             freehand[s.gain_key][s.path] = {
                 k: r.metrics[k] for k in ("rms_mm", "final_mm", "vms_rms_mm", "vms_final_mm")
             }
-    for gain_key, trials in static.items():
+    for gain_key, trials in sorted(static.items(), key=lambda kv: kv[0] != "2.3"):
         block: dict[str, Any] = _stats([t.metrics["error_mm"] for t in trials])
         block["duration_s"] = float(np.mean([t.metrics["duration_s"] for t in trials]))
         block["completed"] = int(sum(t.metrics["completed"] for t in trials))
@@ -109,7 +113,7 @@ def _summarise(results: list[TrialResult]) -> dict[str, Any]:
     if conv:
         out["conveyor"] = {k: dict(v) for k, v in conv.items()}
         out["conveyor_vms"] = {k: dict(v) for k, v in conv_vms.items()}
-    for gain_key, paths in freehand.items():
+    for gain_key, paths in sorted(freehand.items(), key=lambda kv: kv[0] != "2.7"):
         out["freehand" if gain_key == "2.7" else f"freehand_{gain_key}"] = {
             p: {"rms_mm": m["rms_mm"], "final_mm": m["final_mm"]} for p, m in paths.items()
         }
@@ -119,6 +123,22 @@ def _summarise(results: list[TrialResult]) -> dict[str, Any]:
     ms = np.concatenate([r.compute_ms for r in results]) if results else np.zeros(1)
     out["cycle_ms"] = {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
     return out
+
+
+def _summarise_ablation(results: list[TrialResult]) -> dict[str, Any]:
+    static = [r.metrics["error_mm"] for r in results if r.spec.protocol == "static"]
+    conveyor: dict[str, list[float]] = defaultdict(list)
+    for r in results:
+        if r.spec.protocol == "conveyor":
+            conveyor[f"{r.spec.speed:g}"].append(r.metrics["rms_mm"])
+    freehand = [r.metrics["rms_mm"] for r in results if r.spec.protocol == "freehand"]
+    final = [r.metrics["final_mm"] for r in results if r.spec.protocol == "freehand"]
+    return {
+        "static_mean_mm": float(np.mean(static)),
+        "conveyor_rms_mm": {k: float(np.mean(v)) for k, v in conveyor.items()},
+        "freehand_rms_mm": {"mean": float(np.mean(freehand)), "max": float(np.max(freehand))},
+        "freehand_final_mm": {"max": float(np.max(final))},
+    }
 
 
 def run_bench(
@@ -136,6 +156,8 @@ def run_bench(
         rig_config, robot, options.seed, rig_id=f"sim-seed{options.seed}"
     )
     specs = protocol_trials(options.controllers, geom, options.seed, quick=options.quick)
+    if options.ablation:
+        specs += ablation_trials(geom, options.seed)
     workers = options.workers or os.cpu_count() or 1
     results: list[TrialResult] = []
     done = 0
@@ -154,8 +176,12 @@ def run_bench(
                 if progress:
                     progress(done, len(specs))
     by_controller: dict[str, list[TrialResult]] = defaultdict(list)
+    by_ablation: dict[str, list[TrialResult]] = defaultdict(list)
     for r in results:
-        by_controller[r.spec.controller].append(r)
+        if r.spec.ablation:
+            by_ablation[r.spec.ablation].append(r)
+        else:
+            by_controller[r.spec.controller].append(r)
     report: dict[str, Any] = {
         "profile": options.profile,
         "seed": options.seed,
@@ -176,6 +202,12 @@ def run_bench(
         },
         "controllers": {name: _summarise(by_controller[name]) for name in options.controllers},
     }
+    if by_ablation:
+        report["ablation"] = {
+            name: _summarise_ablation(by_ablation[name])
+            for name in (ALL_ON, *ABLATIONS)
+            if name in by_ablation
+        }
     return report, results
 
 
@@ -309,6 +341,56 @@ def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
         lines.append(
             f"| {n} | {_f(c['median'], 0, 3)} | {_f(c['p99'], 0, 3)} | {report['period_ms']:.1f} |"
         )
+    lines += [
+        "## Vision measuring system beside ground truth (mean of the errors above, mm)",
+        "",
+        "| controller | static GT / VMS | conveyor (KF) GT / VMS | freehand GT / VMS |",
+        "|---|---|---|---|",
+    ]
+    for n in names:
+        c = ctrl[n]
+        conv = [
+            (g["kf"], c["conveyor_vms"][sp][k]["kf"])
+            for sp, gains in c.get("conveyor", {}).items()
+            for k, g in gains.items()
+            if "kf" in g
+        ]
+        free = [
+            (m["rms_mm"], c["freehand_vms"][p]["rms_mm"]) for p, m in c.get("freehand", {}).items()
+        ]
+        cells = [
+            f"{_f(c['static']['mean_mm'], 0)} / {_f(c['static']['vms_mean_mm'], 0)}"
+            if "static" in c
+            else "—"
+        ]
+        for pairs in (conv, free):
+            cells.append(
+                f"{_f(float(np.mean([a for a, _ in pairs])), 0)} / "
+                f"{_f(float(np.nanmean([b for _, b in pairs])), 0)}"
+                if pairs
+                else "—"
+            )
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    lines.append("")
+    if "ablation" in report:
+        lines += [
+            "",
+            "## What each addition of `improved` buys (one switch reverted at a time, "
+            "same seeds; conveyor k = 3.1, static k = 2.3, freehand k = 2.7)",
+            "",
+            "| variant | static mean | conveyor 70 | conveyor 95 | conveyor 120 | "
+            "freehand RMS mean / max | freehand final max |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name, a in report["ablation"].items():
+            c = a["conveyor_rms_mm"]
+            lines.append(
+                f"| {name} | {_f(a['static_mean_mm'])} | {_f(c.get('70'))} | "
+                f"{_f(c.get('95'))} | {_f(c.get('120'))} | "
+                f"{_f(a['freehand_rms_mm']['mean'], 0)} / "
+                f"{_f(a['freehand_rms_mm']['max'], 0)} | "
+                f"{_f(a['freehand_final_mm']['max'])} |"
+            )
     vms = paper["vision_measuring_system"]
     lines += [
         "",

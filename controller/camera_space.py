@@ -302,7 +302,12 @@ class ViewParameterEstimator:
     """
 
     def __init__(
-        self, X: ArrayLike, uv: ArrayLike, *, l_min: float = 1.0, weighted: bool = True,
+        self,
+        X: ArrayLike,
+        uv: ArrayLike,
+        *,
+        l_min: float = 1.0,
+        weighted: bool = True,
         refit_px: float = 0.0,
     ) -> None:
         self.X = _as_finite(X, "X").copy()

@@ -9,7 +9,7 @@ controller.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -33,13 +33,16 @@ from controller.preplan import PreplanRunner, PreplanSamples, preplan_grid, serp
 from controller.sim.rig import RigConfig, SimRig
 from controller.sim.robot import TrueRobot
 from controller.sim.scenes import FREEHAND_PATHS, ConveyorScene, FreehandScene, Scene, StaticScene
+from controller.target_filter import TargetFilterConfig
 
 __all__ = [
+    "ABLATIONS",
     "CONTROLLERS",
     "CONVEYOR_GAINS",
     "CONVEYOR_SPEEDS",
     "TrialResult",
     "TrialSpec",
+    "ablation_trials",
     "make_controller",
     "profile_config",
     "protocol_trials",
@@ -80,6 +83,8 @@ class TrialSpec:
         kalman: Kalman feedforward on.
         target: static target, mm; speed: conveyor speed, mm/s; path: freehand path.
         group: index of the static target (repetitions share it).
+        ablation: for the ablation study of ``improved``: the name of the switch
+            reverted to the paper's (a key of ABLATIONS) or ALL_ON; "" outside it.
     """
 
     controller: str
@@ -92,6 +97,7 @@ class TrialSpec:
     speed: float | None = None
     path: str | None = None
     group: int = 0
+    ablation: str = ""
 
 
 @dataclass
@@ -196,6 +202,63 @@ def protocol_trials(
     return specs
 
 
+# What each of improved's additions buys: the switch reverted to the paper's choice.
+ALL_ON = "all switches on"
+ABLATIONS: dict[str, Callable[[ControllerConfig], ControllerConfig]] = {
+    "paper J_csm (eq 21)": lambda c: replace(c, law=replace(c.law, jacobian_mode="paper")),
+    "stop rule (1 px)": lambda c: replace(c, law=replace(c.law, stop_at_convergence=True)),
+    "paper's CV filter": lambda c: replace(c, target_filter=TargetFilterConfig()),
+    "no feedforward lead": lambda c: replace(c, feedforward_lead_s=0.0),
+}
+
+
+def ablation_trials(geom: DeltaGeometry, seed: int) -> list[TrialSpec]:
+    """improved with each switch reverted in turn (and with none), k = 3.1 on the
+    conveyor and the paper's gains elsewhere: 10 static targets, 3 speeds × 3 belt
+    phases, the six freehand paths."""
+    specs = []
+    for name in (ALL_ON, *ABLATIONS):
+        for i, target in enumerate(static_targets(geom, 10, seed)):
+            specs.append(
+                TrialSpec(
+                    "improved",
+                    "static",
+                    _trial_seed(seed, "static", i, 0),
+                    STATIC_GAIN,
+                    "2.3",
+                    target=as_point(target),
+                    group=i,
+                    ablation=name,
+                )
+            )
+        for speed in CONVEYOR_SPEEDS:
+            for rep in range(3):
+                specs.append(
+                    TrialSpec(
+                        "improved",
+                        "conveyor",
+                        _trial_seed(seed, "conveyor", speed, rep),
+                        3.1,
+                        "3.1",
+                        speed=speed,
+                        ablation=name,
+                    )
+                )
+        for path in FREEHAND_PATHS:
+            specs.append(
+                TrialSpec(
+                    "improved",
+                    "freehand",
+                    _trial_seed(seed, "freehand", path),
+                    FREEHAND_GAIN,
+                    "2.7",
+                    path=path,
+                    ablation=name,
+                )
+            )
+    return specs
+
+
 def make_controller(
     spec: TrialSpec, geom: DeltaGeometry, preplan: PreplanSamples, period_s: float
 ) -> CSMController | KinematicController:
@@ -206,6 +269,8 @@ def make_controller(
         config = paper_config(spec.gain, kalman=spec.kalman)
     elif spec.controller == "improved":
         config = improved_config(spec.gain, kalman=spec.kalman)
+        if spec.ablation in ABLATIONS:
+            config = ABLATIONS[spec.ablation](config)
     else:
         raise ValueError(f"unknown controller {spec.controller!r}; choose from {CONTROLLERS}")
     return CSMController(geom, preplan, config, period_s)

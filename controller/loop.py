@@ -170,7 +170,10 @@ class CSMController:
         self.n_cams = preplan.n_cameras
         self.estimators = [
             ViewParameterEstimator(
-                preplan.X, preplan.uv[c], l_min=config.l_min_px, weighted=config.weighted,
+                preplan.X,
+                preplan.uv[c],
+                l_min=config.l_min_px,
+                weighted=config.weighted,
                 refit_px=config.refit_px,
             )
             for c in range(self.n_cams)

@@ -190,3 +190,24 @@ def test_paper_stop_rule_holds_still_once_converged(sim_rig_and_preplan):
     held = [r for r in results if r.state is LoopState.HOLDING]
     assert held, "never converged"
     assert all(np.all(r.q_dot == 0.0) for r in held)
+
+
+def test_real_time_driver_runs_the_same_loop_on_absolute_deadlines(sim_rig_and_preplan):
+    """The console's driver: wall-clock time, cycles on the period's grid (next +=
+    period), the same controller code."""
+    from controller.loop import RealClock
+
+    config, robot, samples = sim_rig_and_preplan
+    rig = SimRig(config, true_robot=robot, noise_seed=9)
+    ctrl = _controller(samples, config)
+    ctrl.track_marker()
+    clock = RealClock()
+    times = []
+    cycles = run_loop(rig, ctrl, clock, config.period_s, config.exposure_s,
+                      should_stop=lambda t, last: len(times) >= 8,
+                      on_cycle=lambda obs, result: times.append(obs.t))
+    assert cycles == 8
+    steps = np.diff(times)
+    # on schedule, or resynchronised later after an overrun — never early
+    assert np.all(steps >= config.period_s - 1e-9)
+    assert clock.now() >= times[-1]
