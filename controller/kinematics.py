@@ -214,11 +214,43 @@ def forward_kinematics_batch(theta: ArrayLike, geom: DeltaGeometry) -> FloatArra
 
 
 def forward_kinematics(theta: ArrayLike, geom: DeltaGeometry) -> FloatArray:
-    """Forward kinematics of one pose: theta shape (3,), rad -> p shape (3,), mm, base frame."""
+    """Forward kinematics of one pose: theta shape (3,), rad -> p shape (3,), mm, base frame.
+
+    The same trilateration as :func:`forward_kinematics_batch`, in plain floats: it runs
+    in every control cycle, where numpy's per-call overhead on 3-vectors dominates.
+    """
     th = _finite_array(theta, (3,), "theta")
     if th.shape != (3,):
         raise ValueError(f"theta must have shape (3,); got {th.shape} (use the _batch variant)")
-    return forward_kinematics_batch(th, geom)
+    C = []
+    for i in range(3):
+        reach = geom.R1 + geom.L1 * math.cos(th[i])  # eq (2)
+        C.append(
+            (reach * geom._cos_alpha[i], reach * geom._sin_alpha[i], -geom.L1 * math.sin(th[i]))
+        )
+    (x1, y1, z1), (x2, y2, z2), (x3, y3, z3) = C
+    d12 = (x2 - x1, y2 - y1, z2 - z1)
+    d = math.sqrt(d12[0] ** 2 + d12[1] ** 2 + d12[2] ** 2)
+    ex = (d12[0] / d, d12[1] / d, d12[2] / d)
+    d13 = (x3 - x1, y3 - y1, z3 - z1)
+    i_ = ex[0] * d13[0] + ex[1] * d13[1] + ex[2] * d13[2]
+    ey_raw = (d13[0] - i_ * ex[0], d13[1] - i_ * ex[1], d13[2] - i_ * ex[2])
+    j = math.sqrt(ey_raw[0] ** 2 + ey_raw[1] ** 2 + ey_raw[2] ** 2)
+    if j < 1e-9 * geom.L2:
+        raise SingularConfigurationError(f"elbow centres are collinear at theta={th!r}")
+    ey = (ey_raw[0] / j, ey_raw[1] / j, ey_raw[2] / j)
+    ez = (
+        ex[1] * ey[2] - ex[2] * ey[1],
+        ex[2] * ey[0] - ex[0] * ey[2],
+        ex[0] * ey[1] - ex[1] * ey[0],
+    )
+    x = 0.5 * d
+    y = (i_ * i_ + j * j - 2.0 * i_ * x) / (2.0 * j)
+    z2 = geom.L2**2 - x * x - y * y
+    if z2 < 0.0:
+        raise UnreachableError(f"the three legs cannot assemble at theta={th!r} rad")
+    z = math.sqrt(z2) * (1.0 if ez[2] <= 0.0 else -1.0)  # the solution with the lower z
+    return np.array([C[0][k] + x * ex[k] + y * ey[k] + z * ez[k] for k in range(3)])
 
 
 def inverse_kinematics_batch(p_base: ArrayLike, geom: DeltaGeometry) -> FloatArray:

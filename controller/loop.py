@@ -229,7 +229,7 @@ class CSMController:
 
     # --- the cycle ------------------------------------------------------------------------
     def _hints(
-        self, obs: Observation, p_nom: FloatArray
+        self, obs: Observation, s_model: FloatArray
     ) -> tuple[list[FloatArray | None], list[FloatArray | None]]:
         """Where to look first: the disc where the encoders put it (through the view
         parameters, with the last measured offset), the ring where its filter predicts
@@ -237,8 +237,8 @@ class CSMController:
         disc: list[FloatArray | None] = list(self._disc_hint)
         ring: list[FloatArray | None] = list(self._ring_hint)
         if self._disc_offset is not None:
-            for c, P in enumerate(self._Ps):
-                disc[c] = project(P, p_nom) + self._disc_offset[2 * c : 2 * c + 2]
+            predicted = s_model + self._disc_offset
+            disc = [predicted[2 * c : 2 * c + 2] for c in range(self.n_cams)]
         t_frame = float(np.mean(obs.frame_times))
         if self.filter.t is not None and t_frame >= self.filter.t:
             est = self.filter.estimate(t_frame)
@@ -246,10 +246,10 @@ class CSMController:
                 ring = [est.position[2 * c : 2 * c + 2] for c in range(self.n_cams)]
         return disc, ring
 
-    def _detect(self, obs: Observation, p_nom: FloatArray) -> tuple[FrameDetections, ...]:
+    def _detect(self, obs: Observation, s_model: FloatArray) -> tuple[FrameDetections, ...]:
         if len(obs.frames) != self.n_cams:
             raise ValueError(f"expected {self.n_cams} frames; got {len(obs.frames)}")
-        disc_hints, ring_hints = self._hints(obs, p_nom)
+        disc_hints, ring_hints = self._hints(obs, s_model)
         dets = []
         for c, (detector, frame) in enumerate(zip(self.detectors, obs.frames, strict=True)):
             d = detector.detect(frame, disc_hints[c], ring_hints[c])
@@ -261,11 +261,15 @@ class CSMController:
         return tuple(dets)
 
     def _end_effector(
-        self, dets: tuple[FrameDetections, ...], p_nom: FloatArray, t: float
+        self,
+        dets: tuple[FrameDetections, ...],
+        p_nom: FloatArray,
+        s_model: FloatArray,
+        t: float,
     ) -> FloatArray | None:
         """s from the images; while the disc is hidden, dead-reckon it from the encoders
-        through the view parameters, keeping the last measured offset."""
-        s_model = np.concatenate([project(P, p_nom) for P in self._Ps])
+        through the view parameters (``s_model``, the projection of the nominal FK),
+        keeping the last measured offset."""
         if all(d.disc.uv is not None for d in dets):
             s = np.concatenate([d.disc.uv for d in dets if d.disc.uv is not None])
             self._disc_offset = s - s_model
@@ -316,8 +320,10 @@ class CSMController:
             if theta.shape != (3,) or not np.all(np.isfinite(theta)):
                 raise ValueError(f"encoder reading is not 3 finite angles: {theta!r}")
             p_nom = forward_kinematics(theta, self.geom)
-            dets = self._detect(obs, p_nom)
-            s = self._end_effector(dets, p_nom, obs.t)
+            # where the view parameters put the end-effector (hints and dead reckoning)
+            s_model = np.concatenate([project(P, p_nom) for P in self._Ps])
+            dets = self._detect(obs, s_model)
+            s = self._end_effector(dets, p_nom, s_model, obs.t)
             s_star, s_star_dot = self._target(dets, obs)
             if s_star is not None:
                 self._Ps = tuple(

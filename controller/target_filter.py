@@ -1,7 +1,7 @@
 """Target velocity estimation in camera space (paper Appendix A, SPEC.md §4).
 
-One Kalman filter per image coordinate (four for two cameras), built on
-``filterpy.kalman.KalmanFilter``. State x = [u*, u̇*] (constant velocity) or
+One Kalman filter per image coordinate (four for two cameras), on filterpy's Kalman
+``predict`` / ``update``. State x = [u*, u̇*] (constant velocity) or
 [u*, u̇*, ü*] (constant acceleration, optional). Δt is the measured time between
 frames, so late or dropped frames are handled by the model instead of being assumed
 away. The paper's B·u term with u = u̇* is ill-posed (its input is the state itself),
@@ -16,7 +16,8 @@ from typing import Literal
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
+from filterpy.kalman import predict as kf_predict
+from filterpy.kalman import update as kf_update
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["TargetEstimate", "TargetFilterConfig", "TargetVelocityFilter"]
@@ -99,9 +100,11 @@ def _transition(dim_x: int, dt: float) -> FloatArray:
 class TargetVelocityFilter:
     """Kalman filters for the n camera coordinates of a target (n = 2 per camera).
 
-    The n per-coordinate filters are independent; they run as one filterpy
-    ``KalmanFilter`` whose matrices are block-diagonal (one block per coordinate), which
-    is the same arithmetic with one call per cycle instead of n.
+    The coordinates' filters have the same model (F, Q, H, R) and are updated on the same
+    frames, so their covariances are identical: one covariance P is propagated with
+    filterpy's ``predict``, and each coordinate's state is updated with filterpy's
+    ``update`` against it — the same arithmetic as n separate ``KalmanFilter`` objects,
+    at a fraction of the cost in the control cycle.
 
     ``update(s_star, t)`` fuses a measurement taken at time t (s); ``update(None, t)``
     is a predict-only step for a frame where the target was not detected. Times must
@@ -113,10 +116,26 @@ class TargetVelocityFilter:
             raise ValueError(f"n_coords must be a positive integer; got {n_coords!r}")
         self.n_coords = n_coords
         self.config = config or TargetFilterConfig()
-        self._kf: KalmanFilter | None = None
+        d = self.config.dim_x
+        self._H = np.zeros((1, d))
+        self._H[0, 0] = 1.0
+        self._R = np.array([[self.config.measurement_noise_px**2]])
+        self._X: FloatArray | None = None  # states, shape (dim_x, n): one column each
+        self._P = np.zeros((d, d))  # the coordinates' common covariance
         self._t: float | None = None
         self._t_measured: float | None = None
         self._frames = 0
+        self._model_cache: tuple[float, FloatArray, FloatArray] | None = None
+
+    def _model(self, dt: float) -> tuple[FloatArray, FloatArray]:
+        """F and Q for a step of dt (s); the last pair is kept (frames mostly come at the
+        same interval, to the µs)."""
+        key = round(dt, 6)
+        if self._model_cache is None or self._model_cache[0] != key:
+            d = self.config.dim_x
+            Q = Q_discrete_white_noise(d, dt=key, var=self.config.process_noise)
+            self._model_cache = (key, _transition(d, key), Q)
+        return self._model_cache[1], self._model_cache[2]
 
     @property
     def t(self) -> float | None:
@@ -125,53 +144,28 @@ class TargetVelocityFilter:
 
     @property
     def initialized(self) -> bool:
-        return self._kf is not None
+        return self._X is not None
 
     def reset(self) -> None:
         """Forget the state; the next measurement re-initialises the filters."""
-        self._kf = None
+        self._X = None
         self._t = None
         self._t_measured = None
         self._frames = 0
 
-    def _blocks(self, block: FloatArray) -> FloatArray:
-        """The block-diagonal matrix with one ``block`` per coordinate."""
-        out: FloatArray = np.kron(np.eye(self.n_coords), block).astype(np.float64)
-        return out
-
     def _init_filters(self, z: FloatArray, t: float) -> None:
         cfg = self.config
-        d, n = cfg.dim_x, self.n_coords
-        kf = KalmanFilter(dim_x=d * n, dim_z=n)
-        h = np.zeros((1, d))
-        h[0, 0] = 1.0
-        kf.H = self._blocks(h)
-        kf.R = np.eye(n) * cfg.measurement_noise_px**2
-        x = np.zeros((n, d))
-        x[:, 0] = z
-        kf.x = x.reshape(-1, 1)
+        self._X = np.zeros((cfg.dim_x, self.n_coords))
+        self._X[0] = z
         prior = [
             cfg.measurement_noise_px**2,
             cfg.initial_velocity_std**2,
             cfg.initial_acceleration_std**2,
-        ][:d]
-        kf.P = self._blocks(np.diag(prior))
-        self._kf = kf
+        ][: cfg.dim_x]
+        self._P = np.diag(prior)
         self._t = t
         self._t_measured = t
         self._frames = 1
-
-    def _states(self, dt: float) -> tuple[FloatArray, FloatArray]:
-        """Each coordinate's state extrapolated by dt, shape (n, dim_x), and the
-        variance of its position, shape (n,)."""
-        assert self._kf is not None
-        d, n = self.config.dim_x, self.n_coords
-        F1 = _transition(d, dt)
-        x = self._kf.x.reshape(n, d) @ F1.T
-        # the coordinates' diagonal blocks of P, shape (n, d, d)
-        blocks = self._kf.P.reshape(n, d, n, d)[np.arange(n), :, np.arange(n), :]
-        var = np.einsum("j,ijk,k->i", F1[0], blocks, F1[0])
-        return x, var
 
     def update(self, s_star: ArrayLike | None, t: float) -> TargetEstimate | None:
         """Advance to time ``t`` (s) and fuse ``s_star`` (shape (n,), px) if given.
@@ -193,43 +187,47 @@ class TargetVelocityFilter:
             raise ValueError(f"time must increase: got t={t} after t={self._t}")
         if self._t_measured is not None and t - self._t_measured > self.config.max_gap_s:
             self.reset()
-        if self._kf is None:
+        if self._X is None:
             if z is None:
                 return None
             self._init_filters(z, t)
             return self.estimate()
         assert self._t is not None
-        dt = t - self._t
-        F = self._blocks(_transition(self.config.dim_x, dt))
-        Q = self._blocks(
-            Q_discrete_white_noise(self.config.dim_x, dt=dt, var=self.config.process_noise)
-        )
+        F, Q = self._model(t - self._t)
         # x = Fx; P = FPF' + Q  (the measured Δt, not the nominal period)
-        self._kf.predict(F=F, Q=Q)
+        X, P_prior = kf_predict(self._X, self._P, F, Q)
         self._t = t
         if z is not None:
-            self._kf.update(z.reshape(-1, 1))
+            # per coordinate: y = z − Hx; K = PH'(HPH' + R)⁻¹; x += Ky; P = (I−KH)P(I−KH)' + KRK'
+            columns = []
+            for i in range(self.n_coords):
+                x_i, P = kf_update(X[:, i : i + 1], P_prior, z[i : i + 1], self._R, self._H)
+                columns.append(x_i)
+            X, P_prior = np.hstack(columns), P
             self._t_measured = t
             self._frames += 1
+        self._X, self._P = X, P_prior
         return self.estimate()
 
     def estimate(self, t: float | None = None) -> TargetEstimate | None:
         """The current estimate, or its extrapolation to a later time ``t`` (s) without
         changing the filter (used to compensate for latency)."""
-        if self._kf is None:
+        if self._X is None:
             return None
         assert self._t is not None and self._t_measured is not None
         t_eval = self._t if t is None else float(t)
         if not math.isfinite(t_eval) or t_eval < self._t:
             raise ValueError(f"can only extrapolate forward from t={self._t}; got {t!r}")
-        x, var = self._states(t_eval - self._t)
-        accel = x[:, 2].copy() if self.config.dim_x == 3 else np.zeros(self.n_coords)
+        F = _transition(self.config.dim_x, t_eval - self._t)
+        x = F @ self._X
+        var = float(F[0] @ self._P @ F[0])
+        accel = x[2].copy() if self.config.dim_x == 3 else np.zeros(self.n_coords)
         return TargetEstimate(
             t=t_eval,
-            position=x[:, 0].copy(),
-            velocity=x[:, 1].copy(),
+            position=x[0].copy(),
+            velocity=x[1].copy(),
             acceleration=accel,
-            position_std=np.sqrt(var),
+            position_std=np.full(self.n_coords, math.sqrt(var)),
             frames=self._frames,
             coasting_s=t_eval - self._t_measured,
         )

@@ -48,6 +48,10 @@ def test_batch_variants_match_single_calls():
     for i in range(0, 200, 37):
         np.testing.assert_allclose(theta[i], inverse_kinematics(P[i], GEOM), atol=1e-15)
     np.testing.assert_allclose(forward_kinematics_batch(theta, GEOM), P, atol=1e-9)
+    for i in range(0, 200, 37):
+        np.testing.assert_allclose(
+            forward_kinematics(theta[i], GEOM), forward_kinematics_batch(theta[i], GEOM), atol=1e-12
+        )
 
 
 def test_workspace_matches_spec_joint_range_and_conditioning():

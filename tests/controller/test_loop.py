@@ -203,9 +203,15 @@ def test_real_time_driver_runs_the_same_loop_on_absolute_deadlines(sim_rig_and_p
     ctrl.track_marker()
     clock = RealClock()
     times = []
-    cycles = run_loop(rig, ctrl, clock, config.period_s, config.exposure_s,
-                      should_stop=lambda t, last: len(times) >= 8,
-                      on_cycle=lambda obs, result: times.append(obs.t))
+    cycles = run_loop(
+        rig,
+        ctrl,
+        clock,
+        config.period_s,
+        config.exposure_s,
+        should_stop=lambda t, last: len(times) >= 8,
+        on_cycle=lambda obs, result: times.append(obs.t),
+    )
     assert cycles == 8
     steps = np.diff(times)
     # on schedule, or resynchronised later after an overrun — never early
