@@ -333,7 +333,6 @@ class CSMController:
                 e = s_star - s
             q_dot, state, message = self._command(theta, p_nom, s, s_star, s_star_dot)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            self.state = LoopState.FAULT
             self.fault_message = f"{type(exc).__name__}: {exc}"
             self._active = False
             q_dot, state, message = zero, LoopState.FAULT, self.fault_message
@@ -381,11 +380,9 @@ class CSMController:
         ):
             small = (np.abs(q_dot) > 0) & (np.abs(q_dot) < cfg.stiction_compensation)
             q_dot = np.where(small, np.sign(q_dot) * cfg.stiction_compensation, q_dot)
-        moving = float(np.max(np.abs(s_star_dot))) > cfg.moving_threshold_px_s
-        err = s_star - s
-        if moving:
+        if float(np.max(np.abs(s_star_dot))) > cfg.moving_threshold_px_s:
             return q_dot, LoopState.TRACKING, "following the moving target"
-        if np.all(np.abs(err) < cfg.law.convergence_px):
+        if out.converged:
             return q_dot, LoopState.HOLDING, "within the convergence threshold"
         return q_dot, LoopState.APPROACHING, "approaching the target"
 

@@ -1,9 +1,18 @@
 """Marker detection: the end-effector disc and the target ring in grey images (SPEC.md §6).
 
-Controller side: this module sees only images (it never imports the simulator). Per
-frame and camera, :class:`MarkerDetector` thresholds the image (fixed threshold or
-Otsu), finds the blobs' outer contours and their holes with
-``cv2.findContours(RETR_CCOMP)`` and tells the markers apart by the hierarchy:
+Controller side: this module sees only images (it never imports the simulator). The
+end-effector disc is a bright (saturating) marker, the target ring a white print of a
+lower grey level, and the disc occludes the ring where they overlap. Per frame and
+camera, :class:`MarkerDetector` finds
+
+- the **disc** above ``disc_threshold`` (between the two markers' levels), so that it
+  is found over the ring as well as over the background, and then
+- the **ring** above ``threshold``: first as seen; if that fails and a disc is near,
+  with the disc blanked out (painted with the background); if that fails too, by the
+  occluded-ring fit (circles fitted to its visible edges, refined by the annulus
+  centroid with its hidden part filled in by the fitted ring; flagged ``occluded``).
+
+Blobs are found with ``cv2.findContours(RETR_CCOMP)`` and told apart by the hierarchy:
 
 - a **ring** is a blob with exactly one hole, outer radius in the ring's range, radius
   ratio hole/outer in the ring's range, and whose outer circle and hole are concentric
@@ -13,10 +22,9 @@ Otsu), finds the blobs' outer contours and their holes with
   ~3 px gap): with RETR_CCOMP a blob inside a hole is a top-level blob of its own, so
   both are still found.
 
-When the disc touches the ring the blobs merge: the merged blob is neither a disc nor
-a concentric ring, so both markers are reported LOST rather than guessed. Blobs too
-close to the edge of the searched region (a clipped marker, or one that does not fit
-in the search window) are discarded; elongated blobs (``max_aspect``) too.
+A blob that is neither (a merge, a clipped marker, one that does not fit in the search
+window, an elongated one beyond ``max_aspect``) is discarded, and a marker not found is
+reported LOST rather than guessed.
 
 Sub-pixel position: the intensity-weighted centroid of the background-subtracted grey
 values over the marker's own region — its thresholded pixels (for the ring: the
@@ -677,14 +685,6 @@ class MarkerDetector:
             return None
         u, v = m["m10"] / m["m00"], m["m01"] / m["m00"]
         return (u + bx, v + by), float(cv2.countNonZero(annulus))
-
-
-def _intersects(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
-    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
-
-
-def _union(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
-    return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
 
 
 def _nearest(cands: list[_Candidate], hint: tuple[float, float] | None) -> _Candidate | None:
