@@ -120,9 +120,38 @@ def _summarise(results: list[TrialResult]) -> dict[str, Any]:
         out[("freehand" if gain_key == "2.7" else f"freehand_{gain_key}") + "_vms"] = {
             p: {"rms_mm": m["vms_rms_mm"], "final_mm": m["vms_final_mm"]} for p, m in paths.items()
         }
-    ms = np.concatenate([r.compute_ms for r in results]) if results else np.zeros(1)
-    out["cycle_ms"] = {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
+    out["cycle_ms_parallel"] = _percentiles(
+        np.concatenate([r.compute_ms for r in results]) if results else np.zeros(1)
+    )
     return out
+
+
+def _percentiles(ms: np.ndarray) -> dict[str, float]:
+    return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
+
+
+def _timing_pass(
+    name: str, specs: list[TrialSpec], rig_config: RigConfig, robot: TrueRobot, preplan: Any
+) -> dict[str, float]:
+    """Cycle compute time on one core with nothing else running: the first static target,
+    the 95 mm/s conveyor at k = 3.1 and the freehand circle, in this process, after the
+    parallel trials (whose own figures include the workers preempting each other)."""
+    picks = [
+        next(
+            (
+                s
+                for s in specs
+                if s.controller == name
+                and s.protocol == p
+                and (p != "conveyor" or (s.speed == 95.0 and s.gain_key == "3.1" and s.kalman))
+                and (p != "freehand" or s.path == "circle")
+            ),
+            None,
+        )
+        for p in ("static", "conveyor", "freehand")
+    ]
+    runs = [run_trial(s, rig_config, robot, preplan).compute_ms for s in picks if s is not None]
+    return _percentiles(np.concatenate(runs)) if runs else {"median": math.nan, "p99": math.nan}
 
 
 def _summarise_ablation(results: list[TrialResult]) -> dict[str, Any]:
@@ -202,6 +231,10 @@ def run_bench(
         },
         "controllers": {name: _summarise(by_controller[name]) for name in options.controllers},
     }
+    for name in options.controllers:
+        report["controllers"][name]["cycle_ms"] = _timing_pass(
+            name, specs, rig_config, robot, preplan
+        )
     if by_ablation:
         report["ablation"] = {
             name: _summarise_ablation(by_ablation[name])
@@ -331,16 +364,21 @@ def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
 
     lines += [
         "## Cycle compute time (detection of both markers in both images + weighted "
-        "re-estimation + law)",
+        "re-estimation + law), ms",
         "",
-        f"| controller | median ms | p99 ms | period ms (published {paper['control_cycle_ms']}) |",
+        "One core, nothing else running (static, conveyor 95 mm/s and circle trials after "
+        "the others); in brackets, over every trial while the workers shared the cores.",
+        "",
+        f"| controller | median | p99 | period (published {paper['control_cycle_ms']}) |",
         "|---|---|---|---|",
     ]
     for n in names:
-        c = ctrl[n]["cycle_ms"]
+        c, par = ctrl[n]["cycle_ms"], ctrl[n].get("cycle_ms_parallel", {})
         lines.append(
-            f"| {n} | {_f(c['median'], 0, 3)} | {_f(c['p99'], 0, 3)} | {report['period_ms']:.1f} |"
+            f"| {n} | {_f(c['median'], 0, 2)} ({_f(par.get('median'), 0, 2)}) | "
+            f"{_f(c['p99'], 0, 2)} ({_f(par.get('p99'), 0, 2)}) | {report['period_ms']:.1f} |"
         )
+    lines.append("")
     lines += [
         "## Vision measuring system beside ground truth (mean of the errors above, mm)",
         "",

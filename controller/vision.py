@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -360,7 +361,7 @@ class MarkerDetector:
                     view = blanked = self._blanked(image, near)
                 inside = [
                     c
-                    for c in self._candidates(view, box, kind)
+                    for c in self._candidates(view, box, kind, discs)
                     if box[0] - 0.5 <= c.uv[0] < box[2] - 0.5
                     and box[1] - 0.5 <= c.uv[1] < box[3] - 0.5
                 ]
@@ -374,7 +375,7 @@ class MarkerDetector:
         for view in [image] if kind == "disc" or not discs else [image, None]:
             if view is None:
                 view = self._blanked(image, discs)
-            best = _nearest(self._candidates(view, (0, 0, W, H), kind), hint)
+            best = _nearest(self._candidates(view, (0, 0, W, H), kind, discs), hint)
             if best is not None:
                 return _detection(MarkerStatus.FOUND_FULL_FRAME, best), best
         return LOST, None
@@ -487,10 +488,15 @@ class MarkerDetector:
         )
 
     def _candidates(
-        self, image: UInt8Array, region: tuple[int, int, int, int], want: str
+        self,
+        image: UInt8Array,
+        region: tuple[int, int, int, int],
+        want: str,
+        discs: Sequence[_Candidate] = (),
     ) -> list[_Candidate]:
         """The ``want`` ("disc" or "ring") candidates wholly inside ``region`` =
-        (u0, v0, u1, v1)."""
+        (u0, v0, u1, v1). ``discs``: where the disc was found; a ring is checked for a
+        merged disc (concentricity) only when one is within reach."""
         cfg = self.config
         u0, v0, u1, v1 = region
         roi = image[v0:v1, u0:u1]
@@ -557,7 +563,12 @@ class MarkerDetector:
             if hole is None:
                 found = self._disc_centroid(roi, binary, low, contour, (x, y, w, h), background)
             else:
-                found = self._ring_centroid(roi, binary, low, contour, hole, (x, y, w, h))
+                cu, cv = m["m10"] / m["m00"] + u0, m["m01"] / m["m00"] + v0
+                reach = radius + disc_hi + 3.0
+                check = any(math.hypot(d.uv[0] - cu, d.uv[1] - cv) < reach for d in discs)
+                found = self._ring_centroid(
+                    roi, binary, low, contour, hole, (x, y, w, h), check_concentric=check
+                )
             if found is not None:
                 (u, v), area = found
                 out.append(_Candidate(kind, (u + u0, v + v0), area))
@@ -633,9 +644,12 @@ class MarkerDetector:
         outer: NDArray[Any],
         hole: NDArray[Any],
         rect: tuple[int, int, int, int],
+        *,
+        check_concentric: bool = True,
     ) -> tuple[tuple[float, float], float] | None:
         """Intensity-weighted centroid (roi px) and thresholded area (px²) of a ring over
-        its annulus, or None when its outer circle and its hole are not concentric.
+        its annulus, or None when its outer circle and its hole are not concentric
+        (checked when ``check_concentric``: a disc is close enough to have merged).
 
         The concentricity check: with c = (grey − background)/(ring level − background)
         the pixels' coverage (the ring level measured on the annulus's inner pixels),
@@ -660,6 +674,9 @@ class MarkerDetector:
         core = cv2.erode(annulus, self._kernel3)
         if not m["m00"] > 0.0 or cv2.countNonZero(core) < 3:
             return None
+        u, v = m["m10"] / m["m00"], m["m01"] / m["m00"]
+        if not check_concentric:
+            return (u + bx, v + by), float(cv2.countNonZero(annulus))
         level = float(cv2.mean(grey, mask=core)[0])
         if level <= 0.0:
             return None
@@ -683,7 +700,6 @@ class MarkerDetector:
         dv = m_out["m01"] / m_out["m00"] - m_in["m01"] / m_in["m00"]
         if math.hypot(du, dv) > cfg.ring_consistency_px:
             return None
-        u, v = m["m10"] / m["m00"], m["m01"] / m["m00"]
         return (u + bx, v + by), float(cv2.countNonZero(annulus))
 
 
