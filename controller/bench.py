@@ -133,24 +133,21 @@ def _percentiles(ms: np.ndarray) -> dict[str, float]:
 def _timing_pass(
     name: str, specs: list[TrialSpec], rig_config: RigConfig, robot: TrueRobot, preplan: Any
 ) -> dict[str, float]:
-    """Cycle compute time on one core with nothing else running: the first static target,
-    the 95 mm/s conveyor at k = 3.1 and the freehand circle, in this process, after the
-    parallel trials (whose own figures include the workers preempting each other)."""
-    picks = [
-        next(
-            (
-                s
-                for s in specs
-                if s.controller == name
-                and s.protocol == p
-                and (p != "conveyor" or (s.speed == 95.0 and s.gain_key == "3.1" and s.kalman))
-                and (p != "freehand" or s.path == "circle")
-            ),
-            None,
-        )
-        for p in ("static", "conveyor", "freehand")
-    ]
-    runs = [run_trial(s, rig_config, robot, preplan).compute_ms for s in picks if s is not None]
+    """Cycle compute time on one core with nothing else running, in this process after
+    the parallel trials (whose own figures include the workers preempting each other):
+    the first two static trials, the first conveyor trial of each speed at k = 3.1 with
+    the filter, and the first two freehand paths."""
+    mine = [s for s in specs if s.controller == name and s.gain_key != "tuned"]
+    conveyor: dict[float | None, TrialSpec] = {}
+    for s in mine:
+        if s.protocol == "conveyor" and s.gain_key == "3.1" and s.kalman:
+            conveyor.setdefault(s.speed, s)
+    picks = (
+        [s for s in mine if s.protocol == "static"][:2]
+        + list(conveyor.values())
+        + [s for s in mine if s.protocol == "freehand"][:2]
+    )
+    runs = [run_trial(s, rig_config, robot, preplan).compute_ms for s in picks]
     return _percentiles(np.concatenate(runs)) if runs else {"median": math.nan, "p99": math.nan}
 
 
@@ -366,7 +363,7 @@ def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
         "## Cycle compute time (detection of both markers in both images + weighted "
         "re-estimation + law), ms",
         "",
-        "One core, nothing else running (static, conveyor 95 mm/s and circle trials after "
+        "One core, nothing else running (2 static, 3 conveyor and 2 freehand trials after "
         "the others); in brackets, over every trial while the workers shared the cores.",
         "",
         f"| controller | median | p99 | period (published {paper['control_cycle_ms']}) |",

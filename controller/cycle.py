@@ -50,11 +50,11 @@ class CycleResult:
     state: LoopState
     q_dot: FloatArray
     theta: FloatArray
-    s: FloatArray | None
-    s_star: FloatArray | None
-    s_star_dot: FloatArray | None
-    e: FloatArray | None
     detections: tuple[FrameDetections, ...]
     compute_s: float
     message: str = ""
+    s: FloatArray | None = None
+    s_star: FloatArray | None = None
+    s_star_dot: FloatArray | None = None
+    e: FloatArray | None = None
     Ps: tuple[FloatArray, ...] | None = None

@@ -342,13 +342,13 @@ class CSMController:
             state=state,
             q_dot=q_dot,
             theta=theta,
+            detections=dets,
+            compute_s=time.perf_counter() - t_start,
+            message=message,
             s=s,
             s_star=s_star,
             s_star_dot=s_star_dot,
             e=e,
-            detections=dets,
-            compute_s=time.perf_counter() - t_start,
-            message=message,
             Ps=self._Ps,
         )
 
@@ -418,6 +418,7 @@ class KinematicController:
         self.max_joint_speed = max_joint_speed
         self.state = LoopState.IDLE
         self._ring_hint: list[FloatArray | None] = [None] * self.n_cams
+        self._disc_hint: list[FloatArray | None] = [None] * self.n_cams
         self._active = False
 
     def start(self) -> None:
@@ -432,10 +433,14 @@ class KinematicController:
     def step(self, obs: Observation) -> CycleResult:
         t_start = time.perf_counter()
         theta = np.asarray(obs.encoders, dtype=np.float64)
+        # the disc is only watched (for the vision measuring system), never servoed on
         dets = tuple(
-            det.detect(frame, None, self._ring_hint[c])
+            det.detect(frame, self._disc_hint[c], self._ring_hint[c])
             for c, (det, frame) in enumerate(zip(self.detectors, obs.frames, strict=True))
         )
+        self._disc_hint = [
+            d.disc.uv if d.disc.uv is not None else self._disc_hint[c] for c, d in enumerate(dets)
+        ]
         ring = None
         if all(d.ring.uv is not None for d in dets):
             ring = np.concatenate([d.ring.uv for d in dets if d.ring.uv is not None])
@@ -475,13 +480,11 @@ class KinematicController:
             state=state,
             q_dot=q_dot,
             theta=theta,
-            s=None,
-            s_star=s_star,
-            s_star_dot=s_star_dot,
-            e=None,
             detections=dets,
             compute_s=time.perf_counter() - t_start,
             message=message,
+            s_star=s_star,
+            s_star_dot=s_star_dot,
             Ps=Ps,
         )
 

@@ -220,10 +220,6 @@ class PreplanRunner:
                 state=LoopState.IDLE,
                 q_dot=zero,
                 theta=theta,
-                s=None,
-                s_star=None,
-                s_star_dot=None,
-                e=None,
                 detections=dets,
                 compute_s=time.perf_counter() - t_start,
                 message="pre-plan done",
@@ -269,13 +265,10 @@ class PreplanRunner:
             state=LoopState.PREPLAN,
             q_dot=q_dot,
             theta=theta,
-            s=s,
-            s_star=None,
-            s_star_dot=None,
-            e=None,
             detections=dets,
             compute_s=time.perf_counter() - t_start,
             message=f"pre-plan pose {self.index}/{len(self.poses)}",
+            s=s,
         )
 
     def samples(self, rig_id: str, camera_ids: Sequence[str]) -> PreplanSamples:
