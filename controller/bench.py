@@ -121,7 +121,7 @@ def _summarise(results: list[TrialResult]) -> dict[str, Any]:
             p: {"rms_mm": m["vms_rms_mm"], "final_mm": m["vms_final_mm"]} for p, m in paths.items()
         }
     out["cycle_ms_parallel"] = _percentiles(
-        np.concatenate([r.compute_ms for r in results]) if results else np.zeros(1)
+        np.concatenate([r.cpu_ms for r in results]) if results else np.zeros(1)
     )
     return out
 
@@ -147,8 +147,10 @@ def _timing_pass(
         + list(conveyor.values())
         + [s for s in mine if s.protocol == "freehand"][:2]
     )
-    runs = [run_trial(s, rig_config, robot, preplan).compute_ms for s in picks]
-    return _percentiles(np.concatenate(runs)) if runs else {"median": math.nan, "p99": math.nan}
+    runs = [run_trial(s, rig_config, robot, preplan) for s in picks]
+    cpu = _percentiles(np.concatenate([r.cpu_ms for r in runs]))
+    wall = _percentiles(np.concatenate([r.compute_ms for r in runs]))
+    return {**cpu, "wall_median": wall["median"], "wall_p99": wall["p99"]}
 
 
 def _summarise_ablation(results: list[TrialResult]) -> dict[str, Any]:
@@ -363,17 +365,18 @@ def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
         "## Cycle compute time (detection of both markers in both images + weighted "
         "re-estimation + law), ms",
         "",
-        "One core, nothing else running (2 static, 3 conveyor and 2 freehand trials after "
-        "the others); in brackets, over every trial while the workers shared the cores.",
+        "CPU time of the cycle on one core (2 static, 3 conveyor and 2 freehand trials, run "
+        "after the others in this process); in brackets, wall-clock time of the same "
+        "cycles, which includes any preemption of the process (on a shared VM, steal time).",
         "",
         f"| controller | median | p99 | period (published {paper['control_cycle_ms']}) |",
         "|---|---|---|---|",
     ]
     for n in names:
-        c, par = ctrl[n]["cycle_ms"], ctrl[n].get("cycle_ms_parallel", {})
+        c = ctrl[n]["cycle_ms"]
         lines.append(
-            f"| {n} | {_f(c['median'], 0, 2)} ({_f(par.get('median'), 0, 2)}) | "
-            f"{_f(c['p99'], 0, 2)} ({_f(par.get('p99'), 0, 2)}) | {report['period_ms']:.1f} |"
+            f"| {n} | {_f(c['median'], 0, 2)} ({_f(c.get('wall_median'), 0, 2)}) | "
+            f"{_f(c['p99'], 0, 2)} ({_f(c.get('wall_p99'), 0, 2)}) | {report['period_ms']:.1f} |"
         )
     lines.append("")
     lines += [

@@ -42,6 +42,8 @@ class CycleResult:
         e: s* − s, px, or None.
         detections: per camera.
         compute_s: wall time spent in the cycle's computation, s.
+        cpu_s: CPU time the cycle's thread spent on it, s (unlike ``compute_s``, not
+            inflated when the machine preempts the thread).
         message: why the state is what it is (for the operator).
         Ps: view parameters used, one (3, 4) per camera, or None.
     """
@@ -52,6 +54,7 @@ class CycleResult:
     theta: FloatArray
     detections: tuple[FrameDetections, ...]
     compute_s: float
+    cpu_s: float = 0.0
     message: str = ""
     s: FloatArray | None = None
     s_star: FloatArray | None = None

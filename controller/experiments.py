@@ -108,7 +108,8 @@ class TrialResult:
         t: cycle times, s; true_err_mm: ground-truth 3D error; vms_err_mm: the vision
         measuring system's 3D error (NaN where a marker was not seen); e_px: max |e| over
         the camera coordinates (NaN where unknown); e_vec: e per coordinate, shape
-        (n, 2N), px; compute_ms: cycle compute time;
+        (n, 2N), px; compute_ms: cycle compute time (wall clock); cpu_ms: the cycle's
+        CPU time (not inflated by preemption);
         states: loop state per cycle; metrics: the protocol's score.
     """
 
@@ -119,6 +120,7 @@ class TrialResult:
     e_px: FloatArray
     e_vec: FloatArray
     compute_ms: FloatArray
+    cpu_ms: FloatArray
     states: list[str]
     ee_mm: FloatArray
     target_mm: FloatArray
@@ -342,7 +344,20 @@ def run_trial(
     controller.track_marker()
     controller.start()
     rec: dict[str, list[object]] = {
-        k: [] for k in ("t", "true", "vms", "e", "e_vec", "ms", "state", "ee", "target", "q_dot")
+        k: []
+        for k in (
+            "t",
+            "true",
+            "vms",
+            "e",
+            "e_vec",
+            "ms",
+            "cpu_ms",
+            "state",
+            "ee",
+            "target",
+            "q_dot",
+        )
     }
     n_coords = 2 * len(rig.cameras)
     hold = {"reached": -1}
@@ -356,6 +371,7 @@ def run_trial(
         rec["e"].append(float(np.max(np.abs(result.e))) if result.e is not None else math.nan)
         rec["e_vec"].append(result.e if result.e is not None else np.full(n_coords, math.nan))
         rec["ms"].append(1e3 * result.compute_s)
+        rec["cpu_ms"].append(1e3 * result.cpu_s)
         rec["state"].append(str(result.state))
         rec["ee"].append(truth.end_effector)
         rec["target"].append(truth.target)
@@ -387,6 +403,7 @@ def run_trial(
         e_px=np.asarray(rec["e"], float),
         e_vec=np.asarray(rec["e_vec"], float),
         compute_ms=np.asarray(rec["ms"], float),
+        cpu_ms=np.asarray(rec["cpu_ms"], float),
         states=[str(s) for s in rec["state"]],
         ee_mm=np.asarray(rec["ee"], float),
         target_mm=np.asarray(rec["target"], float),

@@ -311,7 +311,7 @@ class CSMController:
 
     def step(self, obs: Observation) -> CycleResult:
         """Run one cycle on ``obs``; never raises — a fault zeroes the command."""
-        t_start = time.perf_counter()
+        t_start, cpu_start = time.perf_counter(), time.thread_time()
         theta = np.asarray(obs.encoders, dtype=np.float64)
         zero = np.zeros(3)
         dets: tuple[FrameDetections, ...] = ()
@@ -344,6 +344,7 @@ class CSMController:
             theta=theta,
             detections=dets,
             compute_s=time.perf_counter() - t_start,
+            cpu_s=time.thread_time() - cpu_start,
             message=message,
             s=s,
             s_star=s_star,
@@ -431,7 +432,7 @@ class KinematicController:
         self.filter.reset()
 
     def step(self, obs: Observation) -> CycleResult:
-        t_start = time.perf_counter()
+        t_start, cpu_start = time.perf_counter(), time.thread_time()
         theta = np.asarray(obs.encoders, dtype=np.float64)
         # the disc is only watched (for the vision measuring system), never servoed on
         dets = tuple(
@@ -482,6 +483,7 @@ class KinematicController:
             theta=theta,
             detections=dets,
             compute_s=time.perf_counter() - t_start,
+            cpu_s=time.thread_time() - cpu_start,
             message=message,
             s_star=s_star,
             s_star_dot=s_star_dot,

@@ -207,7 +207,7 @@ class PreplanRunner:
         self.cancelled = True
 
     def step(self, obs: Observation) -> CycleResult:
-        t_start = time.perf_counter()
+        t_start, cpu_start = time.perf_counter(), time.thread_time()
         theta = np.asarray(obs.encoders, dtype=np.float64)
         zero = np.zeros(3)
         dets = tuple(
@@ -222,6 +222,7 @@ class PreplanRunner:
                 theta=theta,
                 detections=dets,
                 compute_s=time.perf_counter() - t_start,
+                cpu_s=time.thread_time() - cpu_start,
                 message="pre-plan done",
             )
         goal = self.goals[self.index]
@@ -267,6 +268,7 @@ class PreplanRunner:
             theta=theta,
             detections=dets,
             compute_s=time.perf_counter() - t_start,
+            cpu_s=time.thread_time() - cpu_start,
             message=f"pre-plan pose {self.index}/{len(self.poses)}",
             s=s,
         )
