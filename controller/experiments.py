@@ -211,6 +211,8 @@ ABLATIONS: dict[str, Callable[[ControllerConfig], ControllerConfig]] = {
     "stop rule (1 px)": lambda c: replace(c, law=replace(c.law, stop_at_convergence=True)),
     "paper's CV filter": lambda c: replace(c, target_filter=TargetFilterConfig()),
     "no feedforward lead": lambda c: replace(c, feedforward_lead_s=0.0),
+    "re-fit at every move": lambda c: replace(c, refit_px=0.0),
+    "unweighted fit (eq 14)": lambda c: replace(c, weighted=False),
 }
 
 

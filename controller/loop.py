@@ -133,7 +133,7 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         ),
         target_filter=TargetFilterConfig(model="ca", process_noise=30000.0),
         feedforward_lead_s=0.07,
-        refit_px=2.0,
+        refit_px=10.0,
     )
     return replace(base, **switches)  # type: ignore[arg-type]
 
