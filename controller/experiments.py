@@ -58,8 +58,8 @@ CONVEYOR_SPEEDS = (70.0, 95.0, 120.0)
 CONVEYOR_GAINS = (2.3, 2.7, 3.1)
 STATIC_GAIN = 2.3
 FREEHAND_GAIN = 2.7
-# improved's own gains (its latency compensation keeps higher gains stable)
-IMPROVED_TUNED_GAIN = {"static": 5.0, "conveyor": 5.0, "freehand": 5.0}
+# improved's own gain: its exact J_csm and lead-compensated feedforward stay stable there
+IMPROVED_TUNED_GAIN = 5.0
 
 
 def profile_config(name: str) -> RigConfig:
@@ -156,38 +156,16 @@ def protocol_trials(
     targets = static_targets(geom, n_targets, seed)
     specs: list[TrialSpec] = []
     for name in controllers:
-        extra = {"tuned": IMPROVED_TUNED_GAIN} if name == "improved" else {}
+        tuned = [(IMPROVED_TUNED_GAIN, "tuned")] if name == "improved" else []
         for i, target in enumerate(targets):
             for rep in range(reps):
                 s = _trial_seed(seed, "static", i, rep)
-                specs.append(
-                    TrialSpec(
-                        name,
-                        "static",
-                        s,
-                        STATIC_GAIN,
-                        str(STATIC_GAIN),
-                        target=as_point(target),
-                        group=i,
-                    )
-                )
-                for key, gains_by in extra.items():
+                for gain, key in [(STATIC_GAIN, str(STATIC_GAIN)), *tuned]:
                     specs.append(
-                        TrialSpec(
-                            name,
-                            "static",
-                            s,
-                            gains_by["static"],
-                            key,
-                            target=as_point(target),
-                            group=i,
-                        )
+                        TrialSpec(name, "static", s, gain, key, target=as_point(target), group=i)
                     )
         for speed in speeds:
-            gain_list = [(g, str(g)) for g in gains] + [
-                (v["conveyor"], k) for k, v in extra.items()
-            ]
-            for gain, key in gain_list:
+            for gain, key in [*((g, str(g)) for g in gains), *tuned]:
                 for rep in range(conveyor_reps):
                     s = _trial_seed(seed, "conveyor", speed, rep)
                     for kalman in (True, False):
@@ -196,11 +174,8 @@ def protocol_trials(
                         )
         for path in paths:
             s = _trial_seed(seed, "freehand", path)
-            specs.append(
-                TrialSpec(name, "freehand", s, FREEHAND_GAIN, str(FREEHAND_GAIN), path=path)
-            )
-            for key, gains_by in extra.items():
-                specs.append(TrialSpec(name, "freehand", s, gains_by["freehand"], key, path=path))
+            for gain, key in [(FREEHAND_GAIN, str(FREEHAND_GAIN)), *tuned]:
+                specs.append(TrialSpec(name, "freehand", s, gain, key, path=path))
     return specs
 
 
