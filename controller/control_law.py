@@ -6,7 +6,6 @@ whole-vector joint-speed saturation and the paper's 1 px convergence test.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -15,6 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.camera_space import JacobianMode, csm_jacobian
 from controller.kinematics import DeltaGeometry, forward_kinematics, inverse_jacobian
+from controller.validation import require_numbers
 
 __all__ = [
     "ControlLawConfig",
@@ -53,12 +53,7 @@ class ControlLawConfig:
     feedforward: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("k", "rcond", "max_joint_speed", "convergence_px"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(
-                    f"ControlLawConfig.{name} must be positive and finite; got {value!r}"
-                )
+        require_numbers(self, positive=("k", "rcond", "max_joint_speed", "convergence_px"))
         if self.rcond >= 1.0:
             raise ValueError(f"ControlLawConfig.rcond must be < 1; got {self.rcond}")
         if self.jacobian_mode not in ("paper", "exact"):

@@ -7,7 +7,6 @@ virtual clock (benchmarks, as fast as the CPU allows) and a real clock (the cons
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -28,6 +27,7 @@ from controller.kinematics import (
 )
 from controller.preplan import PreplanSamples
 from controller.target_filter import TargetFilterConfig, TargetVelocityFilter
+from controller.validation import require_numbers
 from controller.vision import DetectorConfig, FrameDetections, MarkerDetector
 
 __all__ = [
@@ -94,20 +94,18 @@ class ControllerConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
 
     def __post_init__(self) -> None:
-        for name in ("l_min_px", "target_coast_s", "moving_threshold_px_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"ControllerConfig.{name} must be positive")
-        for name in (
-            "feedforward_lead_s",
-            "stiction_compensation",
-            "stiction_min_error_px",
-            "dead_reckoning_mm",
-            "refit_px",
-            "dead_reckoning_s",
-        ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"ControllerConfig.{name} must be ≥ 0; got {value!r}")
+        require_numbers(
+            self,
+            positive=("l_min_px", "target_coast_s", "moving_threshold_px_s"),
+            non_negative=(
+                "feedforward_lead_s",
+                "stiction_compensation",
+                "stiction_min_error_px",
+                "dead_reckoning_mm",
+                "refit_px",
+                "dead_reckoning_s",
+            ),
+        )
 
 
 def paper_config(k: float = 2.3, *, kalman: bool = True) -> ControllerConfig:

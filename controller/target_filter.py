@@ -20,6 +20,8 @@ from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 from numpy.typing import ArrayLike, NDArray
 
+from controller.validation import require_numbers
+
 __all__ = ["TargetEstimate", "TargetFilterConfig", "TargetVelocityFilter"]
 
 FloatArray = NDArray[np.float64]
@@ -50,18 +52,16 @@ class TargetFilterConfig:
     def __post_init__(self) -> None:
         if self.model not in ("cv", "ca"):
             raise ValueError(f"TargetFilterConfig.model must be 'cv' or 'ca'; got {self.model!r}")
-        for name in (
-            "measurement_noise_px",
-            "process_noise",
-            "initial_velocity_std",
-            "initial_acceleration_std",
-            "max_gap_s",
-        ):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(
-                    f"TargetFilterConfig.{name} must be positive and finite; got {value!r}"
-                )
+        require_numbers(
+            self,
+            positive=(
+                "measurement_noise_px",
+                "process_noise",
+                "initial_velocity_std",
+                "initial_acceleration_std",
+                "max_gap_s",
+            ),
+        )
 
     @property
     def dim_x(self) -> int:

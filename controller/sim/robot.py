@@ -19,6 +19,7 @@ from controller.kinematics import (
     inverse_kinematics,
     inverse_kinematics_batch,
 )
+from controller.validation import require_numbers
 
 __all__ = ["JointDynamics", "RobotErrors", "SimRobot", "TrueRobot"]
 
@@ -40,10 +41,7 @@ class RobotErrors:
     encoder_offset_deg: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("length_mm", "arm_angle_deg", "encoder_offset_deg"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"RobotErrors.{name} must be ≥ 0; got {value!r}")
+        require_numbers(self, non_negative=("length_mm", "arm_angle_deg", "encoder_offset_deg"))
 
 
 @dataclass(frozen=True)
@@ -116,14 +114,11 @@ class JointDynamics:
     joint_limits: tuple[float, float] = (-1.4, 1.75)
 
     def __post_init__(self) -> None:
-        for name in ("tau_s", "max_speed", "max_accel", "substep_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"JointDynamics.{name} must be positive; got {value!r}")
-        for name in ("stiction", "encoder_resolution_deg"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"JointDynamics.{name} must be ≥ 0; got {value!r}")
+        require_numbers(
+            self,
+            positive=("tau_s", "max_speed", "max_accel", "substep_s"),
+            non_negative=("stiction", "encoder_resolution_deg"),
+        )
         if not self.joint_limits[0] < self.joint_limits[1]:
             raise ValueError(
                 f"JointDynamics.joint_limits must be (min, max); got {self.joint_limits}"

@@ -1,0 +1,26 @@
+"""Construction-time checks shared by the frozen configuration dataclasses."""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["require_numbers"]
+
+
+def require_numbers(
+    obj: object, *, positive: tuple[str, ...] = (), non_negative: tuple[str, ...] = ()
+) -> None:
+    """Raise ValueError unless each named attribute of ``obj`` is a finite real number,
+    > 0 for ``positive`` and ≥ 0 for ``non_negative``."""
+    cls = type(obj).__name__
+    for names, strict, what in ((positive, True, "positive"), (non_negative, False, "≥ 0")):
+        for name in names:
+            value: object = getattr(obj, name)
+            ok = (
+                isinstance(value, int | float)
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+                and (value > 0 if strict else value >= 0)
+            )
+            if not ok:
+                raise ValueError(f"{cls}.{name} must be finite and {what}; got {value!r}")
