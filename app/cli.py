@@ -123,6 +123,38 @@ def _progress_bar():  # type: ignore[no-untyped-def]
     return update
 
 
+def _serve(args: argparse.Namespace) -> int:
+    import logging
+
+    import uvicorn
+    from pydantic import ValidationError
+
+    from app.main import create_app
+    from app.settings import load_settings
+
+    overrides = {
+        k: v
+        for k, v in (("host", args.host), ("port", args.port), ("data_dir", args.data_dir))
+        if v is not None
+    }
+    try:
+        settings = load_settings(Path(args.config) if args.config else None, **overrides)
+    except (FileNotFoundError, ValidationError) as exc:
+        print(f"csm-console serve: {exc}", file=sys.stderr)
+        return 2
+    if not settings.is_loopback and not settings.operator_token:
+        print(
+            f"csm-console serve: binding {settings.host} exposes the robot to the network; "
+            "set operator_token (CSM_OPERATOR_TOKEN) first",
+            file=sys.stderr,
+        )
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    print(f"csm-console: http://{settings.host}:{settings.port} (simulated rig)", flush=True)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="csm-console", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -155,6 +187,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     bench.add_argument("--md", metavar="PATH", help="write the tables as Markdown")
     bench.add_argument("--figures", metavar="DIR", help="write figures like the paper's 6-8")
     bench.set_defaults(func=_bench)
+    serve = sub.add_parser("serve", help="run the operator console (simulated rig by default)")
+    serve.add_argument("--config", metavar="FILE.toml", help="settings file (README)")
+    serve.add_argument("--host", help="bind address (default 127.0.0.1)")
+    serve.add_argument("--port", type=int, help="port (default 8000)")
+    serve.add_argument("--data-dir", help="trial database and saved pre-plans (default ./data)")
+    serve.set_defaults(func=_serve)
     args = parser.parse_args(argv)
     result: int = args.func(args)
     return result

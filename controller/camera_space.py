@@ -7,6 +7,7 @@ Pixel coordinates start at the image's top-left corner.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Literal
 
@@ -18,7 +19,9 @@ __all__ = [
     "JacobianMode",
     "ViewParameterEstimator",
     "csm_jacobian",
+    "epipolar_line",
     "fit_view_parameters",
+    "fundamental_matrix",
     "project",
     "sample_weights",
     "triangulate",
@@ -286,6 +289,42 @@ def triangulate(
     X = np.linalg.pinv(A) @ b[..., None]
     out: FloatArray = X[..., 0]
     return out[0] if single else out
+
+
+def fundamental_matrix(P_from: ArrayLike, P_to: ArrayLike) -> FloatArray:
+    """The fundamental matrix F of two views: a point x in ``P_from``'s image lies on the
+    line F·x in ``P_to``'s image (Hartley & Zisserman eq 9.1: F = [e']ₓ P' P⁺).
+
+    Args:
+        P_from, P_to: view parameters, each shape (3, 4).
+    Returns:
+        Shape (3, 3), scaled to unit Frobenius norm.
+    """
+    P1 = _check_view_parameters(P_from, "P_from")
+    P2 = _check_view_parameters(P_to, "P_to")
+    # the first camera's centre: the null vector of P1
+    C = np.linalg.svd(P1)[2][-1]
+    e2 = P2 @ C  # the epipole in the second image
+    e2_cross = np.array([[0.0, -e2[2], e2[1]], [e2[2], 0.0, -e2[0]], [-e2[1], e2[0], 0.0]])
+    F: FloatArray = e2_cross @ P2 @ np.linalg.pinv(P1)
+    return F / np.linalg.norm(F)
+
+
+def epipolar_line(F: ArrayLike, uv: ArrayLike) -> FloatArray:
+    """The epipolar line of image point ``uv`` (shape (2,), px) in the other view.
+
+    Returns:
+        (a, b, c) with a² + b² = 1, so that a·u + b·v + c is the signed distance in px
+        of a point (u, v) of the other image from the line. Shape (3,).
+    """
+    x = _as_finite(uv, "uv")
+    if x.shape != (2,):
+        raise ValueError(f"uv must have shape (2,); got {x.shape}")
+    line: FloatArray = np.asarray(F, dtype=np.float64) @ np.array([x[0], x[1], 1.0])
+    norm = math.hypot(line[0], line[1])
+    if not norm > 0:
+        raise ValueError("the point is the epipole: its epipolar line is undefined")
+    return line / norm
 
 
 class ViewParameterEstimator:

@@ -48,7 +48,10 @@ __all__ = [
     "protocol_trials",
     "run_preplan",
     "run_trial",
+    "score",
     "static_targets",
+    "vms_error",
+    "with_overrides",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -295,7 +298,7 @@ def _scene_for(spec: TrialSpec) -> tuple[Scene, float]:
     return freehand, freehand.duration_s
 
 
-def _vms_error(result: CycleResult) -> float:
+def vms_error(result: CycleResult) -> float:
     """The vision measuring system's 3D error (SPEC §5): triangulate both markers."""
     dets = result.detections
     if (
@@ -344,7 +347,7 @@ def run_trial(
         truth = rig.truth_at(obs.t + t_mid)
         rec["t"].append(obs.t)
         rec["true"].append(truth.error_mm)
-        rec["vms"].append(_vms_error(result))
+        rec["vms"].append(vms_error(result))
         rec["e"].append(float(np.max(np.abs(result.e))) if result.e is not None else math.nan)
         rec["e_vec"].append(result.e if result.e is not None else np.full(n_coords, math.nan))
         rec["ms"].append(1e3 * result.compute_s)

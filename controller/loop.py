@@ -419,6 +419,7 @@ class KinematicController:
         self._ring_hint: list[FloatArray | None] = [None] * self.n_cams
         self._disc_hint: list[FloatArray | None] = [None] * self.n_cams
         self._active = False
+        self._fixed_s_star: FloatArray | None = None
 
     def start(self) -> None:
         self._active = True
@@ -427,6 +428,15 @@ class KinematicController:
         self._active = False
 
     def track_marker(self) -> None:
+        self._fixed_s_star = None
+        self.filter.reset()
+
+    def set_target_pixels(self, s_star: ArrayLike) -> None:
+        """Move to the point triangulated from fixed image points s* (shape (2N,), px)."""
+        s = np.asarray(s_star, dtype=np.float64)
+        if s.shape != (2 * self.n_cams,) or not np.all(np.isfinite(s)):
+            raise ValueError(f"s_star must be {2 * self.n_cams} finite pixel coordinates")
+        self._fixed_s_star = s.copy()
         self.filter.reset()
 
     def step(self, obs: Observation) -> CycleResult:
@@ -445,18 +455,24 @@ class KinematicController:
             ring = np.concatenate([d.ring.uv for d in dets if d.ring.uv is not None])
             self._ring_hint = [d.ring.uv for d in dets]
         t_frame = float(np.mean(obs.frame_times))
-        est = (
-            self.filter.estimate()
-            if self.filter.t is not None and t_frame <= self.filter.t
-            else self.filter.update(ring, t_frame)
-        )
+        target: tuple[FloatArray, FloatArray] | None = None
+        if self._fixed_s_star is not None:
+            target = self._fixed_s_star, np.zeros_like(self._fixed_s_star)
+        else:
+            est = (
+                self.filter.estimate()
+                if self.filter.t is not None and t_frame <= self.filter.t
+                else self.filter.update(ring, t_frame)
+            )
+            if est is not None and est.coasting_s < 0.5:
+                target = est.position, est.velocity
         q_dot, state, message = np.zeros(3), LoopState.LOST, "target not visible"
         s_star = s_star_dot = None
         Ps = None
         if not self._active:
             state, message = LoopState.IDLE, "not started"
-        elif est is not None and est.coasting_s < 0.5:
-            s_star, s_star_dot = est.position, est.velocity
+        elif target is not None:
+            s_star, s_star_dot = target
             # one global calibration of the cameras (no local weighting): the kinematic
             # baseline trusts the nominal model, not the camera-space neighbourhood
             Ps = tuple(e.global_P for e in self.estimators)

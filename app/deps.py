@@ -1,0 +1,26 @@
+"""FastAPI dependencies: the runtime and the publisher of the running app."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Request
+
+from app.runtime import Runtime
+from app.streams import Publisher
+
+__all__ = ["PublisherDep", "RuntimeDep"]
+
+
+def get_runtime(request: Request) -> Runtime:
+    runtime: Runtime = request.app.state.runtime
+    return runtime
+
+
+def get_publisher(request: Request) -> Publisher:
+    publisher: Publisher = request.app.state.publisher
+    return publisher
+
+
+RuntimeDep = Annotated[Runtime, Depends(get_runtime)]
+PublisherDep = Annotated[Publisher, Depends(get_publisher)]

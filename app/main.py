@@ -1,0 +1,139 @@
+"""The console app: ``create_app(settings)`` with a lifespan that starts and stops the
+runtime (control loop), the frame publisher and the viser view."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from app.routes import control, preplan, status, trials, ws
+from app.runtime import ConflictError, Runtime
+from app.settings import Settings
+from app.streams import Publisher
+
+__all__ = ["FRONTEND_DIR", "create_app"]
+
+log = logging.getLogger(__name__)
+FRONTEND_DIR = Path(__file__).resolve().parent.parent / "frontend"
+SCENE_RATE_HZ = 20.0
+
+
+def _drive_scene(runtime: Runtime, scene: object, closing: threading.Event) -> None:
+    """Draw the newest snapshot in the viser view at up to SCENE_RATE_HZ."""
+    seq = 0
+    while not closing.is_set():
+        snap = runtime.wait_snapshot(seq, timeout=0.2)
+        if snap is None:
+            continue
+        seq = snap.seq
+        try:
+            scene.draw(snap)  # type: ignore[attr-defined]
+        except Exception:
+            log.exception("viser view: drawing snapshot %d failed", seq)
+        closing.wait(1.0 / SCENE_RATE_HZ)
+
+
+def _start_scene(app: FastAPI, settings: Settings, runtime: Runtime) -> None:
+    from app.scene import SceneView, camera_pose_from_pinhole
+
+    def on_target_mm(point_mm: object) -> None:
+        runtime.call(lambda: runtime.set_target_point(point_mm))  # type: ignore[arg-type]
+
+    scene = SceneView(
+        runtime.geom, host=settings.host, port=settings.viser_port, on_target_mm=on_target_mm
+    )
+    scene.set_cameras(
+        [
+            camera_pose_from_pinhole(cam, cid)
+            for cam, cid in zip(runtime.rig.cameras, runtime.camera_ids, strict=True)
+        ]
+    )
+    scene.set_preplan(runtime.samples.X if runtime.samples is not None else None)
+    closing = threading.Event()
+    thread = threading.Thread(
+        target=_drive_scene, args=(runtime, scene, closing), name="viser-view", daemon=True
+    )
+    thread.start()
+    app.state.scene = scene
+    app.state.scene_stop = (closing, thread)
+    host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
+    app.state.viser_url = f"http://{host}:{scene.port}"
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The FastAPI app on the simulated rig described by ``settings``."""
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        runtime = Runtime(settings)
+        publisher = Publisher(runtime, settings.jpeg_quality)
+        publisher.bind(asyncio.get_running_loop())
+        app.state.runtime = runtime
+        app.state.publisher = publisher
+        app.state.viser_url = None
+        app.state.scene = None
+        runtime.start()
+        publisher.start()
+        if settings.viser:
+            _start_scene(app, settings, runtime)
+        try:
+            yield
+        finally:
+            if app.state.scene is not None:
+                closing, thread = app.state.scene_stop
+                closing.set()
+                thread.join(timeout=5.0)
+                app.state.scene.close()
+            publisher.close()
+            runtime.close()
+
+    app = FastAPI(
+        title="csm-console",
+        version="0.1.0",
+        summary="Velocity-based camera-space manipulation of a Delta robot (Loredo et al. 2022)",
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+    )
+    app.state.settings = settings
+    for module in (status, preplan, control, trials, ws):
+        app.include_router(module.router)
+
+    @app.exception_handler(ConflictError)
+    async def conflict(request: Request, exc: ConflictError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(ValueError)
+    async def invalid(request: Request, exc: ValueError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    @app.exception_handler(TimeoutError)
+    async def timeout(request: Request, exc: TimeoutError) -> JSONResponse:
+        return JSONResponse(
+            {"detail": "the control loop did not answer in time; check the console's log"},
+            status_code=503,
+        )
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        """Swagger UI from local assets (an offline lab network has no CDN)."""
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title="csm-console API",
+            swagger_js_url="/vendor/swagger-ui-bundle.js",
+            swagger_css_url="/vendor/swagger-ui.css",
+            swagger_favicon_url="/vendor/favicon-32x32.png",
+        )
+
+    app.mount("/", StaticFiles(directory=FRONTEND_DIR, html=True), name="frontend")
+    return app

@@ -1,0 +1,1 @@
+"""One APIRouter per concern (DESIGN.md rule 6)."""

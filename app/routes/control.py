@@ -1,0 +1,90 @@
+"""Target, tracking, stop/reset and the controller settings."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from fastapi import APIRouter, Depends
+
+from app.access import require_operator
+from app.deps import RuntimeDep
+from app.runtime import ControlSettings, TargetStatus
+from app.schemas import (
+    ActionResult,
+    ClickTarget,
+    ControlConfig,
+    MarkerTarget,
+    TargetInfo,
+    TargetRequest,
+)
+
+router = APIRouter(prefix="/api", tags=["control"])
+operator = [Depends(require_operator)]
+
+
+def _target_info(target: TargetStatus) -> dict[str, Any]:
+    return {
+        "mode": target.mode,
+        "s_star": None if target.s_star is None else target.s_star.reshape(-1, 2).tolist(),
+        "point_mm": None if target.point_mm is None else target.point_mm.tolist(),
+        "pending": target.pending,
+    }
+
+
+@router.post("/target", response_model=TargetInfo, dependencies=operator)
+def set_target(body: TargetRequest, runtime: RuntimeDep) -> dict[str, Any]:
+    """A click per camera (the first gives the epipolar line in the other), the ring
+    marker, or a 3D point."""
+    if isinstance(body, ClickTarget):
+        target = runtime.call(lambda: runtime.click(body.camera, body.u, body.v))
+    elif isinstance(body, MarkerTarget):
+        target = runtime.call(runtime.track_ring)
+    else:
+        point = np.asarray(body.point_mm, dtype=np.float64)
+        target = runtime.call(lambda: runtime.set_target_point(point))
+    return _target_info(target)
+
+
+@router.delete("/target", response_model=TargetInfo, dependencies=operator)
+def clear_target(runtime: RuntimeDep) -> dict[str, Any]:
+    return _target_info(runtime.call(runtime.clear_target))
+
+
+@router.post("/tracking/start", dependencies=operator)
+def start_tracking(runtime: RuntimeDep) -> ActionResult:
+    runtime.call(runtime.start_tracking)
+    return ActionResult(detail="tracking")
+
+
+@router.post("/tracking/stop", dependencies=operator)
+def stop_tracking(runtime: RuntimeDep) -> ActionResult:
+    runtime.call(runtime.stop_tracking)
+    return ActionResult(detail="tracking stopped: decelerating to rest")
+
+
+@router.post("/stop")
+def stop(runtime: RuntimeDep) -> ActionResult:
+    """Category-1 stop (decelerate, then disable), latched until reset. Anyone may stop
+    the robot, monitors included. Not a certified emergency stop."""
+    runtime.call(runtime.stop)
+    return ActionResult(detail="stopping: decelerating, then disabled until reset")
+
+
+@router.post("/reset", dependencies=operator)
+def reset(runtime: RuntimeDep) -> ActionResult:
+    """Clear the stop latch and faults; does not move and does not start."""
+    runtime.call(runtime.reset)
+    return ActionResult(detail="reset: enabled, not moving; start tracking again to move")
+
+
+@router.get("/config", response_model=ControlConfig)
+def get_config(runtime: RuntimeDep) -> dict[str, Any]:
+    return vars(runtime.control).copy()
+
+
+@router.put("/config", response_model=ControlConfig, dependencies=operator)
+def put_config(body: ControlConfig, runtime: RuntimeDep) -> dict[str, Any]:
+    """Replace the controller settings (refused while the robot is busy)."""
+    control = ControlSettings(**body.model_dump())
+    return vars(runtime.call(lambda: runtime.set_config(control))).copy()

@@ -1,0 +1,925 @@
+"""The console's runtime: owns the rig, the control loop thread and what it publishes.
+
+The loop (``controller.loop.run_loop`` under a real clock) calls :meth:`Runtime.step`
+once per period. Operator actions never touch controller state from a web thread: they
+are queued with :meth:`Runtime.call` and run at the start of the next cycle, on the loop
+thread, so every mutation happens in one place and the loop never takes a lock the web
+layer holds. After each cycle the loop publishes an immutable :class:`Snapshot`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import re
+import threading
+import time
+import tomllib
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.settings import ControllerName, Settings
+from app.snapshot import CameraView, PreplanProgress, Snapshot, TrialProgress
+from app.store import SampleRow, TrialStore
+from controller.camera_space import epipolar_line, fundamental_matrix, project, triangulate
+from controller.cycle import CycleResult, LoopState
+from controller.experiments import (
+    TrialResult,
+    TrialSpec,
+    profile_config,
+    score,
+    static_targets,
+    vms_error,
+    with_overrides,
+)
+from controller.hardware import Observation
+from controller.kinematics import (
+    DeltaGeometry,
+    SingularConfigurationError,
+    UnreachableError,
+    forward_kinematics,
+    inverse_kinematics,
+)
+from controller.loop import (
+    CSMController,
+    KinematicController,
+    RealClock,
+    improved_config,
+    paper_config,
+    run_loop,
+)
+from controller.preplan import PreplanRunner, PreplanSamples, preplan_grid, serpentine
+from controller.sim.rig import RigConfig, SimRig
+from controller.sim.scenes import ConveyorScene, FreehandScene, Scene, StaticScene
+from controller.target_filter import TargetFilterConfig
+from controller.vision import FrameDetections, MarkerDetector
+
+__all__ = [
+    "ConflictError",
+    "ControlSettings",
+    "Runtime",
+    "TargetStatus",
+    "TrialParams",
+]
+
+log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+T = TypeVar("T")
+
+# the ring's stand when no trial moves it: in the workspace, below the robot's home
+STAND_MM = (30.0, -20.0, -400.0)
+STATIC_HOLD_CYCLES = 50  # a static trial ends this many cycles after reaching the target
+STATIC_REACHED_MM = 2.0
+STATIC_REACHED_PX = 1.0
+
+
+class ConflictError(RuntimeError):
+    """The action is not allowed in the current state (HTTP 409); says what to do."""
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    """The controller the operator chose (``GET/PUT /api/config``)."""
+
+    controller: ControllerName = "improved"
+    gain: float = 5.0
+    kalman: bool = True
+    exact_jacobian: bool = True
+    stop_rule: bool = False
+    ca_filter: bool = True
+    feedforward_lead_s: float = 0.07
+
+
+@dataclass(frozen=True)
+class TrialParams:
+    """A trial request, validated by the API layer (docs/api.md)."""
+
+    protocol: str  # static | conveyor | freehand | current
+    target_mm: tuple[float, float, float] | None = None
+    speed_mm_s: float | None = None
+    path: str | None = None
+    duration_s: float | None = None
+
+
+@dataclass(frozen=True)
+class TargetStatus:
+    """The operator's target: none, the ring marker, or fixed pixels (clicks / 3D)."""
+
+    mode: str = "none"  # none | marker | pixels
+    s_star: FloatArray | None = None  # shape (2N,), px
+    point_mm: FloatArray | None = None  # triangulated, shape (3,), mm
+    pending: dict[str, Any] | None = None  # first click and its epipolar line
+
+
+@dataclass
+class _TrialRun:
+    id: int
+    params: TrialParams
+    spec: TrialSpec
+    scene: Scene | None
+    t0: float
+    duration_s: float
+    k: int = 0
+    reached: int = -1
+    t: list[float] = field(default_factory=list)
+    true: list[float] = field(default_factory=list)
+    vms: list[float] = field(default_factory=list)
+    e_px: list[float] = field(default_factory=list)
+
+
+class _DetectOnly:
+    """The loop's controller before a pre-plan exists: detect the markers, never move."""
+
+    def __init__(self, n_cameras: int) -> None:
+        self.detectors = [MarkerDetector() for _ in range(n_cameras)]
+        self._hints: list[tuple[FloatArray | None, FloatArray | None]] = [(None, None)] * n_cameras
+
+    def step(self, obs: Observation) -> CycleResult:
+        t_start, cpu_start = time.perf_counter(), time.thread_time()
+        dets = tuple(
+            det.detect(frame, disc, ring)
+            for det, frame, (disc, ring) in zip(
+                self.detectors, obs.frames, self._hints, strict=True
+            )
+        )
+        self._hints = [(d.disc.uv, d.ring.uv) for d in dets]
+        return CycleResult(
+            t=obs.t,
+            state=LoopState.IDLE,
+            q_dot=np.zeros(3),
+            theta=np.asarray(obs.encoders, dtype=np.float64),
+            detections=dets,
+            compute_s=time.perf_counter() - t_start,
+            cpu_s=time.thread_time() - cpu_start,
+            message="no pre-plan yet: run one (or load a saved one) before tracking",
+        )
+
+
+def _split(x: FloatArray | None, c: int) -> FloatArray | None:
+    return None if x is None else x[2 * c : 2 * c + 2]
+
+
+def _floats(x: FloatArray | None) -> list[float] | None:
+    return None if x is None else [float(v) for v in x]
+
+
+def rig_config_from(settings: Settings) -> RigConfig:
+    """The simulated rig: the settings' profile with the rig file's overrides."""
+    config = profile_config(settings.profile)
+    if settings.rig_file is not None:
+        try:
+            overrides = tomllib.loads(settings.rig_file.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"cannot read rig file {settings.rig_file}: {exc}") from None
+        config = with_overrides(config, overrides)
+    return config
+
+
+class Runtime:
+    """The rig, the controller and the loop thread of one console process.
+
+    Args:
+        settings: console settings (rig profile, data folder, controller defaults).
+    """
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.rig_config = rig_config_from(settings)
+        self.geom: DeltaGeometry = self.rig_config.nominal
+        self.period_s = self.rig_config.period_s
+        self.rig = SimRig(
+            self.rig_config,
+            true_robot=SimRig.draw_robot(self.rig_config, settings.robot_seed),
+            noise_seed=settings.robot_seed + 1,
+            scene=StaticScene(position=STAND_MM),
+        )
+        self.rig_id = f"sim-{settings.profile}-seed{settings.robot_seed}"
+        self.camera_ids = tuple(f"sim-cam{c}" for c in range(len(self.rig.cameras)))
+        self.n_cameras = len(self.camera_ids)
+        self.data_dir = Path(settings.data_dir)
+        self.preplan_dir = self.data_dir / "preplans"
+        self.store = TrialStore(self.data_dir / "trials.sqlite3")
+
+        self.control = ControlSettings(
+            controller=settings.controller, gain=settings.gain, kalman=settings.kalman
+        )
+        self.samples: PreplanSamples | None = None
+        self.preplan_name: str | None = None
+        self.controller: CSMController | KinematicController | None = None
+        self._detect_only = _DetectOnly(self.n_cameras)
+        self._preplan: PreplanRunner | None = None
+        self.target = TargetStatus()
+        self.tracking = False
+        self.stopped = False  # the stop latch
+        self.fault: str | None = None
+        self._ramp = False  # decelerating to rest (stop, end of tracking, fault)
+        self._last_q_dot = np.zeros(3)
+        self._trial: _TrialRun | None = None
+        self._last_trial_status: tuple[int, str] | None = None
+
+        self._commands: queue.SimpleQueue[tuple[Callable[[], object], Future[object]]] = (
+            queue.SimpleQueue()
+        )
+        self._seq = 0
+        self._snapshot: Snapshot | None = None
+        self._snapshot_cond = threading.Condition()
+        self._listeners: list[Callable[[Snapshot], None]] = []
+        self._closing = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.cycle_ms: list[float] = []  # recent cycle compute times, for diagnostics
+        if settings.autoload_preplan:
+            self._autoload()
+
+    # --- lifecycle --------------------------------------------------------------------------
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("the runtime is already running")
+        self._thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop the loop (the robot is commanded to rest) and flush the trial records."""
+        self._closing.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        if self._trial is not None:
+            self._finish_trial("incomplete", "the console was shut down during the trial")
+        self.store.close()
+
+    def _run(self) -> None:
+        try:
+            run_loop(
+                self.rig,
+                self,
+                RealClock(),
+                self.period_s,
+                self.rig_config.exposure_s,
+                should_stop=lambda t, last: self._closing.is_set(),
+                on_cycle=self._on_cycle,
+            )
+        except Exception:  # the loop must not die silently: stop the robot, say why
+            log.exception("control loop crashed")
+            self.fault = "the control loop crashed; restart the console (see its log)"
+            self.rig.command(np.zeros(3), self.rig.t)
+        finally:
+            self.rig.command(np.zeros(3), self.rig.t)
+            self._fail_pending_commands()
+
+    def _fail_pending_commands(self) -> None:
+        while True:
+            try:
+                _, fut = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            fut.set_exception(ConflictError("the control loop is not running"))
+
+    # --- operator actions: queued, run on the loop thread --------------------------------------
+    def call(self, fn: Callable[[], T], timeout: float = 5.0) -> T:
+        """Run ``fn`` on the loop thread at the start of the next cycle and return its
+        result (its exception propagates)."""
+        if self._thread is None or not self._thread.is_alive():
+            raise ConflictError("the control loop is not running")
+        fut: Future[object] = Future()
+        self._commands.put((fn, fut))
+        result: T = fut.result(timeout)  # type: ignore[assignment]
+        return result
+
+    def _run_commands(self) -> None:
+        while True:
+            try:
+                fn, fut = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                fut.set_result(fn())
+            except Exception as exc:
+                fut.set_exception(exc)
+
+    def _require_idle(self, action: str) -> None:
+        if self.fault:
+            raise ConflictError(f"cannot {action}: fault ({self.fault}); press Reset first")
+        if self.stopped:
+            raise ConflictError(f"cannot {action}: the robot is stopped; press Reset first")
+        if self._preplan is not None:
+            raise ConflictError(f"cannot {action} while the pre-plan runs; cancel it first")
+        if self._trial is not None:
+            raise ConflictError(f"cannot {action} while trial {self._trial.id} runs")
+        if self.tracking:
+            raise ConflictError(f"cannot {action} while tracking; stop tracking first")
+
+    def start_preplan(self, spacing_xy_mm: float | None, spacing_z_mm: float | None) -> int:
+        """Start the pre-plan grid. Returns the number of poses."""
+        self._require_idle("start the pre-plan")
+        grid = preplan_grid(
+            self.geom,
+            spacing_xy_mm or self.settings.preplan_spacing_xy_mm,
+            spacing_z_mm or self.settings.preplan_spacing_z_mm,
+        )
+        if len(grid) < 8:
+            raise ValueError(f"that spacing gives {len(grid)} poses; the fit needs at least 8")
+        self._preplan = PreplanRunner(
+            self.geom,
+            serpentine(grid),
+            n_cameras=self.n_cameras,
+            period_s=self.period_s,
+        )
+        self.rig.target_visible = False  # the target is taken out of the workspace
+        return len(grid)
+
+    def cancel_preplan(self) -> None:
+        if self._preplan is None:
+            raise ConflictError("no pre-plan is running")
+        self._preplan = None
+        self.rig.target_visible = True
+        self._ramp = True
+
+    def saved_preplans(self) -> list[str]:
+        """Saved pre-plan files of this rig, newest first."""
+        if not self.preplan_dir.is_dir():
+            return []
+        files = sorted(self.preplan_dir.glob(f"{self.rig_id}-*.json"), reverse=True)
+        return [f.name for f in files]
+
+    def load_preplan(self, name: str | None) -> str:
+        self._require_idle("load a pre-plan")
+        names = self.saved_preplans()
+        if name is None:
+            if not names:
+                raise ConflictError("no saved pre-plan for this rig: run one first")
+            name = names[0]
+        if not re.fullmatch(r"[\w.-]+\.json", name) or name not in names:
+            raise ValueError(f"no saved pre-plan named {name!r}; saved: {names or 'none'}")
+        samples = PreplanSamples.load(
+            self.preplan_dir / name, rig_id=self.rig_id, camera_ids=self.camera_ids
+        )
+        self._use_samples(samples, name)
+        return name
+
+    def _autoload(self) -> None:
+        names = self.saved_preplans()
+        if not names:
+            return
+        try:
+            samples = PreplanSamples.load(
+                self.preplan_dir / names[0], rig_id=self.rig_id, camera_ids=self.camera_ids
+            )
+            self._use_samples(samples, names[0])
+        except ValueError as exc:
+            log.warning("saved pre-plan %s not loaded: %s", names[0], exc)
+
+    def _use_samples(self, samples: PreplanSamples, name: str) -> None:
+        self.samples = samples
+        self.preplan_name = name
+        self.target = TargetStatus()
+        self.controller = self._build_controller()
+
+    def _build_controller(self) -> CSMController | KinematicController:
+        assert self.samples is not None
+        c = self.control
+        if c.controller == "kinematic":
+            return KinematicController(self.geom, self.samples)
+        if c.controller == "paper":
+            config = paper_config(c.gain, kalman=c.kalman)
+        else:
+            config = improved_config(
+                c.gain, kalman=c.kalman, feedforward_lead_s=c.feedforward_lead_s
+            )
+            config = replace(
+                config,
+                law=replace(
+                    config.law,
+                    jacobian_mode="exact" if c.exact_jacobian else "paper",
+                    stop_at_convergence=c.stop_rule,
+                ),
+            )
+            if not c.ca_filter:
+                config = replace(config, target_filter=TargetFilterConfig())
+        return CSMController(self.geom, self.samples, config, self.period_s)
+
+    def set_config(self, control: ControlSettings) -> ControlSettings:
+        self._require_idle("change the controller")
+        self.control = control
+        if self.samples is not None:
+            self.controller = self._build_controller()
+            self._apply_target()
+        return control
+
+    # targets
+    def _view_parameters(self) -> tuple[FloatArray, ...]:
+        if self.controller is None:
+            raise ConflictError("no pre-plan yet: the cameras are not modelled; run one first")
+        return tuple(est.global_P for est in self.controller.estimators)
+
+    def _check_workspace(self, X: FloatArray, what: str) -> None:
+        lo, hi = self.geom.workspace_bounds()
+        tol = 1.0
+        if np.any(X < lo - tol) or np.any(X > hi + tol):
+            raise ValueError(
+                f"{what} is at ({X[0]:.0f}, {X[1]:.0f}, {X[2]:.0f}) mm, outside the workspace "
+                f"box ({lo[0]:.0f}…{hi[0]:.0f}, {lo[1]:.0f}…{hi[1]:.0f}, {lo[2]:.0f}…"
+                f"{hi[2]:.0f}) mm: choose a point the robot can reach"
+            )
+        try:
+            inverse_kinematics(X, self.geom)
+        except (UnreachableError, SingularConfigurationError) as exc:
+            raise ValueError(f"{what} cannot be reached: {exc}") from None
+
+    def click(self, camera: int, u: float, v: float) -> TargetStatus:
+        """A click in one camera; the second click (in another camera) sets the target."""
+        if not 0 <= camera < self.n_cameras:
+            raise ValueError(f"camera must be 0…{self.n_cameras - 1}; got {camera}")
+        w, h = self.rig_config.width, self.rig_config.height
+        if not (0 <= u <= w - 1 and 0 <= v <= h - 1):
+            raise ValueError(f"({u}, {v}) is outside camera {camera}'s {w}×{h} image")
+        Ps = self._view_parameters()
+        pending = self.target.pending
+        if pending is None or pending["camera"] == camera or self.n_cameras != 2:
+            other = 1 - camera if self.n_cameras == 2 else (camera + 1) % self.n_cameras
+            line = epipolar_line(fundamental_matrix(Ps[camera], Ps[other]), (u, v))
+            self.target = replace(
+                self.target,
+                pending={
+                    "camera": camera,
+                    "u": u,
+                    "v": v,
+                    "epipolar": {"camera": other, "line": [float(x) for x in line]},
+                },
+            )
+            return self.target
+        first = np.array([pending["u"], pending["v"]])
+        a, b, c = pending["epipolar"]["line"]
+        # the second click, moved onto the first one's epipolar line (the nearest point)
+        d = a * u + b * v + c
+        second = np.array([u - a * d, v - b * d])
+        uv = np.zeros((2, 2))
+        uv[pending["camera"]], uv[camera] = first, second
+        X = triangulate(Ps, uv)
+        self._check_workspace(X, "the clicked point")
+        self.target = TargetStatus(mode="pixels", s_star=uv.reshape(-1), point_mm=X)
+        self._apply_target()
+        return self.target
+
+    def set_target_point(self, X_mm: FloatArray) -> TargetStatus:
+        X = np.asarray(X_mm, dtype=np.float64)
+        self._check_workspace(X, "the target")
+        Ps = self._view_parameters()
+        s_star = np.concatenate([project(P, X) for P in Ps])
+        w, h = self.rig_config.width, self.rig_config.height
+        uv = s_star.reshape(-1, 2)
+        if np.any(uv < 0) or np.any(uv[:, 0] > w - 1) or np.any(uv[:, 1] > h - 1):
+            raise ValueError("the target is outside a camera's image: it could not be seen")
+        self.target = TargetStatus(mode="pixels", s_star=s_star, point_mm=X)
+        self._apply_target()
+        return self.target
+
+    def track_ring(self) -> TargetStatus:
+        self._view_parameters()
+        self.target = TargetStatus(mode="marker")
+        self._apply_target()
+        return self.target
+
+    def clear_target(self) -> TargetStatus:
+        if self.tracking or self._trial is not None:
+            raise ConflictError("stop tracking before clearing the target")
+        self.target = TargetStatus()
+        return self.target
+
+    def _apply_target(self) -> None:
+        if self.controller is None:
+            return
+        if self.target.mode == "pixels" and self.target.s_star is not None:
+            self.controller.set_target_pixels(self.target.s_star)
+        elif self.target.mode == "marker":
+            self.controller.track_marker()
+
+    # tracking and stops
+    def start_tracking(self) -> None:
+        self._require_idle("start tracking")
+        if self.controller is None:
+            raise ConflictError("no pre-plan yet: run or load one first")
+        if self.target.mode == "none":
+            raise ConflictError("no target: click it in both cameras or track the ring")
+        self.controller.start()
+        self.tracking = True
+        self._ramp = False
+
+    def stop_tracking(self) -> None:
+        if not self.tracking:
+            raise ConflictError("not tracking")
+        self._end_motion()
+
+    def stop(self) -> None:
+        """Category-1 stop: decelerate to rest, then disable; latched until reset."""
+        self.stopped = True
+        if self._preplan is not None:
+            self._preplan = None
+            self.rig.target_visible = True
+        if self._trial is not None:
+            self._finish_trial("cancelled", "stopped by the operator")
+        self._end_motion()
+
+    def reset(self) -> None:
+        """Clear the stop latch and any fault; does not move and does not start."""
+        if self._ramp:
+            raise ConflictError("the robot is still decelerating; wait for it to stop")
+        self.stopped = False
+        self.fault = None
+        if isinstance(self.controller, CSMController):
+            self.controller.reset()
+            self._apply_target()
+
+    def _end_motion(self) -> None:
+        if self.controller is not None:
+            self.controller.stop()
+        self.tracking = False
+        self._ramp = True
+
+    # trials
+    def start_trial(self, params: TrialParams) -> int:
+        self._require_idle("start a trial")
+        if self.controller is None:
+            raise ConflictError("no pre-plan yet: run or load one first")
+        c = self.control
+        seed = int(time.time() * 1e3) % 2**31
+        scene: Scene | None
+        if params.protocol == "static":
+            target = params.target_mm
+            if target is None:
+                target = tuple(float(v) for v in static_targets(self.geom, 1, seed)[0])  # type: ignore[assignment]
+            assert target is not None
+            self._check_workspace(np.asarray(target), "the static target")
+            scene = StaticScene(position=target, duration_s=params.duration_s or 12.0)
+            duration = params.duration_s or 12.0
+        elif params.protocol == "conveyor":
+            if params.speed_mm_s is None:
+                raise ValueError("a conveyor trial needs speed_mm_s")
+            rng = np.random.default_rng(seed)
+            scene = ConveyorScene(speed=params.speed_mm_s, phase=float(rng.uniform(0, 2 * math.pi)))
+            duration = min(params.duration_s or scene.duration_s, scene.duration_s)
+        elif params.protocol == "freehand":
+            if params.path is None:
+                raise ValueError("a freehand trial needs a path")
+            scene = FreehandScene(path=params.path, seed=seed)
+            duration = min(params.duration_s or scene.duration_s, scene.duration_s)
+        elif params.protocol == "current":
+            if self.target.mode == "none":
+                raise ConflictError("no target: set one before a 'current' trial")
+            scene = None
+            duration = params.duration_s or 10.0
+        else:
+            raise ValueError(f"unknown protocol {params.protocol!r}")
+        spec = TrialSpec(
+            controller=c.controller,
+            protocol=params.protocol if params.protocol != "current" else "static",  # type: ignore[arg-type]
+            seed=seed,
+            gain=c.gain,
+            gain_key=f"{c.gain:g}",
+            kalman=c.kalman,
+            speed=params.speed_mm_s,
+            path=params.path,
+        )
+        if scene is not None:
+            self.rig.set_scene(scene, self.rig.t)
+            self.target = TargetStatus(mode="marker")
+            self._apply_target()
+        trial_params = {k: v for k, v in vars(params).items() if v is not None}
+        trial_params["seed"] = seed
+        trial_id = self.store.create_trial(
+            params.protocol, trial_params, vars(c).copy(), self.rig_id
+        )
+        self._trial = _TrialRun(trial_id, params, spec, scene, self.rig.t, duration)
+        self.controller.start()
+        self.tracking = True
+        self._ramp = False
+        return trial_id
+
+    def cancel_trial(self) -> None:
+        if self._trial is None:
+            raise ConflictError("no trial is running")
+        self._finish_trial("cancelled", "cancelled by the operator")
+        self._end_motion()
+
+    def _finish_trial(self, status: str, message: str = "") -> None:
+        run = self._trial
+        if run is None:
+            return
+        self._trial = None
+        metrics: dict[str, float] = {}
+        if run.t:
+            metrics = self._trial_metrics(run)
+        self.store.finish(run.id, status, metrics, run.t[-1] if run.t else 0.0, message)
+        self._last_trial_status = (run.id, status)
+        if run.scene is not None:  # the target goes back on its stand
+            self.rig.set_scene(StaticScene(position=STAND_MM), self.rig.t)
+
+    def _trial_metrics(self, run: _TrialRun) -> dict[str, float]:
+        t = np.asarray(run.t)
+        true = np.asarray(run.true)
+        vms = np.asarray(run.vms)
+        if run.params.protocol == "current" or run.scene is None:
+            tail = slice(max(0, len(true) - 5), len(true))
+            ok = np.isfinite(true)
+            return {
+                "final_mm": float(np.nanmean(true[tail])) if ok.any() else math.nan,
+                "rms_mm": float(np.sqrt(np.nanmean(true[len(true) // 2 :] ** 2)))
+                if ok.any()
+                else math.nan,
+                "duration_s": float(t[-1]),
+            }
+        nan = np.full((len(t), 2 * self.n_cameras), math.nan)
+        result = TrialResult(
+            spec=run.spec,
+            t=t,
+            true_err_mm=true,
+            vms_err_mm=vms,
+            e_px=np.asarray(run.e_px),
+            e_vec=nan,
+            compute_ms=np.zeros(len(t)),
+            cpu_ms=np.zeros(len(t)),
+            states=[],
+            ee_mm=np.zeros((len(t), 3)),
+            target_mm=np.zeros((len(t), 3)),
+            q_dot=np.zeros((len(t), 3)),
+        )
+        metrics = score(result, run.scene, run.reached)
+        if run.params.protocol == "static":
+            metrics["final_mm"] = metrics.pop("error_mm")
+        return metrics
+
+    # --- the cycle (called by run_loop on the loop thread) -------------------------------------
+    def step(self, obs: Observation) -> CycleResult:
+        """One cycle: operator actions, the active controller, then the supervisor."""
+        self._run_commands()
+        try:
+            if self._preplan is not None:
+                result = self._preplan.step(obs)
+            elif self.controller is not None:
+                result = self.controller.step(obs)
+            else:
+                result = self._detect_only.step(obs)
+        except Exception as exc:  # a controller bug must not leave the robot moving
+            log.exception("controller step failed")
+            self.fault = f"{type(exc).__name__}: {exc}"
+            result = CycleResult(
+                t=obs.t,
+                state=LoopState.FAULT,
+                q_dot=np.zeros(3),
+                theta=np.asarray(obs.encoders, dtype=np.float64),
+                detections=(),
+                compute_s=0.0,
+                message=self.fault,
+            )
+        if result.state is LoopState.FAULT and self.fault is None:
+            self.fault = result.message or "fault"
+        if self.fault and (self.tracking or self._preplan is not None or self._trial):
+            if self._trial is not None:
+                self._finish_trial("failed", self.fault)
+            self._preplan = None
+            self.rig.target_visible = True
+            self._end_motion()
+        q_dot = self._supervise(result.q_dot)
+        return replace(result, q_dot=q_dot)
+
+    def _supervise(self, q_dot: FloatArray) -> FloatArray:
+        """The command that is sent: the controller's, or a ramp to rest at the stop
+        deceleration (category 1) after a stop, the end of tracking or a fault."""
+        if self._ramp:
+            step = self.settings.stop_decel_rad_s2 * self.period_s
+            last = self._last_q_dot
+            speed = float(np.max(np.abs(last)))
+            q_dot = last * (max(0.0, speed - step) / speed) if speed > 0 else np.zeros(3)
+            if not np.any(q_dot):
+                self._ramp = False
+        elif self.stopped or self.fault:
+            q_dot = np.zeros(3)
+        if not np.all(np.isfinite(q_dot)):
+            self.fault = "the controller produced a non-finite command; it was not sent"
+            q_dot = np.zeros(3)
+        self._last_q_dot = q_dot
+        return q_dot
+
+    def _state(self, result: CycleResult) -> tuple[str, str]:
+        if self._ramp:
+            return "stopping", "decelerating to rest"
+        if self.fault:
+            return "fault", f"{self.fault} — press Reset when it is safe"
+        if self.stopped:
+            return "stopped", "stopped by the operator — press Reset to enable"
+        return str(result.state), result.message
+
+    def _on_cycle(self, obs: Observation, result: CycleResult) -> None:
+        captured_at = time.time()
+        if self._preplan is not None and self._preplan.done:
+            self._preplan_finished()
+        s = result.s
+        if (
+            s is None
+            and result.detections
+            and all(d.disc.uv is not None for d in result.detections)
+        ):
+            s = np.concatenate([d.disc.uv for d in result.detections if d.disc.uv is not None])
+        s_star = result.s_star if self.target.mode != "none" else None
+        e = None
+        if s_star is not None and s is not None:
+            e = result.e if result.e is not None else s_star - s
+        truth = self.rig.truth_at(obs.t + 0.5 * self.rig_config.exposure_s)
+        err_true = truth.error_mm if self.rig.target_visible and self._preplan is None else None
+        err_vms = vms_error(result)
+        target_mm = None
+        if s_star is not None and result.Ps is not None:
+            try:
+                target_mm = triangulate(result.Ps, s_star.reshape(-1, 2))
+            except ValueError:
+                target_mm = None
+        self._record(result, s, e, err_true, err_vms)
+        dets: tuple[FrameDetections | None, ...] = result.detections or (None,) * self.n_cameras
+        cameras = tuple(
+            CameraView(
+                frame=obs.frames[c],
+                frame_t=obs.frame_times[c],
+                detections=dets[c],
+                s=_split(s, c),
+                s_star=_split(s_star, c),
+                e=_split(e, c),
+            )
+            for c in range(self.n_cameras)
+        )
+        pre = self._preplan
+        run = self._trial
+        state, message = self._state(result)
+        self._seq += 1
+        snap = Snapshot(
+            seq=self._seq,
+            t=obs.t,
+            captured_at=captured_at,
+            state=state,
+            message=message,
+            theta=result.theta,
+            q_dot=result.q_dot,
+            p_mm=forward_kinematics(result.theta, self.geom),
+            cameras=cameras,
+            target_mm=target_mm,
+            err_true_mm=err_true,
+            err_vms_mm=None if math.isnan(err_vms) else err_vms,
+            cycle_ms=1e3 * result.compute_s,
+            preplan=PreplanProgress(True, pre.index, len(pre.poses), pre.skipped)
+            if pre is not None
+            else PreplanProgress(),
+            trial=None
+            if run is None
+            else TrialProgress(run.id, run.params.protocol, obs.t - run.t0, run.duration_s),
+            stopped=self.stopped,
+            fault=self.fault,
+        )
+        self.cycle_ms.append(snap.cycle_ms)
+        del self.cycle_ms[:-2000]
+        with self._snapshot_cond:
+            self._snapshot = snap
+            self._snapshot_cond.notify_all()
+        for listener in self._listeners:
+            listener(snap)
+
+    def _record(
+        self,
+        result: CycleResult,
+        s: FloatArray | None,
+        e: FloatArray | None,
+        err_true: float | None,
+        err_vms: float,
+    ) -> None:
+        run = self._trial
+        if run is None:
+            return
+        t = result.t - run.t0
+        self.store.append(
+            run.id,
+            SampleRow(
+                k=run.k,
+                t=t,
+                state=str(result.state),
+                s=_floats(s),
+                s_star=_floats(result.s_star),
+                e=_floats(e),
+                q=[float(v) for v in result.theta],
+                q_dot=[float(v) for v in result.q_dot],
+                err_true_mm=err_true,
+                err_vms_mm=err_vms,
+            ),
+        )
+        e_max = float(np.max(np.abs(e))) if e is not None else math.nan
+        run.t.append(t)
+        run.true.append(math.nan if err_true is None else err_true)
+        run.vms.append(err_vms)
+        run.e_px.append(e_max)
+        if run.reached < 0 and run.params.protocol == "static":
+            close = (
+                err_true < STATIC_REACHED_MM if err_true is not None else e_max < STATIC_REACHED_PX
+            )
+            if close:
+                run.reached = run.k
+        run.k += 1
+        held = run.reached >= 0 and run.k - 1 >= run.reached + STATIC_HOLD_CYCLES
+        if held or t >= run.duration_s:
+            self._finish_trial("complete")
+            self._end_motion()
+
+    def _preplan_finished(self) -> None:
+        runner = self._preplan
+        assert runner is not None
+        self._preplan = None
+        self.rig.target_visible = True
+        self._ramp = True
+        if runner.cancelled:
+            return
+        try:
+            samples = runner.samples(self.rig_id, self.camera_ids)
+        except ValueError as exc:
+            self.fault = f"pre-plan failed: {exc}"
+            return
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+        name = f"{self.rig_id}-{stamp}.json"
+        self.preplan_dir.mkdir(parents=True, exist_ok=True)
+        samples.save(self.preplan_dir / name)
+        self._use_samples(samples, name)
+
+    # --- readers (any thread) ------------------------------------------------------------------
+    @property
+    def snapshot(self) -> Snapshot | None:
+        return self._snapshot
+
+    def wait_snapshot(self, after_seq: int, timeout: float) -> Snapshot | None:
+        """The newest snapshot newer than ``after_seq``, waiting up to ``timeout`` s."""
+        with self._snapshot_cond:
+            self._snapshot_cond.wait_for(
+                lambda: self._snapshot is not None and self._snapshot.seq > after_seq, timeout
+            )
+            snap = self._snapshot
+        return snap if snap is not None and snap.seq > after_seq else None
+
+    def add_listener(self, fn: Callable[[Snapshot], None]) -> None:
+        """Call ``fn(snapshot)`` on the loop thread after every cycle: it must not block."""
+        self._listeners.append(fn)
+
+    def status(self) -> dict[str, Any]:
+        """The slow-changing state (``GET /api/status`` adds the role and viser)."""
+        snap = self._snapshot
+        pre = snap.preplan if snap is not None else PreplanProgress()
+        samples = self.samples
+        target = self.target
+        run = snap.trial if snap is not None else None
+        return {
+            "state": snap.state if snap else "starting",
+            "message": snap.message if snap else "the control loop is starting",
+            "stopped": self.stopped,
+            "fault": self.fault,
+            "rig": {
+                "kind": "sim",
+                "id": self.rig_id,
+                "period_s": self.period_s,
+                "cameras": [
+                    {"id": cid, "width": self.rig_config.width, "height": self.rig_config.height}
+                    for cid in self.camera_ids
+                ],
+            },
+            "preplan": {
+                "loaded": samples is not None,
+                "running": pre.running,
+                "progress": pre.progress if pre.running else (1.0 if samples else 0.0),
+                "index": pre.index,
+                "total": pre.total,
+                "skipped": pre.skipped,
+                "n_samples": 0 if samples is None else len(samples.X),
+                "created": None if samples is None else samples.created,
+                "name": self.preplan_name,
+                "saved": self.saved_preplans(),
+            },
+            "target": {
+                "mode": target.mode,
+                "s_star": None
+                if target.s_star is None
+                else target.s_star.reshape(-1, 2).round(3).tolist(),
+                "point_mm": None if target.point_mm is None else target.point_mm.round(2).tolist(),
+                "pending": target.pending,
+            },
+            "tracking": {"active": self.tracking},
+            "config": vars(self.control).copy(),
+            "trial": None
+            if run is None
+            else {
+                "id": run.id,
+                "protocol": run.protocol,
+                "elapsed_s": round(run.elapsed_s, 2),
+                "duration_s": run.duration_s,
+            },
+            "last_trial": None
+            if self._last_trial_status is None
+            else {"id": self._last_trial_status[0], "status": self._last_trial_status[1]},
+        }

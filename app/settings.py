@@ -1,0 +1,102 @@
+"""Console settings: a TOML file plus ``CSM_*`` environment variables (pydantic-settings).
+
+Precedence, highest first: arguments passed in code (the CLI's ``--host``/``--port``),
+environment variables (``CSM_PORT=8001``), the TOML file (``--config FILE`` or
+``CSM_CONFIG``), the defaults below. Unknown keys are errors.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+)
+
+__all__ = ["ControllerName", "Settings", "load_settings"]
+
+ControllerName = Literal["paper", "improved", "kinematic"]
+
+
+class Settings(BaseSettings):
+    """Everything the console process is configured with."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="CSM_", extra="forbid", frozen=True, validate_default=True
+    )
+
+    host: str = Field("127.0.0.1", description="address the web app binds to")
+    port: int = Field(8000, ge=0, le=65535, description="web app port (0 = any free port)")
+    viser: bool = Field(True, description="serve the viser 3D view")
+    viser_port: int = Field(8080, ge=0, le=65535, description="viser's port (moves if taken)")
+    data_dir: Path = Field(Path("data"), description="trial database and saved pre-plans")
+    profile: Literal["paper", "fast"] = Field("paper", description="simulated rig profile")
+    rig_file: Path | None = Field(None, description="TOML overrides of the simulated rig")
+    robot_seed: int = Field(0, ge=0, description="draws the simulated robot's errors")
+    preplan_spacing_xy_mm: float = Field(50.0, gt=0, le=250, allow_inf_nan=False)
+    preplan_spacing_z_mm: float = Field(25.0, gt=0, le=225, allow_inf_nan=False)
+    autoload_preplan: bool = Field(True, description="load the newest saved pre-plan at start")
+    jpeg_quality: int = Field(80, ge=10, le=100)
+    controller: ControllerName = "improved"
+    gain: float = Field(5.0, gt=0, le=20, allow_inf_nan=False)
+    kalman: bool = True
+    stop_decel_rad_s2: float = Field(
+        20.0, gt=0, le=100, allow_inf_nan=False, description="category-1 stop deceleration"
+    )
+    operator_token: str | None = Field(
+        None, description="required to operate from a non-loopback client"
+    )
+
+    @field_validator("host")
+    @classmethod
+    def _valid_host(cls, host: str) -> str:
+        if host != "localhost":
+            try:
+                ipaddress.ip_address(host)
+            except ValueError as exc:
+                raise ValueError(
+                    f"host must be an IP address or 'localhost'; got {host!r}"
+                ) from exc
+        return host
+
+    @property
+    def is_loopback(self) -> bool:
+        return self.host == "localhost" or ipaddress.ip_address(self.host).is_loopback
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        # the TOML file named by model_config["toml_file"] (see load_settings), lowest
+        return init_settings, env_settings, TomlConfigSettingsSource(settings_cls)
+
+
+def load_settings(config_file: Path | None = None, **overrides: object) -> Settings:
+    """Settings from ``config_file`` (or ``$CSM_CONFIG``), the environment and ``overrides``.
+
+    Raises:
+        FileNotFoundError: the configuration file does not exist.
+        pydantic.ValidationError: a value is invalid or a key is unknown.
+    """
+    path = config_file or (Path(os.environ["CSM_CONFIG"]) if os.environ.get("CSM_CONFIG") else None)
+    if path is None:
+        return Settings(**overrides)  # type: ignore[arg-type]
+    if not path.is_file():
+        raise FileNotFoundError(f"configuration file not found: {path}")
+    with_file = type(
+        "Settings", (Settings,), {"model_config": {**Settings.model_config, "toml_file": path}}
+    )
+    settings: Settings = with_file(**overrides)
+    return settings

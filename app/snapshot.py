@@ -1,0 +1,173 @@
+"""What the control loop publishes once per cycle: immutable, read by every sink.
+
+The loop thread builds one :class:`Snapshot` per cycle and swaps it in; the web layer,
+the frame publisher and the viser view read the newest one and never write to it
+(DESIGN.md: "latest value, never a queue").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.vision import FrameDetections, MarkerDetection, MarkerStatus
+
+__all__ = [
+    "CameraView",
+    "PreplanProgress",
+    "Snapshot",
+    "TrialProgress",
+    "marker_json",
+    "telemetry_json",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """One camera in one cycle.
+
+    Attributes:
+        frame: the image the cycle used, shape (height, width), uint8.
+        frame_t: its mid-exposure time, s (runtime clock).
+        detections: the disc and the ring as detected, or None before any detection.
+        s: end-effector image point the controller used, shape (2,), px, or None.
+        s_star: target image point, shape (2,), px, or None.
+        e: s* − s, shape (2,), px, or None.
+    """
+
+    frame: NDArray[np.uint8]
+    frame_t: float
+    detections: FrameDetections | None
+    s: FloatArray | None = None
+    s_star: FloatArray | None = None
+    e: FloatArray | None = None
+
+
+@dataclass(frozen=True)
+class PreplanProgress:
+    running: bool = False
+    index: int = 0
+    total: int = 0
+    skipped: int = 0
+
+    @property
+    def progress(self) -> float:
+        return min(1.0, self.index / self.total) if self.total else 0.0
+
+
+@dataclass(frozen=True)
+class TrialProgress:
+    id: int
+    protocol: str
+    elapsed_s: float
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The loop's state after one cycle.
+
+    Attributes:
+        seq: cycle counter (strictly increasing).
+        t: the cycle's time, s (runtime clock, monotonic from start).
+        captured_at: ``time.time()`` when the cycle's frames were captured (for the
+            capture-to-send latency).
+        state: idle, preplan, approaching, holding, tracking, lost, fault, stopping,
+            stopped.
+        message: why the state is what it is, for the operator.
+        theta: encoder reading, shape (3,), rad.
+        q_dot: the joint-velocity command sent this cycle, shape (3,), rad/s.
+        p_mm: nominal forward kinematics of the encoders, shape (3,), mm, base frame.
+        cameras: one view per camera.
+        target_mm: the target triangulated through the view parameters, shape (3,), mm,
+            base frame, or None.
+        err_true_mm: ground-truth 3D error (simulator only), mm, or None.
+        err_vms_mm: the vision measuring system's 3D error (SPEC §5), mm, or None.
+        cycle_ms: wall time of the cycle's computation, ms.
+        preplan: pre-plan progress.
+        trial: the running trial, or None.
+        stopped: the stop latch is set (reset clears it).
+        fault: the fault message, or None.
+    """
+
+    seq: int
+    t: float
+    captured_at: float
+    state: str
+    message: str
+    theta: FloatArray
+    q_dot: FloatArray
+    p_mm: FloatArray
+    cameras: tuple[CameraView, ...]
+    target_mm: FloatArray | None
+    err_true_mm: float | None
+    err_vms_mm: float | None
+    cycle_ms: float
+    preplan: PreplanProgress
+    trial: TrialProgress | None
+    stopped: bool
+    fault: str | None
+
+
+def _point(x: FloatArray | None) -> list[float] | None:
+    return None if x is None else [round(float(v), 3) for v in x]
+
+
+def marker_json(det: MarkerDetection | None) -> dict[str, object]:
+    """``{"uv": [u, v] | None, "status": "found" | "lost" | "occluded"}``."""
+    if det is None or det.status is MarkerStatus.LOST:
+        return {"uv": None, "status": "lost"}
+    return {"uv": _point(det.uv), "status": "occluded" if det.occluded else "found"}
+
+
+def telemetry_json(snap: Snapshot) -> dict[str, object]:
+    """The ``/ws/telemetry`` message for one snapshot (docs/api.md)."""
+    cameras = []
+    for view in snap.cameras:
+        dets = view.detections
+        cameras.append(
+            {
+                "s": _point(view.s),
+                "s_star": _point(view.s_star),
+                "e": _point(view.e),
+                "e_norm": None if view.e is None else round(float(np.linalg.norm(view.e)), 4),
+                "disc": marker_json(dets.disc if dets else None),
+                "ring": marker_json(dets.ring if dets else None),
+            }
+        )
+    pre = snap.preplan
+    trial = snap.trial
+    return {
+        "type": "telemetry",
+        "seq": snap.seq,
+        "t": round(snap.t, 4),
+        "state": snap.state,
+        "message": snap.message,
+        "theta": _point(snap.theta),
+        "q_dot": _point(snap.q_dot),
+        "p_mm": _point(snap.p_mm),
+        "cameras": cameras,
+        "target_mm": _point(snap.target_mm),
+        "err_3d_mm": {"true": snap.err_true_mm, "vms": snap.err_vms_mm},
+        "cycle_ms": round(snap.cycle_ms, 3),
+        "preplan": {
+            "running": pre.running,
+            "progress": round(pre.progress, 4),
+            "index": pre.index,
+            "total": pre.total,
+        },
+        "trial": None
+        if trial is None
+        else {
+            "id": trial.id,
+            "protocol": trial.protocol,
+            "elapsed_s": round(trial.elapsed_s, 2),
+            "duration_s": trial.duration_s,
+        },
+        "stopped": snap.stopped,
+        "fault": snap.fault,
+    }

@@ -1,0 +1,346 @@
+"""Trial records in SQLite (stdlib sqlite3, WAL): one writer thread, readers on demand.
+
+The control loop never waits on the disk: it hands rows to :meth:`TrialStore.append`,
+which queues them; the writer thread commits at least every ``commit_interval_s``, so a
+killed process loses at most that much. Trials still marked "running" when the store is
+opened again were cut short by a crash and become "incomplete" (their samples are kept).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import queue
+import sqlite3
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+__all__ = ["SampleRow", "TrialStatus", "TrialStore"]
+
+TrialStatus = str  # running | complete | cancelled | incomplete | failed
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS trials (
+    id          INTEGER PRIMARY KEY,
+    created     TEXT NOT NULL,
+    protocol    TEXT NOT NULL,
+    params      TEXT NOT NULL,            -- JSON
+    config      TEXT NOT NULL,            -- JSON: the controller settings
+    rig_id      TEXT NOT NULL,
+    status      TEXT NOT NULL,
+    message     TEXT NOT NULL DEFAULT '',
+    metrics     TEXT NOT NULL DEFAULT '{}',
+    duration_s  REAL
+);
+CREATE TABLE IF NOT EXISTS samples (
+    trial_id    INTEGER NOT NULL REFERENCES trials(id) ON DELETE CASCADE,
+    k           INTEGER NOT NULL,          -- cycle index within the trial
+    t           REAL NOT NULL,             -- s since the trial started
+    state       TEXT NOT NULL,
+    s           TEXT,                      -- JSON [u¹, v¹, u², v²], px
+    s_star      TEXT,
+    e           TEXT,
+    q           TEXT NOT NULL,             -- JSON encoder angles, rad
+    q_dot       TEXT NOT NULL,             -- JSON command, rad/s
+    err_true_mm REAL,
+    err_vms_mm  REAL,
+    PRIMARY KEY (trial_id, k)
+) WITHOUT ROWID;
+"""
+
+
+@dataclass(frozen=True)
+class SampleRow:
+    """One cycle of a trial. Vectors are plain float lists (None where unknown)."""
+
+    k: int
+    t: float
+    state: str
+    s: list[float] | None
+    s_star: list[float] | None
+    e: list[float] | None
+    q: list[float]
+    q_dot: list[float]
+    err_true_mm: float | None
+    err_vms_mm: float | None
+
+
+def _vec(x: list[float] | None) -> str | None:
+    return None if x is None else json.dumps([round(v, 5) for v in x])
+
+
+def _num(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else x
+
+
+def _finite_json(obj: Any) -> str:
+    """JSON with non-finite numbers as null (SQLite JSON readers reject NaN)."""
+
+    def clean(v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [clean(x) for x in v]
+        return v
+
+    return json.dumps(clean(obj))
+
+
+_Op = Callable[[sqlite3.Connection], object]
+
+
+class TrialStore:
+    """The trial database at ``path`` (created with its folder if missing)."""
+
+    def __init__(self, path: Path, *, commit_interval_s: float = 0.5) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.commit_interval_s = commit_interval_s
+        con = self._connect()
+        with con:
+            con.executescript(_SCHEMA)
+            con.execute(
+                "UPDATE trials SET status = 'incomplete', message = "
+                "'the console stopped while this trial ran' WHERE status = 'running'"
+            )
+            row = con.execute("SELECT COALESCE(MAX(id), 0) FROM trials").fetchone()
+        con.close()
+        self._next_id = int(row[0]) + 1
+        self._id_lock = threading.Lock()
+        self._ops: queue.SimpleQueue[tuple[_Op, Future[object]] | None] = queue.SimpleQueue()
+        self._writer = threading.Thread(target=self._write_loop, name="trial-store", daemon=True)
+        self._writer.start()
+
+    def _connect(self) -> sqlite3.Connection:
+        con = sqlite3.connect(self.path, timeout=10.0, check_same_thread=False)
+        con.execute("PRAGMA journal_mode=WAL")
+        con.execute("PRAGMA synchronous=NORMAL")
+        con.execute("PRAGMA foreign_keys=ON")
+        con.row_factory = sqlite3.Row
+        return con
+
+    # --- the writer -------------------------------------------------------------------
+    def _write_loop(self) -> None:
+        con = self._connect()
+        dirty_since: float | None = None
+        try:
+            while True:
+                timeout = (
+                    None
+                    if dirty_since is None
+                    else max(0.0, dirty_since + self.commit_interval_s - time.monotonic())
+                )
+                try:
+                    item = self._ops.get(timeout=timeout)
+                except queue.Empty:  # time to commit
+                    pass
+                else:
+                    if item is None:
+                        break
+                    op, fut = item
+                    try:
+                        fut.set_result(op(con))
+                    except Exception as exc:  # reported to whoever waits on the future
+                        fut.set_exception(exc)
+                    if dirty_since is None:
+                        dirty_since = time.monotonic()
+                if dirty_since is not None and (
+                    time.monotonic() - dirty_since >= self.commit_interval_s
+                ):
+                    con.commit()
+                    dirty_since = None
+        finally:
+            con.commit()
+            con.close()
+
+    def _submit(self, op: _Op) -> Future[object]:
+        fut: Future[object] = Future()
+        self._ops.put((op, fut))
+        return fut
+
+    def flush(self, timeout: float = 10.0) -> None:
+        """Wait until everything queued so far is committed."""
+        self._submit(lambda con: con.commit()).result(timeout)
+
+    def close(self) -> None:
+        """Commit what is queued and stop the writer."""
+        if self._writer.is_alive():
+            self._ops.put(None)
+            self._writer.join(timeout=30.0)
+
+    # --- writes (from any thread; none of them waits on the disk) ---------------------------
+    def create_trial(
+        self, protocol: str, params: dict[str, Any], config: dict[str, Any], rig_id: str
+    ) -> int:
+        with self._id_lock:
+            trial_id = self._next_id
+            self._next_id += 1
+        created = datetime.now(UTC).isoformat(timespec="seconds")
+        self._submit(
+            lambda con: con.execute(
+                "INSERT INTO trials (id, created, protocol, params, config, rig_id, status) "
+                "VALUES (?, ?, ?, ?, ?, ?, 'running')",
+                (trial_id, created, protocol, _finite_json(params), _finite_json(config), rig_id),
+            )
+        )
+        return trial_id
+
+    def append(self, trial_id: int, row: SampleRow) -> None:
+        values = (
+            trial_id,
+            row.k,
+            row.t,
+            row.state,
+            _vec(row.s),
+            _vec(row.s_star),
+            _vec(row.e),
+            _vec(row.q),
+            _vec(row.q_dot),
+            _num(row.err_true_mm),
+            _num(row.err_vms_mm),
+        )
+        self._submit(
+            lambda con: con.execute(
+                "INSERT INTO samples VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", values
+            )
+        )
+
+    def finish(
+        self,
+        trial_id: int,
+        status: TrialStatus,
+        metrics: dict[str, float],
+        duration_s: float,
+        message: str = "",
+    ) -> None:
+        self._submit(
+            lambda con: con.execute(
+                "UPDATE trials SET status = ?, metrics = ?, duration_s = ?, message = ? "
+                "WHERE id = ?",
+                (status, _finite_json(metrics), duration_s, message, trial_id),
+            )
+        )
+
+    def delete(self, trial_id: int, timeout: float = 10.0) -> bool:
+        """Delete a trial that is not running. Returns False if there is none."""
+
+        def op(con: sqlite3.Connection) -> bool:
+            row = con.execute("SELECT status FROM trials WHERE id = ?", (trial_id,)).fetchone()
+            if row is None:
+                return False
+            if row["status"] == "running":
+                raise RuntimeError(f"trial {trial_id} is running; cancel it first")
+            con.execute("DELETE FROM samples WHERE trial_id = ?", (trial_id,))
+            con.execute("DELETE FROM trials WHERE id = ?", (trial_id,))
+            con.commit()
+            return True
+
+        return bool(self._submit(op).result(timeout))
+
+    # --- reads (a connection per call: WAL readers never block the writer) --------------------
+    def _read(self) -> sqlite3.Connection:
+        con = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, timeout=10.0)
+        con.row_factory = sqlite3.Row
+        return con
+
+    @staticmethod
+    def _trial_dict(row: sqlite3.Row, n_samples: int) -> dict[str, Any]:
+        return {
+            "id": row["id"],
+            "created": row["created"],
+            "protocol": row["protocol"],
+            "params": json.loads(row["params"]),
+            "config": json.loads(row["config"]),
+            "rig_id": row["rig_id"],
+            "status": row["status"],
+            "message": row["message"],
+            "metrics": json.loads(row["metrics"]),
+            "duration_s": row["duration_s"],
+            "n_samples": n_samples,
+        }
+
+    def list_trials(self) -> list[dict[str, Any]]:
+        con = self._read()
+        try:
+            rows = con.execute(
+                "SELECT t.*, (SELECT COUNT(*) FROM samples s WHERE s.trial_id = t.id) AS n "
+                "FROM trials t ORDER BY t.id DESC"
+            ).fetchall()
+            return [self._trial_dict(r, r["n"]) for r in rows]
+        finally:
+            con.close()
+
+    def get_trial(self, trial_id: int) -> dict[str, Any] | None:
+        con = self._read()
+        try:
+            row = con.execute("SELECT * FROM trials WHERE id = ?", (trial_id,)).fetchone()
+            if row is None:
+                return None
+            n = con.execute(
+                "SELECT COUNT(*) FROM samples WHERE trial_id = ?", (trial_id,)
+            ).fetchone()[0]
+            return self._trial_dict(row, n)
+        finally:
+            con.close()
+
+    def samples(self, trial_id: int) -> Iterator[sqlite3.Row]:
+        con = self._read()
+        try:
+            yield from con.execute(
+                "SELECT * FROM samples WHERE trial_id = ? ORDER BY k", (trial_id,)
+            )
+        finally:
+            con.close()
+
+    def series(self, trial_id: int, max_points: int = 2000) -> dict[str, list[float | None]]:
+        """The trial's error series, every n-th cycle so that at most ``max_points``."""
+        rows = list(self.samples(trial_id))
+        step = max(1, math.ceil(len(rows) / max_points))
+        out: dict[str, list[float | None]] = {
+            "t": [],
+            "e_px": [],
+            "err_true_mm": [],
+            "err_vms_mm": [],
+        }
+        for r in rows[::step]:
+            e = json.loads(r["e"]) if r["e"] else None
+            out["t"].append(r["t"])
+            out["e_px"].append(max(abs(v) for v in e) if e else None)
+            out["err_true_mm"].append(r["err_true_mm"])
+            out["err_vms_mm"].append(r["err_vms_mm"])
+        return out
+
+    def csv(self, trial_id: int, n_cameras: int) -> Iterator[str]:
+        """Every recorded cycle as CSV lines (header first); vectors expanded per axis."""
+        header = ["k", "t", "state"]
+        for name in ("s", "s_star", "e"):
+            header += [f"{name}{c}_{ax}" for c in range(n_cameras) for ax in ("u", "v")]
+        header += ["q0", "q1", "q2", "q_dot0", "q_dot1", "q_dot2", "err_true_mm", "err_vms_mm"]
+        yield _csv_line(header)
+        for r in self.samples(trial_id):
+            line: list[object] = [r["k"], r["t"], r["state"]]
+            for name in ("s", "s_star", "e"):
+                line += _expand(r[name], 2 * n_cameras)
+            line += _expand(r["q"], 3) + _expand(r["q_dot"], 3)
+            line += [r["err_true_mm"], r["err_vms_mm"]]
+            yield _csv_line(line)
+
+
+def _expand(text: str | None, n: int) -> Sequence[object]:
+    return json.loads(text) if text else [None] * n
+
+
+def _csv_line(values: Sequence[object]) -> str:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(["" if v is None else v for v in values])
+    return buf.getvalue()

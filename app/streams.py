@@ -1,0 +1,159 @@
+"""From snapshots to WebSocket payloads: encode once, send the latest to every client.
+
+A publisher thread takes each new snapshot, encodes the telemetry JSON and one JPEG per
+camera exactly once, and puts them in :class:`Latest` slots. Each WebSocket client
+awaits the next value newer than the one it sent; a slow client therefore skips values
+instead of building a backlog, and no client slows the control loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import struct
+import threading
+import time
+from collections import deque
+from typing import Generic, TypeVar
+
+import cv2
+import numpy as np
+
+from app.runtime import Runtime
+from app.snapshot import Snapshot, marker_json, telemetry_json
+
+__all__ = ["Latest", "Publisher", "StreamStats"]
+
+log = logging.getLogger(__name__)
+V = TypeVar("V")
+
+
+class Latest(Generic[V]):
+    """A value slot written by one thread and awaited by coroutines on one event loop."""
+
+    def __init__(self) -> None:
+        self._seq = 0
+        self._value: V | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._event: asyncio.Event | None = None
+
+    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
+        """The event loop whose coroutines wait on this slot (call from that loop)."""
+        self._loop = loop
+        self._event = asyncio.Event()
+
+    def publish(self, value: V) -> None:
+        """Store ``value`` (any thread) and wake the waiters."""
+        self._value = value
+        self._seq += 1
+        if self._loop is not None and not self._loop.is_closed():
+            self._loop.call_soon_threadsafe(self._wake)
+
+    def _wake(self) -> None:
+        if self._event is not None:
+            event, self._event = self._event, asyncio.Event()
+            event.set()
+
+    async def next(self, after_seq: int) -> tuple[int, V]:
+        """The newest value published after ``after_seq`` (waits until there is one)."""
+        while True:
+            seq, value = self._seq, self._value
+            if seq > after_seq and value is not None:
+                return seq, value
+            if self._event is None:
+                raise RuntimeError("Latest.bind() was not called")
+            await self._event.wait()
+
+
+class StreamStats:
+    """Per-stream counters for diagnostics and the fan-out benchmark (thread-safe enough:
+    appends to deques are atomic)."""
+
+    def __init__(self) -> None:
+        self.sent: dict[str, int] = {}
+        self.latency_ms: dict[str, deque[float]] = {}
+
+    def record(self, stream: str, captured_at: float) -> None:
+        self.sent[stream] = self.sent.get(stream, 0) + 1
+        lat = self.latency_ms.setdefault(stream, deque(maxlen=2000))
+        lat.append(1e3 * (time.time() - captured_at))
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        out = {}
+        for stream, lat in list(self.latency_ms.items()):
+            arr = np.asarray(lat)
+            out[stream] = {
+                "sent": float(self.sent.get(stream, 0)),
+                "latency_p50_ms": float(np.percentile(arr, 50)) if arr.size else float("nan"),
+                "latency_p95_ms": float(np.percentile(arr, 95)) if arr.size else float("nan"),
+            }
+        return out
+
+
+def camera_payload(snap: Snapshot, camera: int, jpeg_quality: int) -> bytes:
+    """``/ws/camera/{i}`` message: 4-byte big-endian JSON length, JSON, JPEG (docs/api.md)."""
+    view = snap.cameras[camera]
+    ok, jpeg = cv2.imencode(".jpg", view.frame, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    dets = view.detections
+    meta = {
+        "camera": camera,
+        "seq": snap.seq,
+        "t": round(snap.t, 4),
+        "captured_at": snap.captured_at,
+        "width": int(view.frame.shape[1]),
+        "height": int(view.frame.shape[0]),
+        "disc": marker_json(dets.disc if dets else None),
+        "ring": marker_json(dets.ring if dets else None),
+        "s": None if view.s is None else [round(float(x), 3) for x in view.s],
+        "s_star": None if view.s_star is None else [round(float(x), 3) for x in view.s_star],
+    }
+    head = json.dumps(meta).encode()
+    return struct.pack(">I", len(head)) + head + jpeg.tobytes()
+
+
+class Publisher:
+    """The thread that turns snapshots into payloads.
+
+    Attributes:
+        telemetry: the latest ``/ws/telemetry`` message, (captured_at, JSON text).
+        cameras: per camera, the latest ``/ws/camera/{i}`` message, (captured_at, bytes).
+    """
+
+    def __init__(self, runtime: Runtime, jpeg_quality: int) -> None:
+        self.runtime = runtime
+        self.jpeg_quality = jpeg_quality
+        self.telemetry: Latest[tuple[float, str]] = Latest()
+        self.cameras: list[Latest[tuple[float, bytes]]] = [
+            Latest() for _ in range(runtime.n_cameras)
+        ]
+        self.stats = StreamStats()
+        self._closing = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="publisher", daemon=True)
+
+    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
+        for slot in (self.telemetry, *self.cameras):
+            slot.bind(loop)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        self._closing.set()
+        self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        seq = 0
+        while not self._closing.is_set():
+            snap = self.runtime.wait_snapshot(seq, timeout=0.2)
+            if snap is None:
+                continue
+            seq = snap.seq
+            try:
+                self.telemetry.publish((snap.captured_at, json.dumps(telemetry_json(snap))))
+                for c, slot in enumerate(self.cameras):
+                    slot.publish((snap.captured_at, camera_payload(snap, c, self.jpeg_quality)))
+            except Exception:  # never let one bad frame end the streams
+                log.exception("publishing snapshot %d failed", snap.seq)
