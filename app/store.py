@@ -186,13 +186,17 @@ class TrialStore:
             trial_id = self._next_id
             self._next_id += 1
         created = datetime.now(UTC).isoformat(timespec="seconds")
-        self._submit(
-            lambda con: con.execute(
+        row = (trial_id, created, protocol, _finite_json(params), _finite_json(config), rig_id)
+
+        def op(con: sqlite3.Connection) -> None:
+            con.execute(
                 "INSERT INTO trials (id, created, protocol, params, config, rig_id, status) "
                 "VALUES (?, ?, ?, ?, ?, ?, 'running')",
-                (trial_id, created, protocol, _finite_json(params), _finite_json(config), rig_id),
+                row,
             )
-        )
+            con.commit()  # readers see the trial at once
+
+        self._submit(op)
         return trial_id
 
     def append(self, trial_id: int, row: SampleRow) -> None:
@@ -223,13 +227,17 @@ class TrialStore:
         duration_s: float,
         message: str = "",
     ) -> None:
-        self._submit(
-            lambda con: con.execute(
+        values = (status, _finite_json(metrics), duration_s, message, trial_id)
+
+        def op(con: sqlite3.Connection) -> None:
+            con.execute(
                 "UPDATE trials SET status = ?, metrics = ?, duration_s = ?, message = ? "
                 "WHERE id = ?",
-                (status, _finite_json(metrics), duration_s, message, trial_id),
+                values,
             )
-        )
+            con.commit()
+
+        self._submit(op)
 
     def delete(self, trial_id: int, timeout: float = 10.0) -> bool:
         """Delete a trial that is not running. Returns False if there is none."""

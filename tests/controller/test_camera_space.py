@@ -1,5 +1,7 @@
 """LCM-CSM view parameters, projection, J_csm and triangulation."""
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -187,3 +189,20 @@ def test_parallel_rays_make_triangulation_refuse():
     uvs = np.stack([project(P_TRUE[0], np.array([0, 0, -300.0]))] * 2)
     with pytest.raises(ValueError, match="ill-conditioned"):
         triangulate([P_TRUE[0], P_TRUE[0]], uvs)
+
+
+def test_epipolar_lines_pass_through_the_corresponding_points() -> None:
+    from controller.camera_space import epipolar_line, fundamental_matrix
+    from controller.sim.camera_model import default_camera_pair
+
+    cams = default_camera_pair()
+    P0, P1 = (cam.projection_matrix() for cam in cams)
+    F = fundamental_matrix(P0, P1)
+    rng = np.random.default_rng(3)
+    for X in rng.uniform([-100, -100, -440], [100, 100, -230], size=(20, 3)):
+        uv0, uv1 = project(P0, X), project(P1, X)
+        a, b, c = epipolar_line(F, uv0)
+        assert abs(a * uv1[0] + b * uv1[1] + c) < 1e-6  # signed distance, px
+        assert math.isclose(math.hypot(a, b), 1.0)
+    with pytest.raises(ValueError):
+        epipolar_line(F, [np.nan, 1.0])

@@ -1,0 +1,50 @@
+"""Console fixtures: a data folder holding the session's pre-plan, and a running app."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from app.main import create_app
+from app.settings import Settings
+
+RIG_ID = "sim-paper-seed0"  # the console's rig id for the paper profile, robot seed 0
+
+
+@pytest.fixture
+def data_dir(tmp_path: Path, sim_rig_and_preplan) -> Path:
+    """A data folder with the session's pre-plan saved as this rig's (robot seed 0)."""
+    _, _, samples = sim_rig_and_preplan
+    folder = tmp_path / "data"
+    (folder / "preplans").mkdir(parents=True)
+    saved = dataclasses.replace(samples, rig_id=RIG_ID)
+    saved.save(folder / "preplans" / f"{RIG_ID}-20260101T000000.json")
+    return folder
+
+
+def console_settings(data_dir: Path, **overrides: object) -> Settings:
+    return Settings(data_dir=data_dir, viser=False, **overrides)  # type: ignore[arg-type]
+
+
+@pytest.fixture
+def client(data_dir: Path) -> Iterator[TestClient]:
+    """The console on the simulated rig (real-time loop thread), pre-plan loaded."""
+    with TestClient(create_app(console_settings(data_dir))) as c:
+        wait_for(lambda: c.get("/api/status").json()["state"] != "starting", 5.0)
+        yield c
+
+
+def wait_for(predicate, timeout: float, interval: float = 0.05):
+    """Poll ``predicate`` until it returns a truthy value; fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"condition not met within {timeout} s")

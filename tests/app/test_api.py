@@ -1,0 +1,253 @@
+"""The console's REST and WebSocket API on the simulated rig (real-time loop thread)."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from tests.app.conftest import wait_for
+
+POINT_MM = np.array([20.0, 30.0, -380.0])
+
+
+def true_clicks(client: TestClient, X) -> np.ndarray:
+    """Where the simulated cameras really see base-frame point X, shape (2, 2), px."""
+    return client.app.state.runtime.rig.true_image_points(np.asarray(X))
+
+
+def status(client: TestClient) -> dict:
+    r = client.get("/api/status")
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def test_status_reports_rig_preplan_and_role(client: TestClient) -> None:
+    st = status(client)
+    assert st["role"] == "operator"
+    assert st["rig"]["id"] == "sim-paper-seed0"
+    assert [c["width"] for c in st["rig"]["cameras"]] == [640, 640]
+    assert st["preplan"]["loaded"] and st["preplan"]["n_samples"] > 300
+    assert st["state"] == "idle" and not st["stopped"] and st["fault"] is None
+    assert st["target"]["mode"] == "none"
+
+
+def test_two_clicks_set_a_target_through_the_epipolar_line(client: TestClient) -> None:
+    uv = true_clicks(client, POINT_MM)
+    r = client.post("/api/target", json={"camera": 0, "u": uv[0, 0], "v": uv[0, 1]})
+    assert r.status_code == 200, r.text
+    pending = r.json()["pending"]
+    assert r.json()["mode"] == "none" and pending["epipolar"]["camera"] == 1
+    a, b, c = pending["epipolar"]["line"]
+    # the true image of the point in camera 1 lies on the line (the fitted cameras are
+    # only a model of the distorted ones: a few px)
+    assert abs(a * uv[1, 0] + b * uv[1, 1] + c) < 5.0
+    # the second click, 4 px off the line, is moved onto it
+    off = uv[1] + 4.0 * np.array([a, b])
+    r = client.post("/api/target", json={"camera": 1, "u": off[0], "v": off[1]})
+    assert r.status_code == 200, r.text
+    target = r.json()
+    assert target["mode"] == "pixels" and target["pending"] is None
+    s1 = np.asarray(target["s_star"][1])
+    assert abs(a * s1[0] + b * s1[1] + c) < 1e-6
+    assert np.linalg.norm(np.asarray(target["point_mm"]) - POINT_MM) < 8.0
+
+
+def test_bad_targets_are_rejected_and_change_nothing(client: TestClient) -> None:
+    before = status(client)["target"]
+    for body in (
+        {"camera": 0, "u": 700.0, "v": 10.0},  # outside the 640×480 image
+        {"camera": 5, "u": 10.0, "v": 10.0},  # no such camera
+        {"camera": 0, "u": 10.0, "v": 10.0, "extra": 1},  # unknown field
+        {"point_mm": [0.0, 0.0, -100.0]},  # above the workspace
+        {"point_mm": [0.0, 0.0]},
+        {"marker": "disc"},
+    ):
+        r = client.post("/api/target", json=body)
+        assert r.status_code == 422, (body, r.text)
+        assert r.json()["detail"]
+    r = client.post(
+        "/api/target",
+        content='{"camera": 0, "u": NaN, "v": 1.0}',
+        headers={"content-type": "application/json"},
+    )
+    assert r.status_code == 422
+    assert status(client)["target"] == before
+
+
+def test_a_click_pair_outside_the_workspace_is_refused(client: TestClient) -> None:
+    # two clicks on the same epipolar line but far along it: a point off the workspace
+    first = {"camera": 0, "u": 320.0, "v": 240.0}
+    line = client.post("/api/target", json=first).json()["pending"]["epipolar"]["line"]
+    a, b, c = line
+    u = 5.0
+    v = -(a * u + c) / b
+    r = client.post("/api/target", json={"camera": 1, "u": u, "v": v})
+    assert r.status_code == 422 and "workspace" in r.json()["detail"]
+    assert status(client)["target"]["pending"]["camera"] == 0  # the first click is kept
+
+
+def _telemetry_until(client: TestClient, predicate, timeout_cycles: int) -> dict:
+    with client.websocket_connect("/ws/telemetry") as ws:
+        for _ in range(timeout_cycles):
+            msg = ws.receive_json()
+            if predicate(msg):
+                return msg
+    raise AssertionError("telemetry never met the condition")
+
+
+def _max_e(msg: dict) -> float:
+    es = [c["e_norm"] for c in msg["cameras"]]
+    return math.inf if any(e is None for e in es) else max(es)
+
+
+def test_track_a_3d_target_then_stop_and_reset(client: TestClient) -> None:
+    assert client.post("/api/tracking/start").status_code == 409  # no target yet
+    r = client.post("/api/target", json={"point_mm": POINT_MM.tolist()})
+    assert r.status_code == 200, r.text
+    assert client.post("/api/tracking/start").status_code == 200
+    # servo: the camera-space error falls below 1 px (≈ 10 s of real time at most)
+    msg = _telemetry_until(client, lambda m: _max_e(m) < 1.0, 220)
+    assert msg["state"] in ("holding", "approaching")
+    assert client.put("/api/config", json={"controller": "paper"}).status_code == 409
+
+    assert client.post("/api/stop").status_code == 200
+    msg = _telemetry_until(client, lambda m: m["state"] == "stopped", 60)
+    assert msg["stopped"] and msg["q_dot"] == [0.0, 0.0, 0.0]
+    r = client.post("/api/tracking/start")
+    assert r.status_code == 409 and "Reset" in r.json()["detail"]
+    assert client.post("/api/reset").status_code == 200
+    msg = _telemetry_until(client, lambda m: m["state"] == "idle", 20)
+    assert msg["q_dot"] == [0.0, 0.0, 0.0]  # reset does not move
+    assert not status(client)["tracking"]["active"]  # tracking needs a new start
+
+
+def test_monitor_is_read_only_but_may_stop(client: TestClient) -> None:
+    monitor = {"X-CSM-Role": "monitor"}
+    assert client.get("/api/status", headers=monitor).json()["role"] == "monitor"
+    for method, path, body in (
+        ("post", "/api/preplan", {}),
+        ("post", "/api/target", {"marker": "ring"}),
+        ("post", "/api/tracking/start", None),
+        ("put", "/api/config", {"controller": "paper"}),
+        ("post", "/api/trials", {"protocol": "static"}),
+        ("post", "/api/reset", None),
+    ):
+        r = client.request(method, path, json=body, headers=monitor)
+        assert r.status_code == 403, (path, r.text)
+    assert status(client)["target"]["mode"] == "none"
+    assert client.post("/api/stop", headers=monitor).status_code == 200
+    wait_for(lambda: status(client)["state"] == "stopped", 5.0)
+
+
+def test_config_round_trip_and_validation(client: TestClient) -> None:
+    cfg = client.get("/api/config").json()
+    assert cfg["controller"] == "improved"
+    new = {**cfg, "controller": "paper", "gain": 2.3, "kalman": False}
+    r = client.put("/api/config", json=new)
+    assert r.status_code == 200 and r.json() == new
+    assert client.get("/api/config").json() == new
+    assert status(client)["config"] == new
+    for bad in ({**new, "gain": 0}, {**new, "gain": 1e9}, {**new, "controller": "pid"}):
+        assert client.put("/api/config", json=bad).status_code == 422
+    assert client.get("/api/config").json() == new
+
+
+def test_preplan_runs_with_progress_and_can_be_cancelled(client: TestClient) -> None:
+    r = client.post("/api/preplan", json={"spacing_xy_mm": 125, "spacing_z_mm": 75})
+    assert r.status_code == 202 and r.json()["data"]["poses"] == 36
+    msg = _telemetry_until(client, lambda m: m["preplan"]["index"] >= 2, 200)
+    assert msg["state"] == "preplan" and 0 < msg["preplan"]["progress"] < 1
+    assert client.post("/api/preplan", json={}).status_code == 409  # already running
+    assert client.post("/api/preplan/cancel").status_code == 200
+    wait_for(lambda: status(client)["state"] == "idle", 5.0)
+    assert status(client)["preplan"]["loaded"]  # the previous samples stay loaded
+    assert client.post("/api/preplan", json={"spacing_xy_mm": 1}).status_code == 422
+
+
+def test_load_a_saved_preplan(client: TestClient) -> None:
+    saved = status(client)["preplan"]["saved"]
+    r = client.post("/api/preplan/load", json={"name": saved[0]})
+    assert r.status_code == 200 and r.json()["data"]["name"] == saved[0]
+    for name in ("../etc/passwd", "missing.json"):
+        r = client.post("/api/preplan/load", json={"name": name})
+        assert r.status_code == 422 and "no saved pre-plan" in r.json()["detail"]
+    samples = client.get("/api/preplan/samples").json()
+    assert len(samples["X_mm"]) > 300 and len(samples["uv"]) == 2
+
+
+def test_static_trial_is_recorded_and_exported(client: TestClient) -> None:
+    r = client.post("/api/trials", json={"protocol": "static", "target_mm": [10, -20, -390]})
+    assert r.status_code == 202, r.text
+    trial_id = r.json()["id"]
+    assert client.delete(f"/api/trials/{trial_id}").status_code == 409  # still running
+    assert client.post("/api/trials", json={"protocol": "static"}).status_code == 409
+    trial = wait_for(
+        lambda: (t := client.get(f"/api/trials/{trial_id}").json())["status"] != "running" and t,
+        25.0,
+        0.5,
+    )
+    assert trial["status"] == "complete", trial
+    assert trial["metrics"]["final_mm"] < 2.0
+    assert trial["n_samples"] > 50 and len(trial["series"]["t"]) == trial["n_samples"]
+    assert trial["config"]["controller"] == "improved"
+    listed = client.get("/api/trials").json()
+    assert listed[0]["id"] == trial_id
+    csv = client.get(f"/api/trials/{trial_id}.csv")
+    assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
+    lines = csv.text.strip().splitlines()
+    header = lines[0].split(",")
+    assert header[:3] == ["k", "t", "state"] and "err_true_mm" in header
+    assert len(lines) == trial["n_samples"] + 1
+    assert client.delete(f"/api/trials/{trial_id}").status_code == 200
+    assert client.get(f"/api/trials/{trial_id}").status_code == 404
+    assert client.get(f"/api/trials/{trial_id}.csv").status_code == 404
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        {"protocol": "conveyor"},  # no speed
+        {"protocol": "conveyor", "speed_mm_s": 500},
+        {"protocol": "freehand", "path": "triangle"},
+        {"protocol": "freehand"},
+        {"protocol": "static", "target_mm": [0, 0, 0]},
+        {"protocol": "current"},  # no target set
+        {"protocol": "warp"},
+    ],
+)
+def test_bad_trial_requests(client: TestClient, body: dict) -> None:
+    r = client.post("/api/trials", json=body)
+    assert r.status_code in (409, 422), r.text
+    assert r.json()["detail"]
+    assert client.get("/api/trials").json() == []
+
+
+def test_camera_stream_sends_jpeg_with_detections(client: TestClient) -> None:
+    with client.websocket_connect("/ws/camera/1") as ws:
+        seqs = []
+        for _ in range(3):
+            data = ws.receive_bytes()
+            (n,) = struct.unpack(">I", data[:4])
+            meta = json.loads(data[4 : 4 + n])
+            image = cv2.imdecode(np.frombuffer(data[4 + n :], np.uint8), cv2.IMREAD_GRAYSCALE)
+            assert image.shape == (meta["height"], meta["width"]) == (480, 640)
+            assert meta["camera"] == 1 and meta["disc"]["status"] == "found"
+            seqs.append(meta["seq"])
+        assert seqs == sorted(set(seqs))
+    with pytest.raises(Exception), client.websocket_connect("/ws/camera/7") as ws:  # noqa: B017
+        ws.receive_bytes()
+
+
+def test_docs_work_offline(client: TestClient) -> None:
+    html = client.get("/docs").text
+    assert "/vendor/swagger-ui-bundle.js" in html and "cdn" not in html.lower()
+    assert client.get("/vendor/swagger-ui-bundle.js").status_code == 200
+    schema = client.get("/openapi.json").json()
+    assert "/api/target" in schema["paths"] and "/api/trials/{trial_id}.csv" in schema["paths"]
+    assert client.get("/api/paper-results").json()
