@@ -13,8 +13,9 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import tomllib  # noqa: E402
-from collections.abc import Sequence  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -103,10 +104,10 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _progress_bar():  # type: ignore[no-untyped-def]
+def _progress_bar() -> Callable[[int, int], None]:
     from tqdm import tqdm
 
-    state: dict[str, tqdm] = {}
+    state: dict[str, Any] = {}
 
     def update(done: int, total: int) -> None:
         if "bar" not in state:
@@ -155,6 +156,16 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_console(args: argparse.Namespace) -> int:
+    from app.bench_console import format_report, run
+
+    result = run(n_clients=args.clients, seconds=args.seconds)
+    print(format_report(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps(vars(result), indent=2))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="csm-console", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -193,6 +204,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     serve.add_argument("--port", type=int, help="port (default 8000)")
     serve.add_argument("--data-dir", help="trial database and saved pre-plans (default ./data)")
     serve.set_defaults(func=_serve)
+    fan = sub.add_parser(
+        "bench-console", help="measure the console with N read-only viewers connected"
+    )
+    fan.add_argument("--clients", type=int, default=10, help="read-only clients (default 10)")
+    fan.add_argument("--seconds", type=float, default=20.0, help="length of each phase")
+    fan.add_argument("--json", metavar="PATH", help="write the figures as JSON")
+    fan.set_defaults(func=_bench_console)
     args = parser.parse_args(argv)
     result: int = args.func(args)
     return result

@@ -5,48 +5,56 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import sys
 import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 
+import numpy as np
 from fastapi import FastAPI, Request
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from numpy.typing import NDArray
 
 from app.routes import control, preplan, status, trials, ws
 from app.runtime import ConflictError, Runtime
+from app.scene import SceneView, camera_pose_from_pinhole
 from app.settings import Settings
 from app.streams import Publisher
 
 __all__ = ["FRONTEND_DIR", "create_app"]
 
 log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
 FRONTEND_DIR = Path(__file__).resolve().parent.parent / "frontend"
 SCENE_RATE_HZ = 20.0
 
 
-def _drive_scene(runtime: Runtime, scene: object, closing: threading.Event) -> None:
-    """Draw the newest snapshot in the viser view at up to SCENE_RATE_HZ."""
+def _drive_scene(runtime: Runtime, scene: SceneView, closing: threading.Event) -> None:
+    """Draw the newest snapshot in the viser view at up to SCENE_RATE_HZ; show the
+    pre-plan samples whenever another set is loaded."""
     seq = 0
+    samples = None
     while not closing.is_set():
         snap = runtime.wait_snapshot(seq, timeout=0.2)
         if snap is None:
             continue
         seq = snap.seq
         try:
-            scene.draw(snap)  # type: ignore[attr-defined]
+            if runtime.samples is not samples:
+                samples = runtime.samples
+                scene.set_preplan(samples.X if samples is not None else None)
+            scene.draw(snap)
         except Exception:
             log.exception("viser view: drawing snapshot %d failed", seq)
         closing.wait(1.0 / SCENE_RATE_HZ)
 
 
 def _start_scene(app: FastAPI, settings: Settings, runtime: Runtime) -> None:
-    from app.scene import SceneView, camera_pose_from_pinhole
-
-    def on_target_mm(point_mm: object) -> None:
-        runtime.call(lambda: runtime.set_target_point(point_mm))  # type: ignore[arg-type]
+    def on_target_mm(point_mm: FloatArray) -> None:
+        runtime.call(lambda: runtime.set_target_point(point_mm))
 
     scene = SceneView(
         runtime.geom, host=settings.host, port=settings.viser_port, on_target_mm=on_target_mm
@@ -57,7 +65,6 @@ def _start_scene(app: FastAPI, settings: Settings, runtime: Runtime) -> None:
             for cam, cid in zip(runtime.rig.cameras, runtime.camera_ids, strict=True)
         ]
     )
-    scene.set_preplan(runtime.samples.X if runtime.samples is not None else None)
     closing = threading.Event()
     thread = threading.Thread(
         target=_drive_scene, args=(runtime, scene, closing), name="viser-view", daemon=True
@@ -75,6 +82,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # The loop thread shares the GIL with the web and viser threads; at CPython's
+        # default 5 ms switch interval it waits up to that long each time it needs the
+        # GIL back, which bench-console measured as a 3× rise of the loop's p99 with
+        # ten viewers. A shorter interval hands the GIL back sooner.
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(settings.gil_switch_interval_s)
         runtime = Runtime(settings)
         publisher = Publisher(runtime, settings.jpeg_quality)
         publisher.bind(asyncio.get_running_loop())
@@ -96,6 +109,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 app.state.scene.close()
             publisher.close()
             runtime.close()
+            sys.setswitchinterval(switch_interval)
 
     app = FastAPI(
         title="csm-console",

@@ -81,6 +81,23 @@ STATIC_REACHED_MM = 2.0
 STATIC_REACHED_PX = 1.0
 
 
+HISTORY = 5000  # cycles kept for diagnostics
+
+
+class _WakeClock(RealClock):
+    """The real clock, remembering when the loop last woke (to time its busy part)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.woke_at = time.perf_counter()
+        self.woke_wall = time.time()
+
+    def sleep_until(self, t: float) -> None:
+        super().sleep_until(t)
+        self.woke_at = time.perf_counter()
+        self.woke_wall = time.time()
+
+
 class ConflictError(RuntimeError):
     """The action is not allowed in the current state (HTTP 409); says what to do."""
 
@@ -234,7 +251,11 @@ class Runtime:
         self._listeners: list[Callable[[Snapshot], None]] = []
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
-        self.cycle_ms: list[float] = []  # recent cycle compute times, for diagnostics
+        self._clock = _WakeClock()
+        # recent cycles, for diagnostics: controller compute time, and the loop thread's
+        # whole busy time per cycle (render, detect, control, publish)
+        self.cycle_ms: list[float] = []
+        self.loop_ms: list[float] = []
         if settings.autoload_preplan:
             self._autoload()
 
@@ -259,7 +280,7 @@ class Runtime:
             run_loop(
                 self.rig,
                 self,
-                RealClock(),
+                self._clock,
                 self.period_s,
                 self.rig_config.exposure_s,
                 should_stop=lambda t, last: self._closing.is_set(),
@@ -716,7 +737,7 @@ class Runtime:
         return str(result.state), result.message
 
     def _on_cycle(self, obs: Observation, result: CycleResult) -> None:
-        captured_at = time.time()
+        captured_at = self._clock.woke_wall  # the frames were captured right after waking
         if self._preplan is not None and self._preplan.done:
             self._preplan_finished()
         s = result.s
@@ -780,7 +801,8 @@ class Runtime:
             fault=self.fault,
         )
         self.cycle_ms.append(snap.cycle_ms)
-        del self.cycle_ms[:-2000]
+        self.loop_ms.append(1e3 * (time.perf_counter() - self._clock.woke_at))
+        del self.cycle_ms[:-HISTORY], self.loop_ms[:-HISTORY]
         with self._snapshot_cond:
             self._snapshot = snap
             self._snapshot_cond.notify_all()

@@ -50,6 +50,13 @@ class Settings(BaseSettings):
     stop_decel_rad_s2: float = Field(
         20.0, gt=0, le=100, allow_inf_nan=False, description="category-1 stop deceleration"
     )
+    gil_switch_interval_s: float = Field(
+        0.0005,
+        ge=1e-5,
+        le=0.1,
+        allow_inf_nan=False,
+        description="sys.setswitchinterval while the console runs (see app/main.py)",
+    )
     operator_token: str | None = Field(
         None, description="required to operate from a non-loopback client"
     )

@@ -344,8 +344,9 @@ class TrialStore:
             yield _csv_line(line)
 
 
-def _expand(text: str | None, n: int) -> Sequence[object]:
-    return json.loads(text) if text else [None] * n
+def _expand(text: str | None, n: int) -> list[object]:
+    values: list[object] = json.loads(text) if text else [None] * n
+    return values
 
 
 def _csv_line(values: Sequence[object]) -> str:

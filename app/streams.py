@@ -134,7 +134,8 @@ class Publisher:
         self._thread = threading.Thread(target=self._run, name="publisher", daemon=True)
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
-        for slot in (self.telemetry, *self.cameras):
+        self.telemetry.bind(loop)
+        for slot in self.cameras:
             slot.bind(loop)
 
     def start(self) -> None:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 from importlib import resources
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Query, Request
 
 from app.access import client_role
 from app.deps import PublisherDep, RuntimeDep
@@ -27,16 +27,30 @@ def get_status(request: Request, runtime: RuntimeDep) -> dict[str, Any]:
     }
 
 
-@router.get("/diagnostics")
-def get_diagnostics(runtime: RuntimeDep, publisher: PublisherDep) -> dict[str, Any]:
-    """Control-loop cycle times and per-stream send counts and latencies."""
-    cycles = np.asarray(runtime.cycle_ms[-2000:])
+def _stats(values: list[float]) -> dict[str, float | int | None]:
+    arr = np.asarray(values)
+    if not arr.size:
+        return {"n": 0, "median": None, "p99": None, "max": None}
     return {
-        "cycle_ms": {
-            "n": int(cycles.size),
-            "median": float(np.median(cycles)) if cycles.size else None,
-            "p99": float(np.percentile(cycles, 99)) if cycles.size else None,
-        },
+        "n": int(arr.size),
+        "median": float(np.median(arr)),
+        "p99": float(np.percentile(arr, 99)),
+        "max": float(arr.max()),
+    }
+
+
+@router.get("/diagnostics")
+def get_diagnostics(
+    runtime: RuntimeDep,
+    publisher: PublisherDep,
+    last: Annotated[int, Query(ge=1, le=5000, description="cycles to summarise")] = 1000,
+) -> dict[str, Any]:
+    """Control-loop timing over the last cycles (controller compute, and the loop
+    thread's whole busy time: render, detect, control, publish), ms; per-stream send
+    counts and capture-to-send latencies."""
+    return {
+        "cycle_ms": _stats(runtime.cycle_ms[-last:]),
+        "loop_busy_ms": _stats(runtime.loop_ms[-last:]),
         "streams": publisher.stats.summary(),
     }
 

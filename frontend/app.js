@@ -1,0 +1,599 @@
+// csm-console browser UI — entry point. Wires the REST API, the telemetry and camera
+// WebSockets, the camera views, the live plots, the controls and the trials runner.
+
+import { api, describeError, isMonitor, ReconnectingSocket, setMonitor } from "./js/api.js";
+import { CameraView } from "./js/camera.js";
+import { LivePlots } from "./js/plots.js";
+import { Trials } from "./js/trials.js";
+
+const $ = (id) => document.getElementById(id);
+const num = (v) => (typeof v === "number" && Number.isFinite(v) ? v : null);
+
+const STATE_LABEL = {
+  idle: "IDLE",
+  preplan: "PRE-PLAN",
+  approaching: "APPROACHING",
+  holding: "HOLDING",
+  tracking: "TRACKING",
+  lost: "TARGET LOST",
+  fault: "FAULT",
+  stopping: "STOPPING",
+  stopped: "STOPPED",
+};
+
+const ui = {
+  status: null,
+  tel: null,
+  telAt: 0,
+  telConnected: false,
+  camConnected: [false, false],
+  statusOk: null,
+  configDirty: false,
+  viserUrl: undefined,
+  pendingOptimistic: null,
+};
+
+// ---------------------------------------------------------------- messages
+
+let infoTimer = null;
+
+function showError(err, context) {
+  const d = describeError(err);
+  const box = $("error-message");
+  box.classList.remove("info");
+  $("error-title").textContent = context ? `${context} — ${d.title.toLowerCase()}` : d.title;
+  $("error-text").textContent = d.hint ? `${d.text}\n${d.hint}` : d.text;
+  box.dataset.status = err && err.status !== undefined ? String(err.status) : "";
+  box.hidden = false;
+  clearTimeout(infoTimer);
+}
+
+function showInfo(text) {
+  const box = $("error-message");
+  if (!box.hidden && !box.classList.contains("info")) return; // never hide an error
+  box.classList.add("info");
+  $("error-title").textContent = text;
+  $("error-text").textContent = "";
+  box.dataset.status = "";
+  box.hidden = false;
+  clearTimeout(infoTimer);
+  infoTimer = setTimeout(() => {
+    if (box.classList.contains("info")) box.hidden = true;
+  }, 3000);
+}
+
+$("error-dismiss").addEventListener("click", () => {
+  $("error-message").hidden = true;
+});
+
+/** Run an operator action; errors go to the message area. Returns the response or undefined. */
+async function act(context, method, path, body, btn) {
+  if (isMonitor()) return undefined;
+  if (btn) btn.disabled = true;
+  try {
+    const res = await api(method, path, body);
+    pollSoon();
+    return res;
+  } catch (err) {
+    showError(err, context);
+    return undefined;
+  } finally {
+    if (btn) {
+      btn.disabled = false;
+      refreshControls();
+    }
+  }
+}
+
+// ---------------------------------------------------------------- role
+
+function applyRole() {
+  const mon = isMonitor();
+  document.body.classList.toggle("monitor", mon);
+  document.body.classList.toggle("operator", !mon);
+  const role = $("role");
+  role.textContent = mon ? "Monitor — view only" : "Operator";
+  role.dataset.role = mon ? "monitor" : "operator";
+  role.title = mon
+    ? "View-only: controls that move the robot or change its settings are hidden."
+    : "Operator: you can move the robot. STOP: Space or Esc.";
+  for (const el of document.querySelectorAll(".op-only button, button.op-only, .op-only input, .op-only select")) {
+    if (mon) el.disabled = true;
+  }
+  for (const cam of cams) cam.setClickable(!mon);
+  for (const el of $("config-form").elements) if (mon) el.disabled = true;
+  refreshTargetHint();
+}
+
+// ---------------------------------------------------------------- state badge
+
+function setState(state, message, stopped, fault) {
+  const el = $("state");
+  const s = state || "unknown";
+  el.dataset.state = s;
+  el.className = `state-badge state-${s}`;
+  el.textContent = STATE_LABEL[s] || s.toUpperCase();
+  $("state-message").textContent = message || "";
+  $("state-message").title = message || "";
+  const mon = $("monitor-state");
+  mon.className = `monitor-state monitor-only state-${s}`;
+  mon.textContent = STATE_LABEL[s] || s.toUpperCase();
+
+  const latch = $("latch-banner");
+  if (fault) {
+    latch.textContent = `FAULT: ${fault}${isMonitor() ? "" : " — fix the cause, then press Reset."}`;
+    latch.hidden = false;
+  } else if (stopped) {
+    latch.textContent = `STOPPED — the stop is latched.${isMonitor() ? "" : " Press Reset to clear it (Reset does not move the robot)."}`;
+    latch.hidden = false;
+  } else {
+    latch.hidden = true;
+  }
+  $("reset-btn").classList.toggle("attention", Boolean(stopped || fault));
+}
+
+function setEMax(cameras) {
+  const el = $("e-max");
+  let max = null;
+  if (Array.isArray(cameras)) {
+    for (const c of cameras) {
+      const e = c ? num(c.e_norm) : null;
+      if (e !== null && (max === null || e > max)) max = e;
+    }
+  }
+  el.dataset.value = max === null ? "" : String(max);
+  el.textContent = max === null ? "—" : `${max < 10 ? max.toFixed(2) : max.toFixed(1)} px`;
+  el.classList.toggle("good", max !== null && max <= 1);
+}
+
+// ---------------------------------------------------------------- pre-plan
+
+function setPreplanProgress(pp) {
+  if (!pp) return;
+  const total = num(pp.total) ?? 0;
+  const index = num(pp.index) ?? 0;
+  let p = num(pp.progress);
+  if (p === null) p = total ? index / total : 0;
+  const loaded = Boolean(ui.status && ui.status.preplan && ui.status.preplan.loaded);
+  if (!pp.running && !total) p = loaded ? 1 : p; // telemetry resets index/total after a run
+  p = Math.max(0, Math.min(1, p));
+  const bar = $("preplan-progress");
+  bar.style.width = `${(p * 100).toFixed(1)}%`;
+  bar.dataset.progress = p.toFixed(4);
+  bar.classList.toggle("running", Boolean(pp.running));
+  let text = "—";
+  if (pp.running) text = total ? `${index} / ${total} — running` : "starting…";
+  else if (total) text = `${index} / ${total}`;
+  else if (loaded) text = "loaded";
+  else if (p >= 1) text = "complete";
+  $("preplan-progress-text").textContent = text;
+}
+
+function refreshPreplanInfo(pp) {
+  const info = $("preplan-info");
+  if (!pp) {
+    info.textContent = "—";
+    return;
+  }
+  if (pp.running) info.textContent = "Sampling the workspace grid… the robot moves.";
+  else if (pp.loaded) {
+    const bits = [`${pp.n_samples ?? "?"} samples loaded`];
+    if (num(pp.skipped)) bits.push(`${pp.skipped} skipped`);
+    if (pp.name) bits.push(pp.name);
+    else if (pp.created) bits.push(String(pp.created));
+    info.textContent = bits.join(" · ");
+  } else info.textContent = "No pre-plan loaded — Start one or Load a saved one (needed before tracking and trials).";
+  info.classList.toggle("warn", !pp.loaded && !pp.running);
+}
+
+// ---------------------------------------------------------------- controls
+
+function trialRunning() {
+  const t = (ui.tel && ui.telConnected ? ui.tel.trial : null) ?? (ui.status ? ui.status.trial : null);
+  return Boolean(t);
+}
+
+function refreshControls() {
+  const st = ui.status;
+  const pp = (ui.tel && ui.telConnected && ui.tel.preplan) || (st && st.preplan) || {};
+  const tracking = Boolean(st && st.tracking && st.tracking.active);
+  const trial = trialRunning();
+  const latched = Boolean((st && (st.stopped || st.fault)) || (ui.tel && (ui.tel.stopped || ui.tel.fault)));
+  const target = st && st.target ? st.target : null;
+  const hasTarget = Boolean(target && target.mode && target.mode !== "none");
+
+  const ti = $("tracking-info");
+  ti.textContent = tracking ? "Tracking the target — servoing." : trial ? "A trial is running." : hasTarget ? "Target set — ready to track." : "No target set.";
+  ti.classList.toggle("ok", tracking);
+  if (isMonitor()) return;
+
+  const set = (id, disabled, why) => {
+    const b = $(id);
+    b.disabled = disabled;
+    b.title = disabled && why ? why : b.dataset.title || "";
+  };
+  set("preplan-start", Boolean(pp.running) || latched, pp.running ? "a pre-plan is already running" : "the stop is latched — press Reset first");
+  set("preplan-cancel", !pp.running, "no pre-plan is running");
+  set("preplan-load", Boolean(pp.running), "a pre-plan is running");
+  set("track-start", tracking || !hasTarget || latched,
+    tracking ? "already tracking" : latched ? "the stop is latched — press Reset first" : "set a target first (click both cameras or Track the ring marker)");
+  set("track-stop", false);
+  set("reset-btn", false);
+
+  // controller settings: refused while tracking or a trial runs
+  const reason = tracking ? "Settings are locked while tracking — stop tracking to change them." : trial ? "Settings are locked while a trial runs." : "";
+  $("config-reason").textContent = reason;
+  const form = $("config-form");
+  for (const el of form.elements) {
+    if (el.id === "config-revert") el.disabled = !ui.configDirty;
+    else if (el.id === "config-apply") el.disabled = Boolean(reason);
+    else el.disabled = Boolean(reason);
+  }
+  refreshImprovedOpts();
+}
+
+// ---------------------------------------------------------------- controller settings
+
+const CONFIG_KEYS = ["controller", "gain", "kalman", "exact_jacobian", "stop_rule", "ca_filter", "feedforward_lead_s"];
+
+function fillConfig(cfg) {
+  if (!cfg) return;
+  const el = $("config-form").elements;
+  for (const k of CONFIG_KEYS) {
+    if (!(k in cfg) || !el[k]) continue;
+    if (el[k].type === "checkbox") el[k].checked = Boolean(cfg[k]);
+    else el[k].value = String(cfg[k]);
+  }
+  refreshImprovedOpts();
+}
+
+function readConfig() {
+  const el = $("config-form").elements;
+  const base = (ui.status && ui.status.config) || {};
+  const cfg = { ...base };
+  cfg.controller = el.controller.value;
+  cfg.gain = Number(el.gain.value);
+  cfg.kalman = el.kalman.checked;
+  cfg.exact_jacobian = el.exact_jacobian.checked;
+  cfg.stop_rule = el.stop_rule.checked;
+  cfg.ca_filter = el.ca_filter.checked;
+  cfg.feedforward_lead_s = Number(el.feedforward_lead_s.value);
+  return cfg;
+}
+
+function refreshImprovedOpts() {
+  const improved = $("config-form").elements.controller.value === "improved";
+  $("improved-opts").classList.toggle("inactive", !improved);
+  $("improved-opts").title = improved ? "" : "These switches only affect the improved controller.";
+}
+
+function setDirty(on) {
+  ui.configDirty = on;
+  $("config-dirty").hidden = !on;
+  $("config-revert").disabled = !on;
+}
+
+$("config-form").addEventListener("input", () => {
+  setDirty(true);
+  refreshImprovedOpts();
+});
+$("config-form").addEventListener("change", () => {
+  setDirty(true);
+  refreshImprovedOpts();
+});
+$("config-revert").addEventListener("click", () => {
+  setDirty(false);
+  if (ui.status) fillConfig(ui.status.config);
+});
+$("config-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const form = $("config-form");
+  if (!form.reportValidity()) return;
+  const res = await act("Could not apply the controller settings", "PUT", "/api/config", readConfig(), $("config-apply"));
+  if (res !== undefined) {
+    setDirty(false);
+    if (res && typeof res === "object" && "controller" in res) fillConfig(res);
+    showInfo("Controller settings applied.");
+  }
+});
+
+// ---------------------------------------------------------------- target
+
+function currentTarget() {
+  return ui.status && ui.status.target ? ui.status.target : null;
+}
+
+function refreshTargetOverlays() {
+  const tgt = currentTarget();
+  let pending = tgt && tgt.pending ? tgt.pending : null;
+  if (!pending && ui.pendingOptimistic) pending = ui.pendingOptimistic;
+  for (const cam of cams) {
+    const mine = pending && pending.camera === cam.index && num(pending.u) !== null ? { u: pending.u, v: pending.v } : null;
+    const epi =
+      pending && pending.epipolar && pending.epipolar.camera === cam.index && Array.isArray(pending.epipolar.line)
+        ? pending.epipolar.line
+        : null;
+    cam.setTargetOverlay(mine, epi);
+  }
+  refreshTargetHint();
+}
+
+function refreshTargetHint() {
+  const hint = $("target-hint");
+  const tgt = currentTarget();
+  const pending = (tgt && tgt.pending) || ui.pendingOptimistic;
+  hint.classList.remove("hint-action");
+  if (pending) {
+    const other = pending.epipolar ? pending.epipolar.camera : 1 - pending.camera;
+    hint.innerHTML = isMonitor()
+      ? `First click in camera ${pending.camera}; waiting for the second in camera ${other}.`
+      : `<b>Now click the same point in camera ${other}</b> — along the green epipolar line. (First click in camera ${pending.camera} at ${pending.u.toFixed(1)}, ${pending.v.toFixed(1)} px.)`;
+    hint.classList.add("hint-action");
+    return;
+  }
+  const mode = tgt ? tgt.mode : "none";
+  const pm = tgt && Array.isArray(tgt.point_mm) ? ` at (${tgt.point_mm.map((x) => x.toFixed(1)).join(", ")}) mm` : "";
+  if (mode === "marker") hint.textContent = `Target: the ring marker${pm}.`;
+  else if (mode === "pixels") hint.textContent = `Target: clicked point${pm}.`;
+  else if (mode && mode !== "none") hint.textContent = `Target: ${mode}${pm}.`;
+  else hint.textContent = isMonitor() ? "Target: none." : "Target: none. Click a point in one camera, then the same point in the other — or track the ring marker.";
+}
+
+function applyTargetResponse(res) {
+  if (!res || typeof res !== "object") return;
+  const tgt = res.target && typeof res.target === "object" ? res.target : "pending" in res || "mode" in res ? res : null;
+  if (tgt && ui.status) {
+    ui.status.target = tgt;
+    ui.pendingOptimistic = null;
+    refreshTargetOverlays();
+    refreshControls();
+  }
+}
+
+async function onCameraClick(camera, u, v) {
+  if (isMonitor()) return;
+  const tgt = currentTarget();
+  const first = !(tgt && tgt.pending);
+  if (first) {
+    ui.pendingOptimistic = { camera, u, v, epipolar: null };
+    refreshTargetOverlays();
+  }
+  const res = await act(`Could not set the target point in camera ${camera}`, "POST", "/api/target", { camera, u, v });
+  if (res === undefined) {
+    ui.pendingOptimistic = null;
+    refreshTargetOverlays();
+    return;
+  }
+  applyTargetResponse(res);
+}
+
+$("target-ring").addEventListener("click", async () => {
+  const res = await act("Could not target the ring marker", "POST", "/api/target", { marker: "ring" }, $("target-ring"));
+  applyTargetResponse(res);
+});
+$("target-clear").addEventListener("click", async () => {
+  const res = await act("Could not clear the target", "DELETE", "/api/target", undefined, $("target-clear"));
+  if (res !== undefined) {
+    ui.pendingOptimistic = null;
+    if (ui.status) ui.status.target = { mode: "none", s_star: null, point_mm: null, pending: null };
+    applyTargetResponse(res);
+    refreshTargetOverlays();
+  }
+});
+
+// ---------------------------------------------------------------- buttons
+
+$("preplan-start").addEventListener("click", () => act("Could not start the pre-plan", "POST", "/api/preplan", {}, $("preplan-start")));
+$("preplan-cancel").addEventListener("click", () => act("Could not cancel the pre-plan", "POST", "/api/preplan/cancel", undefined, $("preplan-cancel")));
+$("preplan-load").addEventListener("click", async () => {
+  const res = await act("Could not load a saved pre-plan", "POST", "/api/preplan/load", {}, $("preplan-load"));
+  if (res !== undefined) showInfo("Saved pre-plan loaded.");
+});
+$("track-start").addEventListener("click", () => act("Could not start tracking", "POST", "/api/tracking/start", undefined, $("track-start")));
+$("track-stop").addEventListener("click", () => act("Could not stop tracking", "POST", "/api/tracking/stop", undefined, $("track-stop")));
+$("reset-btn").addEventListener("click", () => act("Could not reset", "POST", "/api/reset", undefined, $("reset-btn")));
+
+// STOP: always enabled for operators, never debounced by a disabled state
+async function stop() {
+  if (isMonitor()) return;
+  const btn = $("stop-btn");
+  btn.classList.add("pressed");
+  setTimeout(() => btn.classList.remove("pressed"), 400);
+  try {
+    await api("POST", "/api/stop");
+    pollSoon();
+  } catch (err) {
+    showError(err, "STOP REQUEST FAILED — use the hardware emergency stop");
+  }
+}
+$("stop-btn").addEventListener("click", stop);
+
+function isTyping(target) {
+  if (!target) return false;
+  if (target.isContentEditable || target.tagName === "TEXTAREA") return true;
+  return target.tagName === "INPUT" && ["text", "search", "email", "password", "url", "tel"].includes(target.type);
+}
+window.addEventListener(
+  "keydown",
+  (ev) => {
+    if (isMonitor()) return;
+    if (ev.key === "Escape" || ev.key === "Esc" || ((ev.code === "Space" || ev.key === " ") && !isTyping(ev.target))) {
+      ev.preventDefault(); // a focused button must not also be activated by Space
+      if (!ev.repeat) stop();
+    }
+  },
+  true,
+);
+window.addEventListener(
+  "keyup",
+  (ev) => {
+    if (!isMonitor() && (ev.code === "Space" || ev.key === " ") && !isTyping(ev.target)) ev.preventDefault();
+  },
+  true,
+);
+
+// ---------------------------------------------------------------- viser
+
+function setViser(viser) {
+  let url = viser && viser.url ? String(viser.url) : null;
+  if (url) {
+    // a loopback URL means "on the server": viewers on another machine use the page's host
+    try {
+      const u = new URL(url, location.href);
+      const loop = ["127.0.0.1", "localhost", "0.0.0.0", "[::1]"];
+      if (loop.includes(u.hostname) && !loop.includes(location.hostname)) u.hostname = location.hostname;
+      url = u.toString();
+    } catch {
+      /* keep as is */
+    }
+  }
+  if (url === ui.viserUrl) return;
+  ui.viserUrl = url;
+  const frame = $("viser-frame");
+  const open = $("viser-open");
+  $("viser-note").hidden = Boolean(url);
+  frame.hidden = !url;
+  open.hidden = !url;
+  if (url) {
+    frame.src = url;
+    open.href = url;
+  } else {
+    frame.removeAttribute("src");
+  }
+}
+
+// ---------------------------------------------------------------- connection banner
+
+function refreshBanner() {
+  const banner = $("conn-banner");
+  const down = [];
+  if (ui.statusOk === false) down.push("server");
+  if (!ui.telConnected) down.push("telemetry");
+  ui.camConnected.forEach((on, i) => {
+    if (!on) down.push(`camera ${i}`);
+  });
+  const started = performance.now() > 2500; // don't flash during the first connect
+  banner.hidden = !(down.length && started);
+  // the state shown is only the last known one while telemetry and status are both down
+  const stale = !ui.telConnected && ui.statusOk === false;
+  $("state").classList.toggle("stale", stale);
+  $("state").title = stale ? "last known state — disconnected" : "";
+  banner.textContent =
+    ui.statusOk === false ? "Disconnected from the server — reconnecting…" : `Disconnected (${down.join(", ")}) — reconnecting…`;
+}
+setInterval(refreshBanner, 1000);
+
+// ---------------------------------------------------------------- status poll
+
+let pollTimer = null;
+
+async function poll() {
+  clearTimeout(pollTimer);
+  pollTimer = null;
+  try {
+    const st = await api("GET", "/api/status");
+    ui.statusOk = true;
+    onStatus(st);
+  } catch (err) {
+    if (err.status === 0 || err.status >= 500) ui.statusOk = false;
+    else console.warn("status", err);
+  }
+  refreshBanner();
+  if (!pollTimer) pollTimer = setTimeout(poll, 1000);
+}
+
+function pollSoon() {
+  clearTimeout(pollTimer);
+  pollTimer = setTimeout(poll, 80);
+}
+
+function onStatus(st) {
+  const wasMonitor = isMonitor();
+  if (st.role === "monitor") setMonitor(true);
+  if (isMonitor() !== wasMonitor) {
+    applyRole();
+    for (const s of sockets) s.restart();
+    trials.render();
+  }
+  ui.status = st;
+  if (st.rig) $("rig-id").textContent = `${st.rig.kind ?? ""} ${st.rig.id ?? ""}`.trim() || "—";
+  // when telemetry is down the status poll carries the state
+  if (!ui.telConnected || performance.now() - ui.telAt > 2000) {
+    setState(st.state, st.message, st.stopped, st.fault);
+    if (st.preplan) setPreplanProgress(st.preplan);
+    trials.setRunning(st.trial);
+  }
+  refreshPreplanInfo(st.preplan);
+  if (st.target && st.target.pending) ui.pendingOptimistic = null;
+  refreshTargetOverlays();
+  if (!ui.configDirty && st.config) fillConfig(st.config);
+  setViser(st.viser);
+  refreshControls();
+  applyRoleDisabled();
+}
+
+function applyRoleDisabled() {
+  if (!isMonitor()) return;
+  for (const el of $("config-form").elements) el.disabled = true;
+}
+
+// ---------------------------------------------------------------- telemetry
+
+function onTelemetry(data) {
+  let tel;
+  try {
+    tel = JSON.parse(data);
+  } catch {
+    return;
+  }
+  const prevTrial = Boolean(ui.tel && ui.tel.trial);
+  const prevState = ui.tel ? ui.tel.state : tel.state;
+  ui.tel = tel;
+  ui.telAt = performance.now();
+  setState(tel.state, tel.message, tel.stopped, tel.fault);
+  setEMax(tel.cameras);
+  const camsTel = Array.isArray(tel.cameras) ? tel.cameras : [];
+  cams.forEach((cam, i) => cam.setTelemetry(camsTel[i]));
+  if (tel.preplan) setPreplanProgress(tel.preplan);
+  trials.setRunning(tel.trial);
+  // a state change usually changes the slower fields too (target, tracking, pre-plan)
+  if (prevTrial !== Boolean(tel.trial) || tel.state !== prevState) pollSoon();
+  plots.push(tel);
+}
+
+// ---------------------------------------------------------------- boot
+
+const cams = [0, 1].map((i) => new CameraView(i, { onClick: onCameraClick }));
+const plots = new LivePlots({ windowS: 20 });
+const trials = new Trials({ onError: showError, onInfo: showInfo });
+
+const sockets = [
+  new ReconnectingSocket("/ws/telemetry", {
+    onMessage: onTelemetry,
+    onStatus: (on) => {
+      ui.telConnected = on;
+      if (!on) {
+        setEMax(null);
+        for (const cam of cams) cam.setTelemetry(null);
+      }
+      refreshBanner();
+    },
+  }),
+  ...cams.map(
+    (cam) =>
+      new ReconnectingSocket(`/ws/camera/${cam.index}`, {
+        binary: true,
+        onMessage: (buf) => cam.handleMessage(buf),
+        onStatus: (on) => {
+          ui.camConnected[cam.index] = on;
+          cam.setConnected(on);
+          refreshBanner();
+        },
+      }),
+  ),
+];
+
+applyRole();
+setState(null, "connecting…", false, null);
+$("state").textContent = "CONNECTING";
+poll();

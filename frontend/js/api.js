@@ -1,0 +1,195 @@
+// REST + WebSocket helpers shared by every part of the UI.
+//
+// Monitor mode (?monitor in the URL, or the server reporting role "monitor") adds the
+// header `X-CSM-Role: monitor` to every fetch and `?role=monitor` to every WebSocket
+// URL: a self-declared downgrade to read-only.
+
+const params = new URLSearchParams(location.search);
+let monitor = params.has("monitor") || params.get("role") === "monitor";
+
+export function isMonitor() {
+  return monitor;
+}
+
+export function setMonitor(on) {
+  monitor = monitor || on; // a downgrade is never undone by the page itself
+}
+
+/** An API error that carries what the server said. */
+export class ApiError extends Error {
+  constructor(status, detail, path) {
+    super(typeof detail === "string" ? detail : JSON.stringify(detail));
+    this.status = status;
+    this.detail = detail;
+    this.path = path;
+  }
+}
+
+/**
+ * fetch JSON from the API; throws ApiError on a non-2xx answer or a network failure
+ * (status 0).
+ */
+export async function api(method, path, body) {
+  const headers = { Accept: "application/json" };
+  if (monitor) headers["X-CSM-Role"] = "monitor";
+  const init = { method, headers, cache: "no-store" };
+  if (body !== undefined) {
+    headers["Content-Type"] = "application/json";
+    init.body = JSON.stringify(body);
+  }
+  let res;
+  try {
+    res = await fetch(path, init);
+  } catch (err) {
+    throw new ApiError(0, `cannot reach the server (${err.message})`, path);
+  }
+  const text = await res.text();
+  let data = null;
+  if (text) {
+    try {
+      data = JSON.parse(text);
+    } catch {
+      data = text;
+    }
+  }
+  if (!res.ok) {
+    const detail = data && typeof data === "object" && "detail" in data ? data.detail : data || res.statusText;
+    throw new ApiError(res.status, detail, path);
+  }
+  return data;
+}
+
+/** ws:// or wss:// URL for a server path, with ?role=monitor in monitor mode. */
+export function wsUrl(path) {
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  const url = new URL(`${proto}//${location.host}${path}`);
+  if (monitor) url.searchParams.set("role", "monitor");
+  return url.toString();
+}
+
+/**
+ * A WebSocket that reconnects with exponential backoff (0.5 s … 5 s). The URL is
+ * rebuilt on every attempt so a later switch to monitor mode is honoured.
+ */
+export class ReconnectingSocket {
+  constructor(path, { binary = false, onMessage, onStatus } = {}) {
+    this.path = path;
+    this.binary = binary;
+    this.onMessage = onMessage;
+    this.onStatus = onStatus || (() => {});
+    this.delay = 500;
+    this.connected = false;
+    this.ws = null;
+    this.timer = null;
+    this.connect();
+  }
+
+  connect() {
+    this.timer = null;
+    let ws;
+    try {
+      ws = new WebSocket(wsUrl(this.path));
+    } catch {
+      this.schedule();
+      return;
+    }
+    if (this.binary) ws.binaryType = "arraybuffer";
+    this.ws = ws;
+    ws.onopen = () => {
+      this.delay = 500;
+      this.connected = true;
+      this.onStatus(true);
+    };
+    ws.onmessage = (ev) => this.onMessage(ev.data);
+    ws.onclose = () => {
+      if (this.ws !== ws) return;
+      this.connected = false;
+      this.ws = null;
+      this.onStatus(false);
+      this.schedule();
+    };
+    ws.onerror = () => {
+      /* onclose follows */
+    };
+  }
+
+  schedule() {
+    if (this.timer) return;
+    const jitter = 0.8 + Math.random() * 0.4;
+    this.timer = setTimeout(() => this.connect(), this.delay * jitter);
+    this.delay = Math.min(this.delay * 2, 5000);
+  }
+
+  /** Drop the connection and reconnect now (e.g. after switching to monitor mode). */
+  restart() {
+    const ws = this.ws;
+    this.ws = null;
+    this.connected = false;
+    if (ws) ws.close();
+    if (this.timer) clearTimeout(this.timer);
+    this.timer = null;
+    this.delay = 500;
+    this.connect();
+  }
+}
+
+/** Render an API error's detail readably (pydantic 422 lists included). */
+export function describeError(err) {
+  if (!(err instanceof ApiError)) {
+    return { title: "Something went wrong", text: String(err && err.message ? err.message : err), hint: "" };
+  }
+  const d = err.detail;
+  let text;
+  if (Array.isArray(d)) {
+    text = pickUnionBranch(d)
+      .map((item) => {
+        if (item && typeof item === "object") {
+          const loc = Array.isArray(item.loc) ? item.loc.filter((p) => p !== "body").join(" → ") : "";
+          const msg = item.msg || JSON.stringify(item);
+          let s = loc ? `${loc}: ${msg}` : msg;
+          if (item.input !== undefined && typeof item.input !== "object") s += ` (got ${JSON.stringify(item.input)})`;
+          return s;
+        }
+        return String(item);
+      })
+      .join("\n");
+  } else if (d && typeof d === "object") {
+    text = d.message || d.msg || JSON.stringify(d);
+  } else {
+    text = String(d ?? "");
+  }
+  const titles = {
+    0: "Server unreachable",
+    403: "Not allowed — view-only",
+    404: "Not found",
+    409: "Not possible right now",
+    422: "Invalid input",
+  };
+  const hints = {
+    0: "Check that `csm-console serve` is running and the network is up; the page retries on its own.",
+    403: "This console is in monitor (view-only) mode. Use an operator console to move the robot or change settings.",
+    422: "Correct the values named above and try again.",
+  };
+  const title = titles[err.status] || `Error ${err.status}`;
+  return { title, text, hint: hints[err.status] || "" };
+}
+
+/**
+ * A body that matches none of a union's models (e.g. the three target kinds) gets an
+ * error per model, each loc starting with the model's name. Keep the model the request
+ * most resembles (the fewest missing/extra fields) and drop its name from the loc.
+ */
+function pickUnionBranch(items) {
+  const strip = (it) => (Array.isArray(it?.loc) ? it.loc.filter((p) => p !== "body") : []);
+  const groups = new Map();
+  for (const it of items) {
+    const head = strip(it)[0];
+    if (typeof head !== "string" || !/^[A-Z]/.test(head)) return items;
+    if (!groups.has(head)) groups.set(head, []);
+    groups.get(head).push(it);
+  }
+  if (groups.size < 2) return items;
+  const cost = (g) => g.filter((it) => it.type === "extra_forbidden" || it.type === "missing").length * 100 + g.length;
+  const best = [...groups.values()].sort((a, b) => cost(a) - cost(b))[0];
+  return best.map((it) => ({ ...it, loc: strip(it).slice(1) }));
+}

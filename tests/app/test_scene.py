@@ -1,0 +1,282 @@
+"""The viser view: leg geometry, camera poses from view parameters, a real server that a
+real websocket client hears from, and the target button's error path."""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from app.scene import (
+    CameraPose,
+    SceneView,
+    arm_joint_positions,
+    camera_pose_from_pinhole,
+    camera_pose_from_view_parameters,
+)
+from app.snapshot import CameraView, PreplanProgress, Snapshot
+from controller.kinematics import DeltaGeometry, forward_kinematics, inverse_kinematics
+from controller.sim.camera_model import PinholeCamera, default_camera_pair
+
+GEOM = DeltaGeometry()
+LO, HI = GEOM.workspace_bounds()
+
+
+def _rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    """Angle of Ra·Rbᵀ, rad."""
+    c = 0.5 * (np.trace(Ra @ Rb.T) - 1.0)
+    return math.acos(min(1.0, max(-1.0, c)))
+
+
+# ---- geometry -----------------------------------------------------------------------
+
+
+@given(
+    st.tuples(*(st.floats(float(LO[k]), float(HI[k])) for k in range(3))),
+)
+def test_legs_have_their_link_lengths_and_meet_fk(p_target):
+    theta = inverse_kinematics(np.array(p_target), GEOM)
+    p = forward_kinematics(theta, GEOM)
+    B, E, P = arm_joint_positions(theta, p, GEOM)
+    np.testing.assert_allclose(np.linalg.norm(E - B, axis=1), GEOM.L1, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(E - P, axis=1), GEOM.L2, rtol=0, atol=1e-6)
+    # The base joints are in the base plane at radius R; the platform joints at radius r
+    # around p, in the platform's (horizontal) plane.
+    np.testing.assert_allclose(np.linalg.norm(B, axis=1), GEOM.R)
+    np.testing.assert_allclose(B[:, 2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(P - p, axis=1), GEOM.r)
+    np.testing.assert_allclose(P[:, 2], p[2])
+
+
+def test_elbows_go_down_for_positive_theta():
+    _, E, _ = arm_joint_positions(np.full(3, 0.3), np.zeros(3), GEOM)
+    assert np.all(E[:, 2] < 0)
+
+
+# ---- camera poses -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "cam",
+    [
+        *default_camera_pair(GEOM.workspace_center),
+        PinholeCamera(position=(700.0, 900.0, 100.0), look_at=(-30.0, 20.0, -380.0), k1=0.0),
+        PinholeCamera(
+            position=(-200.0, -900.0, -600.0), look_at=(0.0, 0.0, -300.0), focal_px=900.0
+        ),
+    ],
+)
+@pytest.mark.parametrize("scale", [1.0, -3.7])
+def test_view_parameters_recover_the_pinhole_pose(cam, scale):
+    truth = camera_pose_from_pinhole(cam, "truth")
+    est = camera_pose_from_view_parameters(
+        scale * cam.projection_matrix(),
+        cam.width,
+        cam.height,
+        "est",
+        toward_mm=GEOM.workspace_center,
+    )
+    np.testing.assert_allclose(est.position, truth.position, rtol=0, atol=1e-6)
+    assert _rotation_angle(est.R_base_to_cam, truth.R_base_to_cam) < 1e-6
+    assert est.fov_y_rad == pytest.approx(truth.fov_y_rad, abs=1e-9)
+    assert est.aspect == pytest.approx(cam.width / cam.height, abs=1e-9)
+    # It looks at the workspace: the optical axis points at cam.look_at.
+    to_target = np.asarray(cam.look_at) - est.position
+    to_target /= np.linalg.norm(to_target)
+    assert float(est.forward @ to_target) > 1.0 - 1e-9
+
+
+def test_view_parameters_reject_a_workspace_behind_the_camera():
+    cam = default_camera_pair(GEOM.workspace_center)[0]
+    behind = 2.0 * np.asarray(cam.position) - np.asarray(GEOM.workspace_center)
+    with pytest.raises(ValueError, match="behind"):
+        camera_pose_from_view_parameters(
+            cam.projection_matrix(), cam.width, cam.height, "c", toward_mm=behind
+        )
+
+
+def test_frustum_quaternion_maps_camera_axes_to_base():
+    import viser.transforms as vtf
+
+    pose = camera_pose_from_pinhole(default_camera_pair(GEOM.workspace_center)[1], "c")
+    R_cam_to_base = vtf.SO3(pose.wxyz_cam_to_base).as_matrix()
+    np.testing.assert_allclose(R_cam_to_base @ np.array([0.0, 0.0, 1.0]), pose.forward, atol=1e-9)
+    np.testing.assert_allclose(R_cam_to_base, pose.R_base_to_cam.T, atol=1e-9)
+
+
+def test_camera_pose_validates():
+    with pytest.raises(ValueError, match="rotation"):
+        CameraPose(np.zeros(3), 2.0 * np.eye(3), 0.5, 1.3, "bad")
+
+
+# ---- the server ---------------------------------------------------------------------
+
+
+def _snapshot(seq: int, p_mm: np.ndarray, *, lost: bool = False) -> Snapshot:
+    theta = inverse_kinematics(p_mm, GEOM)
+    e = None if lost else np.array([3.0, -4.0]) / (1 + seq)
+    views = tuple(
+        CameraView(
+            frame=np.zeros((480, 640), np.uint8),
+            frame_t=0.05 * seq,
+            detections=None,
+            s=None if lost else np.array([320.0, 240.0]),
+            s_star=np.array([330.0, 250.0]),
+            e=e,
+        )
+        for _ in range(2)
+    )
+    return Snapshot(
+        seq=seq,
+        t=0.05 * seq,
+        captured_at=time.time(),
+        state="tracking",
+        message="following the target",
+        theta=theta,
+        q_dot=np.zeros(3),
+        p_mm=forward_kinematics(theta, GEOM),
+        cameras=views,
+        target_mm=None if seq % 5 == 0 else p_mm + np.array([10.0, 0.0, 0.0]),
+        err_true_mm=0.4,
+        err_vms_mm=None,
+        cycle_ms=1.2,
+        preplan=PreplanProgress(running=True, index=seq, total=50),
+        trial=None,
+        stopped=False,
+        fault=None,
+    )
+
+
+def _circle(k: int) -> np.ndarray:
+    c = np.asarray(GEOM.workspace_center)
+    return c + 60.0 * np.array([math.cos(0.2 * k), math.sin(0.2 * k), 0.1 * math.sin(0.5 * k)])
+
+
+def _port_is_free(port: int) -> bool:
+    """Whether a server could listen on ``port`` now (with SO_REUSEADDR, as asyncio's
+    servers do: the closed connection's TIME_WAIT would block a plain bind)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+        return True
+
+
+@pytest.fixture()
+def view():
+    v = SceneView(GEOM, port=0)
+    try:
+        yield v
+    finally:
+        v.close()
+
+
+def test_a_websocket_client_receives_the_scene_and_close_frees_the_port():
+    import viser
+    from websockets.sync.client import connect
+
+    view = SceneView(GEOM, port=0)
+    port = view.port
+    try:
+        assert port > 0 and view.server.get_host() == "127.0.0.1"
+        view.set_cameras(
+            [
+                camera_pose_from_pinhole(c, f"cam{k}")
+                for k, c in enumerate(default_camera_pair(GEOM.workspace_center))
+            ]
+        )
+        rng = np.random.default_rng(0)
+        view.set_preplan(rng.uniform(LO, HI, size=(300, 3)))
+        times = []
+        for k in range(60):
+            snap = _snapshot(k, _circle(k), lost=k % 9 == 0)
+            t0 = time.perf_counter()
+            view.draw(snap)
+            times.append(time.perf_counter() - t0)
+        # The first draw also encodes both frustum JPEGs; the rest (< 0.25 s later) don't.
+        ms = 1e3 * np.array(times)
+        print(
+            f"\ndraw(): {ms[0]:.2f} ms with 2 frustum images; without: median "
+            f"{np.median(ms[1:]):.2f} ms, p90 {np.percentile(ms[1:], 90):.2f} ms, "
+            f"max {ms[1:].max():.2f} ms"
+        )
+
+        received: list[bytes] = []
+        with connect(
+            f"ws://127.0.0.1:{port}",
+            subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
+            open_timeout=5,
+        ) as ws:
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline and sum(map(len, received)) < 20_000:
+                view.draw(_snapshot(100 + len(received), _circle(len(received))))
+                try:
+                    msg = ws.recv(timeout=0.5)
+                except TimeoutError:
+                    continue
+                received.append(msg if isinstance(msg, bytes) else msg.encode())
+        # The backlog carries the meshes, frustums with JPEGs and the 300-point cloud.
+        assert len(received) >= 1
+        assert sum(map(len, received)) >= 20_000
+    finally:
+        view.close()
+    deadline = time.monotonic() + 5.0
+    while not _port_is_free(port) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _port_is_free(port)
+    with pytest.raises(OSError):  # nobody listens any more
+        socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+
+
+def test_draw_handles_clearing_and_jumps(view):
+    view.set_preplan(np.asarray([GEOM.workspace_center]))
+    view.set_preplan(None)
+    view.draw(_snapshot(0, _circle(0)))  # target None at seq 0: hidden
+    assert not view._target.visible
+    for k in range(1, 10):
+        view.draw(_snapshot(k, _circle(k)))
+    assert view._target.visible and len(view._trail) == 10
+    far = np.asarray(GEOM.workspace_center) + np.array([0.0, 0.0, 100.0])
+    view.draw(_snapshot(10, far))  # a jump clears the trail
+    assert len(view._trail) == 1 and not view._trail_handle.visible
+
+
+def test_send_button_shows_a_rejected_target_and_survives():
+    sent: list[np.ndarray] = []
+
+    def reject(p_mm: np.ndarray) -> None:
+        sent.append(p_mm)
+        raise ValueError("target outside the workspace box")
+
+    view = SceneView(GEOM, port=0, on_target_mm=reject)
+    try:
+        view.gizmo_position_mm = [0.0, 0.0, 100.0]
+        # The button's registered callback (what viser calls on click).
+        (callback,) = view._send_button._impl.update_cb
+        callback(None)
+        assert "outside the workspace box" in view.target_status
+        assert "Target rejected" in view.target_status
+        np.testing.assert_allclose(sent[0], [0.0, 0.0, 100.0], atol=1e-3)
+        view.draw(_snapshot(1, _circle(1)))  # still alive
+    finally:
+        view.close()
+
+
+def test_send_button_passes_the_gizmo_position_in_mm():
+    sent: list[np.ndarray] = []
+    view = SceneView(GEOM, port=0, on_target_mm=sent.append)
+    try:
+        p = np.asarray(GEOM.workspace_center) + np.array([20.0, -30.0, 40.0])
+        view.gizmo_position_mm = p
+        assert view.send_gizmo_target()
+        np.testing.assert_allclose(sent[0], p, atol=1e-3)
+        assert "Target sent" in view.target_status
+    finally:
+        view.close()

@@ -1,0 +1,156 @@
+"""End to end in a real browser: Playwright drives Debian's Chromium against the console
+served by uvicorn on a free port. A whole trial from the browser: frames arrive in both
+camera views, a pre-plan runs, a target is clicked in both cameras, tracking brings the
+camera-space error below 1 px, stop stops the robot. Screenshots go to $E2E_SHOTS
+(default: the test's tmp folder)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import uvicorn
+
+from app.main import create_app
+from app.settings import Settings
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+TARGET_MM = np.array([-20.0, 25.0, -370.0])
+
+if not Path(CHROMIUM).exists():
+    if os.environ.get("CI") == "true":
+        raise RuntimeError(f"Chromium is missing ({CHROMIUM}): .ci/run installs it")
+    pytest.skip("Chromium is not installed (apt-get install chromium)", allow_module_level=True)
+
+playwright_sync = pytest.importorskip("playwright.sync_api")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def server(tmp_path: Path) -> Iterator[tuple[str, object]]:
+    """uvicorn in a thread, a fresh data folder (no pre-plan yet), a coarse grid."""
+    settings = Settings(
+        data_dir=tmp_path / "data",
+        viser=False,
+        port=_free_port(),
+        preplan_spacing_xy_mm=125.0,
+        preplan_spacing_z_mm=75.0,
+    )
+    app = create_app(settings)
+    srv = uvicorn.Server(
+        uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning")
+    )
+    thread = threading.Thread(target=srv.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not srv.started:
+        if time.monotonic() > deadline:
+            raise RuntimeError("uvicorn did not start")
+        time.sleep(0.05)
+    yield f"http://127.0.0.1:{settings.port}", app
+    srv.should_exit = True
+    thread.join(timeout=10)
+
+
+@pytest.fixture
+def shots(tmp_path: Path) -> Path:
+    folder = Path(os.environ.get("E2E_SHOTS", tmp_path / "shots"))
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def _click_image_point(page, canvas: str, uv: np.ndarray) -> None:
+    """Click the canvas where image pixel ``uv`` is drawn: pixel (u, v) covers canvas
+    [u, u + 1) × [v, v + 1), the canvas is scaled to fit its box, letterboxed."""
+    box = page.locator(canvas).bounding_box()
+    size = page.evaluate(
+        f"() => {{ const c = document.querySelector('{canvas}'); return [c.width, c.height]; }}"
+    )
+    scale = min(box["width"] / size[0], box["height"] / size[1])
+    x0 = box["x"] + 0.5 * (box["width"] - scale * size[0])
+    y0 = box["y"] + 0.5 * (box["height"] - scale * size[1])
+    page.mouse.click(x0 + (uv[0] + 0.5) * scale, y0 + (uv[1] + 0.5) * scale)
+
+
+def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
+    url, app = server
+    errors: list[str] = []
+    with playwright_sync.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1600, "height": 1000})
+        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        page.goto(url)
+        # frames arrive in both camera views
+        for cam in ("#cam0-fps", "#cam1-fps"):
+            page.wait_for_function(
+                f"() => Number(document.querySelector('{cam}').dataset.frames) >= 10",
+                timeout=20_000,
+            )
+        page.screenshot(path=str(shots / "1-start.png"))
+
+        # pre-plan from the browser
+        page.click("#preplan-start")
+        page.wait_for_function(
+            "() => document.querySelector('#state').dataset.state === 'preplan'", timeout=10_000
+        )
+        page.wait_for_timeout(3000)
+        page.screenshot(path=str(shots / "2-preplan.png"))
+        page.wait_for_function(
+            "() => ['idle'].includes(document.querySelector('#state').dataset.state)",
+            timeout=150_000,
+        )
+        runtime = app.state.runtime
+        assert runtime.samples is not None and len(runtime.samples.X) >= 30
+
+        # click the target in camera 0, then in camera 1 (where the cameras really see it)
+        uv = runtime.rig.true_image_points(TARGET_MM)
+        _click_image_point(page, "#cam0", uv[0])
+        page.wait_for_timeout(500)
+        page.screenshot(path=str(shots / "3-first-click.png"))
+        assert runtime.target.pending is not None and runtime.target.pending["camera"] == 0
+        _click_image_point(page, "#cam1", uv[1])
+        page.wait_for_timeout(500)
+        assert runtime.target.mode == "pixels", runtime.target
+        assert np.linalg.norm(runtime.target.point_mm - TARGET_MM) < 10.0
+
+        # track until the camera-space error is below 1 px
+        page.click("#track-start")
+        page.wait_for_function(
+            "() => { const v = document.querySelector('#e-max').dataset.value;"
+            " return v !== '' && v !== undefined && Number(v) < 1.0; }",
+            timeout=30_000,
+        )
+        page.wait_for_timeout(1500)
+        page.screenshot(path=str(shots / "4-tracking.png"))
+
+        # stop: decelerate, then disabled
+        page.click("#stop-btn")
+        page.wait_for_function(
+            "() => document.querySelector('#state').dataset.state === 'stopped'", timeout=10_000
+        )
+        page.screenshot(path=str(shots / "5-stopped.png"))
+        browser.close()
+    assert runtime.stopped and not runtime.tracking
+    assert not errors, errors
