@@ -59,12 +59,13 @@ def _start_scene(app: FastAPI, settings: Settings, runtime: Runtime) -> None:
     scene = SceneView(
         runtime.geom, host=settings.host, port=settings.viser_port, on_target_mm=on_target_mm
     )
-    scene.set_cameras(
-        [
-            camera_pose_from_pinhole(cam, cid)
-            for cam, cid in zip(runtime.rig.cameras, runtime.camera_ids, strict=True)
-        ]
-    )
+    if runtime.setup.true_cameras is not None:
+        scene.set_cameras(
+            [
+                camera_pose_from_pinhole(cam, cid)
+                for cam, cid in zip(runtime.setup.true_cameras, runtime.camera_ids, strict=True)
+            ]
+        )
     closing = threading.Event()
     thread = threading.Thread(
         target=_drive_scene, args=(runtime, scene, closing), name="viser-view", daemon=True

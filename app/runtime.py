@@ -15,7 +15,6 @@ import queue
 import re
 import threading
 import time
-import tomllib
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field, replace
@@ -26,19 +25,22 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from app.rigs import STAND_MM, RigSetup, build_rig
 from app.settings import ControllerName, Settings
 from app.snapshot import CameraView, PreplanProgress, Snapshot, TrialProgress
 from app.store import SampleRow, TrialStore
-from controller.camera_space import epipolar_line, fundamental_matrix, project, triangulate
+from controller.camera_space import (
+    epipolar_line,
+    fundamental_matrix,
+    project,
+    triangulate,
+)
 from controller.cycle import CycleResult, LoopState
 from controller.experiments import (
     TrialResult,
     TrialSpec,
-    profile_config,
     score,
     static_targets,
-    vms_error,
-    with_overrides,
 )
 from controller.hardware import Observation
 from controller.kinematics import (
@@ -57,7 +59,6 @@ from controller.loop import (
     run_loop,
 )
 from controller.preplan import PreplanRunner, PreplanSamples, preplan_grid, serpentine
-from controller.sim.rig import RigConfig, SimRig
 from controller.sim.scenes import ConveyorScene, FreehandScene, Scene, StaticScene
 from controller.target_filter import TargetFilterConfig
 from controller.vision import FrameDetections, MarkerDetector
@@ -74,8 +75,6 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 T = TypeVar("T")
 
-# the ring's stand when no trial moves it: in the workspace, below the robot's home
-STAND_MM = (30.0, -20.0, -400.0)
 STATIC_HOLD_CYCLES = 50  # a static trial ends this many cycles after reaching the target
 STATIC_REACHED_MM = 2.0
 STATIC_REACHED_PX = 1.0
@@ -131,6 +130,7 @@ class TargetStatus:
     """The operator's target: none, the ring marker, or fixed pixels (clicks / 3D)."""
 
     mode: str = "none"  # none | marker | pixels
+    source: str = ""  # for pixels: "clicks" or "point" (a 3D point was asked for)
     s_star: FloatArray | None = None  # shape (2N,), px
     point_mm: FloatArray | None = None  # triangulated, shape (3,), mm
     pending: dict[str, Any] | None = None  # first click and its epipolar line
@@ -188,18 +188,6 @@ def _floats(x: FloatArray | None) -> list[float] | None:
     return None if x is None else [float(v) for v in x]
 
 
-def rig_config_from(settings: Settings) -> RigConfig:
-    """The simulated rig: the settings' profile with the rig file's overrides."""
-    config = profile_config(settings.profile)
-    if settings.rig_file is not None:
-        try:
-            overrides = tomllib.loads(settings.rig_file.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ValueError(f"cannot read rig file {settings.rig_file}: {exc}") from None
-        config = with_overrides(config, overrides)
-    return config
-
-
 class Runtime:
     """The rig, the controller and the loop thread of one console process.
 
@@ -207,19 +195,15 @@ class Runtime:
         settings: console settings (rig profile, data folder, controller defaults).
     """
 
-    def __init__(self, settings: Settings) -> None:
+    def __init__(self, settings: Settings, setup: RigSetup | None = None) -> None:
         self.settings = settings
-        self.rig_config = rig_config_from(settings)
-        self.geom: DeltaGeometry = self.rig_config.nominal
-        self.period_s = self.rig_config.period_s
-        self.rig = SimRig(
-            self.rig_config,
-            true_robot=SimRig.draw_robot(self.rig_config, settings.robot_seed),
-            noise_seed=settings.robot_seed + 1,
-            scene=StaticScene(position=STAND_MM),
-        )
-        self.rig_id = f"sim-{settings.profile}-seed{settings.robot_seed}"
-        self.camera_ids = tuple(f"sim-cam{c}" for c in range(len(self.rig.cameras)))
+        self.setup = setup or build_rig(settings)
+        self.rig = self.setup.rig
+        self.world = self.setup.world
+        self.geom: DeltaGeometry = self.setup.geom
+        self.period_s = self.setup.period_s
+        self.rig_id = self.setup.rig_id
+        self.camera_ids = self.setup.camera_ids
         self.n_cameras = len(self.camera_ids)
         self.data_dir = Path(settings.data_dir)
         self.preplan_dir = self.data_dir / "preplans"
@@ -259,6 +243,14 @@ class Runtime:
         if settings.autoload_preplan:
             self._autoload()
 
+    def _show_target(self, visible: bool) -> None:
+        if self.world is not None:
+            self.world.target_visible = visible
+
+    def _set_scene(self, scene: Scene, t0: float) -> None:
+        if self.world is not None:
+            self.world.set_scene(scene, t0)
+
     # --- lifecycle --------------------------------------------------------------------------
     def start(self) -> None:
         if self._thread is not None:
@@ -274,6 +266,7 @@ class Runtime:
         if self._trial is not None:
             self._finish_trial("incomplete", "the console was shut down during the trial")
         self.store.close()
+        self.setup.close()
 
     def _run(self) -> None:
         try:
@@ -282,7 +275,7 @@ class Runtime:
                 self,
                 self._clock,
                 self.period_s,
-                self.rig_config.exposure_s,
+                self.setup.exposure_s,
                 should_stop=lambda t, last: self._closing.is_set(),
                 on_cycle=self._on_cycle,
             )
@@ -352,14 +345,14 @@ class Runtime:
             n_cameras=self.n_cameras,
             period_s=self.period_s,
         )
-        self.rig.target_visible = False  # the target is taken out of the workspace
+        self._show_target(False)  # the target is taken out of the workspace
         return len(grid)
 
     def cancel_preplan(self) -> None:
         if self._preplan is None:
             raise ConflictError("no pre-plan is running")
         self._preplan = None
-        self.rig.target_visible = True
+        self._show_target(True)
         self._ramp = True
 
     def saved_preplans(self) -> list[str]:
@@ -457,7 +450,7 @@ class Runtime:
         """A click in one camera; the second click (in another camera) sets the target."""
         if not 0 <= camera < self.n_cameras:
             raise ValueError(f"camera must be 0…{self.n_cameras - 1}; got {camera}")
-        w, h = self.rig_config.width, self.rig_config.height
+        w, h = self.setup.image_size
         if not (0 <= u <= w - 1 and 0 <= v <= h - 1):
             raise ValueError(f"({u}, {v}) is outside camera {camera}'s {w}×{h} image")
         Ps = self._view_parameters()
@@ -484,20 +477,21 @@ class Runtime:
         uv[pending["camera"]], uv[camera] = first, second
         X = triangulate(Ps, uv)
         self._check_workspace(X, "the clicked point")
-        self.target = TargetStatus(mode="pixels", s_star=uv.reshape(-1), point_mm=X)
+        self.target = TargetStatus(
+            mode="pixels", source="clicks", s_star=uv.reshape(-1), point_mm=X
+        )
         self._apply_target()
         return self.target
 
     def set_target_point(self, X_mm: FloatArray) -> TargetStatus:
         X = np.asarray(X_mm, dtype=np.float64)
         self._check_workspace(X, "the target")
-        Ps = self._view_parameters()
-        s_star = np.concatenate([project(P, X) for P in Ps])
-        w, h = self.rig_config.width, self.rig_config.height
+        s_star = np.concatenate([project(P, X) for P in self._view_parameters()])
+        w, h = self.setup.image_size
         uv = s_star.reshape(-1, 2)
         if np.any(uv < 0) or np.any(uv[:, 0] > w - 1) or np.any(uv[:, 1] > h - 1):
             raise ValueError("the target is outside a camera's image: it could not be seen")
-        self.target = TargetStatus(mode="pixels", s_star=s_star, point_mm=X)
+        self.target = TargetStatus(mode="pixels", source="point", s_star=s_star, point_mm=X)
         self._apply_target()
         return self.target
 
@@ -542,7 +536,7 @@ class Runtime:
         self.stopped = True
         if self._preplan is not None:
             self._preplan = None
-            self.rig.target_visible = True
+            self._show_target(True)
         if self._trial is not None:
             self._finish_trial("cancelled", "stopped by the operator")
         self._end_motion()
@@ -608,7 +602,7 @@ class Runtime:
             path=params.path,
         )
         if scene is not None:
-            self.rig.set_scene(scene, self.rig.t)
+            self._set_scene(scene, self.rig.t)
             self.target = TargetStatus(mode="marker")
             self._apply_target()
         trial_params = {k: v for k, v in vars(params).items() if v is not None}
@@ -639,7 +633,7 @@ class Runtime:
         self.store.finish(run.id, status, metrics, run.t[-1] if run.t else 0.0, message)
         self._last_trial_status = (run.id, status)
         if run.scene is not None:  # the target goes back on its stand
-            self.rig.set_scene(StaticScene(position=STAND_MM), self.rig.t)
+            self._set_scene(StaticScene(position=STAND_MM), self.rig.t)
 
     def _trial_metrics(self, run: _TrialRun) -> dict[str, float]:
         t = np.asarray(run.t)
@@ -704,7 +698,7 @@ class Runtime:
             if self._trial is not None:
                 self._finish_trial("failed", self.fault)
             self._preplan = None
-            self.rig.target_visible = True
+            self._show_target(True)
             self._end_motion()
         q_dot = self._supervise(result.q_dot)
         return replace(result, q_dot=q_dot)
@@ -751,9 +745,8 @@ class Runtime:
         e = None
         if s_star is not None and s is not None:
             e = result.e if result.e is not None else s_star - s
-        truth = self.rig.truth_at(obs.t + 0.5 * self.rig_config.exposure_s)
-        err_true = truth.error_mm if self.rig.target_visible and self._preplan is None else None
-        err_vms = vms_error(result)
+        err_true = self._true_error(obs.t + 0.5 * self.setup.exposure_s)
+        err_vms = self._vms_error(result.Ps, s, s_star)
         target_mm = None
         if s_star is not None and result.Ps is not None:
             try:
@@ -809,6 +802,36 @@ class Runtime:
         for listener in self._listeners:
             listener(snap)
 
+    @staticmethod
+    def _vms_error(
+        Ps: tuple[FloatArray, ...] | None, s: FloatArray | None, s_star: FloatArray | None
+    ) -> float:
+        """The vision measuring system's 3D error (SPEC §5): the end-effector and the
+        target triangulated through the view parameters, mm (NaN when unknown)."""
+        if Ps is None or s is None or s_star is None:
+            return math.nan
+        try:
+            pts = triangulate(Ps, np.stack([s.reshape(-1, 2), s_star.reshape(-1, 2)], axis=1))
+        except ValueError:
+            return math.nan
+        return float(np.linalg.norm(pts[0] - pts[1]))
+
+    def _true_error(self, t: float) -> float | None:
+        """Ground truth (simulator only): the end-effector's distance from the ring, or
+        from the 3D point asked for. None for clicked targets: the point the operator
+        meant is known only through the cameras' model."""
+        if self.world is None or self._preplan is not None:
+            return None
+        target = self.target
+        if target.mode == "pixels":
+            if target.source != "point" or target.point_mm is None:
+                return None
+            ee = self.world.truth_at(t).end_effector
+            return float(np.linalg.norm(ee - target.point_mm))
+        if not self.world.target_visible:
+            return None
+        return self.world.truth_at(t).error_mm
+
     def _record(
         self,
         result: CycleResult,
@@ -857,7 +880,7 @@ class Runtime:
         runner = self._preplan
         assert runner is not None
         self._preplan = None
-        self.rig.target_visible = True
+        self._show_target(True)
         self._ramp = True
         if runner.cancelled:
             return
@@ -893,6 +916,7 @@ class Runtime:
     def status(self) -> dict[str, Any]:
         """The slow-changing state (``GET /api/status`` adds the role and viser)."""
         snap = self._snapshot
+        w, h = self.setup.image_size
         pre = snap.preplan if snap is not None else PreplanProgress()
         samples = self.samples
         target = self.target
@@ -903,11 +927,16 @@ class Runtime:
             "stopped": self.stopped,
             "fault": self.fault,
             "rig": {
-                "kind": "sim",
+                "kind": self.setup.kind,
+                "hardware": self.setup.status(),
                 "id": self.rig_id,
                 "period_s": self.period_s,
                 "cameras": [
-                    {"id": cid, "width": self.rig_config.width, "height": self.rig_config.height}
+                    {
+                        "id": cid,
+                        "width": w,
+                        "height": h,
+                    }
                     for cid in self.camera_ids
                 ],
             },

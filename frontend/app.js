@@ -196,7 +196,10 @@ function trialRunning() {
 function refreshControls() {
   const st = ui.status;
   const pp = (ui.tel && ui.telConnected && ui.tel.preplan) || (st && st.preplan) || {};
-  const tracking = Boolean(st && st.tracking && st.tracking.active);
+  // fresh telemetry knows first that a stop or fault ended the tracking
+  const telState = ui.tel && ui.telConnected ? ui.tel.state : null;
+  const halted = ["stopping", "stopped", "fault"].includes(telState);
+  const tracking = Boolean(st && st.tracking && st.tracking.active) && !halted;
   const trial = trialRunning();
   const latched = Boolean((st && (st.stopped || st.fault)) || (ui.tel && (ui.tel.stopped || ui.tel.fault)));
   const target = st && st.target ? st.target : null;
@@ -452,6 +455,7 @@ function setViser(viser) {
   const frame = $("viser-frame");
   const open = $("viser-open");
   $("viser-note").hidden = Boolean(url);
+  document.querySelector(".lower").classList.toggle("no-viser", !url);
   frame.hidden = !url;
   open.hidden = !url;
   if (url) {
@@ -557,7 +561,10 @@ function onTelemetry(data) {
   if (tel.preplan) setPreplanProgress(tel.preplan);
   trials.setRunning(tel.trial);
   // a state change usually changes the slower fields too (target, tracking, pre-plan)
-  if (prevTrial !== Boolean(tel.trial) || tel.state !== prevState) pollSoon();
+  if (prevTrial !== Boolean(tel.trial) || tel.state !== prevState) {
+    refreshControls();
+    pollSoon();
+  }
   plots.push(tel);
 }
 

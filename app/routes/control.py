@@ -63,10 +63,10 @@ def stop_tracking(runtime: RuntimeDep) -> ActionResult:
     return ActionResult(detail="tracking stopped: decelerating to rest")
 
 
-@router.post("/stop")
+@router.post("/stop", dependencies=operator)
 def stop(runtime: RuntimeDep) -> ActionResult:
-    """Category-1 stop (decelerate, then disable), latched until reset. Anyone may stop
-    the robot, monitors included. Not a certified emergency stop."""
+    """Category-1 stop (decelerate, then disable), latched until reset. Not a certified
+    emergency stop. Monitors are read-only: they cannot stop either."""
     runtime.call(runtime.stop)
     return ActionResult(detail="stopping: decelerating, then disabled until reset")
 

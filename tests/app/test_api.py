@@ -18,7 +18,7 @@ POINT_MM = np.array([20.0, 30.0, -380.0])
 
 def true_clicks(client: TestClient, X) -> np.ndarray:
     """Where the simulated cameras really see base-frame point X, shape (2, 2), px."""
-    return client.app.state.runtime.rig.true_image_points(np.asarray(X))
+    return client.app.state.runtime.world.true_image_points(np.asarray(X))
 
 
 def status(client: TestClient) -> dict:
@@ -114,6 +114,11 @@ def test_track_a_3d_target_then_stop_and_reset(client: TestClient) -> None:
     # servo: the camera-space error falls below 1 px (≈ 10 s of real time at most)
     msg = _telemetry_until(client, lambda m: _max_e(m) < 1.0, 220)
     assert msg["state"] in ("holding", "approaching")
+    # ground truth: the true end-effector near the point asked for. A 3D target is in the
+    # nominal model's frame (the pre-plan samples are nominal FK of the encoders), so it is
+    # reached only as well as the model matches the drawn robot (≈ 3 mm open loop)
+    print("true 3D error at |e| < 1 px:", msg["err_3d_mm"])
+    assert msg["err_3d_mm"]["true"] < 5.0
     assert client.put("/api/config", json={"controller": "paper"}).status_code == 409
 
     assert client.post("/api/stop").status_code == 200
@@ -127,7 +132,7 @@ def test_track_a_3d_target_then_stop_and_reset(client: TestClient) -> None:
     assert not status(client)["tracking"]["active"]  # tracking needs a new start
 
 
-def test_monitor_is_read_only_but_may_stop(client: TestClient) -> None:
+def test_monitor_is_read_only(client: TestClient) -> None:
     monitor = {"X-CSM-Role": "monitor"}
     assert client.get("/api/status", headers=monitor).json()["role"] == "monitor"
     for method, path, body in (
@@ -137,12 +142,12 @@ def test_monitor_is_read_only_but_may_stop(client: TestClient) -> None:
         ("put", "/api/config", {"controller": "paper"}),
         ("post", "/api/trials", {"protocol": "static"}),
         ("post", "/api/reset", None),
+        ("post", "/api/stop", None),
     ):
         r = client.request(method, path, json=body, headers=monitor)
         assert r.status_code == 403, (path, r.text)
-    assert status(client)["target"]["mode"] == "none"
-    assert client.post("/api/stop", headers=monitor).status_code == 200
-    wait_for(lambda: status(client)["state"] == "stopped", 5.0)
+    st = status(client)
+    assert st["target"]["mode"] == "none" and not st["stopped"]
 
 
 def test_config_round_trip_and_validation(client: TestClient) -> None:

@@ -125,7 +125,7 @@ def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
         assert runtime.samples is not None and len(runtime.samples.X) >= 30
 
         # click the target in camera 0, then in camera 1 (where the cameras really see it)
-        uv = runtime.rig.true_image_points(TARGET_MM)
+        uv = runtime.world.true_image_points(TARGET_MM)
         _click_image_point(page, "#cam0", uv[0])
         page.wait_for_timeout(500)
         page.screenshot(path=str(shots / "3-first-click.png"))
