@@ -94,6 +94,14 @@ def _click_image_point(page, canvas: str, uv: np.ndarray) -> None:
     page.mouse.click(x0 + (uv[0] + 0.5) * scale, y0 + (uv[1] + 0.5) * scale)
 
 
+def _wait(predicate, what: str, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} did not reach the console within {timeout} s")
+        time.sleep(0.05)
+
+
 def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
     url, app = server
     errors: list[str] = []
@@ -127,12 +135,12 @@ def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
         # click the target in camera 0, then in camera 1 (where the cameras really see it)
         uv = runtime.world.true_image_points(TARGET_MM)
         _click_image_point(page, "#cam0", uv[0])
+        _wait(lambda: runtime.target.pending is not None, "the first click")
+        assert runtime.target.pending["camera"] == 0
         page.wait_for_timeout(500)
         page.screenshot(path=str(shots / "3-first-click.png"))
-        assert runtime.target.pending is not None and runtime.target.pending["camera"] == 0
         _click_image_point(page, "#cam1", uv[1])
-        page.wait_for_timeout(500)
-        assert runtime.target.mode == "pixels", runtime.target
+        _wait(lambda: runtime.target.mode == "pixels", "the second click")
         assert np.linalg.norm(runtime.target.point_mm - TARGET_MM) < 10.0
 
         # track until the camera-space error is below 1 px
