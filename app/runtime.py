@@ -820,9 +820,9 @@ class Runtime:
         """Ground truth (simulator only): the end-effector's distance from the ring, or
         from the 3D point asked for. None for clicked targets: the point the operator
         meant is known only through the cameras' model."""
-        if self.world is None or self._preplan is not None:
-            return None
         target = self.target
+        if self.world is None or self._preplan is not None or target.mode == "none":
+            return None
         if target.mode == "pixels":
             if target.source != "point" or target.point_mm is None:
                 return None

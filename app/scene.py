@@ -331,6 +331,10 @@ class SceneView:
         self._plot_cameras = 0
         self._plot_ymax = 1.0
         self._closed = False
+        # dark like the console; the panel collapsible so the robot gets the space
+        self._server.gui.configure_theme(
+            control_layout="collapsible", control_width="small", dark_mode=True, show_logo=False
+        )
         with self._server.atomic():
             self._build_static()
             self._build_gui()
@@ -456,11 +460,22 @@ class SceneView:
         lo, hi = self._geom.workspace_bounds()
         look_at = 0.5 * (lo + hi)
         look_at[2] = 0.5 * (hi[2] + 0.0)  # between the base and the top of the workspace
-        if cameras:
-            offset = np.mean([c.position for c in cameras], axis=0) - look_at
-        else:
-            offset = np.array([0.0, -1500.0, 300.0])
-        eye = look_at + 1.5 * offset + np.array([0.0, 0.0, 700.0])  # above, behind them
+        towards = (
+            np.mean([c.position for c in cameras], axis=0) - look_at
+            if cameras
+            else np.array([0.0, -1500.0, 300.0])
+        )
+        # from the cameras' side, 40° around the robot and above it, close enough for
+        # the robot to fill the view with the frustums at its side
+        a = math.radians(40.0)
+        horiz = np.array(
+            [
+                math.cos(a) * towards[0] - math.sin(a) * towards[1],
+                math.sin(a) * towards[0] + math.cos(a) * towards[1],
+            ]
+        )
+        horiz *= 1100.0 / max(float(np.linalg.norm(horiz)), 1e-9)
+        eye = look_at + np.array([horiz[0], horiz[1], 450.0])
         initial = self._server.initial_camera
         initial.position = _pos(eye)
         initial.look_at = _pos(look_at)
