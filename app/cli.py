@@ -166,6 +166,12 @@ def _bench_console(args: argparse.Namespace) -> int:
     return 0
 
 
+def _emulate_firmware(args: argparse.Namespace) -> int:
+    from controller.sim.firmware import main as emulate
+
+    return emulate(args.rest)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="csm-console", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -211,7 +217,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     fan.add_argument("--seconds", type=float, default=20.0, help="length of each phase")
     fan.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     fan.set_defaults(func=_bench_console)
-    args = parser.parse_args(argv)
+    emu = sub.add_parser(
+        "emulate-firmware",
+        help="emulate the robot's firmware on a pty or TCP port (--pty | --tcp PORT)",
+        add_help=False,
+    )
+    emu.set_defaults(func=_emulate_firmware)
+    args, rest = parser.parse_known_args(argv)
+    if args.command == "emulate-firmware":  # its own parser takes the rest
+        args.rest = rest
+    elif rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
     result: int = args.func(args)
     return result
 

@@ -20,9 +20,16 @@ from numpy.typing import NDArray
 
 from app.routes import control, preplan, status, trials, ws
 from app.runtime import ConflictError, Runtime
-from app.scene import SceneView, camera_pose_from_pinhole
+from app.scene import (
+    CameraPose,
+    SceneView,
+    camera_pose_from_pinhole,
+    camera_pose_from_view_parameters,
+)
 from app.settings import Settings
 from app.streams import Publisher
+from controller.camera_space import fit_view_parameters
+from controller.preplan import PreplanSamples
 
 __all__ = ["FRONTEND_DIR", "create_app"]
 
@@ -30,6 +37,19 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 FRONTEND_DIR = Path(__file__).resolve().parent.parent / "frontend"
 SCENE_RATE_HZ = 20.0
+
+
+def _fitted_cameras(runtime: Runtime, samples: PreplanSamples) -> list[CameraPose]:
+    """Camera poses estimated from the pre-plan's view parameters (real cameras are
+    uncalibrated: this is the only pose the console knows)."""
+    w, h = runtime.setup.image_size
+    centre = runtime.geom.workspace_center
+    return [
+        camera_pose_from_view_parameters(
+            fit_view_parameters(samples.X, samples.uv[c]), w, h, cid, toward_mm=centre
+        )
+        for c, cid in enumerate(runtime.camera_ids)
+    ]
 
 
 def _drive_scene(runtime: Runtime, scene: SceneView, closing: threading.Event) -> None:
@@ -46,6 +66,8 @@ def _drive_scene(runtime: Runtime, scene: SceneView, closing: threading.Event) -
             if runtime.samples is not samples:
                 samples = runtime.samples
                 scene.set_preplan(samples.X if samples is not None else None)
+                if samples is not None and runtime.setup.true_cameras is None:
+                    scene.set_cameras(_fitted_cameras(runtime, samples))
             scene.draw(snap)
         except Exception:
             log.exception("viser view: drawing snapshot %d failed", seq)

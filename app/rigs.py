@@ -3,22 +3,30 @@ serial link, or real hardware — built from the settings and the rig file."""
 
 from __future__ import annotations
 
-import tomllib
+import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from app.rigfile import ControlSection, RigFile, load_rig_file
 from app.settings import Settings
 from controller.experiments import profile_config, with_overrides
 from controller.hardware import Rig
+from controller.hardware.opencv_camera import CameraSettings, OpenCVCamera
+from controller.hardware.serial_rig import EmulatedRig, HardwareRig
+from controller.hardware.serial_robot import SerialRobot
 from controller.kinematics import DeltaGeometry
+from controller.loop import RealClock
+from controller.sim.firmware import FirmwareConfig, FirmwareEmulator, open_pty
+from controller.sim.render import MarkerShape
 from controller.sim.rig import RigConfig, SimRig, Truth
 from controller.sim.scenes import Scene, StaticScene
+from controller.vision import DetectorConfig
 
-__all__ = ["STAND_MM", "RigSetup", "SimWorld", "build_rig", "sim_rig_config"]
+__all__ = ["STAND_MM", "RigSetup", "SimWorld", "WakeClock", "build_rig", "sim_world_config"]
 
 # the ring's stand when no trial moves it: in the workspace, below the robot's home
 STAND_MM = (30.0, -20.0, -400.0)
@@ -51,54 +59,179 @@ class RigSetup:
         period_s, exposure_s: the control period and the cameras' exposure, s.
         world: the simulated scene and ground truth, or None on real hardware.
         true_cameras: the simulated cameras (for the 3D view), or None.
+        clock: the loop's clock (the rig's time).
+        detector: marker detector settings; control: the rig file's controller choice;
+        max_joint_speed: command saturation, rad/s.
         status: the hardware's counters (serial link, cameras) for ``GET /api/status``.
         close: releases the hardware.
+        enable, disable: the motor drives (an operator's start enables; the end of a
+            stop disables). No-ops on the simulated rig.
     """
 
     rig: Rig
     kind: str
+    clock: WakeClock
     rig_id: str
     camera_ids: tuple[str, ...]
     image_size: tuple[int, int]
     geom: DeltaGeometry
     period_s: float
     exposure_s: float
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    control: ControlSection = field(default_factory=ControlSection)
+    max_joint_speed: float = 3.0
     world: SimWorld | None = None
     true_cameras: tuple[Any, ...] | None = None
     status: Callable[[], dict[str, Any]] = field(default=lambda: {})
     close: Callable[[], None] = field(default=lambda: None)
+    enable: Callable[[], None] = field(default=lambda: None)
+    disable: Callable[[], None] = field(default=lambda: None)
 
 
-def sim_rig_config(settings: Settings) -> RigConfig:
-    """The simulated rig: the settings' profile with the rig file's overrides."""
-    config = profile_config(settings.profile)
-    if settings.rig_file is not None:
-        try:
-            overrides = tomllib.loads(settings.rig_file.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ValueError(f"cannot read rig file {settings.rig_file}: {exc}") from None
-        config = with_overrides(config, overrides)
-    return config
+class WakeClock(RealClock):
+    """The loop's real clock, remembering when the loop last woke (to time its busy
+    part and to stamp captures)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.woke_at = time.perf_counter()
+        self.woke_wall = time.time()
+
+    def sleep_until(self, t: float) -> None:
+        super().sleep_until(t)
+        self.woke_at = time.perf_counter()
+        self.woke_wall = time.time()
+
+
+def _nominal(rigfile: RigFile, default: DeltaGeometry) -> DeltaGeometry:
+    given = {k: v for k, v in rigfile.geometry.model_dump().items() if v is not None}
+    return replace(default, **given) if given else default
+
+
+def sim_world_config(rigfile: RigFile, settings: Settings) -> tuple[RigConfig, int, str]:
+    """The simulated world's parameters: (config, robot seed, profile)."""
+    sim = dict(rigfile.sim)
+    profile = str(sim.pop("profile", settings.profile))
+    seed = int(sim.pop("robot_seed", settings.robot_seed))
+    config = with_overrides(profile_config(profile), sim)
+    m = rigfile.markers
+    changes: dict[str, Any] = {
+        "nominal": _nominal(rigfile, config.nominal),
+        "disc": MarkerShape("disc", m.disc_diameter_mm),
+        "ring": MarkerShape("ring", m.ring_outer_diameter_mm, m.ring_inner_diameter_mm),
+    }
+    if rigfile.rig.period_s is not None:
+        changes["period_s"] = rigfile.rig.period_s
+    if rigfile.rig.exposure_s is not None:
+        changes["exposure_s"] = rigfile.rig.exposure_s
+    return replace(config, **changes), seed, profile
 
 
 def build_rig(settings: Settings) -> RigSetup:
-    """The simulated rig of the settings (the default whenever no hardware is configured)."""
-    config = sim_rig_config(settings)
-    rig = SimRig(
+    """The rig of the settings' rig file; the simulated rig when there is none.
+
+    Raises:
+        ValueError: an invalid rig file.
+        ConnectionError, TimeoutError: the robot's serial link could not be opened.
+    """
+    rigfile = load_rig_file(settings.rig_file) if settings.rig_file else RigFile()
+    kind = rigfile.rig.kind
+    clock = WakeClock()
+    detector = DetectorConfig(**rigfile.detector)
+    if kind == "hardware":
+        return _hardware(rigfile, clock, detector)
+    config, seed, profile = sim_world_config(rigfile, settings)
+    world = SimRig(
         config,
-        true_robot=SimRig.draw_robot(config, settings.robot_seed),
-        noise_seed=settings.robot_seed + 1,
+        true_robot=SimRig.draw_robot(config, seed),
+        noise_seed=seed + 1,
         scene=StaticScene(position=STAND_MM),
     )
+    common: dict[str, Any] = {
+        "kind": kind,
+        "camera_ids": tuple(f"sim-cam{c}" for c in range(len(world.cameras))),
+        "image_size": (config.width, config.height),
+        "geom": config.nominal,
+        "period_s": config.period_s,
+        "exposure_s": config.exposure_s,
+        "clock": clock,
+        "detector": detector,
+        "control": rigfile.control,
+        "max_joint_speed": rigfile.robot.max_joint_speed_rad_s,
+        "true_cameras": tuple(world.cameras),
+    }
+    if kind == "sim":
+        rig_id = rigfile.rig.id or f"sim-{profile}-seed{seed}"
+        return RigSetup(rig=world, rig_id=rig_id, world=world, **common)
+    # the firmware emulator drives the world's robot; the controller reaches it through
+    # the real serial code path over a pty
+    emulator = FirmwareEmulator(
+        world.robot, config=FirmwareConfig(watchdog_s=rigfile.robot.watchdog_s), clock=clock.now
+    )
+    master, slave = open_pty()
+    emulator.attach(master)
+    emulator.start()
+    robot = SerialRobot(
+        slave, baudrate=rigfile.robot.baudrate, link_timeout_s=rigfile.robot.link_timeout_s
+    )
+    try:
+        robot.connect()
+    except Exception:
+        emulator.close()
+        raise
+    rig = EmulatedRig(world, emulator, robot, clock)
     return RigSetup(
         rig=rig,
-        kind="sim",
-        rig_id=f"sim-{settings.profile}-seed{settings.robot_seed}",
-        camera_ids=tuple(f"sim-cam{c}" for c in range(len(rig.cameras))),
-        image_size=(config.width, config.height),
-        geom=config.nominal,
-        period_s=config.period_s,
-        exposure_s=config.exposure_s,
+        rig_id=rigfile.rig.id or f"emulator-{profile}-seed{seed}",
         world=rig,
-        true_cameras=tuple(rig.cameras),
+        status=rig.status,
+        close=rig.close,
+        enable=rig.enable,
+        disable=rig.stop,
+        **common,
+    )
+
+
+def _hardware(rigfile: RigFile, clock: WakeClock, detector: DetectorConfig) -> RigSetup:
+    assert rigfile.robot.port is not None  # RigFile.check
+    robot = SerialRobot(
+        rigfile.robot.port,
+        baudrate=rigfile.robot.baudrate,
+        link_timeout_s=rigfile.robot.link_timeout_s,
+    )
+    robot.connect()
+    cameras = []
+    for cam in rigfile.cameras:
+        camera = OpenCVCamera(
+            CameraSettings(
+                source=cam.source,
+                width=cam.width,
+                height=cam.height,
+                fps=cam.fps,
+                exposure=cam.exposure,
+                loop=cam.loop,
+            )
+        )
+        camera.start()
+        cameras.append(camera)
+    size = (rigfile.cameras[0].width, rigfile.cameras[0].height)
+    period = rigfile.rig.period_s or 0.048
+    rig = HardwareRig(robot, cameras, clock, period, size)
+    return RigSetup(
+        rig=rig,
+        kind="hardware",
+        rig_id=rigfile.rig.id or f"hardware-{rigfile.robot.port}".replace("/", "_"),
+        camera_ids=tuple(c.id for c in rigfile.cameras),
+        image_size=size,
+        geom=_nominal(rigfile, DeltaGeometry()),
+        period_s=period,
+        exposure_s=rigfile.rig.exposure_s or 0.0,
+        clock=clock,
+        detector=detector,
+        control=rigfile.control,
+        max_joint_speed=rigfile.robot.max_joint_speed_rad_s,
+        status=rig.status,
+        close=rig.close,
+        enable=rig.enable,
+        disable=rig.stop,
     )

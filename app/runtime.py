@@ -53,7 +53,6 @@ from controller.kinematics import (
 from controller.loop import (
     CSMController,
     KinematicController,
-    RealClock,
     improved_config,
     paper_config,
     run_loop,
@@ -81,20 +80,6 @@ STATIC_REACHED_PX = 1.0
 
 
 HISTORY = 5000  # cycles kept for diagnostics
-
-
-class _WakeClock(RealClock):
-    """The real clock, remembering when the loop last woke (to time its busy part)."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.woke_at = time.perf_counter()
-        self.woke_wall = time.time()
-
-    def sleep_until(self, t: float) -> None:
-        super().sleep_until(t)
-        self.woke_at = time.perf_counter()
-        self.woke_wall = time.time()
 
 
 class ConflictError(RuntimeError):
@@ -209,8 +194,11 @@ class Runtime:
         self.preplan_dir = self.data_dir / "preplans"
         self.store = TrialStore(self.data_dir / "trials.sqlite3")
 
+        rig_control = self.setup.control  # the rig file's choice wins over the settings'
         self.control = ControlSettings(
-            controller=settings.controller, gain=settings.gain, kalman=settings.kalman
+            controller=rig_control.controller or settings.controller,
+            gain=rig_control.gain or settings.gain,
+            kalman=settings.kalman if rig_control.kalman is None else rig_control.kalman,
         )
         self.samples: PreplanSamples | None = None
         self.preplan_name: str | None = None
@@ -235,7 +223,7 @@ class Runtime:
         self._listeners: list[Callable[[Snapshot], None]] = []
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
-        self._clock = _WakeClock()
+        self._clock = self.setup.clock
         # recent cycles, for diagnostics: controller compute time, and the loop thread's
         # whole busy time per cycle (render, detect, control, publish)
         self.cycle_ms: list[float] = []
@@ -317,6 +305,18 @@ class Runtime:
             except Exception as exc:
                 fut.set_exception(exc)
 
+    def _enable(self) -> None:
+        try:
+            self.setup.enable()
+        except (ConnectionError, TimeoutError, RuntimeError) as exc:
+            raise ConflictError(f"the robot's drives did not enable: {exc}") from None
+
+    def _disable(self) -> None:
+        try:
+            self.setup.disable()
+        except (ConnectionError, TimeoutError, RuntimeError) as exc:
+            log.warning("disabling the drives after a stop failed: %s", exc)
+
     def _require_idle(self, action: str) -> None:
         if self.fault:
             raise ConflictError(f"cannot {action}: fault ({self.fault}); press Reset first")
@@ -339,6 +339,7 @@ class Runtime:
         )
         if len(grid) < 8:
             raise ValueError(f"that spacing gives {len(grid)} poses; the fit needs at least 8")
+        self._enable()
         self._preplan = PreplanRunner(
             self.geom,
             serpentine(grid),
@@ -399,7 +400,12 @@ class Runtime:
         assert self.samples is not None
         c = self.control
         if c.controller == "kinematic":
-            return KinematicController(self.geom, self.samples)
+            return KinematicController(
+                self.geom,
+                self.samples,
+                max_joint_speed=self.setup.max_joint_speed,
+                detector=self.setup.detector,
+            )
         if c.controller == "paper":
             config = paper_config(c.gain, kalman=c.kalman)
         else:
@@ -416,6 +422,11 @@ class Runtime:
             )
             if not c.ca_filter:
                 config = replace(config, target_filter=TargetFilterConfig())
+        config = replace(
+            config,
+            detector=self.setup.detector,
+            law=replace(config.law, max_joint_speed=self.setup.max_joint_speed),
+        )
         return CSMController(self.geom, self.samples, config, self.period_s)
 
     def set_config(self, control: ControlSettings) -> ControlSettings:
@@ -522,6 +533,7 @@ class Runtime:
             raise ConflictError("no pre-plan yet: run or load one first")
         if self.target.mode == "none":
             raise ConflictError("no target: click it in both cameras or track the ring")
+        self._enable()  # the operator's start is the explicit enable
         self.controller.start()
         self.tracking = True
         self._ramp = False
@@ -611,6 +623,7 @@ class Runtime:
             params.protocol, trial_params, vars(c).copy(), self.rig_id
         )
         self._trial = _TrialRun(trial_id, params, spec, scene, self.rig.t, duration)
+        self._enable()
         self.controller.start()
         self.tracking = True
         self._ramp = False
@@ -674,14 +687,19 @@ class Runtime:
         """One cycle: operator actions, the active controller, then the supervisor."""
         self._run_commands()
         try:
+            if not np.all(np.isfinite(obs.encoders)):
+                raise ConnectionError(
+                    "no encoder reading from the robot (is its link down? see the rig status)"
+                )
             if self._preplan is not None:
                 result = self._preplan.step(obs)
             elif self.controller is not None:
                 result = self.controller.step(obs)
             else:
                 result = self._detect_only.step(obs)
-        except Exception as exc:  # a controller bug must not leave the robot moving
-            log.exception("controller step failed")
+        except Exception as exc:  # a fault or a bug must not leave the robot moving
+            if not isinstance(exc, ConnectionError):
+                log.exception("controller step failed")
             self.fault = f"{type(exc).__name__}: {exc}"
             result = CycleResult(
                 t=obs.t,
@@ -713,6 +731,9 @@ class Runtime:
             q_dot = last * (max(0.0, speed - step) / speed) if speed > 0 else np.zeros(3)
             if not np.any(q_dot):
                 self._ramp = False
+                if self.stopped or self.fault:  # category 1: at rest, then disable
+                    # (off the loop thread: the drive's acknowledgement takes a round trip)
+                    threading.Thread(target=self._disable, name="disable", daemon=True).start()
         elif self.stopped or self.fault:
             q_dot = np.zeros(3)
         if not np.all(np.isfinite(q_dot)):
@@ -778,7 +799,9 @@ class Runtime:
             message=message,
             theta=result.theta,
             q_dot=result.q_dot,
-            p_mm=forward_kinematics(result.theta, self.geom),
+            p_mm=forward_kinematics(result.theta, self.geom)
+            if np.all(np.isfinite(result.theta))
+            else np.full(3, np.nan),
             cameras=cameras,
             target_mm=target_mm,
             err_true_mm=err_true,

@@ -107,10 +107,13 @@ class CameraInfo(BaseModel):
 
 
 class RigInfo(BaseModel):
-    kind: Literal["sim", "hardware"]
+    kind: Literal["sim", "emulator", "hardware"]
     id: str
     period_s: float
     cameras: list[CameraInfo]
+    hardware: dict[str, Any] = Field(
+        default_factory=dict, description="serial link and camera counters (not on sim)"
+    )
 
 
 class PreplanStatus(BaseModel):

@@ -7,6 +7,7 @@ the frame publisher and the viser view read the newest one and never write to it
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,7 +115,14 @@ class Snapshot:
 
 
 def _point(x: FloatArray | None) -> list[float] | None:
-    return None if x is None else [round(float(v), 3) for v in x]
+    """A vector for JSON; None when unknown or not finite (JSON has no NaN)."""
+    if x is None or not np.all(np.isfinite(x)):
+        return None
+    return [round(float(v), 3) for v in x]
+
+
+def _number(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else x
 
 
 def marker_json(det: MarkerDetection | None) -> dict[str, object]:
@@ -152,7 +160,7 @@ def telemetry_json(snap: Snapshot) -> dict[str, object]:
         "p_mm": _point(snap.p_mm),
         "cameras": cameras,
         "target_mm": _point(snap.target_mm),
-        "err_3d_mm": {"true": snap.err_true_mm, "vms": snap.err_vms_mm},
+        "err_3d_mm": {"true": _number(snap.err_true_mm), "vms": _number(snap.err_vms_mm)},
         "cycle_ms": round(snap.cycle_ms, 3),
         "preplan": {
             "running": pre.running,

@@ -189,21 +189,34 @@ class SimRig:
 
         The robot must have been advanced to at least t + exposure.
         """
-        cfg = self.config
-        start = max(t - cfg.camera_latency_s, self.robot.t_start)
-        times = start + np.linspace(0.0, cfg.exposure_s, cfg.exposure_samples)
-        ee = self.robot.positions_at(times)
-        markers = [MarkerPose(cfg.disc, ee, self.marker_normal)]
-        if self.target_visible:
-            markers.append(MarkerPose(cfg.ring, self.target_at(times), self.marker_normal))
-        frames = tuple(r.render(markers) for r in self.renderers)
-        t_mid = start + 0.5 * cfg.exposure_s
+        times = self.exposure_times(t)
+        frames, t_mid = self.render(times, self.robot.positions_at(times))
         return Observation(
             t=t,
             frames=frames,
             frame_times=tuple(t_mid for _ in frames),
             encoders=self.robot.encoders_at(t),
         )
+
+    def exposure_times(self, t: float) -> FloatArray:
+        """The sub-exposure instants of the frames a capture at ``t`` returns, shape
+        (exposure_samples,), s."""
+        cfg = self.config
+        start = max(t - cfg.camera_latency_s, self.robot.t_start)
+        out: FloatArray = start + np.linspace(0.0, cfg.exposure_s, cfg.exposure_samples)
+        return out
+
+    def render(
+        self, times: FloatArray, ee: FloatArray
+    ) -> tuple[tuple[NDArray[np.uint8], ...], float]:
+        """Frames of the end-effector at ``ee`` (shape (len(times), 3), mm: its true
+        positions at ``times``, s) and of the target. Returns (frames, mid-exposure time)."""
+        cfg = self.config
+        markers = [MarkerPose(cfg.disc, ee, self.marker_normal)]
+        if self.target_visible:
+            markers.append(MarkerPose(cfg.ring, self.target_at(times), self.marker_normal))
+        frames = tuple(r.render(markers) for r in self.renderers)
+        return frames, float(times[0]) + 0.5 * cfg.exposure_s
 
     def truth_at(self, t: float) -> Truth:
         return Truth(t=t, end_effector=self.robot.positions_at(t)[0], target=self.target_at(t)[0])

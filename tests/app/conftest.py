@@ -16,14 +16,18 @@ from app.settings import Settings
 RIG_ID = "sim-paper-seed0"  # the console's rig id for the paper profile, robot seed 0
 
 
+def save_preplan(folder: Path, samples, rig_id: str) -> None:
+    """Save the session's pre-plan into ``folder`` as rig ``rig_id``'s (robot seed 0)."""
+    (folder / "preplans").mkdir(parents=True, exist_ok=True)
+    saved = dataclasses.replace(samples, rig_id=rig_id)
+    saved.save(folder / "preplans" / f"{rig_id}-20260101T000000.json")
+
+
 @pytest.fixture
 def data_dir(tmp_path: Path, sim_rig_and_preplan) -> Path:
     """A data folder with the session's pre-plan saved as this rig's (robot seed 0)."""
-    _, _, samples = sim_rig_and_preplan
     folder = tmp_path / "data"
-    (folder / "preplans").mkdir(parents=True)
-    saved = dataclasses.replace(samples, rig_id=RIG_ID)
-    saved.save(folder / "preplans" / f"{RIG_ID}-20260101T000000.json")
+    save_preplan(folder, sim_rig_and_preplan[2], RIG_ID)
     return folder
 
 

@@ -1,0 +1,134 @@
+"""Rig files (TOML): what a lab writes once to run the console on its robot.
+
+``csm-console serve --rig rig.toml``. Every key is optional except ``[rig] kind`` and,
+for real hardware, ``[robot] port`` and the ``[[cameras]]``; unknown keys, NaN and Inf
+are errors. ``docs/rig-real.toml`` documents every field for a real robot;
+``docs/rig-emulator.toml`` runs the real serial code path against the firmware emulator
+with the simulated cameras.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from app.settings import ControllerName
+
+__all__ = ["RigFile", "load_rig_file"]
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class RigSection(_Section):
+    kind: Literal["sim", "emulator", "hardware"] = "sim"
+    id: str | None = Field(
+        None,
+        pattern=r"^[\w.-]{1,64}$",
+        description="stored with pre-plans and trials; a pre-plan of another rig is refused",
+    )
+    period_s: Positive | None = Field(None, le=1.0, description="control period, s")
+    exposure_s: float | None = Field(None, ge=0, le=0.5, description="camera exposure, s")
+
+
+class GeometrySection(_Section):
+    """The nominal kinematic model (controller.kinematics.DeltaGeometry), mm / rad."""
+
+    R: Positive | None = None
+    r: Positive | None = None
+    L1: Positive | None = None
+    L2: Positive | None = None
+    alpha: tuple[float, float, float] | None = None
+    workspace_center: tuple[float, float, float] | None = None
+    workspace_size: tuple[Positive, Positive, Positive] | None = None
+
+
+class RobotSection(_Section):
+    port: str | None = Field(
+        None, description="serial device, or a pyserial URL (socket://host:port, loop://)"
+    )
+    baudrate: int = Field(1_000_000, gt=0)
+    link_timeout_s: Positive = Field(0.1, le=2.0, description="telemetry silence = link down")
+    max_joint_speed_rad_s: Positive = Field(3.0, le=20.0, description="command saturation")
+    watchdog_s: Positive = Field(0.1, le=1.0, description="emulator: command watchdog")
+
+
+class CameraSection(_Section):
+    id: str = Field(pattern=r"^[\w.-]{1,64}$")
+    source: int | str = Field(description="device index, /dev/videoN, a video file or a URL")
+    width: int = Field(640, gt=0, le=8192)
+    height: int = Field(480, gt=0, le=8192)
+    fps: Positive | None = None
+    exposure: float | None = Field(None, allow_inf_nan=False)
+    loop: bool = Field(False, description="video file: replay in a loop")
+
+
+class MarkersSection(_Section):
+    """Marker sizes, mm (the simulated cameras render them)."""
+
+    disc_diameter_mm: Positive = 8.0
+    ring_outer_diameter_mm: Positive = 24.0
+    ring_inner_diameter_mm: Positive = 14.0
+
+
+class ControlSection(_Section):
+    controller: ControllerName | None = None
+    gain: float | None = Field(None, gt=0, le=20, allow_inf_nan=False)
+    kalman: bool | None = None
+
+
+class RigFile(_Section):
+    rig: RigSection = RigSection()
+    geometry: GeometrySection = GeometrySection()
+    robot: RobotSection = RobotSection()
+    cameras: list[CameraSection] = Field(default_factory=list, max_length=8)
+    markers: MarkersSection = MarkersSection()
+    detector: dict[str, Any] = Field(
+        default_factory=dict, description="controller.vision.DetectorConfig fields"
+    )
+    control: ControlSection = ControlSection()
+    sim: dict[str, Any] = Field(
+        default_factory=dict,
+        description="simulated world: profile, robot_seed, and the bench's --rig keys",
+    )
+
+    def check(self) -> RigFile:
+        """Cross-field rules (pydantic checked each field)."""
+        kind = self.rig.kind
+        if kind == "hardware":
+            if not self.robot.port:
+                raise ValueError("a hardware rig needs [robot] port")
+            if len(self.cameras) < 2:
+                raise ValueError("a hardware rig needs at least two [[cameras]]")
+            sizes = {(c.width, c.height) for c in self.cameras}
+            if len(sizes) != 1:
+                raise ValueError(f"every camera must deliver one image size; got {sizes}")
+            ids = [c.id for c in self.cameras]
+            if len(set(ids)) != len(ids):
+                raise ValueError(f"camera ids must be unique; got {ids}")
+        elif self.cameras:
+            raise ValueError(f"[[cameras]] are for hardware rigs; a {kind} rig renders its own")
+        return self
+
+
+def load_rig_file(path: Path) -> RigFile:
+    """Read and validate a rig file.
+
+    Raises:
+        ValueError: unreadable TOML, an invalid value, or an inconsistent rig (the message
+            names the key).
+    """
+    try:
+        doc = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"cannot read rig file {path}: {exc}") from None
+    try:
+        return RigFile.model_validate(doc).check()
+    except ValidationError as exc:
+        raise ValueError(f"rig file {path}: {exc}") from None

@@ -1,0 +1,1018 @@
+"""Camera capture with OpenCV: a reader thread per camera, a watchdog, and recorded runs.
+
+:class:`OpenCVCamera` reads a ``cv2.VideoCapture`` (a device index, a device path such as
+``/dev/video0``, a URL, a video file or an image-sequence pattern such as
+``run_frames/%06d.png``) in its own thread and keeps only the newest :class:`Frame`
+("latest value, never a queue"): the caller never blocks on the camera.
+
+OpenCV's ``read()`` can keep returning True after a camera is unplugged, return the last
+frame forever, or block (DESIGN.md), so
+
+- every frame is timestamped with ``time.monotonic()`` right after ``grab()``, and a
+  frame older than ``stale_after_s`` makes the camera **stale** (a blocked read counts:
+  the age keeps growing while the reader is stuck);
+- consecutive frames are compared on a strided subsample: ``frozen_after`` identical
+  ones in a row make the camera **frozen** (a real sensor always has read noise);
+- when reads fail, or no frame arrives, for ``reconnect_after_s`` the reader releases
+  the capture and reopens it every ``reconnect_interval_s``; a watchdog thread abandons a
+  reader stuck inside one OpenCV call (its capture is released by that thread if the
+  call ever returns; OpenCV objects are never touched from two threads) and starts a new
+  one, all without restarting the process.
+
+A video file is replayed at its own timing (``realtime``), optionally in a loop: with
+the timestamps sidecar written by :class:`VideoRecorder` the original frame intervals
+are reproduced, otherwise the file's frame rate paces it. This is how recorded runs are
+replayed.
+
+:class:`VideoRecorder` writes mono frames to MJPG in ``.avi`` (works with
+opencv-python-headless through its FFmpeg backend; marker centroids move by < 0.05 px)
+or, if no codec opens, to a folder of PNG frames; the capture times go to a CSV sidecar.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal, Protocol, TextIO, TypedDict
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "Camera",
+    "CameraSettings",
+    "CameraStatus",
+    "Frame",
+    "OpenCVCamera",
+    "SourceKind",
+    "VideoCaptureLike",
+    "VideoRecorder",
+    "open_video_capture",
+    "read_timestamps",
+    "sidecar_path",
+]
+
+UInt8Array = NDArray[np.uint8]
+SourceKind = Literal["device", "file", "url"]
+
+# Stride of the subsample compared between consecutive frames for frozen detection, px.
+_FROZEN_STRIDE = 8
+# Frames over which the measured frame rate is averaged.
+_FPS_WINDOW = 30
+# Back-off after a failed read before the next grab, s (no busy spinning).
+_FAIL_BACKOFF_S = 0.005
+# At most this many abandoned (blocked) reader threads alive before no more are started.
+_MAX_ABANDONED = 4
+# Frame rate assumed for a file that reports none and has no sidecar, Hz.
+_DEFAULT_FILE_FPS = 30.0
+_SIDECAR_SUFFIX = ".timestamps.csv"
+_SEQUENCE_SIDECAR = "timestamps.csv"
+_SIDECAR_FIELDS = ("index", "seq", "t", "source_t")
+
+
+class VideoCaptureLike(Protocol):
+    """The part of ``cv2.VideoCapture`` the reader uses (tests inject fakes)."""
+
+    def isOpened(self) -> bool: ...
+
+    def grab(self) -> bool: ...
+
+    def retrieve(self) -> tuple[bool, Any]: ...
+
+    def get(self, prop_id: int, /) -> float: ...
+
+    def set(self, prop_id: int, value: float, /) -> bool: ...
+
+    def release(self) -> None: ...
+
+
+CaptureFactory = Callable[[int | str], VideoCaptureLike]
+
+
+def open_video_capture(source: int | str) -> VideoCaptureLike:
+    """The default capture factory: ``cv2.VideoCapture(source)`` with OpenCV's default
+    backend choice."""
+    capture: VideoCaptureLike = cv2.VideoCapture(source)
+    return capture
+
+
+def _source_kind(source: int | str) -> SourceKind:
+    if isinstance(source, int) or source.startswith("/dev/"):
+        return "device"
+    if "://" in source:
+        return "url"
+    return "file"
+
+
+def _positive(value: object, name: str, *, allow_none: bool = False) -> None:
+    if value is None and allow_none:
+        return
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not math.isfinite(value)
+        or value <= 0
+    ):
+        raise ValueError(f"CameraSettings.{name} must be a positive finite number; got {value!r}")
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    """How to open and supervise one camera (validated at construction).
+
+    Attributes:
+        source: a device index (``0``; a string of digits is taken as one), a device
+            path (``/dev/video0``), a video file or image-sequence pattern
+            (``run_frames/%06d.png``), or a URL (``rtsp://…``, ``http://…``).
+        width, height: requested frame size, px (devices only; None = the device's
+            default). A different delivered size is reported in ``status()["warnings"]``.
+        fps: requested frame rate, Hz (devices); for a file without a usable rate or
+            sidecar, the replay rate. None = the source's own.
+        exposure: manual exposure, in the backend's own units of ``CAP_PROP_EXPOSURE``
+            (V4L2: 100 µs steps; DirectShow: log2 seconds); sets
+            ``CAP_PROP_AUTO_EXPOSURE`` to manual first. None = leave the camera's
+            (auto) exposure alone. Not supported → reported in the warnings.
+        stale_after_s: a newest frame older than this makes the camera stale, s.
+        frozen_after: this many identical consecutive frames make it frozen (≥ 2).
+        reconnect_interval_s: wait between attempts to (re)open the source, s.
+        reconnect_after_s: failing reads, or a single OpenCV call blocked, for this
+            long → release and reopen, s (≥ stale_after_s).
+        loop: files: replay from the start again at the end.
+        realtime: files: pace frames at the recorded timing (sidecar) or the file's
+            frame rate, skipping frames when behind (as a live camera would); False =
+            every frame, as fast as they decode.
+    """
+
+    source: int | str
+    width: int | None = None
+    height: int | None = None
+    fps: float | None = None
+    exposure: float | None = None
+    stale_after_s: float = 0.1
+    frozen_after: int = 5
+    reconnect_interval_s: float = 0.5
+    reconnect_after_s: float = 1.0
+    loop: bool = False
+    realtime: bool = True
+
+    def __post_init__(self) -> None:
+        source: object = self.source
+        if isinstance(source, os.PathLike):
+            source = os.fspath(source)
+        if isinstance(source, str) and source.strip().isdigit():
+            source = int(source.strip())
+        if isinstance(source, bool) or not isinstance(source, int | str):
+            raise ValueError(
+                "CameraSettings.source must be a device index, a device path, a file path "
+                f"or a URL; got {self.source!r}"
+            )
+        if isinstance(source, int) and source < 0:
+            raise ValueError(f"CameraSettings.source: a device index must be ≥ 0; got {source}")
+        if isinstance(source, str) and not source.strip():
+            raise ValueError("CameraSettings.source must not be empty")
+        object.__setattr__(self, "source", source)
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, int) or value <= 0
+            ):
+                raise ValueError(
+                    f"CameraSettings.{name} must be a positive integer (px) or None; got {value!r}"
+                )
+        _positive(self.fps, "fps", allow_none=True)
+        if self.exposure is not None and (
+            isinstance(self.exposure, bool)
+            or not isinstance(self.exposure, int | float)
+            or not math.isfinite(self.exposure)
+        ):
+            raise ValueError(
+                f"CameraSettings.exposure must be a finite number or None; got {self.exposure!r}"
+            )
+        _positive(self.stale_after_s, "stale_after_s")
+        _positive(self.reconnect_interval_s, "reconnect_interval_s")
+        _positive(self.reconnect_after_s, "reconnect_after_s")
+        if self.reconnect_after_s < self.stale_after_s:
+            raise ValueError(
+                "CameraSettings.reconnect_after_s must be ≥ stale_after_s "
+                f"({self.reconnect_after_s} < {self.stale_after_s})"
+            )
+        if (
+            isinstance(self.frozen_after, bool)
+            or not isinstance(self.frozen_after, int)
+            or self.frozen_after < 2
+        ):
+            raise ValueError(
+                f"CameraSettings.frozen_after must be an integer ≥ 2; got {self.frozen_after!r}"
+            )
+        for name in ("loop", "realtime"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(
+                    f"CameraSettings.{name} must be a bool; got {getattr(self, name)!r}"
+                )
+
+    @property
+    def kind(self) -> SourceKind:
+        """What the source is: a device (index or /dev path), a file, or a URL."""
+        return _source_kind(self.source)
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One frame from one camera (compared by identity: it holds an array).
+
+    Attributes:
+        image: 8-bit monochrome image, shape (height, width), uint8, read-only.
+        t: capture time, ``time.monotonic()`` right after ``grab()`` returned, s (the
+            exposure happened earlier by the camera's transport latency). In a realtime
+            file replay: when the frame was due (decoded ahead, then released on time).
+        seq: frame number since the camera was created, from 0 (gaps = frames dropped
+            before you fetched them; it keeps counting across reconnects and loops).
+        source_t: the source's own timestamp, s, or None: for a file with a timestamps
+            sidecar the recorded capture time ``t``, otherwise ``CAP_PROP_POS_MSEC``/1000
+            (position in a file; a driver timestamp for some devices).
+    """
+
+    image: UInt8Array
+    t: float
+    seq: int
+    source_t: float | None = None
+
+
+class CameraStatus(TypedDict):
+    """A camera's health, as ``OpenCVCamera.status()`` reports it."""
+
+    source: str
+    connected: bool
+    """The source is open (and, for a blocked reader, not yet given up on)."""
+    ok: bool
+    """Connected, with a fresh and changing newest frame: safe to use."""
+    fps: float | None
+    """Measured frame rate over the last frames, Hz (None before two frames)."""
+    frames: int
+    """Frames delivered since creation."""
+    dropped: int
+    """Frames replaced by a newer one before any caller fetched them, and frames a
+    realtime file replay skipped to stay on schedule."""
+    failed_reads: int
+    """grab()/retrieve() calls that failed or returned an unusable image."""
+    stale: bool
+    """No frame yet, or the newest is older than ``stale_after_s``."""
+    frozen: bool
+    """The last ``frozen_after`` frames were identical."""
+    reconnects: int
+    """Successful re-opens after the first connection (not counting file loops)."""
+    stale_events: int
+    """Times the watchdog saw the camera go stale."""
+    loops: int
+    """Times a file replay started again from the beginning."""
+    ended: bool
+    """A file replay (without ``loop``) reached its end."""
+    last_error: str | None
+    """The most recent error (kept after recovery: ``ok`` tells the current state)."""
+    age_s: float | None
+    """Age of the newest frame, s (None before the first)."""
+    width: int | None
+    height: int | None
+    warnings: list[str]
+    """Settings the source did not take (exposure, frame size)."""
+
+
+class Camera(Protocol):
+    """What the control loop needs from a camera (OpenCVCamera, or a simulated one)."""
+
+    def latest(self) -> Frame | None:
+        """The newest frame (possibly stale: check ``status()`` or ``Frame.t``)."""
+        ...
+
+    def wait_frame(self, after_seq: int = -1, timeout: float = 1.0) -> Frame | None:
+        """The newest frame with ``seq > after_seq``, waiting up to ``timeout`` s for
+        one; None on timeout or once closed."""
+        ...
+
+    def status(self) -> CameraStatus:
+        """Connection and freshness (never blocks on the camera)."""
+        ...
+
+    def close(self) -> None:
+        """Stop reading and release the source."""
+        ...
+
+
+def sidecar_path(source: str | os.PathLike[str]) -> Path:
+    """Where the timestamps sidecar of a recording lives: ``run.avi`` →
+    ``run.timestamps.csv``; an image sequence ``run_frames/%06d.png`` →
+    ``run_frames/timestamps.csv``."""
+    path = Path(source)
+    if "%" in path.name:
+        return path.parent / _SEQUENCE_SIDECAR
+    return path.with_suffix(_SIDECAR_SUFFIX)
+
+
+def read_timestamps(path: str | os.PathLike[str]) -> tuple[list[float], list[float | None]]:
+    """Read a timestamps sidecar.
+
+    Returns:
+        (t, source_t): per frame of the file, in file order, the capture time (s,
+        strictly increasing) and the source timestamp (s) or None.
+
+    Raises:
+        OSError: the file cannot be read.
+        ValueError: it is malformed or its times do not increase.
+    """
+    t: list[float] = []
+    source_t: list[float | None] = []
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames is None or "t" not in reader.fieldnames:
+            raise ValueError(f"{path}: not a timestamps sidecar (no 't' column)")
+        for row in reader:
+            ti = float(row["t"])
+            if not math.isfinite(ti) or (t and ti <= t[-1]):
+                raise ValueError(f"{path}: times must be finite and strictly increasing")
+            t.append(ti)
+            s = (row.get("source_t") or "").strip()
+            source_t.append(float(s) if s else None)
+    return t, source_t
+
+
+def _to_mono(image: Any) -> UInt8Array | None:
+    """A frame as a read-only contiguous (h, w) uint8 array; None if it is unusable."""
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.size == 0:
+        return None
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 3 and image.shape[2] == 3:
+        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    elif image.ndim == 3 and image.shape[2] == 4:
+        gray = cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY)
+    elif image.ndim == 2:
+        gray = np.array(image, dtype=np.uint8, copy=True, order="C")
+    else:
+        return None
+    out: UInt8Array = np.ascontiguousarray(gray, dtype=np.uint8)
+    out.setflags(write=False)
+    return out
+
+
+class _Replay:
+    """Pacing of a file replay: when frame ``i`` (since the file was opened) is due."""
+
+    def __init__(self, times: list[float] | None, fps: float) -> None:
+        self.times = times
+        self.period = 1.0 / fps
+        if times is not None and len(times) >= 2:
+            self.period = (times[-1] - times[0]) / (len(times) - 1)
+        self.wall0: float | None = None
+
+    def offset(self, i: int) -> float:
+        """Time of frame ``i`` after frame 0, s."""
+        times = self.times
+        if times:
+            if i < len(times):
+                return times[i] - times[0]
+            return times[-1] - times[0] + (i - len(times) + 1) * self.period
+        return i * self.period
+
+
+class OpenCVCamera:
+    """One camera read by its own thread, supervised by a watchdog (module docstring).
+
+    Args:
+        settings: source and supervision settings.
+        capture_factory: opens a source; ``cv2.VideoCapture`` by default (tests inject
+            fakes). Called from the reader thread, once per (re)connection.
+        name: for thread names and messages.
+    """
+
+    def __init__(
+        self,
+        settings: CameraSettings,
+        *,
+        capture_factory: CaptureFactory = open_video_capture,
+        name: str | None = None,
+    ) -> None:
+        if not isinstance(settings, CameraSettings):
+            raise ValueError(f"settings must be a CameraSettings; got {type(settings).__name__}")
+        self.settings = settings
+        self.name = name or f"camera[{settings.source}]"
+        self._factory = capture_factory
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._started = False
+        self._closed = False
+        self._generation = 0
+        self._reader: threading.Thread | None = None
+        self._watchdog: threading.Thread | None = None
+        self._abandoned: list[threading.Thread] = []
+        # Everything below is guarded by self._cond.
+        self._latest: Frame | None = None
+        self._taken = False
+        self._next_seq = 0
+        self._times: deque[float] = deque(maxlen=_FPS_WINDOW)
+        self._prev_sub: UInt8Array | None = None
+        self._identical_run = 0
+        self._connected = False
+        self._ever_connected = False
+        self._dropped = 0
+        self._failed_reads = 0
+        self._reconnects = 0
+        self._stale_events = 0
+        self._watchdog_stale = False
+        self._loops = 0
+        self._ended = False
+        self._last_error: str | None = None
+        self._warnings: list[str] = []
+        self._size: tuple[int, int] | None = None
+        # (generation, call name, monotonic start) of the OpenCV call the reader is in.
+        self._in_call: tuple[int, str, float] | None = None
+        # Reader-thread state: the source is being reopened for a loop; when the next
+        # loop's frame 0 is due (monotonic s).
+        self._looping = False
+        self._next_wall0: float | None = None
+
+    # ----------------------------------------------------------------- public API
+
+    def start(self) -> None:
+        """Start the reader and the watchdog (returns at once; idempotent).
+
+        Raises:
+            RuntimeError: after ``close()``.
+        """
+        with self._cond:
+            if self._closed:
+                raise RuntimeError(f"{self.name} is closed")
+            if self._started:
+                return
+            self._started = True
+            self._spawn_reader_locked()
+        self._watchdog = threading.Thread(
+            target=self._watch, name=f"{self.name}-watchdog", daemon=True
+        )
+        self._watchdog.start()
+
+    def latest(self) -> Frame | None:
+        """The newest frame, or None before the first (never blocks on the camera; the
+        frame may be stale: compare ``Frame.t`` with ``time.monotonic()``)."""
+        with self._cond:
+            if self._latest is not None:
+                self._taken = True
+            return self._latest
+
+    def wait_frame(self, after_seq: int = -1, timeout: float = 1.0) -> Frame | None:
+        """The newest frame with ``seq > after_seq``, waiting up to ``timeout`` s.
+
+        Returns:
+            The frame, or None on timeout or once the camera is closed.
+        """
+        if not (math.isfinite(timeout) and timeout >= 0):
+            raise ValueError(f"timeout must be a finite number ≥ 0 (s); got {timeout!r}")
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._latest is None or self._latest.seq <= after_seq:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or self._closed:
+                    return None
+                self._cond.wait(remaining)
+            self._taken = True
+            return self._latest
+
+    def status(self) -> CameraStatus:
+        """Connection and freshness of the camera (see :class:`CameraStatus`)."""
+        now = time.monotonic()
+        with self._cond:
+            frame = self._latest
+            age = None if frame is None else now - frame.t
+            stale = age is None or age > self.settings.stale_after_s
+            frozen = self._identical_run >= self.settings.frozen_after
+            times = self._times
+            fps = None
+            if len(times) >= 2 and times[-1] > times[0]:
+                fps = (len(times) - 1) / (times[-1] - times[0])
+            return CameraStatus(
+                source=str(self.settings.source),
+                connected=self._connected,
+                ok=self._connected and not stale and not frozen,
+                fps=fps,
+                frames=self._next_seq,
+                dropped=self._dropped,
+                failed_reads=self._failed_reads,
+                stale=stale,
+                frozen=frozen,
+                reconnects=self._reconnects,
+                stale_events=self._stale_events,
+                loops=self._loops,
+                ended=self._ended,
+                last_error=self._last_error,
+                age_s=age,
+                width=None if self._size is None else self._size[1],
+                height=None if self._size is None else self._size[0],
+                warnings=list(self._warnings),
+            )
+
+    def close(self, timeout: float = 1.0) -> None:
+        """Stop the threads and release the source (idempotent).
+
+        A reader blocked inside OpenCV cannot be interrupted: after ``timeout`` s it is
+        left behind (a daemon thread) and releases its capture if the call returns.
+        """
+        with self._cond:
+            self._closed = True
+            self._generation += 1
+            self._connected = False
+            self._cond.notify_all()
+        self._stop.set()
+        deadline = time.monotonic() + timeout
+        for thread in (self._watchdog, self._reader):
+            if thread is not None and thread is not threading.current_thread():
+                thread.join(max(0.0, deadline - time.monotonic()))
+
+    def __enter__(self) -> OpenCVCamera:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ reader thread
+
+    def _spawn_reader_locked(self) -> None:
+        generation = self._generation
+        self._reader = threading.Thread(
+            target=self._read_loop,
+            args=(generation,),
+            name=f"{self.name}-reader{generation}",
+            daemon=True,
+        )
+        self._reader.start()
+
+    def _current(self, generation: int) -> bool:
+        return generation == self._generation and not self._stop.is_set()
+
+    def _enter_call(self, generation: int, call: str) -> None:
+        with self._cond:
+            self._in_call = (generation, call, time.monotonic())
+
+    def _leave_call(self, generation: int) -> bool:
+        """Leave an OpenCV call; False if this reader was abandoned (or the camera closed)
+        meanwhile. The record of a newer reader's call is left alone."""
+        with self._cond:
+            if self._in_call is not None and self._in_call[0] == generation:
+                self._in_call = None
+            return not self._closed and generation == self._generation
+
+    def _error(self, generation: int, message: str) -> None:
+        with self._cond:
+            if generation == self._generation:
+                self._last_error = message
+
+    def _open(self, generation: int) -> tuple[VideoCaptureLike | None, _Replay | None]:
+        """Open the source (in the reader thread) and apply the settings."""
+        s = self.settings
+        self._enter_call(generation, "open")
+        cap: VideoCaptureLike | None = None
+        error = f"could not open {s.source!r}"
+        try:
+            cap = self._factory(s.source)
+            opened = cap.isOpened()
+        except Exception as exc:  # a factory or backend failure must not kill the reader
+            opened = False
+            error += f": {exc!r}"
+        if not self._leave_call(generation) or not opened:
+            if cap is not None:
+                cap.release()
+            with self._cond:
+                if generation == self._generation and not self._closed:
+                    self._last_error = error
+                    self._connected = False
+            return None, None
+        assert cap is not None
+        self._enter_call(generation, "configure")
+        configured = False
+        replay: _Replay | None = None
+        try:
+            warnings = self._apply_settings(cap)
+            replay = self._replay_for(cap, warnings) if s.kind == "file" else None
+            configured = True
+        except Exception as exc:
+            error = f"could not configure {s.source!r}: {exc!r}"
+        if not self._leave_call(generation) or not configured:
+            cap.release()
+            with self._cond:
+                if generation == self._generation and not self._closed:
+                    self._last_error = error
+                    self._connected = False
+            return None, None
+        with self._cond:
+            self._warnings = warnings
+            self._connected = True
+            self._ended = False
+        return cap, replay
+
+    def _apply_settings(self, cap: VideoCaptureLike) -> list[str]:
+        s = self.settings
+        warnings: list[str] = []
+        if s.kind != "device":
+            if s.exposure is not None:
+                warnings.append(f"exposure is not applied to a {s.kind} source")
+            return warnings
+        cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # newest frame, not a driver queue (V4L2)
+        for prop, value, label in (
+            (cv2.CAP_PROP_FRAME_WIDTH, s.width, "width"),
+            (cv2.CAP_PROP_FRAME_HEIGHT, s.height, "height"),
+            (cv2.CAP_PROP_FPS, s.fps, "fps"),
+        ):
+            if value is not None and not cap.set(prop, float(value)):
+                warnings.append(f"{label}={value} not accepted by the backend")
+        if s.exposure is not None:
+            # V4L2: 1 = manual; DirectShow and older V4L wrappers: 0.25 = manual.
+            manual = cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1.0) or cap.set(
+                cv2.CAP_PROP_AUTO_EXPOSURE, 0.25
+            )
+            applied = cap.set(cv2.CAP_PROP_EXPOSURE, float(s.exposure))
+            reported = cap.get(cv2.CAP_PROP_EXPOSURE)
+            if not manual:
+                warnings.append("CAP_PROP_AUTO_EXPOSURE (manual) not supported")
+            if not applied:
+                warnings.append(f"exposure={s.exposure} not supported by the backend")
+            elif math.isfinite(reported) and abs(reported - s.exposure) > 1e-6 * max(
+                1.0, abs(s.exposure)
+            ):
+                warnings.append(f"exposure={s.exposure} requested, backend reports {reported}")
+        return warnings
+
+    def _replay_for(self, cap: VideoCaptureLike, warnings: list[str]) -> _Replay:
+        s = self.settings
+        assert isinstance(s.source, str)
+        times: list[float] | None = None
+        side = sidecar_path(s.source)
+        if side.exists():
+            try:
+                times, _ = read_timestamps(side)
+            except (OSError, ValueError) as exc:
+                warnings.append(f"ignoring timestamps sidecar: {exc}")
+        fps = cap.get(cv2.CAP_PROP_FPS)
+        if not (math.isfinite(fps) and 0 < fps < 10_000):
+            fps = s.fps or _DEFAULT_FILE_FPS
+        return _Replay(times, fps)
+
+    def _read_loop(self, generation: int) -> None:
+        """The reader thread: read sessions until stopped, ended or abandoned; an
+        unexpected exception is reported and the source reopened (never a dead thread)."""
+        while self._current(generation):
+            try:
+                self._read_session(generation)
+                return
+            except Exception as exc:
+                self._error(generation, f"reader error: {exc!r}; reconnecting")
+                with self._cond:
+                    if generation == self._generation:
+                        self._connected = False
+                self._stop.wait(self.settings.reconnect_interval_s)
+
+    def _read_session(self, generation: int) -> None:
+        cap: VideoCaptureLike | None = None
+        replay: _Replay | None = None
+        index = 0  # frames read since the file/source was opened
+        last_ok = time.monotonic()
+        try:
+            while self._current(generation):
+                if cap is None:
+                    cap, replay = self._open(generation)
+                    index, last_ok = 0, time.monotonic()
+                    if cap is None:
+                        self._stop.wait(self.settings.reconnect_interval_s)
+                        continue
+                    with self._cond:
+                        if self._ever_connected and not self._looping:
+                            self._reconnects += 1
+                        self._ever_connected = True
+                        self._looping = False
+                pos_ms = -1.0
+                try:
+                    self._enter_call(generation, "grab")
+                    ok = cap.grab()
+                    t = time.monotonic()
+                    if not self._leave_call(generation):
+                        break
+                    image = None
+                    if ok and self._late(replay, index):
+                        # A realtime replay behind schedule skips frames, as a live camera's
+                        # late reader would, rather than slowing the recording down.
+                        index += 1
+                        with self._cond:
+                            self._dropped += 1
+                        continue
+                    if ok:
+                        self._enter_call(generation, "retrieve")
+                        ok, raw = cap.retrieve()
+                        if not self._leave_call(generation):
+                            break
+                        image = _to_mono(raw) if ok else None
+                        if image is not None:
+                            pos_ms = cap.get(cv2.CAP_PROP_POS_MSEC)
+                except Exception as exc:  # a backend exception is a failed read
+                    if not self._leave_call(generation):
+                        break
+                    self._error(generation, f"read failed: {exc!r}")
+                    ok, image, t = False, None, time.monotonic()
+                if image is not None and replay is not None and self.settings.realtime:
+                    # A replayed frame "arrives" when it is due: decode ahead, then wait,
+                    # so that decoding time does not jitter the timestamps.
+                    self._pace(replay, index)
+                    if not self._current(generation):
+                        break
+                    t = time.monotonic()
+                if image is not None:
+                    self._publish(image, t, self._source_t(replay, index, pos_ms))
+                    index += 1
+                    last_ok = t
+                    continue
+                if self.settings.kind == "file" and ok is False and index > 0:
+                    # End of the file (files do not fail transiently).
+                    cap.release()
+                    cap = None
+                    with self._cond:
+                        if not self.settings.loop:
+                            self._ended = True
+                            self._connected = False
+                            return
+                        self._loops += 1
+                        self._looping = True
+                    self._next_wall0 = self._loop_wall0(replay, index)
+                    continue
+                with self._cond:
+                    self._failed_reads += 1
+                    if ok and image is None:
+                        self._last_error = "the source returned an unusable image"
+                if time.monotonic() - last_ok > self.settings.reconnect_after_s:
+                    self._error(
+                        generation,
+                        f"no frame for {self.settings.reconnect_after_s:g} s; reconnecting",
+                    )
+                    cap.release()
+                    cap = None
+                    with self._cond:
+                        self._connected = False
+                    self._stop.wait(self.settings.reconnect_interval_s)
+                else:
+                    self._stop.wait(_FAIL_BACKOFF_S)
+        finally:
+            if cap is not None:
+                cap.release()
+
+    def _loop_wall0(self, replay: _Replay | None, index: int) -> float | None:
+        """Wall time for frame 0 of the next loop: one period after the last frame."""
+        if replay is None or replay.wall0 is None:
+            return None
+        return replay.wall0 + replay.offset(index - 1) + replay.period
+
+    def _late(self, replay: _Replay | None, index: int) -> bool:
+        """A realtime replay is so late that frame ``index + 1`` is already due."""
+        if replay is None or replay.wall0 is None or not self.settings.realtime:
+            return False
+        return time.monotonic() > replay.wall0 + replay.offset(index + 1)
+
+    def _pace(self, replay: _Replay, index: int) -> None:
+        """Sleep until frame ``index`` of the file is due (absolute deadlines)."""
+        now = time.monotonic()
+        if replay.wall0 is None:
+            replay.wall0 = self._next_wall0 if self._next_wall0 is not None else now
+            self._next_wall0 = None
+        due = replay.wall0 + replay.offset(index)
+        if due > now:
+            self._stop.wait(due - now)
+
+    @staticmethod
+    def _source_t(replay: _Replay | None, index: int, pos_ms: float) -> float | None:
+        if replay is not None and replay.times is not None and index < len(replay.times):
+            return replay.times[index]
+        if math.isfinite(pos_ms) and pos_ms >= 0 and (replay is not None or pos_ms > 0):
+            return pos_ms / 1000.0
+        return None
+
+    def _publish(self, image: UInt8Array, t: float, source_t: float | None) -> None:
+        sub = image[::_FROZEN_STRIDE, ::_FROZEN_STRIDE]
+        with self._cond:
+            prev = self._prev_sub
+            if prev is not None and prev.shape == sub.shape and np.array_equal(prev, sub):
+                self._identical_run += 1
+            else:
+                self._identical_run = 1
+            self._prev_sub = sub.copy()
+            if self._latest is not None and not self._taken:
+                self._dropped += 1
+            if self._size is None or self._size != image.shape:
+                self._size = (int(image.shape[0]), int(image.shape[1]))
+                self._check_size_locked()
+            self._latest = Frame(image=image, t=t, seq=self._next_seq, source_t=source_t)
+            self._taken = False
+            self._next_seq += 1
+            self._times.append(t)
+            self._connected = True
+            self._cond.notify_all()
+
+    def _check_size_locked(self) -> None:
+        s = self.settings
+        assert self._size is not None
+        h, w = self._size
+        if (s.width is not None and s.width != w) or (s.height is not None and s.height != h):
+            message = f"requested {s.width}x{s.height} px, the source delivers {w}x{h}"
+            if message not in self._warnings:
+                self._warnings.append(message)
+
+    # --------------------------------------------------------------- watchdog
+
+    def _watch(self) -> None:
+        s = self.settings
+        period = max(0.002, min(0.02, s.stale_after_s / 5))
+        while not self._stop.wait(period):
+            now = time.monotonic()
+            with self._cond:
+                frame = self._latest
+                stale = frame is None or now - frame.t > s.stale_after_s
+                if stale and not self._watchdog_stale and frame is not None:
+                    self._stale_events += 1
+                self._watchdog_stale = stale
+                call = self._in_call
+                if call is None or call[0] != self._generation:
+                    continue
+                _, name, since = call
+                if now - since <= s.reconnect_after_s:
+                    if now - since > s.stale_after_s:
+                        self._last_error = f"{name}() blocked for {now - since:.3f} s"
+                    continue
+                # The reader is stuck inside OpenCV: abandon it and start a fresh one.
+                self._abandoned = [th for th in self._abandoned if th.is_alive()]
+                if len(self._abandoned) >= _MAX_ABANDONED:
+                    self._last_error = (
+                        f"{name}() blocked for {now - since:.1f} s; {_MAX_ABANDONED} readers "
+                        "stuck, not starting another"
+                    )
+                    continue
+                if self._reader is not None:
+                    self._abandoned.append(self._reader)
+                self._last_error = f"{name}() blocked for {now - since:.1f} s; reconnecting"
+                self._connected = False
+                self._in_call = None
+                self._generation += 1
+                self._spawn_reader_locked()
+
+
+class VideoRecorder:
+    """Writes mono frames to a video file (or PNG frames) plus a timestamps sidecar, for
+    replay through :class:`OpenCVCamera` with the original timing.
+
+    Writing is synchronous (MJPG 640×480: ~1 ms per frame; PNG: several ms): call it
+    from a thread that can afford that.
+
+    Args:
+        path: the video file, e.g. ``run.avi``; the sidecar is ``run.timestamps.csv``.
+        fps: nominal frame rate written in the container, Hz (the replay uses the
+            sidecar's times; this is for other players).
+        fourcc: codec; None = PNG frames straight away. If the codec does not open, the
+            recorder falls back to PNG frames in ``<path without suffix>_frames/``
+            (``000000.png``, …, with ``timestamps.csv``).
+
+    Attributes:
+        source: what to pass as ``CameraSettings.source`` to replay the recording (known
+            after the first frame).
+        kind: "video" or "png" (after the first frame).
+    """
+
+    def __init__(
+        self, path: str | os.PathLike[str], fps: float, *, fourcc: str | None = "MJPG"
+    ) -> None:
+        if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be a positive finite number (Hz); got {fps!r}")
+        if fourcc is not None and (not isinstance(fourcc, str) or len(fourcc) != 4):
+            raise ValueError(f"fourcc must be a 4-character code or None; got {fourcc!r}")
+        self.path = Path(path)
+        if not self.path.parent.is_dir():
+            raise ValueError(f"the folder of {self.path} does not exist")
+        self.fps = float(fps)
+        self.fourcc = fourcc
+        self.kind: Literal["video", "png"] | None = None
+        self.source: str | None = None
+        self.frames = 0
+        self._writer: cv2.VideoWriter | None = None
+        self._folder: Path | None = None
+        self._shape: tuple[int, int] | None = None
+        self._last_t = -math.inf
+        self._csv_file: TextIO | None = None
+        self._csv: Any = None
+        self._closed = False
+
+    def _open(self, shape: tuple[int, int]) -> None:
+        h, w = shape
+        if self.fourcc is not None:
+            writer = cv2.VideoWriter(
+                str(self.path), cv2.VideoWriter.fourcc(*self.fourcc), self.fps, (w, h), False
+            )
+            if writer.isOpened():
+                self._writer, self.kind, self.source = writer, "video", str(self.path)
+            else:
+                writer.release()
+        if self.kind is None:
+            folder = self.path.with_name(self.path.stem + "_frames")
+            folder.mkdir(exist_ok=True)
+            if any(folder.glob("*.png")):  # old frames would be replayed after the new ones
+                raise ValueError(f"{folder} already holds PNG frames; record elsewhere")
+            self._folder, self.kind = folder, "png"
+            self.source = str(folder / "%06d.png")
+        assert self.source is not None
+        self._csv_file = open(sidecar_path(self.source), "w", newline="")
+        self._csv = csv.writer(self._csv_file)
+        self._csv.writerow(_SIDECAR_FIELDS)
+        self._shape = shape
+
+    def write(
+        self,
+        image: UInt8Array,
+        t: float,
+        *,
+        seq: int | None = None,
+        source_t: float | None = None,
+    ) -> None:
+        """Append one frame.
+
+        Args:
+            image: mono image, shape (height, width), uint8 (the first frame fixes it).
+            t: its capture time, s, strictly increasing (``time.monotonic()`` or sim time).
+            seq: its camera sequence number (stored; defaults to the frame index).
+            source_t: the source's own timestamp, s (stored).
+
+        Raises:
+            ValueError: a non-mono image, a size change, a non-increasing time.
+            RuntimeError: after ``close()``, or the PNG could not be written.
+        """
+        if self._closed:
+            raise RuntimeError("the recorder is closed")
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
+            raise ValueError("image must be a (height, width) uint8 array")
+        if not (math.isfinite(t) and t > self._last_t):
+            raise ValueError(
+                f"t must be finite and strictly increasing; got {t} after {self._last_t}"
+            )
+        if self._shape is None:
+            self._open((int(image.shape[0]), int(image.shape[1])))
+        elif image.shape != self._shape:
+            raise ValueError(f"frame size changed from {self._shape} to {image.shape}")
+        if self._writer is not None:
+            self._writer.write(np.ascontiguousarray(image))
+        else:
+            assert self._folder is not None
+            target = self._folder / f"{self.frames:06d}.png"
+            if not cv2.imwrite(str(target), image):
+                raise RuntimeError(f"could not write {target}")
+        self._csv.writerow(
+            (
+                self.frames,
+                self.frames if seq is None else seq,
+                repr(float(t)),
+                "" if source_t is None else repr(float(source_t)),
+            )
+        )
+        assert self._csv_file is not None
+        self._csv_file.flush()
+        self._last_t = t
+        self.frames += 1
+
+    def write_frame(self, frame: Frame) -> None:
+        """Append a camera frame with its time, seq and source timestamp."""
+        self.write(frame.image, frame.t, seq=frame.seq, source_t=frame.source_t)
+
+    def close(self) -> None:
+        """Finish the file and the sidecar (idempotent)."""
+        self._closed = True
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+        if self._csv_file is not None:
+            self._csv_file.close()
+            self._csv_file = None
+            self._csv = None
+
+    def __enter__(self) -> VideoRecorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()

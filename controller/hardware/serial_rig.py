@@ -1,0 +1,220 @@
+"""Rigs whose robot is behind the serial link: real cameras, or the simulated world.
+
+Both implement :class:`controller.hardware.Rig` for the same control loop:
+
+- :class:`HardwareRig`: a :class:`SerialRobot` and cameras (``Camera`` protocol, e.g.
+  :class:`OpenCVCamera`) — a real lab rig.
+- :class:`EmulatedRig`: the simulated world (scene, cameras, ground truth) whose robot is
+  driven by a :class:`FirmwareEmulator` at the other end of a real serial link — the
+  hardware code path without hardware.
+
+Time: the loop's clock (seconds since the loop started) is the rig's time; frames and
+telemetry stamped with ``time.monotonic()`` are converted with the clock's origin.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controller.hardware import Observation
+from controller.hardware.opencv_camera import Camera
+from controller.hardware.serial_robot import SerialRobot
+from controller.loop import RealClock
+from controller.sim.firmware import FirmwareEmulator
+from controller.sim.rig import SimRig, Truth
+from controller.sim.scenes import Scene
+
+__all__ = ["EmulatedRig", "HardwareRig"]
+
+FloatArray = NDArray[np.float64]
+
+
+class _SerialRobotRig:
+    """What both rigs share: time from the loop's clock, encoders from the telemetry and
+    commands over the serial link."""
+
+    def __init__(self, robot: SerialRobot, clock: RealClock, period_s: float) -> None:
+        self.robot = robot
+        self.clock = clock
+        self.period_s = period_s
+        # loop time = monotonic − origin (RealClock counts from its construction)
+        self._origin = time.monotonic() - clock.now()
+
+    @property
+    def t(self) -> float:
+        return self.clock.now()
+
+    def loop_time(self, monotonic_s: float) -> float:
+        return monotonic_s - self._origin
+
+    def encoders(self) -> FloatArray:
+        """The newest encoder reading, rad; NaN when the link is down or the reading is
+        older than two periods (the controller then faults and commands nothing)."""
+        sample = self.robot.latest_telemetry()
+        if (
+            sample is None
+            or not self.robot.connected
+            or time.monotonic() - sample.host_time_s > 2 * self.period_s
+        ):
+            return np.full(3, np.nan)
+        return np.asarray(sample.encoders, dtype=np.float64)
+
+    def command(self, q_dot: ArrayLike, t_effective: float) -> None:
+        """Send now (the firmware applies a command when it arrives). A down link or a
+        disabled firmware drops it: nothing moves until the operator enables."""
+        q = np.asarray(q_dot, dtype=np.float64)
+        if q.shape != (3,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"joint velocity command must be 3 finite numbers; got {q!r}")
+        if self.robot.connected:
+            self.robot.command(q)
+
+    def enable(self) -> None:
+        self.robot.enable()
+
+    def stop(self) -> None:
+        if self.robot.connected:
+            self.robot.stop()
+
+    def status(self) -> dict[str, Any]:
+        return {"serial": self.robot.status()}
+
+
+class HardwareRig(_SerialRobotRig):
+    """A real robot over serial and real cameras.
+
+    Args:
+        robot: the connected serial robot.
+        cameras: one per view, started.
+        clock: the loop's clock.
+        period_s: control period, s.
+        image_size: (width, height) every camera delivers, px.
+    """
+
+    def __init__(
+        self,
+        robot: SerialRobot,
+        cameras: Sequence[Camera],
+        clock: RealClock,
+        period_s: float,
+        image_size: tuple[int, int],
+    ) -> None:
+        super().__init__(robot, clock, period_s)
+        self.cameras = tuple(cameras)
+        self.image_size = image_size
+        self._blank = np.zeros((image_size[1], image_size[0]), np.uint8)
+
+    def advance_to(self, t: float) -> None:
+        """Real time passes by itself (the loop's clock already waited)."""
+
+    def capture(self, t: float) -> Observation:
+        """The newest frame of every camera and the newest encoder reading. A frame older
+        than two periods, or of the wrong size, is replaced by a blank image: the
+        detector reports the markers lost and the controller does not move on it."""
+        now = time.monotonic()
+        frames: list[NDArray[np.uint8]] = []
+        times: list[float] = []
+        for cam in self.cameras:
+            frame = cam.latest()
+            fresh = frame is not None and now - frame.t <= 2 * self.period_s
+            if frame is not None and fresh and frame.image.shape == self._blank.shape:
+                frames.append(frame.image)
+                times.append(self.loop_time(frame.t))
+            else:
+                frames.append(self._blank)
+                times.append(t)
+        return Observation(
+            t=t, frames=tuple(frames), frame_times=tuple(times), encoders=self.encoders()
+        )
+
+    def status(self) -> dict[str, Any]:
+        return {
+            **super().status(),
+            "cameras": [dict(cam.status()) for cam in self.cameras],
+        }
+
+    def close(self) -> None:
+        self.stop()
+        for cam in self.cameras:
+            cam.close()
+        self.robot.close()
+
+
+class EmulatedRig(_SerialRobotRig):
+    """The simulated world, its robot behind the firmware emulator and a serial link.
+
+    The frames are rendered from the emulator's true robot (under its lock); the
+    controller's encoders and commands go through ``robot`` (a :class:`SerialRobot`
+    talking to ``emulator``), exactly as on hardware.
+
+    Args:
+        world: the simulated rig; its ``robot`` must be the emulator's robot.
+        emulator: the firmware emulator (started, running on ``clock``).
+        robot: the serial robot connected to the emulator.
+        clock: the loop's clock (the emulator's too).
+    """
+
+    def __init__(
+        self,
+        world: SimRig,
+        emulator: FirmwareEmulator,
+        robot: SerialRobot,
+        clock: RealClock,
+    ) -> None:
+        if world.robot is not emulator.robot:
+            raise ValueError("the world's robot must be the emulator's robot")
+        super().__init__(robot, clock, world.config.period_s)
+        self.world = world
+        self.emulator = emulator
+        self.cameras = world.cameras
+
+    # the simulated world (scene, ground truth) — SimWorld in app.rigs
+    @property
+    def target_visible(self) -> bool:
+        return self.world.target_visible
+
+    @target_visible.setter
+    def target_visible(self, visible: bool) -> None:
+        self.world.target_visible = visible
+
+    def set_scene(self, scene: Scene, t0: float) -> None:
+        self.world.set_scene(scene, t0)
+
+    def truth_at(self, t: float) -> Truth:
+        with self.emulator.lock:
+            return self.world.truth_at(min(t, self.emulator.robot.t))
+
+    def true_image_points(self, X: ArrayLike) -> FloatArray:
+        return self.world.true_image_points(X)
+
+    def advance_to(self, t: float) -> None:
+        """Wait (briefly) until the emulator's robot has reached ``t``."""
+        deadline = time.monotonic() + 0.05
+        while self.emulator.true_time() < t and time.monotonic() < deadline:
+            time.sleep(0.0005)
+
+    def capture(self, t: float) -> Observation:
+        # only the robot's history is read under the emulator's lock; rendering is not
+        with self.emulator.lock:
+            t = min(t, self.emulator.robot.t)
+            times = np.minimum(self.world.exposure_times(t), self.emulator.robot.t)
+            ee = self.world.robot.positions_at(times)
+        frames, t_mid = self.world.render(times, ee)
+        return Observation(
+            t=t,
+            frames=frames,
+            frame_times=tuple(t_mid for _ in frames),
+            encoders=self.encoders(),
+        )
+
+    def status(self) -> dict[str, Any]:
+        return {**super().status(), "emulator": self.emulator.status()}
+
+    def close(self) -> None:
+        self.stop()
+        self.robot.close()
+        self.emulator.close()
