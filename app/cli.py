@@ -135,7 +135,12 @@ def _serve(args: argparse.Namespace) -> int:
 
     overrides = {
         k: v
-        for k, v in (("host", args.host), ("port", args.port), ("data_dir", args.data_dir))
+        for k, v in (
+            ("host", args.host),
+            ("port", args.port),
+            ("data_dir", args.data_dir),
+            ("rig_file", args.rig),
+        )
         if v is not None
     }
     try:
@@ -143,6 +148,14 @@ def _serve(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValidationError) as exc:
         print(f"csm-console serve: {exc}", file=sys.stderr)
         return 2
+    if settings.rig_file is not None:
+        from app.rigfile import load_rig_file
+
+        try:
+            load_rig_file(settings.rig_file)
+        except ValueError as exc:
+            print(f"csm-console serve: {exc}", file=sys.stderr)
+            return 2
     if not settings.is_loopback and not settings.operator_token:
         print(
             f"csm-console serve: binding {settings.host} exposes the robot to the network; "
@@ -151,7 +164,8 @@ def _serve(args: argparse.Namespace) -> int:
         )
         return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    print(f"csm-console: http://{settings.host}:{settings.port} (simulated rig)", flush=True)
+    rig = settings.rig_file or "the simulated rig"
+    print(f"csm-console: http://{settings.host}:{settings.port} on {rig}", flush=True)
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
     return 0
 
@@ -209,6 +223,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     serve.add_argument("--host", help="bind address (default 127.0.0.1)")
     serve.add_argument("--port", type=int, help="port (default 8000)")
     serve.add_argument("--data-dir", help="trial database and saved pre-plans (default ./data)")
+    serve.add_argument(
+        "--rig", metavar="RIG.toml", help="rig file (default: the simulated rig; README)"
+    )
     serve.set_defaults(func=_serve)
     fan = sub.add_parser(
         "bench-console", help="measure the console with N read-only viewers connected"

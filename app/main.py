@@ -116,7 +116,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # ten viewers. A shorter interval hands the GIL back sooner.
         switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(settings.gil_switch_interval_s)
-        runtime = Runtime(settings)
+        try:
+            runtime = Runtime(settings)
+        except (ValueError, OSError, TimeoutError) as exc:  # a bad rig, an absent robot
+            log.error("the console cannot start on its rig: %s", exc)
+            raise
         publisher = Publisher(runtime, settings.jpeg_quality)
         publisher.bind(asyncio.get_running_loop())
         app.state.runtime = runtime
