@@ -216,7 +216,8 @@ def _hardware(rigfile: RigFile, clock: WakeClock, detector: DetectorConfig) -> R
         cameras.append(camera)
     size = (rigfile.cameras[0].width, rigfile.cameras[0].height)
     period = rigfile.rig.period_s or 0.048
-    rig = HardwareRig(robot, cameras, clock, period, size)
+    exposure = rigfile.rig.exposure_s or 0.0
+    rig = HardwareRig(robot, cameras, clock, period, size, exposure)
     return RigSetup(
         rig=rig,
         kind="hardware",
@@ -225,7 +226,7 @@ def _hardware(rigfile: RigFile, clock: WakeClock, detector: DetectorConfig) -> R
         image_size=size,
         geom=_nominal(rigfile, DeltaGeometry()),
         period_s=period,
-        exposure_s=rigfile.rig.exposure_s or 0.0,
+        exposure_s=exposure,
         clock=clock,
         detector=detector,
         control=rigfile.control,

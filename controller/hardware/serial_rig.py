@@ -93,6 +93,8 @@ class HardwareRig(_SerialRobotRig):
         clock: the loop's clock.
         period_s: control period, s.
         image_size: (width, height) every camera delivers, px.
+        exposure_s: the cameras' exposure, s: a frame is stamped when it arrives, about
+            half an exposure after its middle.
     """
 
     def __init__(
@@ -102,8 +104,10 @@ class HardwareRig(_SerialRobotRig):
         clock: RealClock,
         period_s: float,
         image_size: tuple[int, int],
+        exposure_s: float = 0.0,
     ) -> None:
         super().__init__(robot, clock, period_s)
+        self.exposure_s = exposure_s
         self.cameras = tuple(cameras)
         self.image_size = image_size
         self._blank = np.zeros((image_size[1], image_size[0]), np.uint8)
@@ -123,7 +127,7 @@ class HardwareRig(_SerialRobotRig):
             fresh = frame is not None and now - frame.t <= 2 * self.period_s
             if frame is not None and fresh and frame.image.shape == self._blank.shape:
                 frames.append(frame.image)
-                times.append(self.loop_time(frame.t))
+                times.append(self.loop_time(frame.t) - 0.5 * self.exposure_s)
             else:
                 frames.append(self._blank)
                 times.append(t)
