@@ -20,6 +20,7 @@ from controller.hardware.serial_rig import EmulatedRig, HardwareRig
 from controller.hardware.serial_robot import SerialRobot
 from controller.kinematics import DeltaGeometry
 from controller.loop import RealClock
+from controller.safety import SafetyLimits
 from controller.sim.firmware import FirmwareConfig, FirmwareEmulator, open_pty
 from controller.sim.render import MarkerShape
 from controller.sim.rig import RigConfig, SimRig, Truth
@@ -62,6 +63,7 @@ class RigSetup:
         clock: the loop's clock (the rig's time).
         detector: marker detector settings; control: the rig file's controller choice;
         max_joint_speed: command saturation, rad/s.
+        safety: joint-limit and singularity margins, speed and acceleration limits.
         status: the hardware's counters (serial link, cameras) for ``GET /api/status``.
         close: releases the hardware.
         enable, disable: the motor drives (an operator's start enables; the end of a
@@ -80,6 +82,7 @@ class RigSetup:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     control: ControlSection = field(default_factory=ControlSection)
     max_joint_speed: float = 3.0
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
     world: SimWorld | None = None
     true_cameras: tuple[Any, ...] | None = None
     status: Callable[[], dict[str, Any]] = field(default=lambda: {})
@@ -158,6 +161,11 @@ def build_rig(settings: Settings) -> RigSetup:
         "detector": detector,
         "control": rigfile.control,
         "max_joint_speed": rigfile.robot.max_joint_speed_rad_s,
+        "safety": SafetyLimits(
+            max_joint_speed=min(rigfile.robot.max_joint_speed_rad_s, config.dynamics.max_speed),
+            max_joint_accel=config.dynamics.max_accel,
+            joint_limits=config.dynamics.joint_limits,
+        ),
         "true_cameras": tuple(world.cameras),
     }
     if kind == "sim":
@@ -231,6 +239,11 @@ def _hardware(rigfile: RigFile, clock: WakeClock, detector: DetectorConfig) -> R
         detector=detector,
         control=rigfile.control,
         max_joint_speed=rigfile.robot.max_joint_speed_rad_s,
+        safety=SafetyLimits(
+            max_joint_speed=rigfile.robot.max_joint_speed_rad_s,
+            max_joint_accel=rigfile.robot.max_joint_accel_rad_s2,
+            joint_limits=rigfile.robot.joint_limits_rad,
+        ),
         status=rig.status,
         close=rig.close,
         enable=rig.enable,

@@ -58,6 +58,7 @@ from controller.loop import (
     run_loop,
 )
 from controller.preplan import PreplanRunner, PreplanSamples, preplan_grid, serpentine
+from controller.safety import limit_command
 from controller.sim.scenes import ConveyorScene, FreehandScene, Scene, StaticScene
 from controller.target_filter import TargetFilterConfig
 from controller.vision import FrameDetections, MarkerDetector
@@ -210,6 +211,10 @@ class Runtime:
         self.stopped = False  # the stop latch
         self.fault: str | None = None
         self._ramp = False  # decelerating to rest (stop, end of tracking, fault)
+        self._limited: list[str] = []  # why the last command was limited
+        self._stale: tuple[int, ...] = ()  # cameras whose frame was not fresh this cycle
+        self._frame_used: list[float | None] = [None] * self.n_cameras
+        self._frame_fresh_at: list[float] = [0.0] * self.n_cameras
         self._last_q_dot = np.zeros(3)
         self._trial: _TrialRun | None = None
         self._last_trial_status: tuple[int, str] | None = None
@@ -686,11 +691,16 @@ class Runtime:
     def step(self, obs: Observation) -> CycleResult:
         """One cycle: operator actions, the active controller, then the supervisor."""
         self._run_commands()
+        obs = self._fresh(obs)
         try:
             if not np.all(np.isfinite(obs.encoders)):
                 raise ConnectionError(
                     "no encoder reading from the robot (is its link down? see the rig status)"
                 )
+            down = [c for c, ok in enumerate(self._camera_health()) if not ok]
+            if down:
+                cams = " and ".join(f"{self.camera_ids[c]} ({c})" for c in down)
+                raise ConnectionError(f"camera {cams} is down: check its cable and power")
             if self._preplan is not None:
                 result = self._preplan.step(obs)
             elif self.controller is not None:
@@ -718,14 +728,42 @@ class Runtime:
             self._preplan = None
             self._show_target(True)
             self._end_motion()
-        q_dot = self._supervise(result.q_dot)
+        q_dot = self._supervise(result.q_dot, np.asarray(obs.encoders, dtype=np.float64))
         return replace(result, q_dot=q_dot)
 
-    def _supervise(self, q_dot: FloatArray) -> FloatArray:
-        """The command that is sent: the controller's, or a ramp to rest at the stop
-        deceleration (category 1) after a stop, the end of tracking or a fault."""
+    def _camera_health(self) -> tuple[bool, ...]:
+        health = getattr(self.rig, "camera_health", None)
+        return tuple(health()) if callable(health) else (True,) * self.n_cameras
+
+    def _fresh(self, obs: Observation) -> Observation:
+        """Only fresh frames reach the controller: a frame older than two periods, or one
+        already used (a duplicate), is replaced by a blank image — its markers count as
+        not seen, so the controller coasts, dead-reckons or stops instead of acting on
+        old news. The original frames stay in the snapshot for display."""
+        max_age = 2.0 * self.period_s
+        frames = list(obs.frames)
+        stale = []
+        for c, (frame, t_frame) in enumerate(zip(obs.frames, obs.frame_times, strict=True)):
+            used = self._frame_used[c]
+            if obs.t - t_frame > max_age or (used is not None and t_frame <= used):
+                frames[c] = np.zeros_like(frame)
+                stale.append(c)
+            else:
+                self._frame_used[c] = t_frame
+                self._frame_fresh_at[c] = obs.t
+        self._stale = tuple(stale)
+        if not stale:
+            return obs
+        return replace(obs, frames=tuple(frames))
+
+    def _supervise(self, q_dot: FloatArray, theta: FloatArray) -> FloatArray:
+        """The command that is sent: the controller's within the safety limits, or a
+        ramp to rest at the stop deceleration (category 1) after a stop, the end of
+        tracking, a lost target or a fault."""
+        self._limited = []
         if self._ramp:
-            step = self.settings.stop_decel_rad_s2 * self.period_s
+            decel = min(self.settings.stop_decel_rad_s2, self.setup.safety.max_joint_accel)
+            step = decel * self.period_s
             last = self._last_q_dot
             speed = float(np.max(np.abs(last)))
             q_dot = last * (max(0.0, speed - step) / speed) if speed > 0 else np.zeros(3)
@@ -736,9 +774,14 @@ class Runtime:
                     threading.Thread(target=self._disable, name="disable", daemon=True).start()
         elif self.stopped or self.fault:
             q_dot = np.zeros(3)
-        if not np.all(np.isfinite(q_dot)):
+        elif not np.all(np.isfinite(q_dot)) or not np.all(np.isfinite(theta)):
             self.fault = "the controller produced a non-finite command; it was not sent"
             q_dot = np.zeros(3)
+        else:
+            # joint-limit and singularity margins, speed and acceleration limits
+            q_dot, self._limited = limit_command(
+                q_dot, self._last_q_dot, theta, self.geom, self.setup.safety, self.period_s
+            )
         self._last_q_dot = q_dot
         return q_dot
 
@@ -749,7 +792,29 @@ class Runtime:
             return "fault", f"{self.fault} — press Reset when it is safe"
         if self.stopped:
             return "stopped", "stopped by the operator — press Reset to enable"
-        return str(result.state), result.message
+        state, message = str(result.state), result.message
+        active = self.tracking or self._trial is not None
+        if self._stale:
+            down = ", ".join(
+                f"camera {c} (no fresh frame for {result.t - self._frame_fresh_at[c]:.2f} s)"
+                for c in self._stale
+            )
+            message = f"{down}; {message}"
+        hidden = [
+            c
+            for c, d in enumerate(result.detections)
+            if (self.target.mode == "marker" and d.ring.uv is None) or d.disc.uv is None
+        ]
+        cams = " and ".join(str(c) for c in hidden)
+        if active and state in ("approaching", "holding", "tracking") and hidden:
+            state = "lost"
+            message = f"a marker is hidden in camera {cams}: coasting on the prediction"
+        elif active and state == "lost":
+            where = f" (hidden in camera {cams})" if hidden else ""
+            message = f"{message}{where}: decelerating to rest until it is seen again"
+        if self._limited and active:
+            message = f"{message} (limited: {', '.join(self._limited)})"
+        return state, message
 
     def _on_cycle(self, obs: Observation, result: CycleResult) -> None:
         captured_at = self._clock.woke_wall  # the frames were captured right after waking
@@ -784,6 +849,7 @@ class Runtime:
                 s=_split(s, c),
                 s_star=_split(s_star, c),
                 e=_split(e, c),
+                fresh=c not in self._stale,
             )
             for c in range(self.n_cameras)
         )

@@ -332,9 +332,8 @@ class SceneView:
         self._plot_ymax = 1.0
         self._closed = False
         # dark like the console; the panel collapsible so the robot gets the space
-        self._server.gui.configure_theme(
-            control_layout="collapsible", control_width="small", dark_mode=True, show_logo=False
-        )
+        self._server.gui.configure_theme(control_width="small", dark_mode=True, show_logo=False)
+        self._server.gui.main_panel.dock_right()
         with self._server.atomic():
             self._build_static()
             self._build_gui()

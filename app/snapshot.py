@@ -38,6 +38,8 @@ class CameraView:
         s: end-effector image point the controller used, shape (2,), px, or None.
         s_star: target image point, shape (2,), px, or None.
         e: s* − s, shape (2,), px, or None.
+        fresh: the frame was new and at most two periods old (else the controller got a
+            blank image for this camera this cycle).
     """
 
     frame: NDArray[np.uint8]
@@ -46,6 +48,7 @@ class CameraView:
     s: FloatArray | None = None
     s_star: FloatArray | None = None
     e: FloatArray | None = None
+    fresh: bool = True
 
 
 @dataclass(frozen=True)
@@ -145,6 +148,7 @@ def telemetry_json(snap: Snapshot) -> dict[str, object]:
                 "e_norm": None if view.e is None else round(float(np.linalg.norm(view.e)), 4),
                 "disc": marker_json(dets.disc if dets else None),
                 "ring": marker_json(dets.ring if dets else None),
+                "fresh": view.fresh,
             }
         )
     pre = snap.preplan

@@ -112,6 +112,10 @@ class HardwareRig(_SerialRobotRig):
         self.image_size = image_size
         self._blank = np.zeros((image_size[1], image_size[0]), np.uint8)
 
+    def camera_health(self) -> tuple[bool, ...]:
+        """Per camera: connected and neither stale nor frozen (its own watchdog)."""
+        return tuple(bool(cam.status()["ok"]) for cam in self.cameras)
+
     def advance_to(self, t: float) -> None:
         """Real time passes by itself (the loop's clock already waited)."""
 
