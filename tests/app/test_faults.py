@@ -140,10 +140,15 @@ def test_nan_encoders_are_a_fault_and_nothing_non_finite_is_sent(rec: Rec) -> No
     rt.call(lambda: rt.set_target_point(FAR_MM))
     rt.call(rt.start_tracking)
     rec.until(lambda s: np.max(np.abs(s.q_dot)) > 0.5, 10.0)
+    t0 = rt.rig.t
     rig.faults.nan_encoders = True
     snap = rec.until(lambda s: s.state in ("stopping", "fault"), 1.0)
-    rec.until(lambda s: s.state == "fault" and not np.any(s.q_dot), 2.0)
+    zero = rec.until(lambda s: s.state == "fault" and not np.any(s.q_dot), 2.0)
     assert "encoder" in (snap.fault or "")
+    print(
+        f"\nNaN encoders → fault {1e3 * (snap.t - t0):.0f} ms, "
+        f"zero command {1e3 * (zero.t - t0):.0f} ms"
+    )
     rig.faults.nan_encoders = False
     rt.call(rt.reset)
     rec.until(lambda s: s.state == "idle", 2.0)
@@ -188,3 +193,23 @@ def test_serial_link_loss_faults_and_nothing_moves_until_started(
         wait_for(lambda: np.max(np.abs(emulator.robot.omega)) > 0.05, 5.0)
     finally:
         runtime.close()
+
+
+def test_stop_is_a_ramp_then_disabled_and_reset_does_not_move(rec: Rec) -> None:
+    rt = rec.runtime
+    rt.call(lambda: rt.set_target_point(FAR_MM))
+    rt.call(rt.start_tracking)
+    rec.until(lambda s: np.max(np.abs(s.q_dot)) > 1.0, 10.0)
+    t0 = rt.rig.t
+    rt.call(rt.stop)
+    zero = rec.until(lambda s: s.state == "stopped", 2.0)
+    robot = rt.world.robot  # type: ignore[union-attr]
+    wait_for(lambda: np.max(np.abs(robot.omega)) < 0.01, 2.0)
+    print(
+        f"\nstop → zero command {1e3 * (zero.t - t0):.0f} ms, "
+        f"joints below 0.01 rad/s {1e3 * (rt.rig.t - t0):.0f} ms"
+    )
+    rt.call(rt.reset)
+    time.sleep(0.5)
+    assert np.max(np.abs(robot.omega)) < 0.01 and not rt.tracking
+    _no_jumps(rec.snaps, rt)
