@@ -1,25 +1,73 @@
-"""Who may move the robot: the operator role, or a read-only monitor.
+"""Who may move the robot, and from where.
 
-A client is a monitor when it says so (header ``X-CSM-Role: monitor`` or
-``?role=monitor`` — a self-declared downgrade, e.g. a demo screen), or when it connects
-from another host without the configured operator token. The single-operator lease
-comes with the safety issue; every route that moves the robot already depends on
-:func:`require_operator`.
+Roles: a client is a read-only *monitor* when it says so (header ``X-CSM-Role: monitor``
+or ``?role=monitor`` — a self-declared downgrade, e.g. a demo screen), or when it
+connects from another host without the configured operator token; otherwise it is an
+*operator*.
+
+Control lease: one operator at a time holds the :class:`ControlLease` (``POST
+/api/session/lease``) and sends its token in ``X-CSM-Lease`` with every request that
+moves the robot or changes what it will do (:func:`require_control`). A lease whose
+heartbeats stop for ``lease_timeout_s`` is released and the robot is halted (category-1
+stop, latched) by :class:`LeaseMonitor`. Any operator may stop, lease or not.
+
+Transport checks (:class:`AccessGuard`, an ASGI middleware): the ``Host`` header must
+name an allowed host (DNS rebinding), a WebSocket's ``Origin`` must be absent or
+allowed (cross-site WebSocket hijacking), and control requests are rate limited per
+client address (:class:`RateLimiter`).
 """
 
 from __future__ import annotations
 
 import ipaddress
+import logging
+import math
 import secrets
-from typing import Literal
+import threading
+import time
+from collections import OrderedDict, deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+from urllib.parse import urlsplit
 
-from fastapi import HTTPException, Request, WebSocket, status
+from fastapi import Header, HTTPException, Request, WebSocket, status
+from fastapi.responses import JSONResponse
+from starlette.datastructures import Headers
+from starlette.types import ASGIApp, Receive, Scope, Send
 
-__all__ = ["Role", "client_role", "require_operator"]
+if TYPE_CHECKING:
+    from app.settings import Settings
+
+__all__ = [
+    "LEASE_HEADER",
+    "AccessGuard",
+    "ControlLease",
+    "LeaseEvent",
+    "LeaseGrant",
+    "LeaseHeader",
+    "LeaseHeldError",
+    "LeaseMonitor",
+    "RateLimiter",
+    "Role",
+    "client_role",
+    "origin_allowed",
+    "require_control",
+    "require_operator",
+]
+
+log = logging.getLogger(__name__)
 
 Role = Literal["operator", "monitor"]
+LEASE_HEADER = "X-CSM-Lease"
+NO_LEASE = "you do not hold the control lease: acquire it (or take over)"
+MUTATING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+# never rate limited: a stop must always get through
+UNLIMITED_PATHS = frozenset({"/api/stop"})
 
 
+# --- roles ---------------------------------------------------------------------------------
 def _is_loopback(host: str | None) -> bool:
     if host in (None, "testclient", "localhost"):
         return True
@@ -30,6 +78,8 @@ def _is_loopback(host: str | None) -> bool:
 
 
 def client_role(conn: Request | WebSocket) -> Role:
+    """``"monitor"`` for a self-declared monitor or a remote client without the operator
+    token; ``"operator"`` otherwise."""
     if conn.headers.get("x-csm-role") == "monitor" or conn.query_params.get("role") == "monitor":
         return "monitor"
     if _is_loopback(conn.client.host if conn.client else None):
@@ -42,9 +92,393 @@ def client_role(conn: Request | WebSocket) -> Role:
 
 
 def require_operator(request: Request) -> None:
-    """Dependency of every route that moves the robot or changes what it will do."""
+    """Dependency: the caller has the operator role (403 for a monitor)."""
     if client_role(request) != "operator":
         raise HTTPException(
             status.HTTP_403_FORBIDDEN,
             "monitor mode is read-only: open the console as an operator to move the robot",
         )
+
+
+# --- the control lease ---------------------------------------------------------------------
+def _now_iso() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+@dataclass(frozen=True)
+class LeaseEvent:
+    """One entry of the lease history (``GET /api/status`` → ``control.events``)."""
+
+    at: str
+    kind: Literal["acquired", "released", "takeover", "expired"]
+    holder: str
+    previous: str | None = None
+
+
+@dataclass(frozen=True)
+class LeaseGrant:
+    """What ``POST /api/session/lease`` and the heartbeat return."""
+
+    lease: str
+    holder: str
+    timeout_s: float
+
+
+@dataclass
+class _Holder:
+    token: str
+    name: str
+    since: str
+    deadline: float
+
+
+class LeaseHeldError(RuntimeError):
+    """Another operator holds a live lease (HTTP 409)."""
+
+    def __init__(self, holder: str, since: str) -> None:
+        super().__init__(
+            f"{holder!r} has control (since {since}): ask them to release it, "
+            'or take over with {"takeover": true}'
+        )
+        self.holder = holder
+
+
+class ControlLease:
+    """The single-operator control lease: one live holder at a time.
+
+    Thread-safe (one lock). Deadlines use ``clock`` (``time.monotonic`` unless a test
+    injects another); the times shown to people are wall-clock UTC. A lease past its
+    deadline is no longer valid; :meth:`sweep` (the :class:`LeaseMonitor`, or the next
+    acquire) releases it and calls ``on_expire`` with the holder's name, outside the lock.
+    """
+
+    HISTORY = 10
+    _ENDED_KEPT = 32
+
+    def __init__(
+        self,
+        timeout_s: float,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        on_expire: Callable[[str], None] | None = None,
+    ) -> None:
+        if not (math.isfinite(timeout_s) and timeout_s > 0):
+            raise ValueError(f"lease timeout must be a positive number of seconds; got {timeout_s}")
+        self.timeout_s = float(timeout_s)
+        self.clock = clock
+        self.on_expire = on_expire
+        self._lock = threading.Lock()
+        self._holder: _Holder | None = None
+        self._events: deque[LeaseEvent] = deque(maxlen=self.HISTORY)
+        # why recent tokens stopped being valid, so their owners can be told
+        self._ended: OrderedDict[str, str] = OrderedDict()
+
+    # internals (call with the lock held)
+    def _record(self, event: LeaseEvent) -> None:
+        self._events.append(event)
+        level = logging.WARNING if event.kind in ("takeover", "expired") else logging.INFO
+        if event.kind == "takeover":
+            log.log(level, "control lease: %r took over from %r", event.holder, event.previous)
+        else:
+            log.log(level, "control lease %s: %r", event.kind, event.holder)
+
+    def _end(self, reason: str) -> None:
+        assert self._holder is not None
+        self._ended[self._holder.token] = reason
+        while len(self._ended) > self._ENDED_KEPT:
+            self._ended.popitem(last=False)
+        self._holder = None
+
+    def _live(self, token: str | None) -> _Holder | None:
+        h = self._holder
+        if h is None or token is None or self.clock() > h.deadline:
+            return None
+        return h if secrets.compare_digest(token.encode(), h.token.encode()) else None
+
+    # public
+    def sweep(self) -> str | None:
+        """Release a lease whose heartbeats stopped; return its holder's name (and call
+        ``on_expire`` with it), or None."""
+        with self._lock:
+            h = self._holder
+            if h is None or self.clock() <= h.deadline:
+                return None
+            self._record(LeaseEvent(_now_iso(), "expired", h.name))
+            self._end(f"it expired: no heartbeat for {self.timeout_s:g} s, so the robot was halted")
+        if self.on_expire is not None:
+            self.on_expire(h.name)
+        return h.name
+
+    def acquire(self, name: str, *, takeover: bool = False) -> LeaseGrant:
+        """A new lease for ``name``.
+
+        Raises:
+            LeaseHeldError: another lease is live and ``takeover`` is false.
+        """
+        self.sweep()
+        with self._lock:
+            old = self._holder
+            if old is not None and not takeover:
+                raise LeaseHeldError(old.name, old.since)
+            token = secrets.token_urlsafe(24)
+            now = _now_iso()
+            if old is not None:
+                self._record(LeaseEvent(now, "takeover", name, previous=old.name))
+                self._end(f"{name!r} took over control at {now}")
+            else:
+                self._record(LeaseEvent(now, "acquired", name))
+            self._holder = _Holder(token, name, now, self.clock() + self.timeout_s)
+            return LeaseGrant(token, name, self.timeout_s)
+
+    def heartbeat(self, token: str | None) -> LeaseGrant | None:
+        """Extend the lease ``token`` by ``timeout_s``; None if it is not the live lease."""
+        with self._lock:
+            h = self._live(token)
+            if h is None:
+                return None
+            h.deadline = self.clock() + self.timeout_s
+            return LeaseGrant(h.token, h.name, self.timeout_s)
+
+    def release(self, token: str | None) -> str | None:
+        """Give the lease up; the holder's name, or None if ``token`` is not the live lease."""
+        with self._lock:
+            h = self._live(token)
+            if h is None:
+                return None
+            self._record(LeaseEvent(_now_iso(), "released", h.name))
+            self._end(f"it was released at {_now_iso()}")
+            return h.name
+
+    def holds(self, token: str | None) -> bool:
+        """``token`` is the live lease."""
+        with self._lock:
+            return self._live(token) is not None
+
+    def refusal(self, token: str | None) -> str:
+        """Why ``token`` may not control the robot (the 409 detail)."""
+        with self._lock:
+            why = self._ended.get(token) if token else None
+            h = self._holder
+            parts = [NO_LEASE]
+            if why:
+                parts.append(f"your lease is no longer valid: {why}")
+            elif token:
+                parts.append(f"the {LEASE_HEADER} header names no live lease")
+            else:
+                parts.append(f"send the lease token in the {LEASE_HEADER} header")
+            if h is not None and self.clock() <= h.deadline:
+                parts.append(f"{h.name!r} has control")
+            return ". ".join(parts)
+
+    def status(self, token: str | None) -> dict[str, Any]:
+        """``control`` of ``GET /api/status``: the holder, whether ``token`` holds it, since
+        when, and the last events."""
+        with self._lock:
+            h = self._holder
+            live = h is not None and self.clock() <= h.deadline
+            return {
+                "holder": h.name if h is not None and live else None,
+                "you": self._live(token) is not None,
+                "since": h.since if h is not None and live else None,
+                "timeout_s": self.timeout_s,
+                "events": [vars(e).copy() for e in self._events],
+            }
+
+
+LeaseHeader = Annotated[
+    str | None,
+    Header(
+        alias=LEASE_HEADER,
+        max_length=128,
+        description="the control lease token from POST /api/session/lease",
+    ),
+]
+
+
+def require_control(request: Request, lease_token: LeaseHeader = None) -> None:
+    """Dependency of every route that moves the robot or changes what it will do: the
+    operator role (else 403) and the live control lease in ``X-CSM-Lease`` (else 409)."""
+    require_operator(request)
+    lease: ControlLease = request.app.state.lease
+    if not lease.holds(lease_token):
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, lease.refusal(lease_token), headers={"X-CSM-Control": "lost"}
+        )
+
+
+class LeaseMonitor:
+    """A thread that sweeps the lease every ``interval_s`` (expiry → ``on_expire``)."""
+
+    def __init__(self, lease: ControlLease, interval_s: float) -> None:
+        self.lease = lease
+        self.interval_s = interval_s
+        self._closing = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="lease-monitor", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        self._closing.set()
+        self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        while not self._closing.wait(self.interval_s):
+            try:
+                self.lease.sweep()
+            except Exception:  # the monitor must outlive a failing halt
+                log.exception("control lease: sweeping the lease failed")
+
+
+# --- transport checks ----------------------------------------------------------------------
+class RateLimiter:
+    """A token bucket per client address: ``rate_per_s`` sustained, ``burst`` at once.
+    ``rate_per_s == 0`` disables it. Keeps at most ``max_clients`` buckets."""
+
+    def __init__(
+        self,
+        rate_per_s: float,
+        burst: int,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        max_clients: int = 4096,
+    ) -> None:
+        self.rate_per_s = rate_per_s
+        self.burst = float(burst)
+        self.clock = clock
+        self.max_clients = max_clients
+        self._lock = threading.Lock()
+        self._buckets: OrderedDict[str, tuple[float, float]] = OrderedDict()  # tokens, at
+
+    def allow(self, client: str) -> bool:
+        """Take one token from ``client``'s bucket; False when it is empty."""
+        if self.rate_per_s <= 0:
+            return True
+        with self._lock:
+            now = self.clock()
+            tokens, at = self._buckets.pop(client, (self.burst, now))
+            tokens = min(self.burst, tokens + (now - at) * self.rate_per_s)
+            ok = tokens >= 1.0
+            self._buckets[client] = (tokens - 1.0 if ok else tokens, now)
+            while len(self._buckets) > self.max_clients:
+                self._buckets.popitem(last=False)
+            return ok
+
+
+def split_host(value: str) -> tuple[str, int | None] | None:
+    """``Host`` header → (host, port), IPv6 in brackets; None if malformed."""
+    value = value.strip().lower()
+    if value.startswith("["):
+        end = value.find("]")
+        if end < 0:
+            return None
+        host, rest = value[: end + 1], value[end + 1 :]
+        if rest and not rest.startswith(":"):
+            return None
+        port_text = rest[1:] if rest else ""
+    else:
+        host, _, port_text = value.partition(":")
+        if ":" in port_text:
+            return None
+    if not host:
+        return None
+    if not port_text:
+        return host, None
+    if not port_text.isdigit() or len(port_text) > 5:
+        return None
+    return host, int(port_text)
+
+
+def host_allowed(value: str | None, allowed: frozenset[str]) -> bool:
+    """The ``Host`` header names one of ``allowed`` ("*" allows any)."""
+    if "*" in allowed:
+        return True
+    parsed = split_host(value or "")
+    return parsed is not None and parsed[0] in allowed
+
+
+def origin_allowed(origin: str | None, settings: Settings, server_port: int | None = None) -> bool:
+    """A WebSocket ``Origin``: absent (a non-browser client), listed in
+    ``allowed_origins``, or http(s)://<an allowed host>[:<the app's port>]."""
+    if origin is None:
+        return True
+    origin = origin.strip().lower()
+    if origin in {o.lower().rstrip("/") for o in settings.allowed_origins}:
+        return True
+    try:
+        parts = urlsplit(origin)
+        port = parts.port
+    except ValueError:
+        return False
+    if parts.scheme not in ("http", "https") or parts.path not in ("", "/") or parts.query:
+        return False
+    parsed = split_host(parts.netloc)
+    if parsed is None or not host_allowed(parsed[0], settings.trusted_hosts):
+        return False
+    port = port if port is not None else (443 if parts.scheme == "https" else 80)
+    ports = {p for p in (settings.port, server_port) if p}
+    return port in ports
+
+
+class AccessGuard:
+    """ASGI middleware: the ``Host`` check (HTTP 400, WebSocket closed with 1008), the
+    WebSocket ``Origin`` check (closed with 1008 before accepting: the handshake gets
+    403) and the rate limit of control requests under ``/api`` (429)."""
+
+    def __init__(self, app: ASGIApp, settings: Settings, limiter: RateLimiter) -> None:
+        self.app = app
+        self.settings = settings
+        self.limiter = limiter
+        self.hosts = settings.trusted_hosts
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        kind = scope["type"]
+        if kind not in ("http", "websocket"):
+            await self.app(scope, receive, send)
+            return
+        headers = Headers(scope=scope)
+        host = headers.get("host")
+        if not host_allowed(host, self.hosts):
+            why = (
+                f"Host {host!r} is not allowed: open the console by one of its allowed "
+                f"names ({', '.join(sorted(self.hosts))}) or add it to allowed_hosts"
+            )
+            await self._refuse(scope, receive, send, 400, why)
+            return
+        if kind == "websocket":
+            server = scope.get("server")
+            port = server[1] if server and len(server) > 1 else None
+            origin = headers.get("origin")
+            if not origin_allowed(origin, self.settings, port):
+                log.warning("refused a WebSocket to %s from Origin %r", scope["path"], origin)
+                await self._refuse(scope, receive, send, 403, f"Origin {origin!r} is not allowed")
+                return
+        elif (
+            scope["method"] in MUTATING
+            and scope["path"].startswith("/api/")
+            and scope["path"] not in UNLIMITED_PATHS
+        ):
+            client = scope.get("client")
+            if not self.limiter.allow(client[0] if client else "unknown"):
+                response = JSONResponse(
+                    {
+                        "detail": (
+                            "too many control requests from this client "
+                            f"(limit {self.limiter.rate_per_s:g}/s, burst "
+                            f"{self.limiter.burst:g}): slow down and retry in a moment"
+                        )
+                    },
+                    status_code=429,
+                    headers={"Retry-After": "1"},
+                )
+                await response(scope, receive, send)
+                return
+        await self.app(scope, receive, send)
+
+    @staticmethod
+    async def _refuse(scope: Scope, receive: Receive, send: Send, code: int, why: str) -> None:
+        if scope["type"] == "websocket":
+            # closing before accepting makes the server reject the handshake (HTTP 403)
+            await send({"type": "websocket.close", "code": 1008, "reason": why[:120]})
+        else:
+            await JSONResponse({"detail": why}, status_code=code)(scope, receive, send)

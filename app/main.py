@@ -7,7 +7,7 @@ import asyncio
 import logging
 import sys
 import threading
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -18,7 +18,8 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from numpy.typing import NDArray
 
-from app.routes import control, preplan, status, trials, ws
+from app.access import AccessGuard, ControlLease, LeaseMonitor, RateLimiter
+from app.routes import control, preplan, session, status, trials, ws
 from app.runtime import ConflictError, Runtime
 from app.scene import (
     CameraPose,
@@ -104,9 +105,21 @@ def _start_scene(app: FastAPI, settings: Settings, runtime: Runtime) -> None:
     app.state.viser_url = f"http://{host}:{scene.port}"
 
 
+def _halt_on_expiry(runtime: Runtime) -> Callable[[str], None]:
+    def halt(holder: str) -> None:
+        log.warning("control lease of %r expired (no heartbeat): halting the robot", holder)
+        try:
+            runtime.call(runtime.stop)
+        except (ConflictError, TimeoutError) as exc:
+            log.error("halting the robot after the lease expired failed: %s", exc)
+
+    return halt
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The FastAPI app on the simulated rig described by ``settings``."""
     settings = settings or Settings()
+    lease = ControlLease(settings.lease_timeout_s)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -129,11 +142,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.scene = None
         runtime.start()
         publisher.start()
+        # a lease whose heartbeats stop halts the robot (category-1 stop, latched)
+        lease.on_expire = _halt_on_expiry(runtime)
+        monitor = LeaseMonitor(lease, interval_s=min(0.1, settings.lease_timeout_s / 5))
+        monitor.start()
         if settings.viser:
             _start_scene(app, settings, runtime)
         try:
             yield
         finally:
+            monitor.close()
+            lease.on_expire = None
             if app.state.scene is not None:
                 closing, thread = app.state.scene_stop
                 closing.set()
@@ -152,7 +171,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         redoc_url=None,
     )
     app.state.settings = settings
-    for module in (status, preplan, control, trials, ws):
+    app.state.lease = lease
+    # Host (DNS rebinding), WebSocket Origin (cross-site hijacking), rate limit
+    app.add_middleware(
+        AccessGuard,
+        settings=settings,
+        limiter=RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst),
+    )
+    for module in (status, session, preplan, control, trials, ws):
         app.include_router(module.router)
 
     @app.exception_handler(ConflictError)

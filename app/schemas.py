@@ -16,6 +16,9 @@ __all__ = [
     "ActionResult",
     "ClickTarget",
     "ControlConfig",
+    "ControlInfo",
+    "LeaseGranted",
+    "LeaseRequest",
     "MarkerTarget",
     "PointTarget",
     "PreplanLoad",
@@ -46,8 +49,23 @@ class PreplanStart(Strict):
 
 class PreplanLoad(Strict):
     name: str | None = Field(
-        None, max_length=200, description="a saved pre-plan's file name (default: newest)"
+        None,
+        max_length=200,
+        pattern=r"^[\w.-]+\.json$",
+        description="a saved pre-plan's file name (default: newest)",
     )
+
+
+class LeaseRequest(Strict):
+    """``POST /api/session/lease``."""
+
+    name: str = Field(
+        min_length=1,
+        max_length=40,
+        pattern=r"^[^\x00-\x1f\x7f]+$",
+        description="who asks, for the log and the other consoles (e.g. 'browser 3f2a')",
+    )
+    takeover: bool = Field(False, description="revoke another operator's live lease")
 
 
 class ClickTarget(Strict):
@@ -87,6 +105,12 @@ class TrialRequest(Strict):
     speed_mm_s: float | None = Field(None, gt=0, le=200)
     path: FREEHAND_PATHS | None = None
     duration_s: float | None = Field(None, gt=0, le=120)
+
+
+class LeaseGranted(BaseModel):
+    lease: str = Field(description="the token to send in X-CSM-Lease")
+    holder: str
+    timeout_s: float = Field(description="heartbeat at least this often (best: every 1 s)")
 
 
 class TrialCreated(BaseModel):
@@ -159,8 +183,24 @@ class ViserInfo(BaseModel):
     url: str
 
 
+class LeaseEventInfo(BaseModel):
+    at: str = Field(description="UTC, ISO 8601")
+    kind: Literal["acquired", "released", "takeover", "expired"]
+    holder: str
+    previous: str | None = Field(None, description="takeover: whose lease was revoked")
+
+
+class ControlInfo(BaseModel):
+    holder: str | None = Field(description="who holds the control lease (null: nobody)")
+    you: bool = Field(description="the X-CSM-Lease header of this request is the live lease")
+    since: str | None
+    timeout_s: float
+    events: list[LeaseEventInfo] = Field(description="the last 10 lease events, oldest first")
+
+
 class Status(BaseModel):
     role: Literal["operator", "monitor"]
+    control: ControlInfo
     state: str
     message: str
     stopped: bool

@@ -48,7 +48,11 @@ class Settings(BaseSettings):
     gain: float = Field(5.0, gt=0, le=20, allow_inf_nan=False)
     kalman: bool = True
     stop_decel_rad_s2: float = Field(
-        20.0, gt=0, le=100, allow_inf_nan=False, description="category-1 stop deceleration"
+        30.0,
+        gt=0,
+        le=100,
+        allow_inf_nan=False,
+        description="category-1 stop deceleration (capped at the rig's acceleration limit)",
     )
     gil_switch_interval_s: float = Field(
         0.0005,
@@ -60,6 +64,26 @@ class Settings(BaseSettings):
     operator_token: str | None = Field(
         None, description="required to operate from a non-loopback client"
     )
+    allowed_hosts: tuple[str, ...] = Field(
+        ("127.0.0.1", "localhost", "[::1]"),
+        description="names the Host header may carry (DNS rebinding); the bind host is "
+        'added; "*" allows any',
+    )
+    allowed_origins: tuple[str, ...] = Field(
+        (),
+        description="extra WebSocket Origins allowed besides http(s)://<allowed host>:<port>",
+    )
+    lease_timeout_s: float = Field(
+        3.0,
+        ge=0.2,
+        le=3600,
+        allow_inf_nan=False,
+        description="the control lease ends (and the robot halts) without a heartbeat this long",
+    )
+    rate_limit_per_s: float = Field(
+        20.0, ge=0, le=10_000, allow_inf_nan=False, description="control requests/s per client"
+    )
+    rate_limit_burst: int = Field(40, ge=1, le=100_000, description="token bucket size")
 
     @field_validator("host")
     @classmethod
@@ -72,6 +96,29 @@ class Settings(BaseSettings):
                     f"host must be an IP address or 'localhost'; got {host!r}"
                 ) from exc
         return host
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _valid_hosts(cls, hosts: tuple[str, ...]) -> tuple[str, ...]:
+        out = []
+        for host in hosts:
+            name = host.strip().lower()
+            if name == "*":
+                out.append(name)
+                continue
+            ipv6 = name.startswith("[") and name.endswith("]")
+            if not name or (":" in name and not ipv6) or any(c in name for c in "/@ "):
+                raise ValueError(f"allowed_hosts: {host!r} is not a host name (no port)")
+            out.append(name)
+        return tuple(out)
+
+    @property
+    def trusted_hosts(self) -> frozenset[str]:
+        """``allowed_hosts`` plus the bind address (unless it is a wildcard)."""
+        hosts = set(self.allowed_hosts)
+        if self.host not in ("0.0.0.0", "::"):
+            hosts.add(f"[{self.host}]" if ":" in self.host else self.host)
+        return frozenset(hosts)
 
     @property
     def is_loopback(self) -> bool:

@@ -1,7 +1,17 @@
 // csm-console browser UI — entry point. Wires the REST API, the telemetry and camera
 // WebSockets, the camera views, the live plots, the controls and the trials runner.
 
-import { api, describeError, isMonitor, ReconnectingSocket, setMonitor } from "./js/api.js";
+import {
+  api,
+  describeError,
+  getLease,
+  hasControl,
+  isMonitor,
+  onControlLost,
+  ReconnectingSocket,
+  setLease,
+  setMonitor,
+} from "./js/api.js";
 import { CameraView } from "./js/camera.js";
 import { LivePlots } from "./js/plots.js";
 import { Trials } from "./js/trials.js";
@@ -68,7 +78,7 @@ $("error-dismiss").addEventListener("click", () => {
 
 /** Run an operator action; errors go to the message area. Returns the response or undefined. */
 async function act(context, method, path, body, btn) {
-  if (isMonitor()) return undefined;
+  if (!hasControl()) return undefined;
   if (btn) btn.disabled = true;
   try {
     const res = await api(method, path, body);
@@ -100,8 +110,193 @@ function applyRole() {
   for (const el of document.querySelectorAll(".op-only button, button.op-only, .op-only input, .op-only select")) {
     if (mon) el.disabled = true;
   }
-  for (const cam of cams) cam.setClickable(!mon);
+  for (const cam of cams) cam.setClickable(hasControl());
   for (const el of $("config-form").elements) if (mon) el.disabled = true;
+  refreshTargetHint();
+}
+
+// ---------------------------------------------------------------- control lease
+//
+// An operator page acquires the control lease on load, heartbeats it every second and
+// sends it with every request (js/api.js). Without it (someone else has control, or the
+// lease was taken over or expired) the page offers no controls but STOP, and a banner
+// with a button to take control. Monitors never ask for the lease.
+
+const LEASE_KEY = "csm-lease";
+const HEARTBEAT_MS = 1000;
+
+const control = {
+  name: null,
+  state: "none", // none | acquiring | held | busy (another operator has it) | lost
+  why: "",
+  holder: null, // from the status poll
+  timer: null,
+};
+
+function leaseName() {
+  let name = sessionStorage.getItem(`${LEASE_KEY}-name`);
+  if (!name) {
+    const id = Array.from(crypto.getRandomValues(new Uint8Array(2)), (b) => b.toString(16).padStart(2, "0")).join("");
+    name = `browser ${id}`;
+    sessionStorage.setItem(`${LEASE_KEY}-name`, name);
+  }
+  return name;
+}
+
+function holdLease(token, holder) {
+  setLease(token);
+  sessionStorage.setItem(LEASE_KEY, token);
+  control.state = "held";
+  control.why = "";
+  control.holder = holder;
+  clearInterval(control.timer);
+  control.timer = setInterval(heartbeat, HEARTBEAT_MS);
+  refreshControl();
+}
+
+function dropLease(state, why) {
+  const had = getLease() !== null;
+  setLease(null);
+  sessionStorage.removeItem(LEASE_KEY);
+  clearInterval(control.timer);
+  control.timer = null;
+  control.state = state;
+  control.why = why || "";
+  refreshControl();
+  return had;
+}
+
+async function acquire(takeover = false) {
+  if (isMonitor()) return;
+  control.state = "acquiring";
+  refreshControl();
+  try {
+    const res = await api("POST", "/api/session/lease", { name: control.name, takeover });
+    holdLease(res.lease, res.holder);
+    if (takeover) showInfo("You have control.");
+  } catch (err) {
+    if (err.status === 403) {
+      setMonitor(true);
+      dropLease("none");
+      applyRole();
+    } else if (err.status === 409) {
+      dropLease("busy", typeof err.detail === "string" ? err.detail : "");
+    } else {
+      // server unreachable or busy: try again shortly
+      dropLease("none", describeError(err).text);
+      setTimeout(() => {
+        if (!isMonitor() && control.state === "none") acquire(false);
+      }, 2000);
+    }
+  }
+  pollSoon();
+}
+
+async function heartbeat() {
+  const token = getLease();
+  if (!token) return;
+  try {
+    await api("POST", "/api/session/heartbeat");
+  } catch (err) {
+    // 409: lost (onControlLost has run); a network error: the next beat retries, and the
+    // server halts the robot if the beats stay away longer than the lease timeout
+    if (err.status === 409 && getLease() === token) lost(err.detail);
+  }
+}
+
+/** The lease was revoked (a takeover) or expired: say why, offer to take control. */
+function lost(detail) {
+  if (control.state !== "held") return;
+  let why = typeof detail === "string" ? detail : "";
+  // the server's detail: "you do not hold …. your lease is no longer valid: <why>. …"
+  const m = /no longer valid: (.*?)(?:\. '|\.?$)/.exec(why);
+  if (m) why = m[1];
+  dropLease("lost", why);
+}
+onControlLost(lost);
+
+/** Resume this tab's lease after a reload, else acquire one (never as a monitor). */
+async function startControl() {
+  if (isMonitor()) return;
+  control.name = leaseName();
+  const saved = sessionStorage.getItem(LEASE_KEY);
+  if (saved) {
+    setLease(saved);
+    try {
+      const res = await api("POST", "/api/session/heartbeat");
+      holdLease(saved, res.holder);
+      return;
+    } catch {
+      setLease(null);
+      sessionStorage.removeItem(LEASE_KEY);
+    }
+  }
+  await acquire(false);
+}
+
+function releaseOnExit() {
+  const token = getLease();
+  if (!token) return;
+  // keepalive: the request outlives the page
+  fetch("/api/session/lease", { method: "DELETE", headers: { "X-CSM-Lease": token }, keepalive: true }).catch(() => {});
+  dropLease("none");
+}
+window.addEventListener("pagehide", releaseOnExit);
+window.addEventListener("pageshow", (ev) => {
+  if (ev.persisted && !isMonitor() && !getLease()) acquire(false);
+});
+
+$("control-take").addEventListener("click", () => acquire(true));
+
+/** The holder badge, the control banner, and every control's enabled state. */
+function refreshControl() {
+  const mine = hasControl();
+  document.body.classList.toggle("no-control", !mine && !isMonitor());
+  const badge = $("control-holder");
+  const holder = control.holder;
+  if (mine) {
+    badge.textContent = `control: you (${control.name})`;
+    badge.dataset.control = "you";
+  } else if (holder) {
+    badge.textContent = `control: ${holder}`;
+    badge.dataset.control = "other";
+  } else {
+    badge.textContent = "control: nobody";
+    badge.dataset.control = "nobody";
+  }
+  badge.title = mine
+    ? "You hold the control lease: this page may move the robot."
+    : holder
+      ? `${holder} holds the control lease.`
+      : "Nobody holds the control lease.";
+
+  const banner = $("control-banner");
+  const text = $("control-text");
+  const take = $("control-take");
+  banner.classList.toggle("lost", control.state === "lost");
+  banner.setAttribute("role", control.state === "lost" ? "alert" : "status");
+  if (isMonitor() || mine) {
+    banner.hidden = true;
+  } else if (control.state === "acquiring") {
+    banner.hidden = false;
+    text.textContent = "Requesting control…";
+    take.hidden = true;
+  } else {
+    banner.hidden = false;
+    take.hidden = false;
+    const other = holder && holder !== control.name ? holder : null;
+    take.textContent = other ? "Take over" : "Take control";
+    if (control.state === "lost") {
+      text.textContent = `You lost control: ${control.why || "your lease ended"}. The controls are off until you take control again (STOP still works).`;
+    } else if (other) {
+      text.textContent = `${other} has control — this page can watch and STOP, but not operate.`;
+    } else {
+      text.textContent = "Nobody has control — take it to operate the robot.";
+    }
+  }
+  for (const cam of cams) cam.setClickable(mine);
+  trials.render();
+  refreshControls();
   refreshTargetHint();
 }
 
@@ -209,6 +404,31 @@ function refreshControls() {
   ti.textContent = tracking ? "Tracking the target — servoing." : trial ? "A trial is running." : hasTarget ? "Target set — ready to track." : "No target set.";
   ti.classList.toggle("ok", tracking);
   if (isMonitor()) return;
+  if (!hasControl()) {
+    // no lease: STOP only (it stays enabled: any operator may stop)
+    const why = "you do not have control: take it in the banner above";
+    for (const el of document.querySelectorAll(".op-only button:not(#stop-btn), button.op-only:not(#stop-btn)")) {
+      if (el.id === "control-take") continue;
+      el.disabled = true;
+      el.title = why;
+    }
+    for (const el of $("config-form").elements) el.disabled = true;
+    for (const el of $("trial-form").elements) el.disabled = true;
+    $("config-reason").textContent = "Take control to change the settings.";
+    document.body.dataset.controlsOff = "1";
+    return;
+  }
+  if (document.body.dataset.controlsOff === "1") {
+    // control (re)gained: what the no-lease branch above turned off comes back
+    delete document.body.dataset.controlsOff;
+    for (const el of $("trial-form").elements) el.disabled = false;
+    trials.updateFormFields();
+    $("trial-run").disabled = trialRunning();
+    for (const id of ["target-ring", "target-clear", "trial-cancel"]) {
+      $(id).disabled = false;
+      $(id).title = "";
+    }
+  }
 
   const set = (id, disabled, why) => {
     const b = $(id);
@@ -328,7 +548,7 @@ function refreshTargetHint() {
   hint.classList.remove("hint-action");
   if (pending) {
     const other = pending.epipolar ? pending.epipolar.camera : 1 - pending.camera;
-    hint.innerHTML = isMonitor()
+    hint.innerHTML = !hasControl()
       ? `First click in camera ${pending.camera}; waiting for the second in camera ${other}.`
       : `<b>Now click the same point in camera ${other}</b> — along the green epipolar line. (First click in camera ${pending.camera} at ${pending.u.toFixed(1)}, ${pending.v.toFixed(1)} px.)`;
     hint.classList.add("hint-action");
@@ -339,7 +559,7 @@ function refreshTargetHint() {
   if (mode === "marker") hint.textContent = `Target: the ring marker${pm}.`;
   else if (mode === "pixels") hint.textContent = `Target: clicked point${pm}.`;
   else if (mode && mode !== "none") hint.textContent = `Target: ${mode}${pm}.`;
-  else hint.textContent = isMonitor() ? "Target: none." : "Target: none. Click a point in one camera, then the same point in the other — or track the ring marker.";
+  else hint.textContent = !hasControl() ? "Target: none." : "Target: none. Click a point in one camera, then the same point in the other — or track the ring marker.";
 }
 
 function applyTargetResponse(res) {
@@ -354,7 +574,7 @@ function applyTargetResponse(res) {
 }
 
 async function onCameraClick(camera, u, v) {
-  if (isMonitor()) return;
+  if (!hasControl()) return;
   const tgt = currentTarget();
   const first = !(tgt && tgt.pending);
   if (first) {
@@ -495,9 +715,10 @@ async function poll() {
   clearTimeout(pollTimer);
   pollTimer = null;
   try {
+    const sent = getLease();
     const st = await api("GET", "/api/status");
     ui.statusOk = true;
-    onStatus(st);
+    onStatus(st, sent);
   } catch (err) {
     if (err.status === 0 || err.status >= 500) ui.statusOk = false;
     else console.warn("status", err);
@@ -511,15 +732,35 @@ function pollSoon() {
   pollTimer = setTimeout(poll, 80);
 }
 
-function onStatus(st) {
+function onStatus(st, sentLease) {
   const wasMonitor = isMonitor();
   if (st.role === "monitor") setMonitor(true);
   if (isMonitor() !== wasMonitor) {
+    dropLease("none");
     applyRole();
     for (const s of sockets) s.restart();
     trials.render();
   }
   ui.status = st;
+  if (st.control) {
+    const changed = st.control.holder !== control.holder;
+    control.holder = st.control.holder;
+    // the status was asked with our current lease and says it is not ours: lost
+    if (sentLease && sentLease === getLease() && !st.control.you) {
+      const last = (st.control.events || []).slice(-1)[0];
+      const why =
+        last && last.kind === "takeover"
+          ? `${last.holder} took over control at ${new Date(last.at).toLocaleTimeString()}`
+          : last && last.kind === "expired"
+            ? "the lease expired (no heartbeat in time), so the robot was halted"
+            : "your lease is no longer valid";
+      lost(why);
+    } else if (changed) {
+      // someone else took or gave up control since: the banner tells the news
+      if (["busy", "lost", "none"].includes(control.state)) control.state = control.holder ? "busy" : "none";
+      refreshControl();
+    }
+  }
   if (st.rig) $("rig-id").textContent = `${st.rig.kind ?? ""} ${st.rig.id ?? ""}`.trim() || "—";
   // when telemetry is down the status poll carries the state
   if (!ui.telConnected || performance.now() - ui.telAt > 2000) {
@@ -601,6 +842,7 @@ const sockets = [
 ];
 
 applyRole();
+refreshControl();
 setState(null, "connecting…", false, null);
 $("state").textContent = "CONNECTING";
-poll();
+startControl().finally(poll);

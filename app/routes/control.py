@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from fastapi import APIRouter, Depends
 
-from app.access import require_operator
+from app.access import require_control, require_operator
 from app.deps import RuntimeDep
 from app.runtime import ControlSettings, TargetStatus
 from app.schemas import (
@@ -20,7 +20,7 @@ from app.schemas import (
 )
 
 router = APIRouter(prefix="/api", tags=["control"])
-operator = [Depends(require_operator)]
+operator = [Depends(require_control)]  # the operator role and the control lease
 
 
 def _target_info(target: TargetStatus) -> dict[str, Any]:
@@ -63,10 +63,11 @@ def stop_tracking(runtime: RuntimeDep) -> ActionResult:
     return ActionResult(detail="tracking stopped: decelerating to rest")
 
 
-@router.post("/stop", dependencies=operator)
+@router.post("/stop", dependencies=[Depends(require_operator)])
 def stop(runtime: RuntimeDep) -> ActionResult:
     """Category-1 stop (decelerate, then disable), latched until reset. Not a certified
-    emergency stop. Monitors are read-only: they cannot stop either."""
+    emergency stop. Any operator may stop, with or without the control lease; monitors
+    are read-only: they cannot stop."""
     runtime.call(runtime.stop)
     return ActionResult(detail="stopping: decelerating, then disabled until reset")
 

@@ -6,12 +6,12 @@ from typing import Any
 
 from fastapi import APIRouter, Depends, status
 
-from app.access import require_operator
+from app.access import require_control
 from app.deps import RuntimeDep
 from app.schemas import ActionResult, PreplanLoad, PreplanStart
 
 router = APIRouter(prefix="/api/preplan", tags=["preplan"])
-operator = [Depends(require_operator)]
+operator = [Depends(require_control)]  # the operator role and the control lease
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, dependencies=operator)

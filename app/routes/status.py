@@ -9,7 +9,7 @@ from typing import Annotated, Any
 import numpy as np
 from fastapi import APIRouter, Query, Request
 
-from app.access import client_role
+from app.access import ControlLease, LeaseHeader, client_role
 from app.deps import PublisherDep, RuntimeDep
 from app.schemas import Status
 
@@ -17,12 +17,17 @@ router = APIRouter(prefix="/api", tags=["status"])
 
 
 @router.get("/status", response_model=Status)
-def get_status(request: Request, runtime: RuntimeDep) -> dict[str, Any]:
-    """State, rig, pre-plan, target, tracking, faults and the caller's role."""
+def get_status(
+    request: Request, runtime: RuntimeDep, lease_token: LeaseHeader = None
+) -> dict[str, Any]:
+    """State, rig, pre-plan, target, tracking, faults, the caller's role and who holds
+    the control lease (``you``: the caller's ``X-CSM-Lease`` is the live lease)."""
     viser = request.app.state.viser_url
+    lease: ControlLease = request.app.state.lease
     return {
         **runtime.status(),
         "role": client_role(request),
+        "control": lease.status(lease_token),
         "viser": {"url": viser} if viser else None,
     }
 

@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, status
+from fastapi import APIRouter, Depends, HTTPException, Path, status
 from fastapi.responses import StreamingResponse
 
-from app.access import require_operator
+from app.access import require_control
 from app.deps import RuntimeDep
 from app.runtime import TrialParams
 from app.schemas import ActionResult, Trial, TrialCreated, TrialRequest
 
 router = APIRouter(prefix="/api/trials", tags=["trials"])
-operator = [Depends(require_operator)]
+operator = [Depends(require_control)]  # the operator role and the control lease
+# SQLite integers are 64-bit: a larger id is a 422, not an overflow
+TrialId = Annotated[int, Path(ge=1, le=2**53, description="a trial's id")]
 
 
 @router.post(
@@ -45,7 +47,7 @@ def _trial_or_404(runtime: RuntimeDep, trial_id: int) -> dict[str, Any]:
 
 
 @router.get("/{trial_id}.csv", response_class=StreamingResponse)
-def trial_csv(trial_id: int, runtime: RuntimeDep) -> StreamingResponse:
+def trial_csv(trial_id: TrialId, runtime: RuntimeDep) -> StreamingResponse:
     """Every recorded cycle of the trial as CSV."""
     _trial_or_404(runtime, trial_id)
     lines: Iterator[str] = runtime.store.csv(trial_id, runtime.n_cameras)
@@ -57,13 +59,13 @@ def trial_csv(trial_id: int, runtime: RuntimeDep) -> StreamingResponse:
 
 
 @router.get("/{trial_id}", response_model=Trial)
-def get_trial(trial_id: int, runtime: RuntimeDep) -> dict[str, Any]:
+def get_trial(trial_id: TrialId, runtime: RuntimeDep) -> dict[str, Any]:
     trial = _trial_or_404(runtime, trial_id)
     return {**trial, "series": runtime.store.series(trial_id)}
 
 
 @router.delete("/{trial_id}", dependencies=operator)
-def delete_trial(trial_id: int, runtime: RuntimeDep) -> ActionResult:
+def delete_trial(trial_id: TrialId, runtime: RuntimeDep) -> ActionResult:
     try:
         found = runtime.store.delete(trial_id)
     except RuntimeError as exc:

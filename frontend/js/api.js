@@ -3,6 +3,10 @@
 // Monitor mode (?monitor in the URL, or the server reporting role "monitor") adds the
 // header `X-CSM-Role: monitor` to every fetch and `?role=monitor` to every WebSocket
 // URL: a self-declared downgrade to read-only.
+//
+// Control lease: an operator page that holds the lease (see app.js) sends its token in
+// `X-CSM-Lease` with every request. A 409 marked `X-CSM-Control: lost` means the lease
+// is gone (taken over, expired): the listeners of onControlLost() are told.
 
 const params = new URLSearchParams(location.search);
 let monitor = params.has("monitor") || params.get("role") === "monitor";
@@ -15,13 +19,36 @@ export function setMonitor(on) {
   monitor = monitor || on; // a downgrade is never undone by the page itself
 }
 
+let lease = null; // the control lease token while this page holds it
+const lostListeners = [];
+
+/** The control lease token to send (null: none). */
+export function setLease(token) {
+  lease = token || null;
+}
+
+export function getLease() {
+  return lease;
+}
+
+/** This page may move the robot: an operator holding the control lease. */
+export function hasControl() {
+  return !monitor && lease !== null;
+}
+
+/** Call fn(detail) when a request made with the lease is refused because it is lost. */
+export function onControlLost(fn) {
+  lostListeners.push(fn);
+}
+
 /** An API error that carries what the server said. */
 export class ApiError extends Error {
-  constructor(status, detail, path) {
+  constructor(status, detail, path, control = null) {
     super(typeof detail === "string" ? detail : JSON.stringify(detail));
     this.status = status;
     this.detail = detail;
     this.path = path;
+    this.control = control; // "lost": refused for want of the control lease
   }
 }
 
@@ -32,6 +59,8 @@ export class ApiError extends Error {
 export async function api(method, path, body) {
   const headers = { Accept: "application/json" };
   if (monitor) headers["X-CSM-Role"] = "monitor";
+  const sent = monitor ? null : lease;
+  if (sent) headers["X-CSM-Lease"] = sent;
   const init = { method, headers, cache: "no-store" };
   if (body !== undefined) {
     headers["Content-Type"] = "application/json";
@@ -54,7 +83,9 @@ export async function api(method, path, body) {
   }
   if (!res.ok) {
     const detail = data && typeof data === "object" && "detail" in data ? data.detail : data || res.statusText;
-    throw new ApiError(res.status, detail, path);
+    const control = res.headers.get("X-CSM-Control");
+    if (control === "lost" && sent && sent === lease) for (const fn of lostListeners) fn(detail);
+    throw new ApiError(res.status, detail, path, control);
   }
   return data;
 }
@@ -160,16 +191,26 @@ export function describeError(err) {
   }
   const titles = {
     0: "Server unreachable",
+    400: "Bad request",
     403: "Not allowed — view-only",
     404: "Not found",
     409: "Not possible right now",
     422: "Invalid input",
+    429: "Too many requests",
   };
   const hints = {
     0: "Check that `csm-console serve` is running and the network is up; the page retries on its own.",
     403: "This console is in monitor (view-only) mode. Use an operator console to move the robot or change settings.",
     422: "Correct the values named above and try again.",
+    429: "Wait a moment and try again.",
   };
+  if (err.control === "lost") {
+    return {
+      title: "You do not have control",
+      text,
+      hint: "Take control with the button in the control banner (STOP works without it).",
+    };
+  }
   const title = titles[err.status] || `Error ${err.status}`;
   return { title, text, hint: hints[err.status] || "" };
 }

@@ -1,7 +1,7 @@
 // Trials: the run form, the running trial's progress, the results table (ours beside the
 // paper's published number) and one trial's error series.
 
-import { api, isMonitor } from "./api.js";
+import { api, hasControl, isMonitor } from "./api.js";
 import { TrialPlot } from "./plots.js";
 
 const esc = (s) =>
@@ -193,7 +193,7 @@ export class Trials {
   }
 
   async submit() {
-    if (isMonitor()) return;
+    if (!hasControl()) return;
     const btn = document.getElementById("trial-run");
     btn.disabled = true;
     try {
@@ -204,11 +204,12 @@ export class Trials {
     } catch (err) {
       this.onError(err, "Could not start the trial");
     } finally {
-      btn.disabled = this.running !== null;
+      btn.disabled = this.running !== null || !hasControl();
     }
   }
 
   async cancel() {
+    if (!hasControl()) return;
     try {
       await api("POST", "/api/trials/cancel");
     } catch (err) {
@@ -222,7 +223,7 @@ export class Trials {
     this.running = trial && typeof trial === "object" ? trial : null;
     const r = this.running;
     this.runningEl.hidden = !r;
-    document.getElementById("trial-run").disabled = r !== null;
+    document.getElementById("trial-run").disabled = r !== null || !hasControl();
     document.getElementById("trial-form-note").textContent = r
       ? "A trial is running — cancel it or wait for it to finish."
       : "Needs a loaded pre-plan and an idle robot.";
@@ -285,7 +286,7 @@ export class Trials {
       const pub = paperCell(t, this.paper);
       const running = t.status === "running";
       const del =
-        !isMonitor() && !running
+        hasControl() && !running
           ? `<button class="btn-icon btn-del" type="button" data-action="delete" data-id="${esc(t.id)}" title="delete trial #${esc(t.id)}">Delete</button>`
           : "";
       return `<tr data-id="${esc(t.id)}" class="${this.selected === t.id ? "selected" : ""}" tabindex="0">
@@ -316,6 +317,7 @@ export class Trials {
   }
 
   async remove(id) {
+    if (!hasControl()) return;
     if (!window.confirm(`Delete trial #${id} and its recording? This cannot be undone.`)) return;
     try {
       await api("DELETE", `/api/trials/${encodeURIComponent(id)}`);

@@ -5,9 +5,11 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from app.main import create_app
@@ -32,14 +34,42 @@ def data_dir(tmp_path: Path, sim_rig_and_preplan) -> Path:
 
 
 def console_settings(data_dir: Path, **overrides: object) -> Settings:
-    return Settings(data_dir=data_dir, viser=False, **overrides)  # type: ignore[arg-type]
+    """Test settings: no viser; TestClient's Host "testserver" allowed; a control lease
+    that outlives a test without heartbeats (tests of the expiry pass a short one)."""
+    base: dict[str, object] = {
+        "data_dir": data_dir,
+        "viser": False,
+        "allowed_hosts": ("127.0.0.1", "localhost", "[::1]", "testserver"),
+        "lease_timeout_s": 600.0,
+    }
+    return Settings(**{**base, **overrides})  # type: ignore[arg-type]
+
+
+def acquire_lease(client: TestClient, name: str = "pytest", takeover: bool = False) -> str:
+    """Take the control lease and send its token with every later request of ``client``."""
+    r = client.post("/api/session/lease", json={"name": name, "takeover": takeover})
+    assert r.status_code == 200, r.text
+    token: str = r.json()["lease"]
+    client.headers["X-CSM-Lease"] = token
+    return token
+
+
+@contextmanager
+def operator_client(app: FastAPI, lease: bool = True) -> Iterator[TestClient]:
+    """A started TestClient of ``app`` holding the control lease (unless ``lease`` is
+    false), once the control loop runs."""
+    with TestClient(app) as c:
+        wait_for(lambda: c.get("/api/status").json()["state"] != "starting", 10.0)
+        if lease:
+            acquire_lease(c)
+        yield c
 
 
 @pytest.fixture
 def client(data_dir: Path) -> Iterator[TestClient]:
-    """The console on the simulated rig (real-time loop thread), pre-plan loaded."""
-    with TestClient(create_app(console_settings(data_dir))) as c:
-        wait_for(lambda: c.get("/api/status").json()["state"] != "starting", 5.0)
+    """The console on the simulated rig (real-time loop thread), pre-plan loaded; the
+    client holds the control lease."""
+    with operator_client(create_app(console_settings(data_dir))) as c:
         yield c
 
 

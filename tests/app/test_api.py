@@ -179,9 +179,10 @@ def test_load_a_saved_preplan(client: TestClient) -> None:
     saved = status(client)["preplan"]["saved"]
     r = client.post("/api/preplan/load", json={"name": saved[0]})
     assert r.status_code == 200 and r.json()["data"]["name"] == saved[0]
-    for name in ("../etc/passwd", "missing.json"):
-        r = client.post("/api/preplan/load", json={"name": name})
-        assert r.status_code == 422 and "no saved pre-plan" in r.json()["detail"]
+    r = client.post("/api/preplan/load", json={"name": "../etc/passwd"})
+    assert r.status_code == 422  # not a file name (the schema's pattern)
+    r = client.post("/api/preplan/load", json={"name": "missing.json"})
+    assert r.status_code == 422 and "no saved pre-plan" in r.json()["detail"]
     samples = client.get("/api/preplan/samples").json()
     assert len(samples["X_mm"]) > 300 and len(samples["uv"]) == 2
 

@@ -6,10 +6,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from fastapi.testclient import TestClient
-
 from app.main import create_app
-from tests.app.conftest import console_settings, save_preplan, wait_for
+from tests.app.conftest import console_settings, operator_client, save_preplan, wait_for
 
 RIG_FILE = Path(__file__).resolve().parents[2] / "docs" / "rig-emulator.toml"
 
@@ -17,7 +15,7 @@ RIG_FILE = Path(__file__).resolve().parents[2] / "docs" / "rig-emulator.toml"
 def test_track_and_stop_over_the_serial_link(tmp_path: Path, sim_rig_and_preplan) -> None:
     data = tmp_path / "data"
     save_preplan(data, sim_rig_and_preplan[2], "emulator-paper-seed0")
-    with TestClient(create_app(console_settings(data, rig_file=RIG_FILE))) as client:
+    with operator_client(create_app(console_settings(data, rig_file=RIG_FILE))) as client:
         st = wait_for(lambda: (s := client.get("/api/status").json())["state"] == "idle" and s, 10)
         assert st["rig"]["kind"] == "emulator" and st["preplan"]["loaded"]
         serial = st["rig"]["hardware"]["serial"]
