@@ -47,9 +47,12 @@ def _get(url: str) -> dict[str, Any]:
     return data
 
 
-def _post(url: str, body: dict[str, Any]) -> dict[str, Any]:
+def _post(url: str, body: dict[str, Any], headers: dict[str, str] | None = None) -> dict[str, Any]:
     req = urllib.request.Request(
-        url, json.dumps(body).encode(), {"content-type": "application/json"}, method="POST"
+        url,
+        json.dumps(body).encode(),
+        {"content-type": "application/json", **(headers or {})},
+        method="POST",
     )
     with urllib.request.urlopen(req, timeout=5) as r:
         data: dict[str, Any] = json.loads(r.read())
@@ -102,7 +105,12 @@ class BenchResult:
 def run(n_clients: int = 10, seconds: float = 20.0) -> BenchResult:
     port, viser_port = _free_port(), _free_port()
     with tempfile.TemporaryDirectory(prefix="csm-bench-") as data:
-        env = {**os.environ, "CSM_VISER_PORT": str(viser_port), "OPENBLAS_NUM_THREADS": "1"}
+        env = {
+            **os.environ,
+            "CSM_VISER_PORT": str(viser_port),
+            "OPENBLAS_NUM_THREADS": "1",
+            "CSM_LEASE_TIMEOUT_S": "3600",  # the bench holds control without heartbeats
+        }
         cmd = [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--data-dir", data]
         proc = subprocess.Popen(cmd, env=env, cwd=Path(__file__).resolve().parents[1])
         try:
@@ -127,7 +135,8 @@ def _bench(host: str, n_clients: int, seconds: float) -> BenchResult:
         time.sleep(0.2)
     period = float(status["rig"]["period_s"])
     n_cameras = len(status["rig"]["cameras"])
-    _post(f"{base}/api/preplan", {})  # the robot moves, the detector works
+    lease = _post(f"{base}/api/session/lease", {"name": "bench-console"})["lease"]
+    _post(f"{base}/api/preplan", {}, {"X-CSM-Lease": lease})  # the robot moves, the detector works
     time.sleep(2.0)
     cycles = int(seconds / period)
     phases: list[dict[str, Any]] = []
