@@ -121,6 +121,14 @@ class TargetStatus:
     point_mm: FloatArray | None = None  # triangulated, shape (3,), mm
     pending: dict[str, Any] | None = None  # first click and its epipolar line
 
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "mode": self.mode,
+            "s_star": None if self.s_star is None else self.s_star.reshape(-1, 2).round(3).tolist(),
+            "point_mm": None if self.point_mm is None else self.point_mm.round(2).tolist(),
+            "pending": self.pending,
+        }
+
 
 @dataclass
 class _TrialRun:
@@ -1041,24 +1049,10 @@ class Runtime:
                 "name": self.preplan_name,
                 "saved": self.saved_preplans(),
             },
-            "target": {
-                "mode": target.mode,
-                "s_star": None
-                if target.s_star is None
-                else target.s_star.reshape(-1, 2).round(3).tolist(),
-                "point_mm": None if target.point_mm is None else target.point_mm.round(2).tolist(),
-                "pending": target.pending,
-            },
+            "target": target.to_json(),
             "tracking": {"active": self.tracking},
             "config": vars(self.control).copy(),
-            "trial": None
-            if run is None
-            else {
-                "id": run.id,
-                "protocol": run.protocol,
-                "elapsed_s": round(run.elapsed_s, 2),
-                "duration_s": run.duration_s,
-            },
+            "trial": None if run is None else run.to_json(),
             "last_trial": None
             if self._last_trial_status is None
             else {"id": self._last_trial_status[0], "status": self._last_trial_status[1]},

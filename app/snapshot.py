@@ -70,6 +70,14 @@ class TrialProgress:
     elapsed_s: float
     duration_s: float
 
+    def to_json(self) -> dict[str, object]:
+        return {
+            "id": self.id,
+            "protocol": self.protocol,
+            "elapsed_s": round(self.elapsed_s, 2),
+            "duration_s": self.duration_s,
+        }
+
 
 @dataclass(frozen=True)
 class Snapshot:
@@ -172,14 +180,7 @@ def telemetry_json(snap: Snapshot) -> dict[str, object]:
             "index": pre.index,
             "total": pre.total,
         },
-        "trial": None
-        if trial is None
-        else {
-            "id": trial.id,
-            "protocol": trial.protocol,
-            "elapsed_s": round(trial.elapsed_s, 2),
-            "duration_s": trial.duration_s,
-        },
+        "trial": None if trial is None else trial.to_json(),
         "stopped": snap.stopped,
         "fault": snap.fault,
     }

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends
 
 from app.access import require_control, require_operator
 from app.deps import RuntimeDep
-from app.runtime import ControlSettings, TargetStatus
+from app.runtime import ControlSettings
 from app.schemas import (
     ActionResult,
     ClickTarget,
@@ -23,15 +23,6 @@ router = APIRouter(prefix="/api", tags=["control"])
 operator = [Depends(require_control)]  # the operator role and the control lease
 
 
-def _target_info(target: TargetStatus) -> dict[str, Any]:
-    return {
-        "mode": target.mode,
-        "s_star": None if target.s_star is None else target.s_star.reshape(-1, 2).tolist(),
-        "point_mm": None if target.point_mm is None else target.point_mm.tolist(),
-        "pending": target.pending,
-    }
-
-
 @router.post("/target", response_model=TargetInfo, dependencies=operator)
 def set_target(body: TargetRequest, runtime: RuntimeDep) -> dict[str, Any]:
     """A click per camera (the first gives the epipolar line in the other), the ring
@@ -43,12 +34,12 @@ def set_target(body: TargetRequest, runtime: RuntimeDep) -> dict[str, Any]:
     else:
         point = np.asarray(body.point_mm, dtype=np.float64)
         target = runtime.call(lambda: runtime.set_target_point(point))
-    return _target_info(target)
+    return target.to_json()
 
 
 @router.delete("/target", response_model=TargetInfo, dependencies=operator)
 def clear_target(runtime: RuntimeDep) -> dict[str, Any]:
-    return _target_info(runtime.call(runtime.clear_target))
+    return runtime.call(runtime.clear_target).to_json()
 
 
 @router.post("/tracking/start", dependencies=operator)

@@ -67,6 +67,13 @@ def _no_jumps(snaps: list[Snapshot], runtime: Runtime) -> None:
     assert np.max(dq) <= limits.max_joint_accel * runtime.period_s + 1e-9
 
 
+def _move_towards_far_target(rec: Rec, speed: float = 0.5) -> None:
+    rt = rec.runtime
+    rt.call(lambda: rt.set_target_point(FAR_MM))
+    rt.call(rt.start_tracking)
+    rec.until(lambda s: np.max(np.abs(s.q_dot)) > speed, 10.0)
+
+
 def test_target_hidden_for_500_ms_coasts_then_resumes_smoothly(rec: Rec) -> None:
     rt, rig = rec.runtime, rec.rig
     assert rig is not None
@@ -108,9 +115,7 @@ def test_30_percent_dropped_frames(rec: Rec) -> None:
 def test_camera_disconnect_stops_the_robot_and_reconnects(rec: Rec) -> None:
     rt, rig = rec.runtime, rec.rig
     assert rig is not None
-    rt.call(lambda: rt.set_target_point(FAR_MM))
-    rt.call(rt.start_tracking)
-    rec.until(lambda s: np.max(np.abs(s.q_dot)) > 0.5, 10.0)
+    _move_towards_far_target(rec)
     t0 = rt.rig.t
     rig.faults.cameras_down = {0}
     zero = rec.until(lambda s: not np.any(s.q_dot), 2.0)
@@ -137,9 +142,7 @@ def test_camera_disconnect_stops_the_robot_and_reconnects(rec: Rec) -> None:
 def test_nan_encoders_are_a_fault_and_nothing_non_finite_is_sent(rec: Rec) -> None:
     rt, rig = rec.runtime, rec.rig
     assert rig is not None
-    rt.call(lambda: rt.set_target_point(FAR_MM))
-    rt.call(rt.start_tracking)
-    rec.until(lambda s: np.max(np.abs(s.q_dot)) > 0.5, 10.0)
+    _move_towards_far_target(rec)
     t0 = rt.rig.t
     rig.faults.nan_encoders = True
     snap = rec.until(lambda s: s.state in ("stopping", "fault"), 1.0)
@@ -197,9 +200,7 @@ def test_serial_link_loss_faults_and_nothing_moves_until_started(
 
 def test_stop_is_a_ramp_then_disabled_and_reset_does_not_move(rec: Rec) -> None:
     rt = rec.runtime
-    rt.call(lambda: rt.set_target_point(FAR_MM))
-    rt.call(rt.start_tracking)
-    rec.until(lambda s: np.max(np.abs(s.q_dot)) > 1.0, 10.0)
+    _move_towards_far_target(rec, speed=1.0)
     t0 = rt.rig.t
     rt.call(rt.stop)
     zero = rec.until(lambda s: s.state == "stopped", 2.0)
