@@ -54,7 +54,7 @@ def test_two_clicks_set_a_target_through_the_epipolar_line(client: TestClient) -
     target = r.json()
     assert target["mode"] == "pixels" and target["pending"] is None
     s1 = np.asarray(target["s_star"][1])
-    assert abs(a * s1[0] + b * s1[1] + c) < 1e-6
+    assert abs(a * s1[0] + b * s1[1] + c) < 2e-3  # s* is reported to 0.001 px
     assert np.linalg.norm(np.asarray(target["point_mm"]) - POINT_MM) < 8.0
 
 
