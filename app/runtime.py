@@ -847,7 +847,8 @@ class Runtime:
                 target_mm = triangulate(result.Ps, s_star.reshape(-1, 2))
             except ValueError:
                 target_mm = None
-        self._record(result, s, e, err_true, err_vms)
+        state, message = self._state(result)
+        self._record(result, state, s, e, err_true, err_vms)
         dets: tuple[FrameDetections | None, ...] = result.detections or (None,) * self.n_cameras
         cameras = tuple(
             CameraView(
@@ -863,7 +864,6 @@ class Runtime:
         )
         pre = self._preplan
         run = self._trial
-        state, message = self._state(result)
         self._seq += 1
         snap = Snapshot(
             seq=self._seq,
@@ -932,6 +932,7 @@ class Runtime:
     def _record(
         self,
         result: CycleResult,
+        state: str,
         s: FloatArray | None,
         e: FloatArray | None,
         err_true: float | None,
@@ -946,7 +947,7 @@ class Runtime:
             SampleRow(
                 k=run.k,
                 t=t,
-                state=str(result.state),
+                state=state,
                 s=_floats(s),
                 s_star=_floats(result.s_star),
                 e=_floats(e),

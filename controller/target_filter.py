@@ -198,12 +198,13 @@ class TargetVelocityFilter:
         X, P_prior = kf_predict(self._X, self._P, F, Q)
         self._t = t
         if z is not None:
-            # per coordinate: y = z − Hx; K = PH'(HPH' + R)⁻¹; x += Ky; P = (I−KH)P(I−KH)' + KRK'
-            columns = []
-            for i in range(self.n_coords):
-                x_i, P = kf_update(X[:, i : i + 1], P_prior, z[i : i + 1], self._R, self._H)
-                columns.append(x_i)
-            X, P_prior = np.hstack(columns), P
+            # P = (I−KH)P(I−KH)' + KRK' once (filterpy): every coordinate has the same
+            # model, covariance and so the same gain K = PH'(HPH' + R)⁻¹; then per
+            # coordinate y = z − Hx, x += Ky — all columns in one product
+            _, P = kf_update(X[:, :1], P_prior, z[:1], self._R, self._H)
+            K = P_prior @ self._H.T / (self._H @ P_prior @ self._H.T + self._R)
+            X = X + K @ (z[None, :] - self._H @ X)
+            P_prior = P
             self._t_measured = t
             self._frames += 1
         self._X, self._P = X, P_prior
