@@ -180,8 +180,17 @@ export class CameraView {
   setTelemetry(cam) {
     const e = cam && Number.isFinite(cam.e_norm) ? cam.e_norm : null;
     this.eNorm = e;
-    this.enormEl.textContent = e === null ? "|e| — px" : `|e| ${e < 10 ? e.toFixed(2) : e.toFixed(1)} px`;
-    this.enormEl.classList.toggle("good", e !== null && e <= 1);
+    // a camera whose frames stopped being fresh (the controller gets none from it)
+    this.notFresh = cam && cam.fresh === false ? (this.notFresh || 0) + 1 : 0;
+    const down = this.notFresh >= 3;
+    this.canvas.parentElement.classList.toggle("no-fresh", down);
+    this.enormEl.textContent = down
+      ? "no fresh frames"
+      : e === null
+        ? "|e| — px"
+        : `|e| ${e < 10 ? e.toFixed(2) : e.toFixed(1)} px`;
+    this.enormEl.classList.toggle("good", !down && e !== null && e <= 1);
+    this.enormEl.classList.toggle("bad", down);
   }
 
   /** Pending click in this camera and/or the epipolar line to draw in this camera. */
