@@ -143,6 +143,15 @@ function leaseName() {
   return name;
 }
 
+// the heartbeats themselves run in a worker (js/lease-worker.js); the page's own timer
+// is a second source and notices a lost lease
+const leaseWorker = typeof Worker === "function" ? new Worker("js/lease-worker.js") : null;
+if (leaseWorker) {
+  leaseWorker.onmessage = (ev) => {
+    if (ev.data.status === 409) lost(ev.data.detail);
+  };
+}
+
 function holdLease(token, holder) {
   setLease(token);
   sessionStorage.setItem(LEASE_KEY, token);
@@ -151,6 +160,7 @@ function holdLease(token, holder) {
   control.holder = holder;
   clearInterval(control.timer);
   control.timer = setInterval(heartbeat, HEARTBEAT_MS);
+  if (leaseWorker) leaseWorker.postMessage({ token });
   refreshControl();
 }
 
@@ -160,6 +170,7 @@ function dropLease(state, why) {
   sessionStorage.removeItem(LEASE_KEY);
   clearInterval(control.timer);
   control.timer = null;
+  if (leaseWorker) leaseWorker.postMessage({ token: null });
   control.state = state;
   control.why = why || "";
   refreshControl();
@@ -811,13 +822,28 @@ function onTelemetry(data) {
 
 // ---------------------------------------------------------------- boot
 
+// The lease is also renewed over the telemetry socket, driven by its messages: a page in
+// a background tab has its timers throttled (to once a minute in Chrome) but keeps
+// receiving telemetry, so switching tabs during a long trial does not stop the robot.
+let lastSocketBeat = 0;
+function leaseOverSocket() {
+  const token = getLease();
+  const now = performance.now();
+  if (!token || now - lastSocketBeat < HEARTBEAT_MS) return;
+  lastSocketBeat = now;
+  sockets[0].send(JSON.stringify({ lease: token }));
+}
+
 const cams = [0, 1].map((i) => new CameraView(i, { onClick: onCameraClick }));
 const plots = new LivePlots({ windowS: 20 });
 const trials = new Trials({ onError: showError, onInfo: showInfo });
 
 const sockets = [
   new ReconnectingSocket("/ws/telemetry", {
-    onMessage: onTelemetry,
+    onMessage: (text) => {
+      onTelemetry(text);
+      leaseOverSocket();
+    },
     onStatus: (on) => {
       ui.telConnected = on;
       if (!on) {

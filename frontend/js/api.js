@@ -151,6 +151,11 @@ export class ReconnectingSocket {
     this.delay = Math.min(this.delay * 2, 5000);
   }
 
+  /** Send a text message if connected (dropped otherwise). */
+  send(text) {
+    if (this.ws && this.connected) this.ws.send(text);
+  }
+
   /** Drop the connection and reconnect now (e.g. after switching to monitor mode). */
   restart() {
     const ws = this.ws;

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from pathlib import Path
@@ -176,6 +177,27 @@ def test_a_lease_without_heartbeats_halts_the_robot(data_dir: Path) -> None:
         acquire_lease(client, "back")  # free: no takeover needed
         wait_for(lambda: _telemetry_state(client) == "stopped", 5.0)
         assert client.post("/api/reset").status_code == 200
+
+
+def test_the_telemetry_socket_keeps_the_lease_while_the_page_is_connected(
+    data_dir: Path,
+) -> None:
+    """A background tab's timers are throttled but it still gets telemetry: its lease
+    messages over that socket keep control; closing the socket lets the lease expire."""
+    timeout = 1.0
+    settings = console_settings(data_dir, lease_timeout_s=timeout)
+    with operator_client(create_app(settings)) as client:
+        token = client.headers["X-CSM-Lease"]
+        with client.websocket_connect("/ws/telemetry") as ws:
+            deadline = time.monotonic() + 3 * timeout  # no REST heartbeat at all
+            while time.monotonic() < deadline:
+                ws.receive_json()
+                ws.send_text(json.dumps({"lease": token}))
+                ws.send_text("not json")  # ignored
+            assert client.get("/api/status").json()["control"]["you"]
+        silent_at = time.monotonic()
+        wait_for(lambda: client.get("/api/status").json()["control"]["holder"] is None, 3.0)
+        assert time.monotonic() - silent_at > 0.5 * timeout
 
 
 def test_control_lease_times_out_on_its_clock() -> None:
