@@ -61,7 +61,7 @@ from controller.preplan import PreplanRunner, PreplanSamples, preplan_grid, serp
 from controller.safety import limit_command
 from controller.sim.scenes import ConveyorScene, FreehandScene, Scene, StaticScene
 from controller.target_filter import TargetFilterConfig
-from controller.vision import FrameDetections, MarkerDetector
+from controller.vision import DetectorConfig, FrameDetections, MarkerDetector
 
 __all__ = [
     "ConflictError",
@@ -149,8 +149,8 @@ class _TrialRun:
 class _DetectOnly:
     """The loop's controller before a pre-plan exists: detect the markers, never move."""
 
-    def __init__(self, n_cameras: int) -> None:
-        self.detectors = [MarkerDetector() for _ in range(n_cameras)]
+    def __init__(self, n_cameras: int, detector: DetectorConfig) -> None:
+        self.detectors = [MarkerDetector(detector) for _ in range(n_cameras)]
         self._hints: list[tuple[FloatArray | None, FloatArray | None]] = [(None, None)] * n_cameras
 
     def step(self, obs: Observation) -> CycleResult:
@@ -212,7 +212,7 @@ class Runtime:
         self.samples: PreplanSamples | None = None
         self.preplan_name: str | None = None
         self.controller: CSMController | KinematicController | None = None
-        self._detect_only = _DetectOnly(self.n_cameras)
+        self._detect_only = _DetectOnly(self.n_cameras, self.setup.detector)
         self._preplan: PreplanRunner | None = None
         self.target = TargetStatus()
         self.tracking = False
@@ -356,6 +356,7 @@ class Runtime:
         self._preplan = PreplanRunner(
             self.geom,
             serpentine(grid),
+            MarkerDetector(self.setup.detector),
             n_cameras=self.n_cameras,
             period_s=self.period_s,
         )
