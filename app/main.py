@@ -77,15 +77,12 @@ def _drive_scene(runtime: Runtime, scene: SceneView, closing: threading.Event) -
 
 def _start_scene(app: FastAPI, settings: Settings, runtime: Runtime) -> None:
     def on_target_mm(point_mm: FloatArray) -> None:
-        runtime.call(lambda: runtime.set_target_point(point_mm))
+        runtime.call(lambda: runtime.propose_target(point_mm))
 
-    # viser has no notion of roles: its gizmo button may set the target only where every
-    # client of viser is a local operator (the app's own loopback rule)
+    # viser has no notion of roles: its gizmo only *proposes* a target, which the
+    # operator holding the control lease applies from the console
     scene = SceneView(
-        runtime.geom,
-        host=settings.host,
-        port=settings.viser_port,
-        on_target_mm=on_target_mm if settings.is_loopback else None,
+        runtime.geom, host=settings.host, port=settings.viser_port, on_target_mm=on_target_mm
     )
     if runtime.setup.true_cameras is not None:
         scene.set_cameras(

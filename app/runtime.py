@@ -215,6 +215,7 @@ class Runtime:
         self._detect_only = _DetectOnly(self.n_cameras, self.setup.detector)
         self._preplan: PreplanRunner | None = None
         self.target = TargetStatus()
+        self.proposed_mm: FloatArray | None = None  # from the 3D view, not applied
         self.tracking = False
         self.stopped = False  # the stop latch
         self.fault: str | None = None
@@ -519,6 +520,17 @@ class Runtime:
         self.target = TargetStatus(mode="pixels", source="point", s_star=s_star, point_mm=X)
         self._apply_target()
         return self.target
+
+    def propose_target(self, X_mm: FloatArray) -> FloatArray:
+        """The 3D view's gizmo proposes a target: checked and shown, not applied — viser
+        has no roles, so the operator holding the control lease applies it from the
+        console (``POST /api/target {"point_mm": …}``)."""
+        X = np.asarray(X_mm, dtype=np.float64)
+        if X.shape != (3,) or not np.all(np.isfinite(X)):
+            raise ValueError("the proposed target must be 3 finite coordinates, mm")
+        self._check_workspace(X, "the proposed target")
+        self.proposed_mm = X.copy()
+        return self.proposed_mm
 
     def track_ring(self) -> TargetStatus:
         self._view_parameters()
@@ -1051,7 +1063,12 @@ class Runtime:
                 "name": self.preplan_name,
                 "saved": self.saved_preplans(),
             },
-            "target": target.to_json(),
+            "target": {
+                **target.to_json(),
+                "proposed_mm": None
+                if self.proposed_mm is None
+                else self.proposed_mm.round(1).tolist(),
+            },
             "tracking": {"active": self.tracking},
             "config": vars(self.control).copy(),
             "trial": None if run is None else run.to_json(),

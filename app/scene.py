@@ -4,7 +4,8 @@ The view draws the robot posed from its encoders through the nominal geometry, b
 camera frustums with their live images, the pre-plan samples, the target and the end
 effector with a trail, and a GUI panel with the image errors, the pre-plan progress and
 the state. The only thing it sends back is a 3D target the operator dragged with the
-gizmo *and* confirmed with the "Send gizmo as target" button.
+gizmo *and* confirmed with the "Propose gizmo as target" button (the console applies
+it: only the operator holding the control lease can).
 
 Units and frames: every public argument is in mm in the robot base frame (origin at the
 centre of the fixed platform, z up, workspace at z < 0). The scene itself is in metres
@@ -299,7 +300,7 @@ class SceneView:
         port: port to try first (viser moves on to the next free one; 0 lets the OS
             choose); read the actual one from :attr:`port`.
         on_target_mm: called with the gizmo position, shape (3,), mm, base frame, when
-            the operator presses "Send gizmo as target". It may raise (e.g. ValueError
+            the operator presses "Propose gizmo as target". It may raise (e.g. ValueError
             for an unreachable target); the message is shown in the panel.
     """
 
@@ -422,7 +423,7 @@ class SceneView:
         with gui.add_folder("Target gizmo"):
             self._gizmo_md = gui.add_markdown(self._gizmo_text())
             self._send_button = gui.add_button(
-                "Send gizmo as target", disabled=self._on_target_mm is None
+                "Propose gizmo as target", disabled=self._on_target_mm is None
             )
             self._send_button.on_click(self._on_send_click)
             self._target_md = gui.add_markdown("")
@@ -587,7 +588,7 @@ class SceneView:
 
     @property
     def target_status(self) -> str:
-        """The panel's message about the last "Send gizmo as target" (markdown)."""
+        """The panel's message about the last "Propose gizmo as target" (markdown)."""
         return self._target_md.content
 
     def send_gizmo_target(self) -> bool:
@@ -607,7 +608,9 @@ class SceneView:
         except Exception as exc:
             self._target_md.content = f"**Target rejected** ({text}) mm: {exc}"
             return False
-        self._target_md.content = f"Target sent: ({text}) mm"
+        self._target_md.content = (
+            f"Target proposed: ({text}) mm — apply it in the console (needs control)"
+        )
         return True
 
     def _on_send_click(self, _event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:

@@ -170,6 +170,9 @@ class TargetInfo(BaseModel):
     s_star: list[tuple[float, float]] | None = Field(None, description="per camera, px")
     point_mm: tuple[float, float, float] | None = None
     pending: PendingClick | None = None
+    proposed_mm: tuple[float, float, float] | None = Field(
+        None, description="a target proposed in the 3D view, not applied (status only)"
+    )
 
 
 class TrialInfo(BaseModel):

@@ -435,7 +435,7 @@ function refreshControls() {
     for (const el of $("trial-form").elements) el.disabled = false;
     trials.updateFormFields();
     $("trial-run").disabled = trialRunning();
-    for (const id of ["target-ring", "target-clear", "trial-cancel"]) {
+    for (const id of ["target-ring", "target-clear", "target-proposed", "trial-cancel"]) {
       $(id).disabled = false;
       $(id).title = "";
     }
@@ -553,6 +553,7 @@ function refreshTargetOverlays() {
 }
 
 function refreshTargetHint() {
+  refreshProposal();
   const hint = $("target-hint");
   const tgt = currentTarget();
   const pending = (tgt && tgt.pending) || ui.pendingOptimistic;
@@ -600,6 +601,25 @@ async function onCameraClick(camera, u, v) {
   }
   applyTargetResponse(res);
 }
+
+// The 3D view's gizmo only proposes a target (viser has no roles); the operator holding
+// control applies it here.
+function refreshProposal() {
+  const tgt = currentTarget();
+  const p = tgt && Array.isArray(tgt.proposed_mm) ? tgt.proposed_mm : null;
+  const btn = $("target-proposed");
+  btn.hidden = !p;
+  if (p) {
+    btn.textContent = `Use the 3D view's target (${p.map((x) => x.toFixed(0)).join(", ")}) mm`;
+    btn.dataset.point = JSON.stringify(p);
+  }
+}
+$("target-proposed").addEventListener("click", async () => {
+  const point = JSON.parse($("target-proposed").dataset.point || "null");
+  if (!point) return;
+  const res = await act("Could not use the 3D view's target", "POST", "/api/target", { point_mm: point }, $("target-proposed"));
+  applyTargetResponse(res);
+});
 
 $("target-ring").addEventListener("click", async () => {
   const res = await act("Could not target the ring marker", "POST", "/api/target", { marker: "ring" }, $("target-ring"));

@@ -257,3 +257,15 @@ def test_docs_work_offline(client: TestClient) -> None:
     schema = client.get("/openapi.json").json()
     assert "/api/target" in schema["paths"] and "/api/trials/{trial_id}.csv" in schema["paths"]
     assert client.get("/api/paper-results").json()
+
+
+def test_the_3d_view_only_proposes_a_target(client: TestClient) -> None:
+    runtime = client.app.state.runtime
+    proposed = runtime.call(lambda: runtime.propose_target(POINT_MM))
+    st = status(client)
+    assert st["target"]["mode"] == "none"  # nothing applied
+    assert st["target"]["proposed_mm"] == pytest.approx(POINT_MM.tolist())
+    with pytest.raises(ValueError, match="workspace"):
+        runtime.call(lambda: runtime.propose_target(np.array([0.0, 0.0, -100.0])))
+    r = client.post("/api/target", json={"point_mm": proposed.tolist()})  # the operator applies
+    assert r.status_code == 200 and r.json()["mode"] == "pixels"

@@ -277,6 +277,6 @@ def test_send_button_passes_the_gizmo_position_in_mm():
         view.gizmo_position_mm = p
         assert view.send_gizmo_target()
         np.testing.assert_allclose(sent[0], p, atol=1e-3)
-        assert "Target sent" in view.target_status
+        assert "Target proposed" in view.target_status
     finally:
         view.close()
