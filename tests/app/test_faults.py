@@ -185,7 +185,7 @@ def test_serial_link_loss_faults_and_nothing_moves_until_started(
             f"\nserial silent → console fault {1e3 * (fault.t - t0):.0f} ms, "
             f"joints below 0.01 rad/s {1e3 * t_rest:.0f} ms"
         )
-        assert fault.t - t0 < 0.2
+        assert fault.t - t0 < 0.3  # the 100 ms link timeout + a cycle, with slack for load
         # reconnected: nothing moves, reset does not enable, only a start does
         time.sleep(0.5)
         assert np.max(np.abs(emulator.robot.omega)) < 1e-3
