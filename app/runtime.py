@@ -26,7 +26,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.rigs import STAND_MM, RigSetup, build_rig
-from app.settings import ControllerName, Settings
+from app.schemas import ControlConfig, TrialRequest
+from app.settings import Settings
 from app.snapshot import CameraView, PreplanProgress, Snapshot, TrialProgress
 from app.store import SampleRow, TrialStore
 from controller.camera_space import (
@@ -65,10 +66,8 @@ from controller.vision import DetectorConfig, FrameDetections, MarkerDetector
 
 __all__ = [
     "ConflictError",
-    "ControlSettings",
     "Runtime",
     "TargetStatus",
-    "TrialParams",
 ]
 
 log = logging.getLogger(__name__)
@@ -85,30 +84,6 @@ HISTORY = 5000  # cycles kept for diagnostics
 
 class ConflictError(RuntimeError):
     """The action is not allowed in the current state (HTTP 409); says what to do."""
-
-
-@dataclass(frozen=True)
-class ControlSettings:
-    """The controller the operator chose (``GET/PUT /api/config``)."""
-
-    controller: ControllerName = "improved"
-    gain: float = 5.0
-    kalman: bool = True
-    exact_jacobian: bool = True
-    stop_rule: bool = False
-    ca_filter: bool = True
-    feedforward_lead_s: float = 0.07
-
-
-@dataclass(frozen=True)
-class TrialParams:
-    """A trial request, validated by the API layer (docs/api.md)."""
-
-    protocol: str  # static | conveyor | freehand | current
-    target_mm: tuple[float, float, float] | None = None
-    speed_mm_s: float | None = None
-    path: str | None = None
-    duration_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -133,7 +108,7 @@ class TargetStatus:
 @dataclass
 class _TrialRun:
     id: int
-    params: TrialParams
+    params: TrialRequest
     spec: TrialSpec
     scene: Scene | None
     t0: float
@@ -204,7 +179,7 @@ class Runtime:
         self.store = TrialStore(self.data_dir / "trials.sqlite3")
 
         rig_control = self.setup.control  # the rig file's choice wins over the settings'
-        self.control = ControlSettings(
+        self.control = ControlConfig(
             controller=rig_control.controller or settings.controller,
             gain=rig_control.gain or settings.gain,
             kalman=settings.kalman if rig_control.kalman is None else rig_control.kalman,
@@ -444,7 +419,7 @@ class Runtime:
         )
         return CSMController(self.geom, self.samples, config, self.period_s)
 
-    def set_config(self, control: ControlSettings) -> ControlSettings:
+    def set_config(self, control: ControlConfig) -> ControlConfig:
         self._require_idle("change the controller")
         self.control = control
         if self.samples is not None:
@@ -596,7 +571,7 @@ class Runtime:
         self._ramp = True
 
     # trials
-    def start_trial(self, params: TrialParams) -> int:
+    def start_trial(self, params: TrialRequest) -> int:
         self._require_idle("start a trial")
         if self.controller is None:
             raise ConflictError("no pre-plan yet: run or load one first")
@@ -631,7 +606,7 @@ class Runtime:
             raise ValueError(f"unknown protocol {params.protocol!r}")
         spec = TrialSpec(
             controller=c.controller,
-            protocol=params.protocol if params.protocol != "current" else "static",  # type: ignore[arg-type]
+            protocol=params.protocol if params.protocol != "current" else "static",
             seed=seed,
             gain=c.gain,
             gain_key=f"{c.gain:g}",
@@ -643,10 +618,10 @@ class Runtime:
             self._set_scene(scene, self.rig.t)
             self.target = TargetStatus(mode="marker")
             self._apply_target()
-        trial_params = {k: v for k, v in vars(params).items() if v is not None}
+        trial_params = params.model_dump(exclude_none=True)
         trial_params["seed"] = seed
         trial_id = self.store.create_trial(
-            params.protocol, trial_params, vars(c).copy(), self.rig_id
+            params.protocol, trial_params, c.model_dump(), self.rig_id
         )
         self._trial = _TrialRun(trial_id, params, spec, scene, self.rig.t, duration)
         self._enable()
@@ -1070,7 +1045,7 @@ class Runtime:
                 else self.proposed_mm.round(1).tolist(),
             },
             "tracking": {"active": self.tracking},
-            "config": vars(self.control).copy(),
+            "config": self.control.model_dump(),
             "trial": None if run is None else run.to_json(),
             "last_trial": None
             if self._last_trial_status is None

@@ -39,7 +39,9 @@ Millimetre = Annotated[float, Field(ge=-5000, le=5000, allow_inf_nan=False)]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    """Request models: unknown fields, NaN and Inf refused; immutable once validated."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 
 class PreplanStart(Strict):

@@ -9,7 +9,6 @@ from fastapi import APIRouter, Depends
 
 from app.access import require_control, require_operator
 from app.deps import RuntimeDep
-from app.runtime import ControlSettings
 from app.schemas import (
     ActionResult,
     ClickTarget,
@@ -71,12 +70,11 @@ def reset(runtime: RuntimeDep) -> ActionResult:
 
 
 @router.get("/config", response_model=ControlConfig)
-def get_config(runtime: RuntimeDep) -> dict[str, Any]:
-    return vars(runtime.control).copy()
+def get_config(runtime: RuntimeDep) -> ControlConfig:
+    return runtime.control
 
 
 @router.put("/config", response_model=ControlConfig, dependencies=operator)
-def put_config(body: ControlConfig, runtime: RuntimeDep) -> dict[str, Any]:
+def put_config(body: ControlConfig, runtime: RuntimeDep) -> ControlConfig:
     """Replace the controller settings (refused while the robot is busy)."""
-    control = ControlSettings(**body.model_dump())
-    return vars(runtime.call(lambda: runtime.set_config(control))).copy()
+    return runtime.call(lambda: runtime.set_config(body))

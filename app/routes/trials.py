@@ -10,7 +10,6 @@ from fastapi.responses import StreamingResponse
 
 from app.access import require_control
 from app.deps import RuntimeDep
-from app.runtime import TrialParams
 from app.schemas import ActionResult, Trial, TrialCreated, TrialRequest
 
 router = APIRouter(prefix="/api/trials", tags=["trials"])
@@ -24,8 +23,7 @@ TrialId = Annotated[int, Path(ge=1, le=2**53, description="a trial's id")]
 )
 def start_trial(body: TrialRequest, runtime: RuntimeDep) -> TrialCreated:
     """Run a protocol trial (static, conveyor, freehand, or the current target)."""
-    params = TrialParams(**body.model_dump())
-    return TrialCreated(id=runtime.call(lambda: runtime.start_trial(params)))
+    return TrialCreated(id=runtime.call(lambda: runtime.start_trial(body)))
 
 
 @router.post("/cancel", dependencies=operator)

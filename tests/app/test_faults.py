@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from app.rigs import build_rig
-from app.runtime import Runtime, TrialParams
+from app.runtime import Runtime
+from app.schemas import TrialRequest
 from app.snapshot import Snapshot
 from controller.sim.faults import FaultyRig
 from tests.app.conftest import console_settings, save_preplan, wait_for
@@ -77,7 +78,7 @@ def _move_towards_far_target(rec: Rec, speed: float = 0.5) -> None:
 def test_target_hidden_for_500_ms_coasts_then_resumes_smoothly(rec: Rec) -> None:
     rt, rig = rec.runtime, rec.rig
     assert rig is not None
-    rt.call(lambda: rt.start_trial(TrialParams("conveyor", speed_mm_s=40.0)))
+    rt.call(lambda: rt.start_trial(TrialRequest(protocol="conveyor", speed_mm_s=40.0)))
     rec.until(lambda s: s.state == "tracking", 10.0)
     time.sleep(1.0)
     before = rec.max_e()
