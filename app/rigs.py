@@ -62,8 +62,8 @@ class RigSetup:
         true_cameras: the simulated cameras (for the 3D view), or None.
         clock: the loop's clock (the rig's time).
         detector: marker detector settings; control: the rig file's controller choice;
-        max_joint_speed: command saturation, rad/s.
-        safety: joint-limit and singularity margins, speed and acceleration limits.
+        safety: joint-limit and singularity margins, speed and acceleration limits (its
+            speed limit also saturates the controllers' commands).
         status: the hardware's counters (serial link, cameras) for ``GET /api/status``.
         close: releases the hardware.
         enable, disable: the motor drives (an operator's start enables; the end of a
@@ -81,7 +81,6 @@ class RigSetup:
     exposure_s: float
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     control: ControlSection = field(default_factory=ControlSection)
-    max_joint_speed: float = 3.0
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     world: SimWorld | None = None
     true_cameras: tuple[Any, ...] | None = None
@@ -160,7 +159,6 @@ def build_rig(settings: Settings) -> RigSetup:
         "clock": clock,
         "detector": detector,
         "control": rigfile.control,
-        "max_joint_speed": rigfile.robot.max_joint_speed_rad_s,
         "safety": SafetyLimits(
             max_joint_speed=min(rigfile.robot.max_joint_speed_rad_s, config.dynamics.max_speed),
             max_joint_accel=config.dynamics.max_accel,
@@ -238,7 +236,6 @@ def _hardware(rigfile: RigFile, clock: WakeClock, detector: DetectorConfig) -> R
         clock=clock,
         detector=detector,
         control=rigfile.control,
-        max_joint_speed=rigfile.robot.max_joint_speed_rad_s,
         safety=SafetyLimits(
             max_joint_speed=rigfile.robot.max_joint_speed_rad_s,
             max_joint_accel=rigfile.robot.max_joint_accel_rad_s2,

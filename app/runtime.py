@@ -196,6 +196,7 @@ class Runtime:
         self.fault: str | None = None
         self._ramp = False  # decelerating to rest (stop, end of tracking, fault)
         self._limited: list[str] = []  # why the last command was limited
+        self._p_nom = np.full(3, np.nan)  # nominal FK of this cycle's encoders, mm
         self._stale: tuple[int, ...] = ()  # cameras whose frame was not fresh this cycle
         self._frame_used: list[float | None] = [None] * self.n_cameras
         self._frame_fresh_at: list[float] = [0.0] * self.n_cameras
@@ -393,7 +394,7 @@ class Runtime:
             return KinematicController(
                 self.geom,
                 self.samples,
-                max_joint_speed=self.setup.max_joint_speed,
+                max_joint_speed=self.setup.safety.max_joint_speed,
                 detector=self.setup.detector,
             )
         if c.controller == "paper":
@@ -415,7 +416,7 @@ class Runtime:
         config = replace(
             config,
             detector=self.setup.detector,
-            law=replace(config.law, max_joint_speed=self.setup.max_joint_speed),
+            law=replace(config.law, max_joint_speed=self.setup.safety.max_joint_speed),
         )
         return CSMController(self.geom, self.samples, config, self.period_s)
 
@@ -724,7 +725,11 @@ class Runtime:
             self._preplan = None
             self._show_target(True)
             self._end_motion()
-        q_dot = self._supervise(result.q_dot, np.asarray(obs.encoders, dtype=np.float64))
+        theta = np.asarray(obs.encoders, dtype=np.float64)
+        # the nominal end-effector, once per cycle: the safety filter and the snapshot
+        finite = bool(np.all(np.isfinite(theta)))
+        self._p_nom = forward_kinematics(theta, self.geom) if finite else np.full(3, np.nan)
+        q_dot = self._supervise(result.q_dot, theta)
         return replace(result, q_dot=q_dot)
 
     def _camera_health(self) -> tuple[bool, ...]:
@@ -776,7 +781,13 @@ class Runtime:
         else:
             # joint-limit and singularity margins, speed and acceleration limits
             q_dot, self._limited = limit_command(
-                q_dot, self._last_q_dot, theta, self.geom, self.setup.safety, self.period_s
+                q_dot,
+                self._last_q_dot,
+                theta,
+                self.geom,
+                self.setup.safety,
+                self.period_s,
+                p_base=self._p_nom,
             )
         self._last_q_dot = q_dot
         return q_dot
@@ -828,13 +839,7 @@ class Runtime:
         if s_star is not None and s is not None:
             e = result.e if result.e is not None else s_star - s
         err_true = self._true_error(obs.t + 0.5 * self.setup.exposure_s)
-        err_vms = self._vms_error(result.Ps, s, s_star)
-        target_mm = None
-        if s_star is not None and result.Ps is not None:
-            try:
-                target_mm = triangulate(result.Ps, s_star.reshape(-1, 2))
-            except ValueError:
-                target_mm = None
+        target_mm, err_vms = self._measure(result.Ps, s, s_star)
         state, message = self._state(result)
         self._record(result, state, s, e, err_true, err_vms)
         dets: tuple[FrameDetections | None, ...] = result.detections or (None,) * self.n_cameras
@@ -861,9 +866,7 @@ class Runtime:
             message=message,
             theta=result.theta,
             q_dot=result.q_dot,
-            p_mm=forward_kinematics(result.theta, self.geom)
-            if np.all(np.isfinite(result.theta))
-            else np.full(3, np.nan),
+            p_mm=self._p_nom,
             cameras=cameras,
             target_mm=target_mm,
             err_true_mm=err_true,
@@ -888,18 +891,23 @@ class Runtime:
             listener(snap)
 
     @staticmethod
-    def _vms_error(
+    def _measure(
         Ps: tuple[FloatArray, ...] | None, s: FloatArray | None, s_star: FloatArray | None
-    ) -> float:
-        """The vision measuring system's 3D error (SPEC §5): the end-effector and the
-        target triangulated through the view parameters, mm (NaN when unknown)."""
-        if Ps is None or s is None or s_star is None:
-            return math.nan
+    ) -> tuple[FloatArray | None, float]:
+        """The target and the vision measuring system's 3D error (SPEC §5), both from one
+        triangulation through the view parameters: (target, mm, or None; error, mm, NaN
+        when either point is unknown)."""
+        if Ps is None or s_star is None:
+            return None, math.nan
+        uv = s_star.reshape(-1, 1, 2)
+        if s is not None:
+            uv = np.concatenate([uv, s.reshape(-1, 1, 2)], axis=1)
         try:
-            pts = triangulate(Ps, np.stack([s.reshape(-1, 2), s_star.reshape(-1, 2)], axis=1))
+            pts = triangulate(Ps, uv)
         except ValueError:
-            return math.nan
-        return float(np.linalg.norm(pts[0] - pts[1]))
+            return None, math.nan
+        err = float(np.linalg.norm(pts[1] - pts[0])) if s is not None else math.nan
+        return pts[0], err
 
     def _true_error(self, t: float) -> float | None:
         """Ground truth (simulator only): the end-effector's distance from the ring, or

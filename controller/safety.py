@@ -81,6 +81,8 @@ def limit_command(
     geom: DeltaGeometry,
     limits: SafetyLimits,
     dt: float,
+    *,
+    p_base: ArrayLike | None = None,
 ) -> tuple[FloatArray, list[str]]:
     """The command that may be sent, and why it differs from ``q_dot`` (for the operator).
 
@@ -91,6 +93,8 @@ def limit_command(
         geom: the nominal model (for the condition number).
         limits: thresholds.
         dt: control period, s.
+        p_base: the nominal forward kinematics of ``theta``, shape (3,), mm, base frame,
+            if the caller has it (else it is computed).
     Returns:
         (command, reasons): shape (3,), rad/s; an empty list when nothing was limited.
     """
@@ -110,7 +114,7 @@ def limit_command(
             reasons.append(f"joint {i} is {gap:.2f} rad from its limit")
 
     # singularity: slow down only if the motion makes the conditioning worse
-    p = forward_kinematics(th, geom)
+    p = forward_kinematics(th, geom) if p_base is None else np.asarray(p_base, np.float64)
     cond = condition_number(th, p, geom)
     if cond > limits.cond_slow and np.any(q):
         th_next = th + q * 2 * dt
