@@ -45,6 +45,7 @@ from controller.hardware.protocol import (
     reason_text,
     seq_diff,
 )
+from controller.validation import require_numbers
 
 __all__ = ["CommandRejectedError", "LinkDownError", "SerialRobot", "TelemetrySample"]
 
@@ -139,17 +140,6 @@ class SerialRobot:
         late_threshold_s: float = 0.02,
         serial_factory: Callable[..., Any] | None = None,
     ) -> None:
-        for name, value in (
-            ("timeout", timeout),
-            ("write_timeout", write_timeout),
-            ("link_timeout_s", link_timeout_s),
-            ("reconnect_interval_s", reconnect_interval_s),
-            ("handshake_timeout_s", handshake_timeout_s),
-            ("reply_timeout_s", reply_timeout_s),
-            ("late_threshold_s", late_threshold_s),
-        ):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"SerialRobot.{name} must be positive; got {value!r}")
         self.url = url
         self.baudrate = baudrate
         self.timeout = timeout
@@ -159,6 +149,18 @@ class SerialRobot:
         self.handshake_timeout_s = handshake_timeout_s
         self.reply_timeout_s = reply_timeout_s
         self.late_threshold_s = late_threshold_s
+        require_numbers(
+            self,
+            positive=(
+                "timeout",
+                "write_timeout",
+                "link_timeout_s",
+                "reconnect_interval_s",
+                "handshake_timeout_s",
+                "reply_timeout_s",
+                "late_threshold_s",
+            ),
+        )
         self._open_port = serial_factory or serial.serial_for_url
 
         self._lock = threading.RLock()  # state below
