@@ -146,6 +146,7 @@ def test_mjpg_replay_detects_markers_with_original_timing(
         assert original.disc.uv is not None and original.ring.uv is not None
         errors.append(float(np.linalg.norm(replayed.disc.uv - original.disc.uv)))
         errors.append(float(np.linalg.norm(replayed.ring.uv - original.ring.uv)))
+    print(f"\nreplayed through the codec: max centroid shift {max(errors):.3f} px")
     assert max(errors) < 0.5, f"max centroid shift {max(errors):.3f} px"
 
 
