@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -63,6 +64,8 @@ UInt8Array = NDArray[np.uint8]
 _PATCH_MARGIN_PX = 2.0
 # A marker whose centre is closer than this to the camera's image plane is not drawn, mm.
 _MIN_DEPTH_MM = 1.0
+# Seeds the shared noise bank (see _noise_bank): fixed, so runs are reproducible.
+_BANK_SEED = 20221012
 
 
 def _finite(x: ArrayLike, name: str) -> FloatArray:
@@ -160,14 +163,15 @@ class RenderConfig:
         ring_level: grey level of a fully covered target ring pixel; need
             background < ring_level < disc_level ≤ 255.
         read_noise: standard deviation of the Gaussian read noise, grey levels, ≥ 0.
-        noise_bank: number of precomputed background + noise frames, ≥ 1.
+        noise_bank: number of precomputed background + noise frames, ≥ 1 (built once
+            per process and image size, shared by the renderers; see _noise_bank).
     """
 
     background: float = 40.0
     disc_level: float = 250.0
     ring_level: float = 150.0
     read_noise: float = 2.0
-    noise_bank: int = 8
+    noise_bank: int = 16
 
     def __post_init__(self) -> None:
         for name in ("background", "disc_level", "ring_level", "read_noise"):
@@ -236,6 +240,22 @@ class MarkerPose:
         return result
 
 
+@lru_cache(maxsize=4)
+def _noise_bank(
+    height: int, width: int, background: float, read_noise: float, n_frames: int
+) -> UInt8Array:
+    """Background + Gaussian read-noise frames, rounded and clipped like every drawn
+    pixel, shape (n_frames, height, width), read-only; one frame without noise."""
+    n = n_frames if read_noise > 0.0 else 1
+    rng = np.random.default_rng(_BANK_SEED)
+    bank = np.empty((n, height, width), dtype=np.uint8)
+    for i in range(n):
+        frame = background + read_noise * rng.standard_normal((height, width))
+        bank[i] = np.clip(np.rint(frame), 0.0, 255.0)
+    bank.setflags(write=False)
+    return bank
+
+
 class CameraRenderer:
     """Renders one camera's frames of the disc and ring markers.
 
@@ -266,14 +286,13 @@ class CameraRenderer:
         self._position = np.asarray(camera.position, dtype=np.float64)
         self._principal = np.array([camera.width / 2.0, camera.height / 2.0])
         h, w = camera.height, camera.width
-        # The bank: background + read noise, rounded and clipped like every drawn pixel.
-        n_bank = config.noise_bank if config.read_noise > 0.0 else 1
-        bank = np.empty((n_bank, h, w), dtype=np.uint8)
-        for i in range(n_bank):
-            frame = config.background + config.read_noise * self._rng.standard_normal((h, w))
-            bank[i] = np.clip(np.rint(frame), 0.0, 255.0)
-        bank.setflags(write=False)
-        self._bank: UInt8Array = bank
+        # The bank of background + read noise frames is shared by every renderer of the
+        # same image size and levels in this process (building it costs ~0.1 s, a fifth
+        # of a short trial); each renderer draws its own sequence of bank frames from
+        # its rng, and every marker patch gets fresh noise.
+        self._bank: UInt8Array = _noise_bank(
+            h, w, config.background, config.read_noise, config.noise_bank
+        )
         self._u = np.arange(w, dtype=np.float64)
         self._v = np.arange(h, dtype=np.float64)
 
