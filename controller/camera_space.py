@@ -22,6 +22,7 @@ __all__ = [
     "epipolar_line",
     "fit_view_parameters",
     "fundamental_matrix",
+    "pinv_solve",
     "project",
     "sample_weights",
     "triangulate",
@@ -39,7 +40,7 @@ class DegenerateSamplesError(ValueError):
 
 def _as_finite(x: ArrayLike, name: str) -> FloatArray:
     arr = np.asarray(x, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or Inf")
     return arr
 
@@ -139,19 +140,36 @@ class _NormalisedSystem:
         self.A[0::2] = np.hstack([Xh, zeros, -uvn[:, :1] * Xn])
         self.A[1::2] = np.hstack([zeros, Xh, -uvn[:, 1:] * Xn])
         self.Y = uvn.reshape(-1)
+        # For the normal equations of solve(): Aᵀ (contiguous) and Aᵀ·diag(Y) per row.
+        self._At = np.ascontiguousarray(self.A.T)
+        self._AtY = self._At * self.Y
+        self._T2_inv = np.linalg.inv(self.T2)
 
     def solve(self, w: FloatArray) -> FloatArray:
-        """P for per-sample weights ``w`` (shape (N,), all > 0)."""
-        sqrt_w = np.repeat(np.sqrt(w), 2)
-        # eq (16) via √W-scaled rows: P̂ = argmin ‖√W (A p − Y)‖
-        p, _, rank, sv = np.linalg.lstsq(self.A * sqrt_w[:, None], self.Y * sqrt_w, rcond=None)
-        if rank < 11 or sv[-1] < 1e-10 * sv[0]:
-            raise DegenerateSamplesError(
-                f"the samples do not determine the view parameters (rank {rank} of 11)"
-            )
+        """P for per-sample weights ``w`` (shape (N,), all > 0).
+
+        eq (16): P̂ = argmin ‖√W (A p − Y)‖. Hartley normalisation keeps A well
+        conditioned, so the 11 × 11 normal equations (Aᵀ W A) p = Aᵀ W Y give the
+        least-squares solution to ~cond(A)²·ε — at a fifth of the cost of an SVD of the
+        2N × 11 system, which matters at one re-fit per camera and cycle. When cond(A)
+        exceeds 1e3 (eigenvalues of Aᵀ W A more than 1e6 apart) the SVD-based
+        ``lstsq`` decides, rank test included.
+        """
+        w2 = np.repeat(w, 2)
+        M = (self._At * w2) @ self.A
+        ev = np.linalg.eigvalsh(M)
+        if ev[0] > 1e-6 * ev[-1]:
+            p = np.linalg.solve(M, self._AtY @ w2)
+        else:
+            sqrt_w = np.sqrt(w2)
+            p, _, rank, sv = np.linalg.lstsq(self.A * sqrt_w[:, None], self.Y * sqrt_w, rcond=None)
+            if rank < 11 or sv[-1] < 1e-10 * sv[0]:
+                raise DegenerateSamplesError(
+                    f"the samples do not determine the view parameters (rank {rank} of 11)"
+                )
         Pn = np.append(p, 1.0).reshape(3, 4)
         # Undo the normalisation: uvn = T2·uv and Xn = T3·X, so P = T2⁻¹ Pn T3.
-        P = np.linalg.solve(self.T2, Pn @ self.T3)
+        P = self._T2_inv @ (Pn @ self.T3)
         if abs(P[2, 3]) < 1e-12 * np.abs(P).max():
             raise DegenerateSamplesError(
                 "the fitted camera has p34 = 0 (the base origin lies on "
@@ -206,13 +224,38 @@ def sample_weights(
         raise ValueError(f"uv_target must have shape (2,); got {t.shape}")
     if not (np.isfinite(l_min) and l_min > 0.0 and np.isfinite(k) and k > 0.0):
         raise ValueError(f"l_min and k must be positive and finite; got {l_min}, {k}")
-    l_i = np.maximum(np.linalg.norm(S - t, axis=1), l_min)
+    return _weights(S, float(t[0]), float(t[1]), l_min, k)
+
+
+def _weights(S: FloatArray, u: float, v: float, l_min: float, k: float = 1.0) -> FloatArray:
+    """Eq (17) for validated samples S (N, 2) and target (u, v), px."""
+    du, dv = S[:, 0] - u, S[:, 1] - v
+    l_i = np.sqrt(du * du + dv * dv)
+    np.maximum(l_i, l_min, out=l_i)
     w: FloatArray = k / l_i
     return w
 
 
+def pinv_solve(A: FloatArray, b: FloatArray, rcond: float = 1e-15) -> FloatArray:
+    """A⁺ b for a (M, N) matrix A and b of shape (M,) or (M, K): the same SVD and
+    cut-off as ``numpy.linalg.pinv(A, rcond)`` (singular values ≤ rcond·σ_max count as
+    zero), without forming A⁺ — a third of pinv's cost on the cycle's 4 × 3 systems."""
+    u, sv, vt = np.linalg.svd(A, full_matrices=False)
+    large = sv > rcond * sv[0]
+    inv = np.divide(1.0, sv, where=large, out=np.zeros_like(sv))
+    ub = u.T @ b
+    out: FloatArray = vt.T @ (inv[:, None] * ub if ub.ndim > 1 else inv * ub)
+    return out
+
+
 def _stack_views(Ps: Sequence[ArrayLike]) -> FloatArray:
-    arr = np.stack([_check_view_parameters(P, f"Ps[{i}]") for i, P in enumerate(Ps)])
+    try:  # the common case in one go: N finite (3, 4) arrays
+        arr = np.array(Ps, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = np.empty(0)
+    if arr.ndim != 3 or arr.shape[1:] != (3, 4) or not np.isfinite(arr).all():
+        # name the offending one
+        arr = np.stack([_check_view_parameters(P, f"Ps[{i}]") for i, P in enumerate(Ps)])
     if arr.shape[0] < 2:
         raise ValueError(f"need at least 2 cameras; got {arr.shape[0]}")
     return arr
@@ -281,13 +324,16 @@ def triangulate(
     # (M, 2N, 4): [A | −b] per point
     rows = np.concatenate([rows_u, rows_v], axis=0).transpose(1, 0, 2)
     A, b = rows[..., :3], -rows[..., 3]
-    cond = np.linalg.cond(A)
-    if np.any(~np.isfinite(cond) | (cond > max_condition)):
+    # One SVD for both the condition number and the least-squares solution (what
+    # numpy.linalg.cond and pinv would each compute): σ_min ≥ σ_max / max_condition
+    # leaves pinv's cut-off nothing to cut.
+    u, sv, vt = np.linalg.svd(A, full_matrices=False)
+    if not np.all(sv[..., 0] <= max_condition * sv[..., -1]):  # cond(A) ≤ max_condition
         raise ValueError(
             "triangulation is ill-conditioned: the cameras' rays are (nearly) parallel"
         )
-    X = np.linalg.pinv(A) @ b[..., None]
-    out: FloatArray = X[..., 0]
+    ub = np.einsum("mji,mj->mi", u, b) / sv  # Σ⁻¹ Uᵀ b per point
+    out: FloatArray = np.einsum("mji,mj->mi", vt, ub)  # V Σ⁻¹ Uᵀ b
     return out[0] if single else out
 
 
@@ -358,7 +404,7 @@ class ViewParameterEstimator:
         self.refit_px = float(refit_px)
         self.global_P = fit_view_parameters(self.X, self.uv)  # validates shapes too
         self._system = _NormalisedSystem(self.X, self.uv)
-        self._last_target: FloatArray | None = None
+        self._last_target: tuple[float, float] | None = None
         self._last_P = self.global_P
 
     def fit(self, uv_target: ArrayLike | None) -> FloatArray:
@@ -370,11 +416,13 @@ class ViewParameterEstimator:
         if uv_target is None or not self.weighted:
             return self.global_P
         t = _as_finite(uv_target, "uv_target")
-        if self._last_target is not None and (
-            np.array_equal(t, self._last_target)
-            or float(np.hypot(*(t - self._last_target))) < self.refit_px
-        ):
-            return self._last_P
-        self._last_P = self._system.solve(sample_weights(self.uv, t, l_min=self.l_min))
-        self._last_target = t.copy()
+        if t.shape != (2,):
+            raise ValueError(f"uv_target must have shape (2,); got {t.shape}")
+        u, v = float(t[0]), float(t[1])
+        if self._last_target is not None:
+            last_u, last_v = self._last_target
+            if (u == last_u and v == last_v) or math.hypot(u - last_u, v - last_v) < self.refit_px:
+                return self._last_P
+        self._last_P = self._system.solve(_weights(self.uv, u, v, self.l_min))
+        self._last_target = (u, v)
         return self._last_P

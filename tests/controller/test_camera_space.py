@@ -10,8 +10,10 @@ from hypothesis import strategies as st
 from controller.camera_space import (
     DegenerateSamplesError,
     ViewParameterEstimator,
+    _NormalisedSystem,
     csm_jacobian,
     fit_view_parameters,
+    pinv_solve,
     project,
     sample_weights,
     triangulate,
@@ -206,3 +208,53 @@ def test_epipolar_lines_pass_through_the_corresponding_points() -> None:
         assert math.isclose(math.hypot(a, b), 1.0)
     with pytest.raises(ValueError):
         epipolar_line(F, [np.nan, 1.0])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_weighted_fit_matches_the_svd_least_squares_solution(seed):
+    """solve() takes the normal equations when they are well conditioned: the result is
+    the SVD-based least squares solution of the √W-scaled system to ~1e-12."""
+    uv = CAMS[seed % 2].project(GRID) + np.random.default_rng(seed).normal(0, 0.3, (len(GRID), 2))
+    target = uv[np.random.default_rng(seed).integers(len(GRID))] + 2.0
+    w = sample_weights(uv, target)
+    system = _NormalisedSystem(GRID, uv)
+    sqrt_w = np.repeat(np.sqrt(w), 2)
+    p = np.linalg.lstsq(system.A * sqrt_w[:, None], system.Y * sqrt_w, rcond=None)[0]
+    P_ref = np.linalg.solve(system.T2, np.append(p, 1.0).reshape(3, 4) @ system.T3)
+    np.testing.assert_allclose(system.solve(w), P_ref / P_ref[2, 3], rtol=1e-10, atol=1e-12)
+
+
+def test_badly_conditioned_weights_fall_back_to_the_svd_least_squares():
+    """Weights that leave five samples with almost all the weight (cond(√W A) ~ 1e7):
+    the normal equations would lose digits, so solve() takes the SVD's answer."""
+    uv = PINHOLE[0].project(GRID)
+    w = np.full(len(GRID), 1e-14)
+    w[:5] = 1.0
+    system = _NormalisedSystem(GRID, uv)
+    sqrt_w = np.repeat(np.sqrt(w), 2)
+    p = np.linalg.lstsq(system.A * sqrt_w[:, None], system.Y * sqrt_w, rcond=None)[0]
+    P_ref = np.linalg.solve(system.T2, np.append(p, 1.0).reshape(3, 4) @ system.T3)
+    np.testing.assert_allclose(system.solve(w), P_ref / P_ref[2, 3], rtol=1e-9)
+
+
+@pytest.mark.parametrize("rank", [3, 2])
+def test_pinv_solve_matches_numpy_pinv(rank):
+    rng = np.random.default_rng(rank)
+    A = rng.normal(size=(4, rank)) @ rng.normal(size=(rank, 3))
+    b = rng.normal(size=4)
+    np.testing.assert_allclose(pinv_solve(A, b, 1e-6), np.linalg.pinv(A, 1e-6) @ b, atol=1e-12)
+    B = rng.normal(size=(4, 2))
+    np.testing.assert_allclose(pinv_solve(A, B, 1e-6), np.linalg.pinv(A, 1e-6) @ B, atol=1e-12)
+
+
+def test_triangulation_matches_the_pseudo_inverse_of_its_rays():
+    X = points(20, seed=3)
+    uvs = np.stack([cam.project(X) for cam in CAMS]) + 0.4
+    got = triangulate(P_TRUE, uvs)
+    for m in range(len(X)):
+        rows = []
+        for P, uv in zip(P_TRUE, uvs[:, m], strict=True):
+            rows += [P[0] - uv[0] * P[2], P[1] - uv[1] * P[2]]
+        A = np.array(rows)
+        np.testing.assert_allclose(got[m], np.linalg.pinv(A[:, :3]) @ -A[:, 3], rtol=1e-12)
+    np.testing.assert_allclose(triangulate(P_TRUE, uvs[:, 0]), got[0], rtol=1e-13)
