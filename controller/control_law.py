@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controller.camera_space import JacobianMode, csm_jacobian
+from controller.camera_space import JacobianMode, csm_jacobian, pinv_solve
 from controller.kinematics import DeltaGeometry, forward_kinematics, inverse_jacobian
 from controller.validation import require_numbers
 
@@ -94,7 +94,7 @@ def saturate(q_dot: ArrayLike, limit: float) -> tuple[FloatArray, float]:
     """Scale the whole joint-velocity vector (rad/s) so max |q̇_i| ≤ limit, keeping its
     direction. Returns (q̇, the scale factor applied, 1.0 when within the limit)."""
     q = np.asarray(q_dot, dtype=np.float64)
-    peak = float(np.max(np.abs(q)))
+    peak = float(np.abs(q).max())
     if peak <= limit:
         return q, 1.0
     scale = limit / peak
@@ -105,7 +105,7 @@ def _vector(x: ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:
     arr = np.asarray(x, dtype=np.float64)
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}; got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or Inf: {arr!r}")
     return arr
 
@@ -151,16 +151,16 @@ def compute_joint_velocity(
 
     # eq (22)
     e = s_star_ - s_
-    converged = is_converged(e, config.convergence_px)
+    converged = bool((np.abs(e) < config.convergence_px).all())  # is_converged; e is finite
     if converged and config.stop_at_convergence:
         zero = np.zeros(3)
         return ControlOutput(q_dot=zero, x_dot=zero.copy(), e=e, converged=True, saturated=False)
     J_csm = csm_jacobian(Ps, p, config.jacobian_mode)
     # eq (26): ẋ = J_csm⁺ [K e + ṡ*], K = k·I
-    x_dot = np.linalg.pinv(J_csm, rcond=config.rcond) @ (config.k * e + ff)
+    x_dot = pinv_solve(J_csm, config.k * e + ff, config.rcond)
     # eq (5): q̇ = J_q⁻¹ J_x ẋ
     q_dot, scale = saturate(inverse_jacobian(th, p, geom) @ x_dot, config.max_joint_speed)
-    if not np.all(np.isfinite(q_dot)):
+    if not np.isfinite(q_dot).all():
         raise ValueError(f"control law produced a non-finite command {q_dot!r}")
     return ControlOutput(
         q_dot=q_dot, x_dot=x_dot * scale, e=e, converged=converged, saturated=scale < 1.0

@@ -55,7 +55,7 @@ def _finite_array(x: ArrayLike, shape_tail: tuple[int, ...], name: str) -> Float
         raise ValueError(
             f"{name} must have shape (..., {', '.join(map(str, shape_tail))}); got {arr.shape}"
         )
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or Inf: {arr!r}")
     return arr
 
@@ -348,9 +348,39 @@ def jacobians(
 
 
 def inverse_jacobian(theta: ArrayLike, p_base: ArrayLike, geom: DeltaGeometry) -> FloatArray:
-    """J_q⁻¹ J_x, shape (3, 3), rad/mm: maps ẋ (mm/s) to q̇ (rad/s), eq (5)."""
-    J_x, J_q = jacobians(theta, p_base, geom)
-    return J_x / np.diag(J_q)[:, None]
+    """J_q⁻¹ J_x, shape (3, 3), rad/mm: maps ẋ (mm/s) to q̇ (rad/s), eq (5).
+
+    The same quantities and checks as :func:`jacobians`, in plain floats: this runs in
+    every control cycle, where numpy's per-call overhead on 3-vectors dominates. When a
+    check fails, :func:`jacobians` is called to raise its detailed error.
+    """
+    th = _finite_array(theta, (3,), "theta")
+    p = _finite_array(p_base, (3,), "p_base")
+    if th.shape != (3,) or p.shape != (3,):
+        raise ValueError(f"theta and p_base must have shape (3,); got {th.shape}, {p.shape}")
+    px, py, pz = float(p[0]), float(p[1]), float(p[2])
+    L1, L2 = geom.L1, geom.L2
+    rows = []
+    ok = True
+    for i in range(3):
+        c, s = math.cos(th[i]), math.sin(th[i])
+        ca, sa = float(geom._cos_alpha[i]), float(geom._sin_alpha[i])
+        reach = geom.R1 + L1 * c
+        n = (px - reach * ca, py - reach * sa, pz + L1 * s)  # P − C_i, eq (2)
+        leg = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        b = -L1 * (s * ca * n[0] + s * sa * n[1] + c * n[2])  # n_i · ∂C_i/∂θ_i1
+        ok = ok and abs(leg - L2) <= 1e-6 * L2 and abs(b) >= _SINGULAR_RTOL * L1 * L2
+        rows.append((n, b))
+    (a, _), (b_, _), (c_, _) = rows
+    det = (
+        a[0] * (b_[1] * c_[2] - b_[2] * c_[1])
+        - a[1] * (b_[0] * c_[2] - b_[2] * c_[0])
+        + a[2] * (b_[0] * c_[1] - b_[1] * c_[0])
+    )
+    if not ok or abs(det) < _SINGULAR_RTOL * L2**3:
+        J_x, J_q = jacobians(th, p, geom)  # raises with the details
+        return J_x / np.diag(J_q)[:, None]
+    return np.array([[n[0] / b, n[1] / b, n[2] / b] for n, b in rows])
 
 
 def condition_number(theta: ArrayLike, p_base: ArrayLike, geom: DeltaGeometry) -> float:
