@@ -418,26 +418,25 @@ class MarkerDetector:
         pts = np.vstack(long_contours).astype(np.float64) + (u0, v0)
         blank_radii = [math.ceil(math.sqrt(c.area_px / math.pi) + 1.5) + 0.5 for c in discs]
         for c, radius in zip(discs, blank_radii, strict=True):  # drop the cut edge
-            pts = pts[np.hypot(pts[:, 0] - c.uv[0], pts[:, 1] - c.uv[1]) > radius + 2.0]
-        pts = pts[
-            np.hypot(pts[:, 0] - hint[0], pts[:, 1] - hint[1]) < cfg.ring_outer_radius_px[1] + 4.0
-        ]
+            pts = pts[_dist2(pts, c.uv) > (radius + 2.0) ** 2]
+        pts = pts[_dist2(pts, hint) < (cfg.ring_outer_radius_px[1] + 4.0) ** 2]
         if len(pts) < 24:
             return None
         # Start from the circle enclosing the ring's blob: its outer edge survives the
         # blanking wherever the disc does not cross it (the hint may be a few px off).
         outline = max(contours, key=cv2.contourArea)
         (cu, cv), _ = cv2.minEnclosingCircle(outline)
-        centre = np.array([cu + u0, cv + v0])
+        centre = (cu + u0, cv + v0)
         fit = None
         for _ in range(3):  # split the edge points into outer and inner, fit, re-split
-            d = np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1])
+            d = np.sqrt(_dist2(pts, centre))
             k = len(d) // 20
             lo_d, hi_d = np.partition(d, (k, len(d) - 1 - k))[[k, len(d) - 1 - k]]
-            fit = _fit_concentric(pts[d > 0.5 * (lo_d + hi_d)], pts[d <= 0.5 * (lo_d + hi_d)])
+            split = d > 0.5 * (lo_d + hi_d)
+            fit = _fit_concentric(pts[split], pts[~split])
             if fit is None:
                 return None
-            moved = float(np.hypot(*(fit[0] - centre)))
+            moved = math.hypot(fit[0][0] - centre[0], fit[0][1] - centre[1])
             centre = fit[0]
             if moved < 0.2:
                 break
@@ -447,45 +446,62 @@ class MarkerDetector:
         r_out, r_in = r_out + 0.5, r_in - 0.5  # contours run through edge pixel centres
 
         grey = roi.astype(np.float64) - cfg.background
-        uu = np.arange(u0, u1, dtype=np.float64)[None, :]
-        vv = np.arange(v0, v1, dtype=np.float64)[:, None]
+        grey_pos = np.maximum(grey, 0.0)
+        uu = np.arange(u0, u1, dtype=np.float64)  # the roi's pixel coordinates
+        vv = np.arange(v0, v1, dtype=np.float64)
         blank = np.zeros(roi.shape, dtype=bool)
         for c, radius in zip(discs, blank_radii, strict=True):
-            blank |= np.hypot(uu - c.uv[0], vv - c.uv[1]) <= radius
-        visible = ~blank
+            blank |= np.add.outer((vv - c.uv[1]) ** 2, (uu - c.uv[0]) ** 2) <= radius**2
         level = 0.0
+        # The passes below run on boxes of ~35 × 35 px, where the number of numpy calls
+        # sets the cost: masks go to OpenCV's mean / countNonZero as uint8 views.
         for _ in range(3):
-            rr = np.hypot(uu - centre[0], vv - centre[1])
-            mid, half = 0.5 * (r_in + r_out), 0.5 * (r_out - r_in)
-            core = visible & (np.abs(rr - mid) < half - 1.0)
-            if np.count_nonzero(core) < 10:
+            # A pass reads pixels within r_out + 1.5 of the centre (the edge band), and
+            # its updated radii (r_out grows by < 0.9 + 1.5 − 0.5 = 1.9 px) put the new
+            # band within r_out + 3.4: work on the box around the centre that holds it.
+            span = r_out + 4.0
+            a0, a1 = max(0, math.floor(centre[0] - span) - u0), math.ceil(centre[0] + span) + 1
+            b0, b1 = max(0, math.floor(centre[1] - span) - v0), math.ceil(centre[1] + span) + 1
+            a1, b1 = min(u1, a1) - u0, min(v1, b1) - v0
+            if a1 - a0 < 3 or b1 - b0 < 3:
                 return None
-            level = float(np.mean(grey[core]))
-            cov = grey * (1.0 / level)
+            g, hidden = grey[b0:b1, a0:a1], blank[b0:b1, a0:a1]
+            rr = np.sqrt(np.add.outer((vv[b0:b1] - centre[1]) ** 2, (uu[a0:a1] - centre[0]) ** 2))
+            mid, half = 0.5 * (r_in + r_out), 0.5 * (r_out - r_in)
+            d = rr - mid
+            off = np.abs(d)
+            off[hidden] = np.inf  # only visible pixels count for the level and the edges
+            core = off < half - 1.0
+            n_core = cv2.countNonZero(core.view(np.uint8))
+            if n_core < 10:
+                return None
+            # sum / count, as numpy's mean: grey levels are integers, so the level is
+            # often exact and cov hits 0.1 and 0.9 exactly (a rounded mean would move
+            # those pixels across the edge tests)
+            level = float(np.sum(g, where=core)) / n_core
+            cov = g * (1.0 / level)
             # sub-pixel radii from the visible edge pixels' coverage (c = r_out − r + ½ on
             # the outer edge, c = r − r_in + ½ on the inner one)
-            edge = visible & (cov > 0.1) & (cov < 0.9) & (np.abs(rr - mid) < half + 1.5)
-            outer, inner = edge & (rr > mid), edge & (rr < mid)
-            if np.count_nonzero(outer) < 8 or np.count_nonzero(inner) < 8:
+            edge = (cov > 0.1) & (cov < 0.9) & (off < half + 1.5)
+            outer, inner = (edge & (d > 0.0)).view(np.uint8), (edge & (d < 0.0)).view(np.uint8)
+            if cv2.countNonZero(outer) < 8 or cv2.countNonZero(inner) < 8:
                 return None
-            r_out = float(np.mean(cov[outer] + rr[outer] - 0.5))
-            r_in = float(np.mean(rr[inner] + 0.5 - cov[inner]))
+            r_out = cv2.mean(cov, mask=outer)[0] + cv2.mean(rr, mask=outer)[0] - 0.5
+            r_in = cv2.mean(rr, mask=inner)[0] + 0.5 - cv2.mean(cov, mask=inner)[0]
             model = np.clip(rr - r_in + 0.5, 0.0, 1.0) * np.clip(r_out - rr + 0.5, 0.0, 1.0)
             band = np.abs(rr - 0.5 * (r_in + r_out)) < 0.5 * (r_out - r_in) + 1.5
-            w = np.where(blank, model * level, np.maximum(grey, 0.0)) * band
-            total = float(w.sum())
-            if total <= 0.0:
+            w = np.where(hidden, model * level, grey_pos[b0:b1, a0:a1]) * band
+            m = cv2.moments(w)
+            if not m["m00"] > 0.0:
                 return None
-            centre = np.array([float((w * uu).sum()) / total, float((w * vv).sum()) / total])
+            centre = (m["m10"] / m["m00"] + u0 + a0, m["m01"] / m["m00"] + v0 + b0)
         ratio = r_in / r_out
         if not (
             cfg.ring_outer_radius_px[0] <= r_out <= cfg.ring_outer_radius_px[1]
             and cfg.ring_inner_ratio[0] <= ratio <= cfg.ring_inner_ratio[1]
         ):
             return None
-        return _Candidate(
-            "ring", (float(centre[0]), float(centre[1])), math.pi * (r_out**2 - r_in**2)
-        )
+        return _Candidate("ring", centre, math.pi * (r_out**2 - r_in**2))
 
     def _candidates(
         self,
@@ -717,32 +733,43 @@ def _detection(
     return MarkerDetection(status, np.array(cand.uv), cand.area_px, occluded=occluded)
 
 
+def _dist2(pts: FloatArray, centre: Sequence[float]) -> FloatArray:
+    """Squared distances of points (N, 2) from ``centre`` (u, v), px²."""
+    du, dv = pts[:, 0] - centre[0], pts[:, 1] - centre[1]
+    out: FloatArray = du * du + dv * dv
+    return out
+
+
 def _fit_concentric(
     outer: FloatArray, inner: FloatArray
-) -> tuple[FloatArray, float, float, float] | None:
+) -> tuple[tuple[float, float], float, float, float] | None:
     """Algebraic (Kåsa) fit of two concentric circles to edge points (N, 2), px:
-    (centre (2,), outer radius, inner radius, RMS residual), or None for fewer than 8
-    points on either circle."""
-    if len(outer) < 8 or len(inner) < 8:
+    (centre (u, v), outer radius, inner radius, RMS residual), or None for fewer than 8
+    points on either circle.
+
+    Least squares for 2·c·p + k_j = |p|² (k_j = r_j² − |c|², j = outer, inner) by its
+    4 × 4 normal equations, solved with cv2.solve (numpy.linalg.solve's per-call
+    overhead exceeds the work here)."""
+    n_out = len(outer)
+    if n_out < 8 or len(inner) < 8:
         return None
-    origin = outer.mean(axis=0)  # centred coordinates keep the 4 × 4 system well-conditioned
-    pts = np.vstack([outer, inner]) - origin
+    # centred coordinates keep the 4 × 4 system well-conditioned
+    ou, ov, _, _ = cv2.mean(outer.reshape(-1, 1, 2))
+    pts = np.concatenate([outer, inner]) - (ou, ov)
     A = np.zeros((len(pts), 4))
     A[:, :2] = 2.0 * pts
-    A[: len(outer), 2] = 1.0
-    A[len(outer) :, 3] = 1.0
-    try:
-        sol = np.linalg.solve(A.T @ A, A.T @ np.sum(pts * pts, axis=1))
-    except np.linalg.LinAlgError:
+    A[:n_out, 2] = 1.0
+    A[n_out:, 3] = 1.0
+    rhs = (A.T @ _dist2(pts, (0.0, 0.0)))[:, None]
+    ok, sol = cv2.solve(A.T @ A, rhs, flags=cv2.DECOMP_LU)
+    if not ok:
         return None
-    r2 = sol[2:] + sol[:2] @ sol[:2]
-    if np.any(r2 <= 0.0):
+    cu, cv, k_out, k_in = (float(x) for x in sol[:, 0])
+    r2_out, r2_in = k_out + cu * cu + cv * cv, k_in + cu * cu + cv * cv
+    if r2_out <= 0.0 or r2_in <= 0.0:
         return None
-    r_out, r_in = (math.sqrt(float(v)) for v in r2)
-    resid = np.concatenate(
-        [
-            np.hypot(*(pts[: len(outer)] - sol[:2]).T) - r_out,
-            np.hypot(*(pts[len(outer) :] - sol[:2]).T) - r_in,
-        ]
-    )
-    return sol[:2] + origin, r_out, r_in, float(np.sqrt(np.mean(resid * resid)))
+    r_out, r_in = math.sqrt(r2_out), math.sqrt(r2_in)
+    d = np.sqrt(_dist2(pts, (cu, cv)))
+    d[:n_out] -= r_out
+    d[n_out:] -= r_in
+    return (cu + ou, cv + ov), r_out, r_in, math.sqrt(float(d @ d) / len(d))
