@@ -596,38 +596,39 @@ class MarkerDetector:
         binary: NDArray[Any],
         rect: tuple[int, int, int, int],
         background: float | None = None,
-    ) -> tuple[int, int, NDArray[np.float32], NDArray[np.bool_]]:
+    ) -> tuple[int, int, NDArray[np.float32], NDArray[np.uint8]]:
         """A blob's bounding box grown by the patch padding: its corner (bx, by), roi px,
         its grey values less ``background`` (default: the configured background; float32,
-        clipped at 0) and its thresholded pixels."""
+        clipped at 0) and its thresholded pixels (a 0/255 view of ``binary``)."""
         pad = self._pad
         x, y, w, h = rect
         bx, by = x - pad, y - pad
         sl = (slice(by, by + h + 2 * pad), slice(bx, bx + w + 2 * pad))
-        grey = roi[sl].astype(np.float32)
-        grey -= np.float32(self.config.background if background is None else background)
+        level = np.float32(self.config.background if background is None else background)
+        grey = np.subtract(roi[sl], level, dtype=np.float32)
         np.maximum(grey, np.float32(0.0), out=grey)
-        return bx, by, grey, binary[sl] > 0
+        return bx, by, grey, binary[sl]
 
     def _region(
         self,
         own: NDArray[np.uint8],
         grey: NDArray[np.float32],
-        fg: NDArray[np.bool_],
+        fg: NDArray[np.uint8],
         low: np.float32,
     ) -> tuple[NDArray[np.bool_], NDArray[np.bool_] | None]:
         """A blob's centroid region and the pixels next to other blobs (None if none).
 
-        The blob's thresholded pixels ``own`` (0/1), grown through pixels above the tail
-        level up to tail_px away (motion-blur tails), dilated by dilate_px
-        (anti-aliased edges), less the pixels of or next to another thresholded blob.
+        The blob's thresholded pixels ``own`` (0/255), grown through pixels above the
+        tail level up to tail_px away (motion-blur tails), dilated by dilate_px
+        (anti-aliased edges), less the pixels of or next to another thresholded blob
+        (``fg``: all thresholded pixels, 0/255).
         """
         region = own
         if self.config.tail_px > 0:
             region = own | (cv2.dilate(own, self._kernel_tail) & (grey > low).view(np.uint8))
         grown: NDArray[np.bool_] = cv2.dilate(region, self._kernel) > 0
-        other = fg & (own == 0)
-        if not other.any():
+        other = fg > own  # thresholded, not the blob's own (both 0/255)
+        if cv2.countNonZero(other.view(np.uint8)) == 0:
             return grown, None
         near: NDArray[np.bool_] = cv2.dilate(other.view(np.uint8), self._kernel3) > 0
         grown &= ~near
@@ -645,12 +646,12 @@ class MarkerDetector:
         """Intensity-weighted centroid (roi px) and thresholded area (px²) of a disc."""
         bx, by, grey, fg = self._patch(roi, binary, rect, background)
         own = np.zeros(grey.shape, dtype=np.uint8)
-        cv2.drawContours(own, [contour], -1, 1, thickness=cv2.FILLED, offset=(-bx, -by))
+        cv2.drawContours(own, [contour], -1, 255, thickness=cv2.FILLED, offset=(-bx, -by))
         region, _ = self._region(own, grey, fg, low)
         m = cv2.moments(np.where(region, grey, np.float32(0.0)))
         if not m["m00"] > 0.0:
             return None
-        return (m["m10"] / m["m00"] + bx, m["m01"] / m["m00"] + by), float(np.count_nonzero(own))
+        return (m["m10"] / m["m00"] + bx, m["m01"] / m["m00"] + by), float(cv2.countNonZero(own))
 
     def _ring_centroid(
         self,
@@ -679,10 +680,10 @@ class MarkerDetector:
         cfg = self.config
         bx, by, grey, fg = self._patch(roi, binary, rect)
         off = (-bx, -by)
-        filled = np.zeros(grey.shape, dtype=np.uint8)
-        cv2.drawContours(filled, [outer], -1, 1, thickness=cv2.FILLED, offset=off)
+        filled = np.zeros(grey.shape, dtype=np.uint8)  # masks are 0/255
+        cv2.drawContours(filled, [outer], -1, 255, thickness=cv2.FILLED, offset=off)
         inside = np.zeros(grey.shape, dtype=np.uint8)  # strictly inside the hole
-        cv2.drawContours(inside, [hole], -1, 1, thickness=cv2.FILLED, offset=off)
+        cv2.drawContours(inside, [hole], -1, 255, thickness=cv2.FILLED, offset=off)
         cv2.drawContours(inside, [hole], -1, 0, thickness=1, offset=off)
         annulus = filled - inside
         region, near = self._region(annulus, grey, fg, low)
