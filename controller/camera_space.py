@@ -24,6 +24,7 @@ __all__ = [
     "fundamental_matrix",
     "pinv_solve",
     "project",
+    "project_views",
     "sample_weights",
     "triangulate",
 ]
@@ -203,6 +204,26 @@ def project(P: ArrayLike, X: ArrayLike) -> FloatArray:
     return uv
 
 
+def project_views(Ps: Sequence[ArrayLike], X: ArrayLike) -> FloatArray:
+    """One base-frame point X (shape (3,), mm) in N views: s = [u¹ v¹ u² v² …], shape
+    (2N,), px — :func:`project` for every camera in one go (the control cycle's s of
+    the nominal FK).
+
+    Raises:
+        ValueError: as :func:`project`.
+    """
+    P = _stack_views(Ps, min_views=1)
+    X_ = _as_finite(X, "X")
+    if X_.shape != (3,):
+        raise ValueError(f"X must have shape (3,); got {X_.shape}")
+    h = P[:, :, :3] @ X_ + P[:, :, 3]  # (N, 3): ρ·[u, v, 1] per camera
+    rho = h[:, 2:]
+    if not (np.abs(rho) >= 1e-12).all():
+        raise ValueError("a point lies on the camera's principal plane (ρ = 0)")
+    uv: FloatArray = (h[:, :2] / rho).reshape(-1)
+    return uv
+
+
 def sample_weights(
     uv_samples: ArrayLike, uv_target: ArrayLike, *, l_min: float = 1.0, k: float = 1.0
 ) -> FloatArray:
@@ -248,7 +269,7 @@ def pinv_solve(A: FloatArray, b: FloatArray, rcond: float = 1e-15) -> FloatArray
     return out
 
 
-def _stack_views(Ps: Sequence[ArrayLike]) -> FloatArray:
+def _stack_views(Ps: Sequence[ArrayLike], min_views: int = 2) -> FloatArray:
     try:  # the common case in one go: N finite (3, 4) arrays
         arr = np.array(Ps, dtype=np.float64)
     except (TypeError, ValueError):
@@ -256,8 +277,8 @@ def _stack_views(Ps: Sequence[ArrayLike]) -> FloatArray:
     if arr.ndim != 3 or arr.shape[1:] != (3, 4) or not np.isfinite(arr).all():
         # name the offending one
         arr = np.stack([_check_view_parameters(P, f"Ps[{i}]") for i, P in enumerate(Ps)])
-    if arr.shape[0] < 2:
-        raise ValueError(f"need at least 2 cameras; got {arr.shape[0]}")
+    if arr.shape[0] < min_views:
+        raise ValueError(f"need at least {min_views} cameras; got {arr.shape[0]}")
     return arr
 
 

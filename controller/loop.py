@@ -15,7 +15,13 @@ from typing import Literal, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controller.camera_space import ViewParameterEstimator, csm_jacobian, project, triangulate
+from controller.camera_space import (
+    ViewParameterEstimator,
+    csm_jacobian,
+    pinv_solve,
+    project_views,
+    triangulate,
+)
 from controller.control_law import ControlLawConfig, compute_joint_velocity, saturate
 from controller.cycle import CycleResult, LoopState
 from controller.hardware import Observation, Rig
@@ -227,7 +233,7 @@ class CSMController:
 
     # --- the cycle ------------------------------------------------------------------------
     def _hints(
-        self, obs: Observation, s_model: FloatArray
+        self, t_frame: float, s_model: FloatArray
     ) -> tuple[list[FloatArray | None], list[FloatArray | None]]:
         """Where to look first: the disc where the encoders put it (through the view
         parameters, with the last measured offset), the ring where its filter predicts
@@ -237,17 +243,18 @@ class CSMController:
         if self._disc_offset is not None:
             predicted = s_model + self._disc_offset
             disc = [predicted[2 * c : 2 * c + 2] for c in range(self.n_cams)]
-        t_frame = float(np.mean(obs.frame_times))
         if self.filter.t is not None and t_frame >= self.filter.t:
             est = self.filter.estimate(t_frame)
             if est is not None and est.coasting_s <= self.config.target_coast_s:
                 ring = [est.position[2 * c : 2 * c + 2] for c in range(self.n_cams)]
         return disc, ring
 
-    def _detect(self, obs: Observation, s_model: FloatArray) -> tuple[FrameDetections, ...]:
+    def _detect(
+        self, obs: Observation, t_frame: float, s_model: FloatArray
+    ) -> tuple[FrameDetections, ...]:
         if len(obs.frames) != self.n_cams:
             raise ValueError(f"expected {self.n_cams} frames; got {len(obs.frames)}")
-        disc_hints, ring_hints = self._hints(obs, s_model)
+        disc_hints, ring_hints = self._hints(t_frame, s_model)
         dets = []
         for c, (detector, frame) in enumerate(zip(self.detectors, obs.frames, strict=True)):
             d = detector.detect(frame, disc_hints[c], ring_hints[c])
@@ -285,13 +292,12 @@ class CSMController:
         return out
 
     def _target(
-        self, dets: tuple[FrameDetections, ...], obs: Observation
+        self, dets: tuple[FrameDetections, ...], t_frame: float
     ) -> tuple[FloatArray | None, FloatArray | None]:
         """(s*, ṡ*): the fixed target, or the measured ring with its filtered velocity."""
         if self._mode == "pixels":
             assert self._fixed_s_star is not None
             return self._fixed_s_star, np.zeros_like(self._fixed_s_star)
-        t_frame = float(np.mean(obs.frame_times))
         ring = None
         if all(d.ring.uv is not None for d in dets):
             ring = np.concatenate([d.ring.uv for d in dets if d.ring.uv is not None])
@@ -315,14 +321,15 @@ class CSMController:
         dets: tuple[FrameDetections, ...] = ()
         s = s_star = s_star_dot = e = None
         try:
-            if theta.shape != (3,) or not np.all(np.isfinite(theta)):
+            if theta.shape != (3,) or not np.isfinite(theta).all():
                 raise ValueError(f"encoder reading is not 3 finite angles: {theta!r}")
             p_nom = forward_kinematics(theta, self.geom)
             # where the view parameters put the end-effector (hints and dead reckoning)
-            s_model = np.concatenate([project(P, p_nom) for P in self._Ps])
-            dets = self._detect(obs, s_model)
+            s_model = project_views(self._Ps, p_nom)
+            t_frame = float(np.mean(obs.frame_times))
+            dets = self._detect(obs, t_frame, s_model)
             s = self._end_effector(dets, p_nom, s_model, obs.t)
-            s_star, s_star_dot = self._target(dets, obs)
+            s_star, s_star_dot = self._target(dets, t_frame)
             if s_star is not None:
                 self._Ps = tuple(
                     est.fit(s_star[2 * c : 2 * c + 2]) for c, est in enumerate(self.estimators)
@@ -379,7 +386,7 @@ class CSMController:
         ):
             small = (np.abs(q_dot) > 0) & (np.abs(q_dot) < cfg.stiction_compensation)
             q_dot = np.where(small, np.sign(q_dot) * cfg.stiction_compensation, q_dot)
-        if float(np.max(np.abs(s_star_dot))) > cfg.moving_threshold_px_s:
+        if float(np.abs(s_star_dot).max()) > cfg.moving_threshold_px_s:
             return q_dot, LoopState.TRACKING, "following the moving target"
         if out.converged:
             return q_dot, LoopState.HOLDING, "within the convergence threshold"
@@ -478,13 +485,13 @@ class KinematicController:
             Ps = tuple(e.global_P for e in self.estimators)
             try:
                 x_star = triangulate(Ps, s_star.reshape(self.n_cams, 2))
-                x_star_dot = np.linalg.pinv(csm_jacobian(Ps, x_star, "exact")) @ s_star_dot
+                x_star_dot = pinv_solve(csm_jacobian(Ps, x_star, "exact"), s_star_dot)
                 theta_goal = inverse_kinematics(x_star, self.geom)
                 ff = inverse_jacobian(theta_goal, x_star, self.geom) @ x_star_dot
                 q_dot, _ = saturate(
                     self.joint_gain * (theta_goal - theta) + ff, self.max_joint_speed
                 )
-                moving = float(np.max(np.abs(s_star_dot))) > 5.0
+                moving = float(np.abs(s_star_dot).max()) > 5.0
                 state = LoopState.TRACKING if moving else LoopState.APPROACHING
                 message = "moving to the triangulated target"
             except ValueError as exc:
