@@ -478,7 +478,7 @@ class MarkerDetector:
             # sum / count, as numpy's mean: grey levels are integers, so the level is
             # often exact and cov hits 0.1 and 0.9 exactly (a rounded mean would move
             # those pixels across the edge tests)
-            level = float(np.sum(g, where=core)) / n_core
+            level = float((g * core).sum()) / n_core
             cov = g * (1.0 / level)
             # sub-pixel radii from the visible edge pixels' coverage (c = r_out − r + ½ on
             # the outer edge, c = r − r_in + ½ on the inner one)
@@ -488,7 +488,7 @@ class MarkerDetector:
                 return None
             r_out = cv2.mean(cov, mask=outer)[0] + cv2.mean(rr, mask=outer)[0] - 0.5
             r_in = cv2.mean(rr, mask=inner)[0] + 0.5 - cv2.mean(cov, mask=inner)[0]
-            model = np.clip(rr - r_in + 0.5, 0.0, 1.0) * np.clip(r_out - rr + 0.5, 0.0, 1.0)
+            model = _clip01(rr - r_in + 0.5) * _clip01(r_out - rr + 0.5)
             band = np.abs(rr - 0.5 * (r_in + r_out)) < 0.5 * (r_out - r_in) + 1.5
             w = np.where(hidden, model * level, grey_pos[b0:b1, a0:a1]) * band
             m = cv2.moments(w)
@@ -732,6 +732,14 @@ def _detection(
     status: MarkerStatus, cand: _Candidate, *, occluded: bool = False
 ) -> MarkerDetection:
     return MarkerDetection(status, np.array(cand.uv), cand.area_px, occluded=occluded)
+
+
+def _clip01(x: FloatArray) -> FloatArray:
+    """``np.clip(x, 0, 1)`` in place, by maximum and minimum (np.clip's dispatch costs
+    more than the work on a ring's box)."""
+    np.maximum(x, 0.0, out=x)
+    np.minimum(x, 1.0, out=x)
+    return x
 
 
 def _dist2(pts: FloatArray, centre: Sequence[float]) -> FloatArray:
