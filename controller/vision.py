@@ -316,21 +316,29 @@ class MarkerDetector:
         box = (max(0, u - half), max(0, v - half), min(W, u + half + 1), min(H, v + half + 1))
         return box if box[0] < box[2] and box[1] < box[3] else None
 
-    def _blanked(self, image: UInt8Array, discs: list[_Candidate]) -> UInt8Array:
-        """A copy of ``image`` with the discs (and their anti-aliased rims) painted over
-        with the background: the bright disc occludes the ring, and once blanked it
-        neither merges with the ring nor counts as ring."""
-        out = image.copy()
+    def _blanked(
+        self,
+        image: UInt8Array,
+        discs: list[_Candidate],
+        box: tuple[int, int, int, int] | None = None,
+    ) -> tuple[UInt8Array, tuple[int, int]]:
+        """A copy of ``image`` (of its ``box`` (u0, v0, u1, v1) only, if given: copying
+        the whole frame for a window search costs more than the search) with the discs
+        (and their anti-aliased rims) painted over with the background: the bright disc
+        occludes the ring, and once blanked it neither merges with the ring nor counts
+        as ring. Returns the copy and the image pixel (u, v) of its pixel [0, 0]."""
+        u0, v0, u1, v1 = box if box is not None else (0, 0, image.shape[1], image.shape[0])
+        out = image[v0:v1, u0:u1].copy()
         for c in discs:
             radius = math.sqrt(c.area_px / math.pi) + 1.5
             cv2.circle(
                 out,
-                (round(c.uv[0]), round(c.uv[1])),
+                (round(c.uv[0]) - u0, round(c.uv[1]) - v0),  # integer shift: same pixels
                 math.ceil(radius),
                 int(self.config.background),
                 thickness=-1,
             )
-        return out
+        return out, (u0, v0)
 
     def _find(
         self,
@@ -352,16 +360,16 @@ class MarkerDetector:
             and math.hypot(c.uv[0] - hint[0], c.uv[1] - hint[1])
             < cfg.ring_outer_radius_px[1] + cfg.disc_radius_px[1]
         ]
-        blanked: UInt8Array | None = None
+        blanked: tuple[UInt8Array, tuple[int, int]] | None = None
         if box is not None:
             assert hint is not None
-            views = [image] if kind == "disc" or not near else [image, None]
-            for view in views:
-                if view is None:
-                    view = blanked = self._blanked(image, near)
+            for blank in [False] if kind == "disc" or not near else [False, True]:
+                view, origin = (image, (0, 0))
+                if blank:
+                    view, origin = blanked = self._blanked(image, near, box)
                 inside = [
                     c
-                    for c in self._candidates(view, box, kind, discs)
+                    for c in self._candidates(view, box, kind, discs, origin)
                     if box[0] - 0.5 <= c.uv[0] < box[2] - 0.5
                     and box[1] - 0.5 <= c.uv[1] < box[3] - 0.5
                 ]
@@ -369,13 +377,12 @@ class MarkerDetector:
                 if best is not None:
                     return _detection(MarkerStatus.FOUND_WINDOW, best), best
             if blanked is not None:
-                fit = self._occluded_ring(blanked, box, hint, near)
+                fit = self._occluded_ring(blanked[0], box, hint, near, blanked[1])
                 if fit is not None:
                     return _detection(MarkerStatus.FOUND_WINDOW, fit, occluded=True), fit
-        for view in [image] if kind == "disc" or not discs else [image, None]:
-            if view is None:
-                view = self._blanked(image, discs)
-            best = _nearest(self._candidates(view, (0, 0, W, H), kind, discs), hint)
+        for blank in [False] if kind == "disc" or not discs else [False, True]:
+            frame = self._blanked(image, discs)[0] if blank else image
+            best = _nearest(self._candidates(frame, (0, 0, W, H), kind, discs), hint)
             if best is not None:
                 return _detection(MarkerStatus.FOUND_FULL_FRAME, best), best
         return LOST, None
@@ -386,9 +393,10 @@ class MarkerDetector:
         box: tuple[int, int, int, int],
         hint: tuple[float, float],
         discs: list[_Candidate],
+        origin: tuple[int, int] = (0, 0),
     ) -> _Candidate | None:
         """The ring's centre when the disc covers part of its band (the disc already
-        blanked out of ``image``).
+        blanked out of ``image``, whose pixel [0, 0] is the image pixel ``origin``).
 
         A first centre comes from two concentric circles fitted to the visible outer and
         inner edge points of the ring's blob (edge points next to the blanked disc left
@@ -406,7 +414,7 @@ class MarkerDetector:
         v1 = min(box[3], math.ceil(hint[1]) + reach + 1)
         if u1 - u0 < 8 or v1 - v0 < 8:
             return None
-        roi = image[v0:v1, u0:u1]
+        roi = image[v0 - origin[1] : v1 - origin[1], u0 - origin[0] : u1 - origin[0]]
         threshold = (
             cfg.threshold if cfg.threshold is not None else (cfg.background + cfg.min_contrast)
         )
@@ -509,13 +517,15 @@ class MarkerDetector:
         region: tuple[int, int, int, int],
         want: str,
         discs: Sequence[_Candidate] = (),
+        origin: tuple[int, int] = (0, 0),
     ) -> list[_Candidate]:
         """The ``want`` ("disc" or "ring") candidates wholly inside ``region`` =
-        (u0, v0, u1, v1). ``discs``: where the disc was found; a ring is checked for a
+        (u0, v0, u1, v1), image px; ``image``'s pixel [0, 0] is the image pixel
+        ``origin`` (a crop). ``discs``: where the disc was found; a ring is checked for a
         merged disc (concentricity) only when one is within reach."""
         cfg = self.config
         u0, v0, u1, v1 = region
-        roi = image[v0:v1, u0:u1]
+        roi = image[v0 - origin[1] : v1 - origin[1], u0 - origin[0] : u1 - origin[0]]
         if roi.shape[0] < 3 or roi.shape[1] < 3:
             return []
         background = cfg.disc_floor if want == "disc" else cfg.background
