@@ -156,3 +156,38 @@ def test_geometry_is_validated(kwargs):
 def test_geometry_is_frozen():
     with pytest.raises(AttributeError):
         GEOM.R = 10.0  # type: ignore[misc]
+
+
+def test_inverse_jacobian_is_the_jacobians_quotient():
+    """inverse_jacobian's plain-float path computes J_q⁻¹ J_x from jacobians()."""
+    rng = np.random.default_rng(5)
+    for p in rng.uniform(LO, HI, (100, 3)):
+        theta = inverse_kinematics(p, GEOM)
+        p_fk = forward_kinematics(theta, GEOM)
+        J_x, J_q = jacobians(theta, p_fk, GEOM)
+        np.testing.assert_allclose(
+            inverse_jacobian(theta, p_fk, GEOM), J_x / np.diag(J_q)[:, None], rtol=1e-13
+        )
+
+
+def test_inverse_jacobian_raises_the_jacobians_errors():
+    reach = GEOM.L1 + GEOM.L2
+    z = -math.sqrt(reach**2 - GEOM.R1**2)
+    theta = np.full(3, math.atan2(-z / reach, -GEOM.R1 / reach))
+    with pytest.raises(SingularConfigurationError, match="J_q is singular"):
+        inverse_jacobian(theta, [0.0, 0.0, z], GEOM)
+    theta = inverse_kinematics([0, 0, -350.0], GEOM)
+    with pytest.raises(ValueError, match="not the forward kinematics"):
+        inverse_jacobian(theta, [0, 0, -340.0], GEOM)
+
+
+def test_single_point_ik_matches_the_batch_inside_and_outside_the_reach():
+    rng = np.random.default_rng(8)
+    for p in rng.uniform(LO - 300.0, HI + 300.0, (300, 3)):
+        try:
+            expected = inverse_kinematics_batch(p, GEOM)
+        except UnreachableError:
+            with pytest.raises(UnreachableError, match="outside the reachable set"):
+                inverse_kinematics(p, GEOM)
+            continue
+        np.testing.assert_allclose(inverse_kinematics(p, GEOM), expected, atol=1e-15)
