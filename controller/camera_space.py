@@ -141,9 +141,12 @@ class _NormalisedSystem:
         self.A[0::2] = np.hstack([Xh, zeros, -uvn[:, :1] * Xn])
         self.A[1::2] = np.hstack([zeros, Xh, -uvn[:, 1:] * Xn])
         self.Y = uvn.reshape(-1)
-        # For the normal equations of solve(): Aᵀ (contiguous) and Aᵀ·diag(Y) per row.
-        self._At = np.ascontiguousarray(self.A.T)
-        self._AtY = self._At * self.Y
+        # For the normal equations of solve(): each sample's two rows a_u, a_v (one
+        # weight for both) add w·(a_u a_uᵀ + a_v a_vᵀ) to Aᵀ W A and w·(a_u y_u + a_v y_v)
+        # to Aᵀ W Y, so for any weights both are one product with these.
+        rows = self.A.reshape(n, 2, 11)
+        self._G = np.einsum("nri,nrj->nij", rows, rows).reshape(n, 121)
+        self._H = np.einsum("nri,nr->ni", rows, self.Y.reshape(n, 2))
         self._T2_inv = np.linalg.inv(self.T2)
 
     def solve(self, w: FloatArray) -> FloatArray:
@@ -156,19 +159,20 @@ class _NormalisedSystem:
         exceeds 1e3 (eigenvalues of Aᵀ W A more than 1e6 apart) the SVD-based
         ``lstsq`` decides, rank test included.
         """
-        w2 = np.repeat(w, 2)
-        M = (self._At * w2) @ self.A
+        M = (w @ self._G).reshape(11, 11)
         ev = np.linalg.eigvalsh(M)
         if ev[0] > 1e-6 * ev[-1]:
-            p = np.linalg.solve(M, self._AtY @ w2)
+            p = np.linalg.solve(M, w @ self._H)
         else:
-            sqrt_w = np.sqrt(w2)
+            sqrt_w = np.repeat(np.sqrt(w), 2)
             p, _, rank, sv = np.linalg.lstsq(self.A * sqrt_w[:, None], self.Y * sqrt_w, rcond=None)
             if rank < 11 or sv[-1] < 1e-10 * sv[0]:
                 raise DegenerateSamplesError(
                     f"the samples do not determine the view parameters (rank {rank} of 11)"
                 )
-        Pn = np.append(p, 1.0).reshape(3, 4)
+        Pn = np.empty((3, 4))
+        Pn.flat[:11] = p
+        Pn[2, 3] = 1.0
         # Undo the normalisation: uvn = T2·uv and Xn = T3·X, so P = T2⁻¹ Pn T3.
         P = self._T2_inv @ (Pn @ self.T3)
         if abs(P[2, 3]) < 1e-12 * np.abs(P).max():
@@ -304,13 +308,18 @@ def csm_jacobian(Ps: Sequence[ArrayLike], X: ArrayLike, mode: JacobianMode = "ex
     X_ = _as_finite(X, "X")
     if X_.shape != (3,):
         raise ValueError(f"X must have shape (3,); got {X_.shape}")
-    h = P[:, :, :3] @ X_ + P[:, :, 3]  # (N, 3): ρ·[u, v, 1] per camera
-    rho = h[:, 2]
-    if np.any(np.abs(rho) < 1e-12):
-        raise ValueError("X lies on a camera's principal plane (ρ = 0)")
-    uv = h[:, :2] / rho[:, None]
-    J = (P[:, :2, :3] - uv[:, :, None] * P[:, 2:3, :3]) / rho[:, None, None]
-    return J.reshape(-1, 3)
+    # In plain floats (it runs every cycle, on 2 × 12 numbers): per camera ρ·[u, v, 1]
+    # = P·[X, 1], and its rows (p_1 − u·p_3) / ρ and (p_2 − v·p_3) / ρ (first 3 columns).
+    x, y, z = X_.tolist()
+    rows = []
+    for p1, p2, p3 in P.tolist():
+        rho = p3[0] * x + p3[1] * y + p3[2] * z + p3[3]
+        if abs(rho) < 1e-12:
+            raise ValueError("X lies on a camera's principal plane (ρ = 0)")
+        for p in (p1, p2):
+            coord = (p[0] * x + p[1] * y + p[2] * z + p[3]) / rho  # u or v
+            rows.append([(p[k] - coord * p3[k]) / rho for k in range(3)])
+    return np.array(rows)
 
 
 def triangulate(
