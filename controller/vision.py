@@ -708,17 +708,18 @@ class MarkerDetector:
         if level <= 0.0:
             return None
         c = grey * np.float32(1.0 / level)
+        # (0/255 masks serve np.where as they are)
         # c_out: 1 inside, c on the edge band, 0 next to another blob outside the ring.
-        core_out = cv2.erode(filled, self._kernel3) > 0
-        band = cv2.dilate(filled, self._kernel3) > 0
+        core_out = cv2.erode(filled, self._kernel3)
+        band = cv2.dilate(filled, self._kernel3)
         if near is not None:
-            band &= ~near | (filled > 0)
+            band[near & (filled == 0)] = 0
         w_out = np.where(core_out, np.float32(1.0), np.where(band, c, np.float32(0.0)))
         # c_in: 1 inside (and next to a blob in the hole), 1 − c on the edge band.
-        core_in = cv2.erode(inside, self._kernel3) > 0
+        core_in = cv2.erode(inside, self._kernel3)
         if near is not None:
-            core_in |= near & (inside > 0)
-        band = cv2.dilate(inside, self._kernel3) > 0
+            core_in[near & (inside > 0)] = 255
+        band = cv2.dilate(inside, self._kernel3)
         w_in = np.where(core_in, np.float32(1.0), np.where(band, 1.0 - c, np.float32(0.0)))
         m_out, m_in = cv2.moments(w_out), cv2.moments(w_in)
         if not (m_out["m00"] > 0.0 and m_in["m00"] > 0.0):
