@@ -266,10 +266,13 @@ def pinv_solve(A: FloatArray, b: FloatArray, rcond: float = 1e-15) -> FloatArray
     cut-off as ``numpy.linalg.pinv(A, rcond)`` (singular values ≤ rcond·σ_max count as
     zero), without forming A⁺ — a third of pinv's cost on the cycle's 4 × 3 systems."""
     u, sv, vt = np.linalg.svd(A, full_matrices=False)
+    ub = u.T @ b
+    if sv[-1] > rcond * sv[0]:  # full rank, the usual case: nothing to cut
+        out: FloatArray = vt.T @ (ub / (sv[:, None] if ub.ndim > 1 else sv))
+        return out
     large = sv > rcond * sv[0]
     inv = np.divide(1.0, sv, where=large, out=np.zeros_like(sv))
-    ub = u.T @ b
-    out: FloatArray = vt.T @ (inv[:, None] * ub if ub.ndim > 1 else inv * ub)
+    out = vt.T @ (inv[:, None] * ub if ub.ndim > 1 else inv * ub)
     return out
 
 
