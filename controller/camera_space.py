@@ -22,7 +22,9 @@ __all__ = [
     "epipolar_line",
     "fit_view_parameters",
     "fundamental_matrix",
+    "pinv_solve",
     "project",
+    "project_views",
     "sample_weights",
     "triangulate",
 ]
@@ -39,7 +41,7 @@ class DegenerateSamplesError(ValueError):
 
 def _as_finite(x: ArrayLike, name: str) -> FloatArray:
     arr = np.asarray(x, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or Inf")
     return arr
 
@@ -139,19 +141,40 @@ class _NormalisedSystem:
         self.A[0::2] = np.hstack([Xh, zeros, -uvn[:, :1] * Xn])
         self.A[1::2] = np.hstack([zeros, Xh, -uvn[:, 1:] * Xn])
         self.Y = uvn.reshape(-1)
+        # For the normal equations of solve(): each sample's two rows a_u, a_v (one
+        # weight for both) add w·(a_u a_uᵀ + a_v a_vᵀ) to Aᵀ W A and w·(a_u y_u + a_v y_v)
+        # to Aᵀ W Y, so for any weights both are one product with these.
+        rows = self.A.reshape(n, 2, 11)
+        self._G = np.einsum("nri,nrj->nij", rows, rows).reshape(n, 121)
+        self._H = np.einsum("nri,nr->ni", rows, self.Y.reshape(n, 2))
+        self._T2_inv = np.linalg.inv(self.T2)
 
     def solve(self, w: FloatArray) -> FloatArray:
-        """P for per-sample weights ``w`` (shape (N,), all > 0)."""
-        sqrt_w = np.repeat(np.sqrt(w), 2)
-        # eq (16) via √W-scaled rows: P̂ = argmin ‖√W (A p − Y)‖
-        p, _, rank, sv = np.linalg.lstsq(self.A * sqrt_w[:, None], self.Y * sqrt_w, rcond=None)
-        if rank < 11 or sv[-1] < 1e-10 * sv[0]:
-            raise DegenerateSamplesError(
-                f"the samples do not determine the view parameters (rank {rank} of 11)"
-            )
-        Pn = np.append(p, 1.0).reshape(3, 4)
+        """P for per-sample weights ``w`` (shape (N,), all > 0).
+
+        eq (16): P̂ = argmin ‖√W (A p − Y)‖. Hartley normalisation keeps A well
+        conditioned, so the 11 × 11 normal equations (Aᵀ W A) p = Aᵀ W Y give the
+        least-squares solution to ~cond(A)²·ε — at a fifth of the cost of an SVD of the
+        2N × 11 system, which matters at one re-fit per camera and cycle. When cond(A)
+        exceeds 1e3 (eigenvalues of Aᵀ W A more than 1e6 apart) the SVD-based
+        ``lstsq`` decides, rank test included.
+        """
+        M = (w @ self._G).reshape(11, 11)
+        ev = np.linalg.eigvalsh(M)
+        if ev[0] > 1e-6 * ev[-1]:
+            p = np.linalg.solve(M, w @ self._H)
+        else:
+            sqrt_w = np.repeat(np.sqrt(w), 2)
+            p, _, rank, sv = np.linalg.lstsq(self.A * sqrt_w[:, None], self.Y * sqrt_w, rcond=None)
+            if rank < 11 or sv[-1] < 1e-10 * sv[0]:
+                raise DegenerateSamplesError(
+                    f"the samples do not determine the view parameters (rank {rank} of 11)"
+                )
+        Pn = np.empty((3, 4))
+        Pn.flat[:11] = p
+        Pn[2, 3] = 1.0
         # Undo the normalisation: uvn = T2·uv and Xn = T3·X, so P = T2⁻¹ Pn T3.
-        P = np.linalg.solve(self.T2, Pn @ self.T3)
+        P = self._T2_inv @ (Pn @ self.T3)
         if abs(P[2, 3]) < 1e-12 * np.abs(P).max():
             raise DegenerateSamplesError(
                 "the fitted camera has p34 = 0 (the base origin lies on "
@@ -185,6 +208,26 @@ def project(P: ArrayLike, X: ArrayLike) -> FloatArray:
     return uv
 
 
+def project_views(Ps: Sequence[ArrayLike], X: ArrayLike) -> FloatArray:
+    """One base-frame point X (shape (3,), mm) in N views: s = [u¹ v¹ u² v² …], shape
+    (2N,), px — :func:`project` for every camera in one go (the control cycle's s of
+    the nominal FK).
+
+    Raises:
+        ValueError: as :func:`project`.
+    """
+    P = _stack_views(Ps, min_views=1)
+    X_ = _as_finite(X, "X")
+    if X_.shape != (3,):
+        raise ValueError(f"X must have shape (3,); got {X_.shape}")
+    h = P[:, :, :3] @ X_ + P[:, :, 3]  # (N, 3): ρ·[u, v, 1] per camera
+    rho = h[:, 2:]
+    if not (np.abs(rho) >= 1e-12).all():
+        raise ValueError("a point lies on the camera's principal plane (ρ = 0)")
+    uv: FloatArray = (h[:, :2] / rho).reshape(-1)
+    return uv
+
+
 def sample_weights(
     uv_samples: ArrayLike, uv_target: ArrayLike, *, l_min: float = 1.0, k: float = 1.0
 ) -> FloatArray:
@@ -206,15 +249,43 @@ def sample_weights(
         raise ValueError(f"uv_target must have shape (2,); got {t.shape}")
     if not (np.isfinite(l_min) and l_min > 0.0 and np.isfinite(k) and k > 0.0):
         raise ValueError(f"l_min and k must be positive and finite; got {l_min}, {k}")
-    l_i = np.maximum(np.linalg.norm(S - t, axis=1), l_min)
+    return _weights(S, float(t[0]), float(t[1]), l_min, k)
+
+
+def _weights(S: FloatArray, u: float, v: float, l_min: float, k: float = 1.0) -> FloatArray:
+    """Eq (17) for validated samples S (N, 2) and target (u, v), px."""
+    du, dv = S[:, 0] - u, S[:, 1] - v
+    l_i = np.sqrt(du * du + dv * dv)
+    np.maximum(l_i, l_min, out=l_i)
     w: FloatArray = k / l_i
     return w
 
 
-def _stack_views(Ps: Sequence[ArrayLike]) -> FloatArray:
-    arr = np.stack([_check_view_parameters(P, f"Ps[{i}]") for i, P in enumerate(Ps)])
-    if arr.shape[0] < 2:
-        raise ValueError(f"need at least 2 cameras; got {arr.shape[0]}")
+def pinv_solve(A: FloatArray, b: FloatArray, rcond: float = 1e-15) -> FloatArray:
+    """A⁺ b for a (M, N) matrix A and b of shape (M,) or (M, K): the same SVD and
+    cut-off as ``numpy.linalg.pinv(A, rcond)`` (singular values ≤ rcond·σ_max count as
+    zero), without forming A⁺ — a third of pinv's cost on the cycle's 4 × 3 systems."""
+    u, sv, vt = np.linalg.svd(A, full_matrices=False)
+    ub = u.T @ b
+    if sv[-1] > rcond * sv[0]:  # full rank, the usual case: nothing to cut
+        out: FloatArray = vt.T @ (ub / (sv[:, None] if ub.ndim > 1 else sv))
+        return out
+    large = sv > rcond * sv[0]
+    inv = np.divide(1.0, sv, where=large, out=np.zeros_like(sv))
+    out = vt.T @ (inv[:, None] * ub if ub.ndim > 1 else inv * ub)
+    return out
+
+
+def _stack_views(Ps: Sequence[ArrayLike], min_views: int = 2) -> FloatArray:
+    try:  # the common case in one go: N finite (3, 4) arrays
+        arr = np.array(Ps, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = np.empty(0)
+    if arr.ndim != 3 or arr.shape[1:] != (3, 4) or not np.isfinite(arr).all():
+        # name the offending one
+        arr = np.stack([_check_view_parameters(P, f"Ps[{i}]") for i, P in enumerate(Ps)])
+    if arr.shape[0] < min_views:
+        raise ValueError(f"need at least {min_views} cameras; got {arr.shape[0]}")
     return arr
 
 
@@ -240,13 +311,18 @@ def csm_jacobian(Ps: Sequence[ArrayLike], X: ArrayLike, mode: JacobianMode = "ex
     X_ = _as_finite(X, "X")
     if X_.shape != (3,):
         raise ValueError(f"X must have shape (3,); got {X_.shape}")
-    h = P[:, :, :3] @ X_ + P[:, :, 3]  # (N, 3): ρ·[u, v, 1] per camera
-    rho = h[:, 2]
-    if np.any(np.abs(rho) < 1e-12):
-        raise ValueError("X lies on a camera's principal plane (ρ = 0)")
-    uv = h[:, :2] / rho[:, None]
-    J = (P[:, :2, :3] - uv[:, :, None] * P[:, 2:3, :3]) / rho[:, None, None]
-    return J.reshape(-1, 3)
+    # In plain floats (it runs every cycle, on 2 × 12 numbers): per camera ρ·[u, v, 1]
+    # = P·[X, 1], and its rows (p_1 − u·p_3) / ρ and (p_2 − v·p_3) / ρ (first 3 columns).
+    x, y, z = X_.tolist()
+    rows = []
+    for p1, p2, p3 in P.tolist():
+        rho = p3[0] * x + p3[1] * y + p3[2] * z + p3[3]
+        if abs(rho) < 1e-12:
+            raise ValueError("X lies on a camera's principal plane (ρ = 0)")
+        for p in (p1, p2):
+            coord = (p[0] * x + p[1] * y + p[2] * z + p[3]) / rho  # u or v
+            rows.append([(p[k] - coord * p3[k]) / rho for k in range(3)])
+    return np.array(rows)
 
 
 def triangulate(
@@ -281,13 +357,16 @@ def triangulate(
     # (M, 2N, 4): [A | −b] per point
     rows = np.concatenate([rows_u, rows_v], axis=0).transpose(1, 0, 2)
     A, b = rows[..., :3], -rows[..., 3]
-    cond = np.linalg.cond(A)
-    if np.any(~np.isfinite(cond) | (cond > max_condition)):
+    # One SVD for both the condition number and the least-squares solution (what
+    # numpy.linalg.cond and pinv would each compute): σ_min ≥ σ_max / max_condition
+    # leaves pinv's cut-off nothing to cut.
+    u, sv, vt = np.linalg.svd(A, full_matrices=False)
+    if not np.all(sv[..., 0] <= max_condition * sv[..., -1]):  # cond(A) ≤ max_condition
         raise ValueError(
             "triangulation is ill-conditioned: the cameras' rays are (nearly) parallel"
         )
-    X = np.linalg.pinv(A) @ b[..., None]
-    out: FloatArray = X[..., 0]
+    ub = np.einsum("mji,mj->mi", u, b) / sv  # Σ⁻¹ Uᵀ b per point
+    out: FloatArray = np.einsum("mji,mj->mi", vt, ub)  # V Σ⁻¹ Uᵀ b
     return out[0] if single else out
 
 
@@ -358,7 +437,7 @@ class ViewParameterEstimator:
         self.refit_px = float(refit_px)
         self.global_P = fit_view_parameters(self.X, self.uv)  # validates shapes too
         self._system = _NormalisedSystem(self.X, self.uv)
-        self._last_target: FloatArray | None = None
+        self._last_target: tuple[float, float] | None = None
         self._last_P = self.global_P
 
     def fit(self, uv_target: ArrayLike | None) -> FloatArray:
@@ -370,11 +449,13 @@ class ViewParameterEstimator:
         if uv_target is None or not self.weighted:
             return self.global_P
         t = _as_finite(uv_target, "uv_target")
-        if self._last_target is not None and (
-            np.array_equal(t, self._last_target)
-            or float(np.hypot(*(t - self._last_target))) < self.refit_px
-        ):
-            return self._last_P
-        self._last_P = self._system.solve(sample_weights(self.uv, t, l_min=self.l_min))
-        self._last_target = t.copy()
+        if t.shape != (2,):
+            raise ValueError(f"uv_target must have shape (2,); got {t.shape}")
+        u, v = float(t[0]), float(t[1])
+        if self._last_target is not None:
+            last_u, last_v = self._last_target
+            if (u == last_u and v == last_v) or math.hypot(u - last_u, v - last_v) < self.refit_px:
+                return self._last_P
+        self._last_P = self._system.solve(_weights(self.uv, u, v, self.l_min))
+        self._last_target = (u, v)
         return self._last_P

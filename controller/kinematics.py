@@ -55,7 +55,7 @@ def _finite_array(x: ArrayLike, shape_tail: tuple[int, ...], name: str) -> Float
         raise ValueError(
             f"{name} must have shape (..., {', '.join(map(str, shape_tail))}); got {arr.shape}"
         )
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or Inf: {arr!r}")
     return arr
 
@@ -299,7 +299,31 @@ def inverse_kinematics(p_base: ArrayLike, geom: DeltaGeometry) -> FloatArray:
     p = _finite_array(p_base, (3,), "p_base")
     if p.shape != (3,):
         raise ValueError(f"p_base must have shape (3,); got {p.shape} (use the _batch variant)")
-    return inverse_kinematics_batch(p, geom)
+    # The same formulas as inverse_kinematics_batch in plain floats (the kinematic
+    # baseline runs this every cycle); it raises the detailed error for a D < 0.
+    X, Y, Z = float(p[0]), float(p[1]), float(p[2])
+    R1, L1, L2 = geom.R1, geom.L1, geom.L2
+    theta = []
+    for i in range(3):
+        Q = 2.0 * X * float(geom._cos_alpha[i]) + 2.0 * Y * float(geom._sin_alpha[i])
+        S = (-X * X - Y * Y - Z * Z + L2 * L2 - L1 * L1 - R1 * R1) / L1
+        D = (
+            4.0 * Z * Z
+            + 4.0 * R1 * R1
+            - S * S
+            + Q * Q * (1.0 - R1 * R1 / (L1 * L1))
+            + Q * (-2.0 * R1 * S / L1 - 4.0 * R1)
+        )
+        if D < 0.0:
+            return inverse_kinematics_batch(p, geom)  # raises UnreachableError
+        a = -2.0 * R1 - Q * (R1 / L1 - 1.0) - S
+        b = 2.0 * Z
+        c = -S - Q * R1 / L1 + 2.0 * R1 - Q
+        q = -(b + (1.0 if b >= 0.0 else -1.0) * math.sqrt(D))
+        t1 = (2.0 * math.atan2(q, a) + math.pi) % (2.0 * math.pi) - math.pi
+        t2 = (2.0 * math.atan2(c, q) + math.pi) % (2.0 * math.pi) - math.pi
+        theta.append(t1 if abs(t1) <= abs(t2) else t2)
+    return np.array(theta)
 
 
 # Relative thresholds below which J_q or J_x count as singular.
@@ -348,9 +372,39 @@ def jacobians(
 
 
 def inverse_jacobian(theta: ArrayLike, p_base: ArrayLike, geom: DeltaGeometry) -> FloatArray:
-    """J_q⁻¹ J_x, shape (3, 3), rad/mm: maps ẋ (mm/s) to q̇ (rad/s), eq (5)."""
-    J_x, J_q = jacobians(theta, p_base, geom)
-    return J_x / np.diag(J_q)[:, None]
+    """J_q⁻¹ J_x, shape (3, 3), rad/mm: maps ẋ (mm/s) to q̇ (rad/s), eq (5).
+
+    The same quantities and checks as :func:`jacobians`, in plain floats: this runs in
+    every control cycle, where numpy's per-call overhead on 3-vectors dominates. When a
+    check fails, :func:`jacobians` is called to raise its detailed error.
+    """
+    th = _finite_array(theta, (3,), "theta")
+    p = _finite_array(p_base, (3,), "p_base")
+    if th.shape != (3,) or p.shape != (3,):
+        raise ValueError(f"theta and p_base must have shape (3,); got {th.shape}, {p.shape}")
+    px, py, pz = float(p[0]), float(p[1]), float(p[2])
+    L1, L2 = geom.L1, geom.L2
+    rows = []
+    ok = True
+    for i in range(3):
+        c, s = math.cos(th[i]), math.sin(th[i])
+        ca, sa = float(geom._cos_alpha[i]), float(geom._sin_alpha[i])
+        reach = geom.R1 + L1 * c
+        n = (px - reach * ca, py - reach * sa, pz + L1 * s)  # P − C_i, eq (2)
+        leg = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        b = -L1 * (s * ca * n[0] + s * sa * n[1] + c * n[2])  # n_i · ∂C_i/∂θ_i1
+        ok = ok and abs(leg - L2) <= 1e-6 * L2 and abs(b) >= _SINGULAR_RTOL * L1 * L2
+        rows.append((n, b))
+    (a, _), (b_, _), (c_, _) = rows
+    det = (
+        a[0] * (b_[1] * c_[2] - b_[2] * c_[1])
+        - a[1] * (b_[0] * c_[2] - b_[2] * c_[0])
+        + a[2] * (b_[0] * c_[1] - b_[1] * c_[0])
+    )
+    if not ok or abs(det) < _SINGULAR_RTOL * L2**3:
+        J_x, J_q = jacobians(th, p, geom)  # raises with the details
+        return J_x / np.diag(J_q)[:, None]
+    return np.array([[n[0] / b, n[1] / b, n[2] / b] for n, b in rows])
 
 
 def condition_number(theta: ArrayLike, p_base: ArrayLike, geom: DeltaGeometry) -> float:

@@ -316,21 +316,29 @@ class MarkerDetector:
         box = (max(0, u - half), max(0, v - half), min(W, u + half + 1), min(H, v + half + 1))
         return box if box[0] < box[2] and box[1] < box[3] else None
 
-    def _blanked(self, image: UInt8Array, discs: list[_Candidate]) -> UInt8Array:
-        """A copy of ``image`` with the discs (and their anti-aliased rims) painted over
-        with the background: the bright disc occludes the ring, and once blanked it
-        neither merges with the ring nor counts as ring."""
-        out = image.copy()
+    def _blanked(
+        self,
+        image: UInt8Array,
+        discs: list[_Candidate],
+        box: tuple[int, int, int, int] | None = None,
+    ) -> tuple[UInt8Array, tuple[int, int]]:
+        """A copy of ``image`` (of its ``box`` (u0, v0, u1, v1) only, if given: copying
+        the whole frame for a window search costs more than the search) with the discs
+        (and their anti-aliased rims) painted over with the background: the bright disc
+        occludes the ring, and once blanked it neither merges with the ring nor counts
+        as ring. Returns the copy and the image pixel (u, v) of its pixel [0, 0]."""
+        u0, v0, u1, v1 = box if box is not None else (0, 0, image.shape[1], image.shape[0])
+        out = image[v0:v1, u0:u1].copy()
         for c in discs:
             radius = math.sqrt(c.area_px / math.pi) + 1.5
             cv2.circle(
                 out,
-                (round(c.uv[0]), round(c.uv[1])),
+                (round(c.uv[0]) - u0, round(c.uv[1]) - v0),  # integer shift: same pixels
                 math.ceil(radius),
                 int(self.config.background),
                 thickness=-1,
             )
-        return out
+        return out, (u0, v0)
 
     def _find(
         self,
@@ -352,16 +360,16 @@ class MarkerDetector:
             and math.hypot(c.uv[0] - hint[0], c.uv[1] - hint[1])
             < cfg.ring_outer_radius_px[1] + cfg.disc_radius_px[1]
         ]
-        blanked: UInt8Array | None = None
+        blanked: tuple[UInt8Array, tuple[int, int]] | None = None
         if box is not None:
             assert hint is not None
-            views = [image] if kind == "disc" or not near else [image, None]
-            for view in views:
-                if view is None:
-                    view = blanked = self._blanked(image, near)
+            for blank in [False] if kind == "disc" or not near else [False, True]:
+                view, origin = (image, (0, 0))
+                if blank:
+                    view, origin = blanked = self._blanked(image, near, box)
                 inside = [
                     c
-                    for c in self._candidates(view, box, kind, discs)
+                    for c in self._candidates(view, box, kind, discs, origin)
                     if box[0] - 0.5 <= c.uv[0] < box[2] - 0.5
                     and box[1] - 0.5 <= c.uv[1] < box[3] - 0.5
                 ]
@@ -369,13 +377,12 @@ class MarkerDetector:
                 if best is not None:
                     return _detection(MarkerStatus.FOUND_WINDOW, best), best
             if blanked is not None:
-                fit = self._occluded_ring(blanked, box, hint, near)
+                fit = self._occluded_ring(blanked[0], box, hint, near, blanked[1])
                 if fit is not None:
                     return _detection(MarkerStatus.FOUND_WINDOW, fit, occluded=True), fit
-        for view in [image] if kind == "disc" or not discs else [image, None]:
-            if view is None:
-                view = self._blanked(image, discs)
-            best = _nearest(self._candidates(view, (0, 0, W, H), kind, discs), hint)
+        for blank in [False] if kind == "disc" or not discs else [False, True]:
+            frame = self._blanked(image, discs)[0] if blank else image
+            best = _nearest(self._candidates(frame, (0, 0, W, H), kind, discs), hint)
             if best is not None:
                 return _detection(MarkerStatus.FOUND_FULL_FRAME, best), best
         return LOST, None
@@ -386,9 +393,10 @@ class MarkerDetector:
         box: tuple[int, int, int, int],
         hint: tuple[float, float],
         discs: list[_Candidate],
+        origin: tuple[int, int] = (0, 0),
     ) -> _Candidate | None:
         """The ring's centre when the disc covers part of its band (the disc already
-        blanked out of ``image``).
+        blanked out of ``image``, whose pixel [0, 0] is the image pixel ``origin``).
 
         A first centre comes from two concentric circles fitted to the visible outer and
         inner edge points of the ring's blob (edge points next to the blanked disc left
@@ -406,7 +414,7 @@ class MarkerDetector:
         v1 = min(box[3], math.ceil(hint[1]) + reach + 1)
         if u1 - u0 < 8 or v1 - v0 < 8:
             return None
-        roi = image[v0:v1, u0:u1]
+        roi = image[v0 - origin[1] : v1 - origin[1], u0 - origin[0] : u1 - origin[0]]
         threshold = (
             cfg.threshold if cfg.threshold is not None else (cfg.background + cfg.min_contrast)
         )
@@ -418,26 +426,25 @@ class MarkerDetector:
         pts = np.vstack(long_contours).astype(np.float64) + (u0, v0)
         blank_radii = [math.ceil(math.sqrt(c.area_px / math.pi) + 1.5) + 0.5 for c in discs]
         for c, radius in zip(discs, blank_radii, strict=True):  # drop the cut edge
-            pts = pts[np.hypot(pts[:, 0] - c.uv[0], pts[:, 1] - c.uv[1]) > radius + 2.0]
-        pts = pts[
-            np.hypot(pts[:, 0] - hint[0], pts[:, 1] - hint[1]) < cfg.ring_outer_radius_px[1] + 4.0
-        ]
+            pts = pts[_dist2(pts, c.uv) > (radius + 2.0) ** 2]
+        pts = pts[_dist2(pts, hint) < (cfg.ring_outer_radius_px[1] + 4.0) ** 2]
         if len(pts) < 24:
             return None
         # Start from the circle enclosing the ring's blob: its outer edge survives the
         # blanking wherever the disc does not cross it (the hint may be a few px off).
         outline = max(contours, key=cv2.contourArea)
         (cu, cv), _ = cv2.minEnclosingCircle(outline)
-        centre = np.array([cu + u0, cv + v0])
+        centre = (cu + u0, cv + v0)
         fit = None
         for _ in range(3):  # split the edge points into outer and inner, fit, re-split
-            d = np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1])
+            d = np.sqrt(_dist2(pts, centre))
             k = len(d) // 20
             lo_d, hi_d = np.partition(d, (k, len(d) - 1 - k))[[k, len(d) - 1 - k]]
-            fit = _fit_concentric(pts[d > 0.5 * (lo_d + hi_d)], pts[d <= 0.5 * (lo_d + hi_d)])
+            split = d > 0.5 * (lo_d + hi_d)
+            fit = _fit_concentric(pts[split], pts[~split])
             if fit is None:
                 return None
-            moved = float(np.hypot(*(fit[0] - centre)))
+            moved = math.hypot(fit[0][0] - centre[0], fit[0][1] - centre[1])
             centre = fit[0]
             if moved < 0.2:
                 break
@@ -447,45 +454,62 @@ class MarkerDetector:
         r_out, r_in = r_out + 0.5, r_in - 0.5  # contours run through edge pixel centres
 
         grey = roi.astype(np.float64) - cfg.background
-        uu = np.arange(u0, u1, dtype=np.float64)[None, :]
-        vv = np.arange(v0, v1, dtype=np.float64)[:, None]
+        grey_pos = np.maximum(grey, 0.0)
+        uu = np.arange(u0, u1, dtype=np.float64)  # the roi's pixel coordinates
+        vv = np.arange(v0, v1, dtype=np.float64)
         blank = np.zeros(roi.shape, dtype=bool)
         for c, radius in zip(discs, blank_radii, strict=True):
-            blank |= np.hypot(uu - c.uv[0], vv - c.uv[1]) <= radius
-        visible = ~blank
+            blank |= np.add.outer((vv - c.uv[1]) ** 2, (uu - c.uv[0]) ** 2) <= radius**2
         level = 0.0
+        # The passes below run on boxes of ~35 × 35 px, where the number of numpy calls
+        # sets the cost: masks go to OpenCV's mean / countNonZero as uint8 views.
         for _ in range(3):
-            rr = np.hypot(uu - centre[0], vv - centre[1])
-            mid, half = 0.5 * (r_in + r_out), 0.5 * (r_out - r_in)
-            core = visible & (np.abs(rr - mid) < half - 1.0)
-            if np.count_nonzero(core) < 10:
+            # A pass reads pixels within r_out + 1.5 of the centre (the edge band), and
+            # its updated radii (r_out grows by < 0.9 + 1.5 − 0.5 = 1.9 px) put the new
+            # band within r_out + 3.4: work on the box around the centre that holds it.
+            span = r_out + 4.0
+            a0, a1 = max(0, math.floor(centre[0] - span) - u0), math.ceil(centre[0] + span) + 1
+            b0, b1 = max(0, math.floor(centre[1] - span) - v0), math.ceil(centre[1] + span) + 1
+            a1, b1 = min(u1, a1) - u0, min(v1, b1) - v0
+            if a1 - a0 < 3 or b1 - b0 < 3:
                 return None
-            level = float(np.mean(grey[core]))
-            cov = grey * (1.0 / level)
+            g, hidden = grey[b0:b1, a0:a1], blank[b0:b1, a0:a1]
+            rr = np.sqrt(np.add.outer((vv[b0:b1] - centre[1]) ** 2, (uu[a0:a1] - centre[0]) ** 2))
+            mid, half = 0.5 * (r_in + r_out), 0.5 * (r_out - r_in)
+            d = rr - mid
+            off = np.abs(d)
+            off[hidden] = np.inf  # only visible pixels count for the level and the edges
+            core = off < half - 1.0
+            n_core = cv2.countNonZero(core.view(np.uint8))
+            if n_core < 10:
+                return None
+            # sum / count, as numpy's mean: grey levels are integers, so the level is
+            # often exact and cov hits 0.1 and 0.9 exactly (a rounded mean would move
+            # those pixels across the edge tests)
+            level = float((g * core).sum()) / n_core
+            cov = g * (1.0 / level)
             # sub-pixel radii from the visible edge pixels' coverage (c = r_out − r + ½ on
             # the outer edge, c = r − r_in + ½ on the inner one)
-            edge = visible & (cov > 0.1) & (cov < 0.9) & (np.abs(rr - mid) < half + 1.5)
-            outer, inner = edge & (rr > mid), edge & (rr < mid)
-            if np.count_nonzero(outer) < 8 or np.count_nonzero(inner) < 8:
+            edge = (cov > 0.1) & (cov < 0.9) & (off < half + 1.5)
+            outer, inner = (edge & (d > 0.0)).view(np.uint8), (edge & (d < 0.0)).view(np.uint8)
+            if cv2.countNonZero(outer) < 8 or cv2.countNonZero(inner) < 8:
                 return None
-            r_out = float(np.mean(cov[outer] + rr[outer] - 0.5))
-            r_in = float(np.mean(rr[inner] + 0.5 - cov[inner]))
-            model = np.clip(rr - r_in + 0.5, 0.0, 1.0) * np.clip(r_out - rr + 0.5, 0.0, 1.0)
+            r_out = cv2.mean(cov, mask=outer)[0] + cv2.mean(rr, mask=outer)[0] - 0.5
+            r_in = cv2.mean(rr, mask=inner)[0] + 0.5 - cv2.mean(cov, mask=inner)[0]
+            model = _clip01(rr - r_in + 0.5) * _clip01(r_out - rr + 0.5)
             band = np.abs(rr - 0.5 * (r_in + r_out)) < 0.5 * (r_out - r_in) + 1.5
-            w = np.where(blank, model * level, np.maximum(grey, 0.0)) * band
-            total = float(w.sum())
-            if total <= 0.0:
+            w = np.where(hidden, model * level, grey_pos[b0:b1, a0:a1]) * band
+            m = cv2.moments(w)
+            if not m["m00"] > 0.0:
                 return None
-            centre = np.array([float((w * uu).sum()) / total, float((w * vv).sum()) / total])
+            centre = (m["m10"] / m["m00"] + u0 + a0, m["m01"] / m["m00"] + v0 + b0)
         ratio = r_in / r_out
         if not (
             cfg.ring_outer_radius_px[0] <= r_out <= cfg.ring_outer_radius_px[1]
             and cfg.ring_inner_ratio[0] <= ratio <= cfg.ring_inner_ratio[1]
         ):
             return None
-        return _Candidate(
-            "ring", (float(centre[0]), float(centre[1])), math.pi * (r_out**2 - r_in**2)
-        )
+        return _Candidate("ring", centre, math.pi * (r_out**2 - r_in**2))
 
     def _candidates(
         self,
@@ -493,13 +517,15 @@ class MarkerDetector:
         region: tuple[int, int, int, int],
         want: str,
         discs: Sequence[_Candidate] = (),
+        origin: tuple[int, int] = (0, 0),
     ) -> list[_Candidate]:
         """The ``want`` ("disc" or "ring") candidates wholly inside ``region`` =
-        (u0, v0, u1, v1). ``discs``: where the disc was found; a ring is checked for a
+        (u0, v0, u1, v1), image px; ``image``'s pixel [0, 0] is the image pixel
+        ``origin`` (a crop). ``discs``: where the disc was found; a ring is checked for a
         merged disc (concentricity) only when one is within reach."""
         cfg = self.config
         u0, v0, u1, v1 = region
-        roi = image[v0:v1, u0:u1]
+        roi = image[v0 - origin[1] : v1 - origin[1], u0 - origin[0] : u1 - origin[0]]
         if roi.shape[0] < 3 or roi.shape[1] < 3:
             return []
         background = cfg.disc_floor if want == "disc" else cfg.background
@@ -580,38 +606,39 @@ class MarkerDetector:
         binary: NDArray[Any],
         rect: tuple[int, int, int, int],
         background: float | None = None,
-    ) -> tuple[int, int, NDArray[np.float32], NDArray[np.bool_]]:
+    ) -> tuple[int, int, NDArray[np.float32], NDArray[np.uint8]]:
         """A blob's bounding box grown by the patch padding: its corner (bx, by), roi px,
         its grey values less ``background`` (default: the configured background; float32,
-        clipped at 0) and its thresholded pixels."""
+        clipped at 0) and its thresholded pixels (a 0/255 view of ``binary``)."""
         pad = self._pad
         x, y, w, h = rect
         bx, by = x - pad, y - pad
         sl = (slice(by, by + h + 2 * pad), slice(bx, bx + w + 2 * pad))
-        grey = roi[sl].astype(np.float32)
-        grey -= np.float32(self.config.background if background is None else background)
+        level = np.float32(self.config.background if background is None else background)
+        grey = np.subtract(roi[sl], level, dtype=np.float32)
         np.maximum(grey, np.float32(0.0), out=grey)
-        return bx, by, grey, binary[sl] > 0
+        return bx, by, grey, binary[sl]
 
     def _region(
         self,
         own: NDArray[np.uint8],
         grey: NDArray[np.float32],
-        fg: NDArray[np.bool_],
+        fg: NDArray[np.uint8],
         low: np.float32,
     ) -> tuple[NDArray[np.bool_], NDArray[np.bool_] | None]:
         """A blob's centroid region and the pixels next to other blobs (None if none).
 
-        The blob's thresholded pixels ``own`` (0/1), grown through pixels above the tail
-        level up to tail_px away (motion-blur tails), dilated by dilate_px
-        (anti-aliased edges), less the pixels of or next to another thresholded blob.
+        The blob's thresholded pixels ``own`` (0/255), grown through pixels above the
+        tail level up to tail_px away (motion-blur tails), dilated by dilate_px
+        (anti-aliased edges), less the pixels of or next to another thresholded blob
+        (``fg``: all thresholded pixels, 0/255).
         """
         region = own
         if self.config.tail_px > 0:
             region = own | (cv2.dilate(own, self._kernel_tail) & (grey > low).view(np.uint8))
         grown: NDArray[np.bool_] = cv2.dilate(region, self._kernel) > 0
-        other = fg & (own == 0)
-        if not other.any():
+        other = fg > own  # thresholded, not the blob's own (both 0/255)
+        if cv2.countNonZero(other.view(np.uint8)) == 0:
             return grown, None
         near: NDArray[np.bool_] = cv2.dilate(other.view(np.uint8), self._kernel3) > 0
         grown &= ~near
@@ -629,12 +656,12 @@ class MarkerDetector:
         """Intensity-weighted centroid (roi px) and thresholded area (px²) of a disc."""
         bx, by, grey, fg = self._patch(roi, binary, rect, background)
         own = np.zeros(grey.shape, dtype=np.uint8)
-        cv2.drawContours(own, [contour], -1, 1, thickness=cv2.FILLED, offset=(-bx, -by))
+        cv2.drawContours(own, [contour], -1, 255, thickness=cv2.FILLED, offset=(-bx, -by))
         region, _ = self._region(own, grey, fg, low)
         m = cv2.moments(np.where(region, grey, np.float32(0.0)))
         if not m["m00"] > 0.0:
             return None
-        return (m["m10"] / m["m00"] + bx, m["m01"] / m["m00"] + by), float(np.count_nonzero(own))
+        return (m["m10"] / m["m00"] + bx, m["m01"] / m["m00"] + by), float(cv2.countNonZero(own))
 
     def _ring_centroid(
         self,
@@ -663,10 +690,10 @@ class MarkerDetector:
         cfg = self.config
         bx, by, grey, fg = self._patch(roi, binary, rect)
         off = (-bx, -by)
-        filled = np.zeros(grey.shape, dtype=np.uint8)
-        cv2.drawContours(filled, [outer], -1, 1, thickness=cv2.FILLED, offset=off)
+        filled = np.zeros(grey.shape, dtype=np.uint8)  # masks are 0/255
+        cv2.drawContours(filled, [outer], -1, 255, thickness=cv2.FILLED, offset=off)
         inside = np.zeros(grey.shape, dtype=np.uint8)  # strictly inside the hole
-        cv2.drawContours(inside, [hole], -1, 1, thickness=cv2.FILLED, offset=off)
+        cv2.drawContours(inside, [hole], -1, 255, thickness=cv2.FILLED, offset=off)
         cv2.drawContours(inside, [hole], -1, 0, thickness=1, offset=off)
         annulus = filled - inside
         region, near = self._region(annulus, grey, fg, low)
@@ -681,17 +708,18 @@ class MarkerDetector:
         if level <= 0.0:
             return None
         c = grey * np.float32(1.0 / level)
+        # (0/255 masks serve np.where as they are)
         # c_out: 1 inside, c on the edge band, 0 next to another blob outside the ring.
-        core_out = cv2.erode(filled, self._kernel3) > 0
-        band = cv2.dilate(filled, self._kernel3) > 0
+        core_out = cv2.erode(filled, self._kernel3)
+        band = cv2.dilate(filled, self._kernel3)
         if near is not None:
-            band &= ~near | (filled > 0)
+            band[near & (filled == 0)] = 0
         w_out = np.where(core_out, np.float32(1.0), np.where(band, c, np.float32(0.0)))
         # c_in: 1 inside (and next to a blob in the hole), 1 − c on the edge band.
-        core_in = cv2.erode(inside, self._kernel3) > 0
+        core_in = cv2.erode(inside, self._kernel3)
         if near is not None:
-            core_in |= near & (inside > 0)
-        band = cv2.dilate(inside, self._kernel3) > 0
+            core_in[near & (inside > 0)] = 255
+        band = cv2.dilate(inside, self._kernel3)
         w_in = np.where(core_in, np.float32(1.0), np.where(band, 1.0 - c, np.float32(0.0)))
         m_out, m_in = cv2.moments(w_out), cv2.moments(w_in)
         if not (m_out["m00"] > 0.0 and m_in["m00"] > 0.0):
@@ -717,32 +745,51 @@ def _detection(
     return MarkerDetection(status, np.array(cand.uv), cand.area_px, occluded=occluded)
 
 
+def _clip01(x: FloatArray) -> FloatArray:
+    """``np.clip(x, 0, 1)`` in place, by maximum and minimum (np.clip's dispatch costs
+    more than the work on a ring's box)."""
+    np.maximum(x, 0.0, out=x)
+    np.minimum(x, 1.0, out=x)
+    return x
+
+
+def _dist2(pts: FloatArray, centre: Sequence[float]) -> FloatArray:
+    """Squared distances of points (N, 2) from ``centre`` (u, v), px²."""
+    du, dv = pts[:, 0] - centre[0], pts[:, 1] - centre[1]
+    out: FloatArray = du * du + dv * dv
+    return out
+
+
 def _fit_concentric(
     outer: FloatArray, inner: FloatArray
-) -> tuple[FloatArray, float, float, float] | None:
+) -> tuple[tuple[float, float], float, float, float] | None:
     """Algebraic (Kåsa) fit of two concentric circles to edge points (N, 2), px:
-    (centre (2,), outer radius, inner radius, RMS residual), or None for fewer than 8
-    points on either circle."""
-    if len(outer) < 8 or len(inner) < 8:
+    (centre (u, v), outer radius, inner radius, RMS residual), or None for fewer than 8
+    points on either circle.
+
+    Least squares for 2·c·p + k_j = |p|² (k_j = r_j² − |c|², j = outer, inner) by its
+    4 × 4 normal equations, solved with cv2.solve (numpy.linalg.solve's per-call
+    overhead exceeds the work here)."""
+    n_out = len(outer)
+    if n_out < 8 or len(inner) < 8:
         return None
-    origin = outer.mean(axis=0)  # centred coordinates keep the 4 × 4 system well-conditioned
-    pts = np.vstack([outer, inner]) - origin
+    # centred coordinates keep the 4 × 4 system well-conditioned
+    ou, ov, _, _ = cv2.mean(outer.reshape(-1, 1, 2))
+    pts = np.concatenate([outer, inner]) - (ou, ov)
     A = np.zeros((len(pts), 4))
     A[:, :2] = 2.0 * pts
-    A[: len(outer), 2] = 1.0
-    A[len(outer) :, 3] = 1.0
-    try:
-        sol = np.linalg.solve(A.T @ A, A.T @ np.sum(pts * pts, axis=1))
-    except np.linalg.LinAlgError:
+    A[:n_out, 2] = 1.0
+    A[n_out:, 3] = 1.0
+    rhs = (A.T @ _dist2(pts, (0.0, 0.0)))[:, None]
+    ok, sol = cv2.solve(A.T @ A, rhs, flags=cv2.DECOMP_LU)
+    if not ok:
         return None
-    r2 = sol[2:] + sol[:2] @ sol[:2]
-    if np.any(r2 <= 0.0):
+    cu, cv, k_out, k_in = (float(x) for x in sol[:, 0])
+    r2_out, r2_in = k_out + cu * cu + cv * cv, k_in + cu * cu + cv * cv
+    if r2_out <= 0.0 or r2_in <= 0.0:
         return None
-    r_out, r_in = (math.sqrt(float(v)) for v in r2)
-    resid = np.concatenate(
-        [
-            np.hypot(*(pts[: len(outer)] - sol[:2]).T) - r_out,
-            np.hypot(*(pts[len(outer) :] - sol[:2]).T) - r_in,
-        ]
-    )
-    return sol[:2] + origin, r_out, r_in, float(np.sqrt(np.mean(resid * resid)))
+    r_out, r_in = math.sqrt(r2_out), math.sqrt(r2_in)
+    d = np.sqrt(_dist2(pts, (cu, cv)))
+    d[:n_out] -= r_out
+    d[n_out:] -= r_in
+    return (cu + ou, cv + ov), r_out, r_in, math.sqrt(float(d @ d) / len(d))
