@@ -141,35 +141,18 @@ class _NormalisedSystem:
         self.A[0::2] = np.hstack([Xh, zeros, -uvn[:, :1] * Xn])
         self.A[1::2] = np.hstack([zeros, Xh, -uvn[:, 1:] * Xn])
         self.Y = uvn.reshape(-1)
-        # For the normal equations of solve(): each sample's two rows a_u, a_v (one
-        # weight for both) add w·(a_u a_uᵀ + a_v a_vᵀ) to Aᵀ W A and w·(a_u y_u + a_v y_v)
-        # to Aᵀ W Y, so for any weights both are one product with these.
-        rows = self.A.reshape(n, 2, 11)
-        self._G = np.einsum("nri,nrj->nij", rows, rows).reshape(n, 121)
-        self._H = np.einsum("nri,nr->ni", rows, self.Y.reshape(n, 2))
         self._T2_inv = np.linalg.inv(self.T2)
 
     def solve(self, w: FloatArray) -> FloatArray:
-        """P for per-sample weights ``w`` (shape (N,), all > 0).
-
-        eq (16): P̂ = argmin ‖√W (A p − Y)‖. Hartley normalisation keeps A well
-        conditioned, so the 11 × 11 normal equations (Aᵀ W A) p = Aᵀ W Y give the
-        least-squares solution to ~cond(A)²·ε — at a fifth of the cost of an SVD of the
-        2N × 11 system, which matters at one re-fit per camera and cycle. When cond(A)
-        exceeds 1e3 (eigenvalues of Aᵀ W A more than 1e6 apart) the SVD-based
-        ``lstsq`` decides, rank test included.
-        """
-        M = (w @ self._G).reshape(11, 11)
-        ev = np.linalg.eigvalsh(M)
-        if ev[0] > 1e-6 * ev[-1]:
-            p = np.linalg.solve(M, w @ self._H)
-        else:
-            sqrt_w = np.repeat(np.sqrt(w), 2)
-            p, _, rank, sv = np.linalg.lstsq(self.A * sqrt_w[:, None], self.Y * sqrt_w, rcond=None)
-            if rank < 11 or sv[-1] < 1e-10 * sv[0]:
-                raise DegenerateSamplesError(
-                    f"the samples do not determine the view parameters (rank {rank} of 11)"
-                )
+        """P for per-sample weights ``w`` (shape (N,), all > 0)."""
+        sqrt_w = np.repeat(np.sqrt(w), 2)
+        # eq (16) via √W-scaled rows: P̂ = argmin ‖√W (A p − Y)‖ (SPEC §2: lstsq, never
+        # the normal equations)
+        p, _, rank, sv = np.linalg.lstsq(self.A * sqrt_w[:, None], self.Y * sqrt_w, rcond=None)
+        if rank < 11 or sv[-1] < 1e-10 * sv[0]:
+            raise DegenerateSamplesError(
+                f"the samples do not determine the view parameters (rank {rank} of 11)"
+            )
         Pn = np.empty((3, 4))
         Pn.flat[:11] = p
         Pn[2, 3] = 1.0

@@ -212,8 +212,8 @@ def test_epipolar_lines_pass_through_the_corresponding_points() -> None:
 
 @pytest.mark.parametrize("seed", range(5))
 def test_weighted_fit_matches_the_svd_least_squares_solution(seed):
-    """solve() takes the normal equations when they are well conditioned: the result is
-    the SVD-based least squares solution of the √W-scaled system to ~1e-12."""
+    """solve() is the SVD-based least squares solution of the √W-scaled system (its
+    normalisation undone) to ~1e-12."""
     uv = CAMS[seed % 2].project(GRID) + np.random.default_rng(seed).normal(0, 0.3, (len(GRID), 2))
     target = uv[np.random.default_rng(seed).integers(len(GRID))] + 2.0
     w = sample_weights(uv, target)
@@ -226,7 +226,7 @@ def test_weighted_fit_matches_the_svd_least_squares_solution(seed):
 
 def test_badly_conditioned_weights_fall_back_to_the_svd_least_squares():
     """Weights that leave five samples with almost all the weight (cond(√W A) ~ 1e7):
-    the normal equations would lose digits, so solve() takes the SVD's answer."""
+    still the SVD's answer (normal equations would lose digits here)."""
     uv = PINHOLE[0].project(GRID)
     w = np.full(len(GRID), 1e-14)
     w[:5] = 1.0
