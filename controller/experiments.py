@@ -62,7 +62,7 @@ CONVEYOR_GAINS = (2.3, 2.7, 3.1)
 STATIC_GAIN = 2.3
 FREEHAND_GAIN = 2.7
 # improved's own gain: its exact J_csm and lead-compensated feedforward stay stable there
-IMPROVED_TUNED_GAIN = 5.0
+IMPROVED_TUNED_GAIN = 4.0
 
 
 def profile_config(name: str) -> RigConfig:
@@ -242,10 +242,16 @@ def ablation_trials(geom: DeltaGeometry, seed: int) -> list[TrialSpec]:
 
 
 def make_controller(
-    spec: TrialSpec, geom: DeltaGeometry, preplan: PreplanSamples, period_s: float
+    spec: TrialSpec,
+    geom: DeltaGeometry,
+    preplan: PreplanSamples,
+    period_s: float,
+    max_joint_speed: float = 3.0,
 ) -> CSMController | KinematicController:
+    """The trial's controller; ``max_joint_speed`` (rad/s) is the drives' limit, which a
+    controller saturates its commands at (whole vector, keeping the direction)."""
     if spec.controller == "kinematic":
-        return KinematicController(geom, preplan)
+        return KinematicController(geom, preplan, max_joint_speed=max_joint_speed)
     config: ControllerConfig
     if spec.controller == "paper":
         config = paper_config(spec.gain, kalman=spec.kalman)
@@ -255,6 +261,7 @@ def make_controller(
             config = ABLATIONS[spec.ablation](config)
     else:
         raise ValueError(f"unknown controller {spec.controller!r}; choose from {CONTROLLERS}")
+    config = replace(config, law=replace(config.law, max_joint_speed=max_joint_speed))
     return CSMController(geom, preplan, config, period_s)
 
 
@@ -270,6 +277,7 @@ def run_preplan(
         serpentine(preplan_grid(geom)),
         n_cameras=len(rig.cameras),
         period_s=rig_config.period_s,
+        max_joint_speed=rig_config.dynamics.max_speed,
     )
     cycles = run_loop(
         rig,
@@ -320,7 +328,9 @@ def run_trial(
     geom = rig_config.nominal
     scene, max_s = _scene_for(spec)
     rig = SimRig(rig_config, true_robot=true_robot, noise_seed=spec.seed, scene=scene)
-    controller = make_controller(spec, geom, preplan, rig_config.period_s)
+    controller = make_controller(
+        spec, geom, preplan, rig_config.period_s, rig_config.dynamics.max_speed
+    )
     controller.track_marker()
     controller.start()
     rec: dict[str, list[object]] = {

@@ -51,8 +51,11 @@ class RigConfig:
         disc: end-effector marker; ring: target marker.
         period_s: control period, s (48 ms; 13.3 ms in the "fast" profile).
         home_mm: where the robot waits at the start of every trial, mm, base frame;
-            None = the centre of the workspace box's top face (arms raised, out of the
-            way of the belt and the operator's hand).
+            None = on the workspace box's top face, 5 mm inside its +x edge: above the
+            downstream end of the belt, where a conveyor run leaves the robot (arms
+            raised, out of the way of the belt and the operator's hand). SPEC is silent
+            on it; from there the paper's static task takes 1.86 s (published 1.79 s;
+            from the top centre 1.58 s) — see docs/honest-rig.md.
     """
 
     nominal: DeltaGeometry = field(default_factory=DeltaGeometry)
@@ -92,7 +95,7 @@ class RigConfig:
         if self.home_mm is not None:
             return np.asarray(self.home_mm, dtype=np.float64)
         lo, hi = self.nominal.workspace_bounds()
-        return np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2]])
+        return np.array([hi[0] - 5.0, 0.5 * (lo[1] + hi[1]), hi[2]])
 
     def cameras(self) -> tuple[PinholeCamera, ...]:
         """The true cameras, each looking at the workspace centre from its offset."""

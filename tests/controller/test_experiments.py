@@ -41,8 +41,17 @@ def test_readme_rig_file_example_applies():
     start = text.index("```toml") + len("```toml")
     example = tomllib.loads(text[start : text.index("```", start)])
     config = with_overrides(profile_config("paper"), example)
-    assert tuple(config.home()) == (0.0, 0.0, -225.0)
+    assert tuple(config.home()) == (120.0, 0.0, -225.0)
     assert config.dynamics.tau_s == 0.040 and config.render.ring_level == 150.0
+
+
+@pytest.mark.parametrize(
+    "path", sorted((README.parent / "docs" / "rig-variants").glob("*.toml")), ids=lambda p: p.stem
+)
+def test_documented_rig_variants_apply(path: Path) -> None:
+    """docs/honest-rig.md's variants are real rig files: each one changes the default."""
+    config = with_overrides(profile_config("paper"), tomllib.loads(path.read_text()))
+    assert config != profile_config("paper")
 
 
 @pytest.mark.parametrize(

@@ -43,12 +43,13 @@ def test_joint_velocity_follows_command_with_first_order_lag():
 
 def test_speed_and_acceleration_limits():
     sim = make_robot()
+    limit = JointDynamics().max_speed
     sim.command([10.0, -10.0, 0.0], 0.0)
     sim.advance_to(0.02)
     assert np.all(np.abs(sim.omega[:2]) <= 30.0 * 0.02 + 1e-9)
     sim.advance_to(0.3)
-    assert np.abs(sim.omega[:2]) == pytest.approx([3.0, 3.0], rel=0.02)
-    assert np.all(np.abs(sim.omega) <= 3.0)
+    assert np.abs(sim.omega[:2]) == pytest.approx([limit, limit], rel=0.02)
+    assert np.all(np.abs(sim.omega) <= limit)
 
 
 def test_stiction_ignores_tiny_commands():
