@@ -54,7 +54,7 @@ class RigConfig:
             None = on the workspace box's top face, 5 mm inside its +x edge: above the
             downstream end of the belt, where a conveyor run leaves the robot (arms
             raised, out of the way of the belt and the operator's hand). SPEC is silent
-            on it; from there the paper's static task takes 1.86 s (published 1.79 s;
+            on it; from there the paper's static task takes 1.88 s (published 1.79 s;
             from the top centre 1.58 s) — see docs/honest-rig.md.
     """
 
