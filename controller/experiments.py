@@ -61,7 +61,9 @@ CONVEYOR_SPEEDS = (70.0, 95.0, 120.0)
 CONVEYOR_GAINS = (2.3, 2.7, 3.1)
 STATIC_GAIN = 2.3
 FREEHAND_GAIN = 2.7
-# improved's own gain: its exact J_csm and lead-compensated feedforward stay stable there
+# improved's own gain: its exact J_csm and lead-compensated feedforward stay stable there;
+# above it the approach to a fast belt overshoots once it leaves the drives' speed limit
+# (120 mm/s, seeds 1000-1002: 2.8 mm at k = 5, 2.1 mm at k = 4)
 IMPROVED_TUNED_GAIN = 4.0
 
 
