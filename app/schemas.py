@@ -93,7 +93,7 @@ class ControlConfig(Strict):
     """The controller variant and its switches (``GET/PUT /api/config``)."""
 
     controller: ControllerName = "improved"
-    gain: float = Field(5.0, gt=0, le=20, description="k of eq (26)")
+    gain: float = Field(4.0, gt=0, le=20, description="k of eq (26)")
     kalman: bool = Field(True, description="Kalman feed-forward of the target velocity")
     exact_jacobian: bool = Field(True, description="improved: SPEC §3 J_csm (false: eq 21)")
     stop_rule: bool = Field(False, description="improved: stop commanding within 1 px")

@@ -45,7 +45,7 @@ class Settings(BaseSettings):
     autoload_preplan: bool = Field(True, description="load the newest saved pre-plan at start")
     jpeg_quality: int = Field(80, ge=10, le=100)
     controller: ControllerName = "improved"
-    gain: float = Field(5.0, gt=0, le=20, allow_inf_nan=False)
+    gain: float = Field(4.0, gt=0, le=20, allow_inf_nan=False)
     kalman: bool = True
     stop_decel_rad_s2: float = Field(
         30.0,
