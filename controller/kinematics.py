@@ -299,31 +299,7 @@ def inverse_kinematics(p_base: ArrayLike, geom: DeltaGeometry) -> FloatArray:
     p = _finite_array(p_base, (3,), "p_base")
     if p.shape != (3,):
         raise ValueError(f"p_base must have shape (3,); got {p.shape} (use the _batch variant)")
-    # The same formulas as inverse_kinematics_batch in plain floats (the kinematic
-    # baseline runs this every cycle); it raises the detailed error for a D < 0.
-    X, Y, Z = float(p[0]), float(p[1]), float(p[2])
-    R1, L1, L2 = geom.R1, geom.L1, geom.L2
-    theta = []
-    for i in range(3):
-        Q = 2.0 * X * float(geom._cos_alpha[i]) + 2.0 * Y * float(geom._sin_alpha[i])
-        S = (-X * X - Y * Y - Z * Z + L2 * L2 - L1 * L1 - R1 * R1) / L1
-        D = (
-            4.0 * Z * Z
-            + 4.0 * R1 * R1
-            - S * S
-            + Q * Q * (1.0 - R1 * R1 / (L1 * L1))
-            + Q * (-2.0 * R1 * S / L1 - 4.0 * R1)
-        )
-        if D < 0.0:
-            return inverse_kinematics_batch(p, geom)  # raises UnreachableError
-        a = -2.0 * R1 - Q * (R1 / L1 - 1.0) - S
-        b = 2.0 * Z
-        c = -S - Q * R1 / L1 + 2.0 * R1 - Q
-        q = -(b + (1.0 if b >= 0.0 else -1.0) * math.sqrt(D))
-        t1 = (2.0 * math.atan2(q, a) + math.pi) % (2.0 * math.pi) - math.pi
-        t2 = (2.0 * math.atan2(c, q) + math.pi) % (2.0 * math.pi) - math.pi
-        theta.append(t1 if abs(t1) <= abs(t2) else t2)
-    return np.array(theta)
+    return inverse_kinematics_batch(p, geom)
 
 
 # Relative thresholds below which J_q or J_x count as singular.
