@@ -142,6 +142,14 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
     return replace(base, **switches)  # type: ignore[arg-type]
 
 
+def _image_points(s_star: ArrayLike, n_cams: int) -> FloatArray:
+    """A validated copy of fixed image points s* (shape (2·n_cams,), px)."""
+    s: FloatArray = np.array(s_star, dtype=np.float64)
+    if s.shape != (2 * n_cams,) or not np.all(np.isfinite(s)):
+        raise ValueError(f"s_star must be {2 * n_cams} finite pixel coordinates")
+    return s
+
+
 class Controller(Protocol):
     """Anything the loop can run: one observation in, one command out."""
 
@@ -204,11 +212,9 @@ class CSMController:
 
     def set_target_pixels(self, s_star: ArrayLike) -> None:
         """Servo onto fixed image points s* (shape (2N,), px), e.g. from clicks."""
-        s = np.asarray(s_star, dtype=np.float64)
-        if s.shape != (2 * self.n_cams,) or not np.all(np.isfinite(s)):
-            raise ValueError(f"s_star must be {2 * self.n_cams} finite pixel coordinates")
+        s = _image_points(s_star, self.n_cams)  # bad input raises before anything changes
         self._mode = "pixels"
-        self._fixed_s_star = s.copy()
+        self._fixed_s_star = s
         self.filter.reset()
 
     def start(self) -> None:
@@ -440,10 +446,7 @@ class KinematicController:
 
     def set_target_pixels(self, s_star: ArrayLike) -> None:
         """Move to the point triangulated from fixed image points s* (shape (2N,), px)."""
-        s = np.asarray(s_star, dtype=np.float64)
-        if s.shape != (2 * self.n_cams,) or not np.all(np.isfinite(s)):
-            raise ValueError(f"s_star must be {2 * self.n_cams} finite pixel coordinates")
-        self._fixed_s_star = s.copy()
+        self._fixed_s_star = _image_points(s_star, self.n_cams)
         self.filter.reset()
 
     def step(self, obs: Observation) -> CycleResult:
