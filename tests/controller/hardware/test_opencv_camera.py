@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,19 +28,10 @@ from controller.hardware.opencv_camera import (
 from controller.sim.rig import RigConfig, SimRig
 from controller.sim.scenes import ConveyorScene
 from controller.vision import FrameDetections, MarkerDetector
+from tests.controller.hardware.conftest import wait_for
 
 N_FRAMES = 60
 PERIOD_S = 0.025  # the recording's frame interval (40 Hz), s
-
-
-def _until(pred: Callable[[], bool], timeout: float, step: float = 0.002) -> float | None:
-    """Poll ``pred`` until true; the time it took (s), or None on timeout."""
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return time.monotonic() - t0
-        time.sleep(step)
-    return None
 
 
 def _collect(cam: OpenCVCamera, n: int, timeout: float = 1.0) -> list[Frame]:
@@ -118,7 +109,7 @@ def test_mjpg_replay_detects_markers_with_original_timing(
     cam.start()
     try:
         frames = _collect(cam, N_FRAMES)
-        assert _until(lambda: cam.status()["ended"], 1.0) is not None
+        assert wait_for(lambda: cam.status()["ended"], 1.0) is not None
         status = cam.status()
     finally:
         cam.close()
@@ -156,7 +147,7 @@ def test_replay_as_fast_as_read(recording: Recording, tmp_path: Path) -> None:
     t0 = time.monotonic()
     cam.start()
     try:
-        assert _until(lambda: cam.status()["ended"], timeout=5.0) is not None
+        assert wait_for(lambda: cam.status()["ended"], timeout=5.0) is not None
         elapsed = time.monotonic() - t0
         status = cam.status()
     finally:
@@ -308,7 +299,7 @@ def test_fake_camera_delivers_mono_frames(fake: FakeSource) -> None:
         assert frame is not None and frame.image.shape == (48, 64) and frame.image.dtype == np.uint8
         assert not frame.image.flags.writeable
         assert cam.wait_frame(frame.seq, timeout=2.0) is not None
-        assert _until(lambda: cam.status()["ok"], 2.0) is not None
+        assert wait_for(lambda: cam.status()["ok"], 2.0) is not None
         status = cam.status()
         assert status["fps"] is not None and 10 < status["fps"] < 250
         assert status["width"] == 64 and status["height"] == 48
@@ -324,11 +315,11 @@ def test_fake_camera_delivers_mono_frames(fake: FakeSource) -> None:
 def test_blocked_read_goes_stale_then_reconnects(fake: FakeSource) -> None:
     cam = _camera(fake)
     try:
-        assert _until(lambda: cam.status()["ok"], 2.0) is not None
+        assert wait_for(lambda: cam.status()["ok"], 2.0) is not None
         fake.available = False  # unplugged: the read blocks, a reopen fails
         fake.mode = "block"
         t_block = time.monotonic()
-        detect = _until(lambda: cam.status()["stale"], 1.0, step=0.001)
+        detect = wait_for(lambda: cam.status()["stale"], 1.0, step=0.001)
         assert detect is not None and detect < 0.1 + 0.05, detect
         before = cam.latest()
         assert before is not None
@@ -344,7 +335,7 @@ def test_blocked_read_goes_stale_then_reconnects(fake: FakeSource) -> None:
         assert status["age_s"] >= time.monotonic() - t_block - 0.05
 
         fake.available, fake.mode = True, "ok"  # plugged back in
-        assert _until(lambda: cam.status()["ok"], 2.0) is not None
+        assert wait_for(lambda: cam.status()["ok"], 2.0) is not None
         after = cam.latest()
         assert after is not None and after.seq > before.seq and after.t > before.t
         assert cam.status()["reconnects"] >= 1
@@ -355,18 +346,18 @@ def test_blocked_read_goes_stale_then_reconnects(fake: FakeSource) -> None:
 def test_failing_reads_go_stale_then_reconnect(fake: FakeSource) -> None:
     cam = _camera(fake)
     try:
-        assert _until(lambda: cam.status()["ok"], 2.0) is not None
+        assert wait_for(lambda: cam.status()["ok"], 2.0) is not None
         opens = fake.opens
         fake.mode = "fail"  # read() returns False
-        detect = _until(lambda: cam.status()["stale"], 1.0, step=0.001)
+        detect = wait_for(lambda: cam.status()["stale"], 1.0, step=0.001)
         assert detect is not None and detect < 0.1 + 0.05, detect
         seq = cam.latest()
-        assert _until(lambda: fake.opens > opens, 1.0) is not None  # released and reopened
+        assert wait_for(lambda: fake.opens > opens, 1.0) is not None  # released and reopened
         assert cam.latest() is seq
         status = cam.status()
         assert status["failed_reads"] > 0 and "no frame" in (status["last_error"] or "")
         fake.mode = "ok"
-        assert _until(lambda: cam.status()["ok"], 2.0) is not None
+        assert wait_for(lambda: cam.status()["ok"], 2.0) is not None
         assert cam.status()["reconnects"] >= 1
     finally:
         cam.close()
@@ -375,14 +366,14 @@ def test_failing_reads_go_stale_then_reconnect(fake: FakeSource) -> None:
 def test_frozen_source_is_reported(fake: FakeSource) -> None:
     cam = _camera(fake)
     try:
-        assert _until(lambda: cam.status()["ok"], 2.0) is not None
+        assert wait_for(lambda: cam.status()["ok"], 2.0) is not None
         assert not cam.status()["frozen"]
         fake.frozen = True
-        assert _until(lambda: cam.status()["frozen"], 1.0) is not None
+        assert wait_for(lambda: cam.status()["frozen"], 1.0) is not None
         status = cam.status()
         assert not status["stale"] and status["connected"] and not status["ok"]
         fake.frozen = False
-        assert _until(lambda: not cam.status()["frozen"], 1.0) is not None
+        assert wait_for(lambda: not cam.status()["frozen"], 1.0) is not None
     finally:
         cam.close()
 
@@ -391,7 +382,7 @@ def test_missing_file_reports_without_raising(tmp_path: Path) -> None:
     cam = OpenCVCamera(CameraSettings(str(tmp_path / "nope.avi"), reconnect_interval_s=0.05))
     cam.start()
     try:
-        assert _until(lambda: cam.status()["last_error"] is not None, 2.0) is not None
+        assert wait_for(lambda: cam.status()["last_error"] is not None, 2.0) is not None
         status = cam.status()
         assert not status["connected"] and status["stale"] and status["frames"] == 0
         assert "could not open" in (status["last_error"] or "")
@@ -416,7 +407,7 @@ def test_backend_exception_is_reported_and_retried(fake: FakeSource) -> None:
         mp.setattr(FakeCapture, "set", flaky_set)
         cam = _camera(fake)
         try:
-            assert _until(lambda: cam.status()["ok"], 2.0) is not None
+            assert wait_for(lambda: cam.status()["ok"], 2.0) is not None
             assert "driver hiccup" in (cam.status()["last_error"] or "")
             assert fake.opens >= 2
         finally:
@@ -430,7 +421,7 @@ def test_factory_exception_is_reported(fake: FakeSource) -> None:
     cam = OpenCVCamera(CameraSettings(0, **FAST), capture_factory=broken)
     cam.start()
     try:
-        assert _until(lambda: "device busy" in (cam.status()["last_error"] or ""), 1.0)
+        assert wait_for(lambda: "device busy" in (cam.status()["last_error"] or ""), 1.0)
     finally:
         cam.close()
 

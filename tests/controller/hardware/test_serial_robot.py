@@ -52,6 +52,7 @@ from controller.sim.firmware import (
     serve_pty,
     serve_tcp,
 )
+from tests.controller.hardware.conftest import wait_for
 
 PERIOD = 1.0 / FirmwareConfig().telemetry_hz
 SLACK = 0.025  # scheduling jitter allowed on a loaded 2-core machine, s
@@ -70,16 +71,6 @@ def robot(server: PtyServer) -> Iterator[SerialRobot]:
     r.connect()
     yield r
     r.close()
-
-
-def wait_for(pred: Callable[[], bool], timeout: float, step: float = 0.002) -> float | None:
-    """Poll ``pred``; seconds it took, or None on timeout."""
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return time.monotonic() - t0
-        time.sleep(step)
-    return None
 
 
 def drive(robot: SerialRobot, q_dot: tuple[float, float, float], duration: float) -> float:
