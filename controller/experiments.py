@@ -248,7 +248,7 @@ def make_controller(
     geom: DeltaGeometry,
     preplan: PreplanSamples,
     period_s: float,
-    max_joint_speed: float = 3.0,
+    max_joint_speed: float,
 ) -> CSMController | KinematicController:
     """The trial's controller; ``max_joint_speed`` (rad/s) is the drives' limit, which a
     controller saturates its commands at (whole vector, keeping the direction)."""
