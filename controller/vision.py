@@ -11,7 +11,9 @@ camera, :class:`MarkerDetector` finds
   with the disc blanked out (painted with the background); if that fails too, by the
   occluded-ring fit (:mod:`controller.ring_fit`: circles fitted to its visible edges,
   refined by the annulus centroid with its hidden part filled in by the fitted ring;
-  flagged ``occluded``).
+  flagged ``occluded``). A ring whose hole holds a disc that grazes or covers its
+  inner edge but leaves the outer edge whole is centred on that outer edge (also
+  flagged ``occluded``): oblique views squeeze the gap around the disc.
 
 Blobs are found with ``cv2.findContours(RETR_CCOMP)`` and told apart by the hierarchy:
 
@@ -63,6 +65,9 @@ UInt8Array = NDArray[np.uint8]
 
 # Holes smaller than this (px², polygon area) are ignored as noise.
 _MIN_HOLE_AREA_PX = 2.0
+# a disc this far inside a ring's outer edge leaves it whole (its rim and the ring's
+# anti-aliased edge are ~1 px each), px
+_OUTER_CLEARANCE_PX = 1.0
 
 
 def _check_range(value: tuple[float, float], name: str, upper: float = math.inf) -> None:
@@ -190,8 +195,9 @@ class MarkerDetection:
         uv: its sub-pixel image position, shape (2,), px; None when LOST.
         area_px: its thresholded area (pixels above the threshold; for the ring the
             annulus only), px²; 0 when LOST.
-        occluded: the ring was partly covered by the disc and its centre comes from
-            circles fitted to its visible edges (less precise than a clean centroid).
+        occluded: the disc covered part of the ring, or sat against its hole's edge,
+            and the ring's centre comes from its outer edge alone or from circles
+            fitted to its visible edges (less precise than a clean centroid).
     """
 
     status: MarkerStatus
@@ -231,6 +237,7 @@ class _Candidate:
     kind: str  # "disc" | "ring"
     uv: tuple[float, float]  # px, image coordinates
     area_px: float
+    occluded: bool = False  # a ring's centre from its outer edge (the disc in its hole)
 
 
 def _hint(hint: ArrayLike | None, name: str) -> tuple[float, float] | None:
@@ -484,13 +491,15 @@ class MarkerDetector:
             else:
                 cu, cv = m["m10"] / m["m00"] + u0, m["m01"] / m["m00"] + v0
                 reach = radius + disc_hi + 3.0
-                check = any(math.hypot(d.uv[0] - cu, d.uv[1] - cv) < reach for d in discs)
-                found = self._ring_centroid(
-                    roi, binary, low, contour, hole, (x, y, w, h), check_concentric=check
-                )
+                close = [
+                    (d.uv[0] - u0, d.uv[1] - v0, math.sqrt(d.area_px / math.pi) + 0.5)
+                    for d in discs
+                    if math.hypot(d.uv[0] - cu, d.uv[1] - cv) < reach
+                ]
+                found = self._ring_centroid(roi, binary, low, contour, hole, (x, y, w, h), close)
             if found is not None:
-                (u, v), area = found
-                out.append(_Candidate(kind, (u + u0, v + v0), area))
+                (u, v), area, occluded = found
+                out.append(_Candidate(kind, (u + u0, v + v0), area, occluded))
         return out
 
     def _patch(
@@ -554,7 +563,8 @@ class MarkerDetector:
         m = cv2.moments(np.where(region, grey, np.float32(0.0)))
         if not m["m00"] > 0.0:
             return None
-        return (m["m10"] / m["m00"] + bx, m["m01"] / m["m00"] + by), float(cv2.countNonZero(own))
+        centre = (m["m10"] / m["m00"] + bx, m["m01"] / m["m00"] + by)
+        return centre, float(cv2.countNonZero(own)), False
 
     def _ring_centroid(
         self,
@@ -564,12 +574,12 @@ class MarkerDetector:
         outer: NDArray[Any],
         hole: NDArray[Any],
         rect: tuple[int, int, int, int],
-        *,
-        check_concentric: bool = True,
-    ) -> tuple[tuple[float, float], float] | None:
+        discs: Sequence[tuple[float, float, float]] = (),
+    ) -> tuple[tuple[float, float], float, bool] | None:
         """Intensity-weighted centroid (roi px) and thresholded area (px²) of a ring over
-        its annulus, or None when its outer circle and its hole are not concentric
-        (checked when ``check_concentric``: a disc is close enough to have merged).
+        its annulus, and whether that centre came from the outer edge alone; None when
+        its outer circle and its hole are not concentric (checked when ``discs`` is not
+        empty: the discs close enough to have merged, (u, v, radius), roi px).
 
         The concentricity check: with c = (grey − background)/(ring level − background)
         the pixels' coverage (the ring level measured on the annulus's inner pixels),
@@ -579,6 +589,12 @@ class MarkerDetector:
         count as outside the ring for c_out and inside the hole for c_in. For a clean
         ring the centroids of c_out and c_in agree to ~0.05 px; a blob stuck to either
         edge pulls one of them away.
+
+        A disc in the hole that grazes or covers its edge (an oblique view squeezes the
+        ~3 px gap to ~1 px) pulls the hole's centroid and takes pixels from the
+        annulus's, while the outer edge stays whole: when every close disc lies inside
+        the outer contour with ``_OUTER_CLEARANCE_PX`` to spare, the centroid of c_out
+        (coverage capped at 1: the disc's rim may brighten the band) is the centre.
         """
         cfg = self.config
         bx, by, grey, fg = self._patch(roi, binary, rect)
@@ -595,8 +611,8 @@ class MarkerDetector:
         if not m["m00"] > 0.0 or cv2.countNonZero(core) < 3:
             return None
         u, v = m["m10"] / m["m00"], m["m01"] / m["m00"]
-        if not check_concentric:
-            return (u + bx, v + by), float(cv2.countNonZero(annulus))
+        if not discs:
+            return (u + bx, v + by), float(cv2.countNonZero(annulus)), False
         level = float(cv2.mean(grey, mask=core)[0])
         if level <= 0.0:
             return None
@@ -604,10 +620,10 @@ class MarkerDetector:
         # (0/255 masks serve np.where as they are)
         # c_out: 1 inside, c on the edge band, 0 next to another blob outside the ring.
         core_out = cv2.erode(filled, self._kernel3)
-        band = cv2.dilate(filled, self._kernel3)
+        band_out = cv2.dilate(filled, self._kernel3)
         if near is not None:
-            band[near & (filled == 0)] = 0
-        w_out = np.where(core_out, np.float32(1.0), np.where(band, c, np.float32(0.0)))
+            band_out[near & (filled == 0)] = 0
+        w_out = np.where(core_out, np.float32(1.0), np.where(band_out, c, np.float32(0.0)))
         # c_in: 1 inside (and next to a blob in the hole), 1 − c on the edge band.
         core_in = cv2.erode(inside, self._kernel3)
         if near is not None:
@@ -617,11 +633,20 @@ class MarkerDetector:
         m_out, m_in = cv2.moments(w_out), cv2.moments(w_in)
         if not (m_out["m00"] > 0.0 and m_in["m00"] > 0.0):
             return None
-        du = m_out["m10"] / m_out["m00"] - m_in["m10"] / m_in["m00"]
-        dv = m_out["m01"] / m_out["m00"] - m_in["m01"] / m_in["m00"]
-        if math.hypot(du, dv) > cfg.ring_consistency_px:
+        u_out, v_out = m_out["m10"] / m_out["m00"], m_out["m01"] / m_out["m00"]
+        du, dv = u_out - m_in["m10"] / m_in["m00"], v_out - m_in["m01"] / m_in["m00"]
+        if math.hypot(du, dv) <= cfg.ring_consistency_px:
+            return (u + bx, v + by), float(cv2.countNonZero(annulus)), False
+        inside_outer = all(
+            cv2.pointPolygonTest(outer, (float(u_d), float(v_d)), True) >= r + _OUTER_CLEARANCE_PX
+            for u_d, v_d, r in discs
+        )
+        if not inside_outer:
             return None
-        return (u + bx, v + by), float(cv2.countNonZero(annulus))
+        w_out = np.where(core_out, np.float32(1.0), np.where(band_out, np.minimum(c, 1.0), 0.0))
+        m_out = cv2.moments(w_out.astype(np.float32))
+        u_out, v_out = m_out["m10"] / m_out["m00"], m_out["m01"] / m_out["m00"]
+        return (u_out + bx, v_out + by), float(cv2.countNonZero(annulus)), True
 
 
 def _nearest(cands: list[_Candidate], hint: tuple[float, float] | None) -> _Candidate | None:
@@ -635,4 +660,6 @@ def _nearest(cands: list[_Candidate], hint: tuple[float, float] | None) -> _Cand
 def _detection(
     status: MarkerStatus, cand: _Candidate, *, occluded: bool = False
 ) -> MarkerDetection:
-    return MarkerDetection(status, np.array(cand.uv), cand.area_px, occluded=occluded)
+    return MarkerDetection(
+        status, np.array(cand.uv), cand.area_px, occluded=occluded or cand.occluded
+    )

@@ -273,6 +273,40 @@ def test_disc_overlapping_ring_both_found_by_brightness(
     assert worst["disc"] < 0.3 and worst["ring"] < 0.35
 
 
+def test_oblique_views_disc_against_the_hole_edge_ring_found() -> None:
+    """Views 90° apart with 25° of elevation between them see the ring ~45° off its
+    normal, squeezing the gap around the disc to ~1 px: with the disc anywhere in the
+    hole, up to and over its edge (0–4 mm off centre: Ø 8 mm in a Ø 14 mm hole), the
+    ring is found every time, within 0.25 px (noise free) — the centre then comes from
+    its outer edge, flagged occluded, not from the annulus the disc takes pixels from.
+    (Further out, on the band, the occluded-ring fit takes over; its circles leave up
+    to ~0.9 px on these ~45° ellipses.)"""
+    centre = np.array([0.0, 0.0, -337.5])
+    cams = [
+        PinholeCamera(position=tuple(centre + off), look_at=tuple(centre))
+        for off in ([-1100.0, -1000.0, 250.0], [900.0, -1100.0, 850.0])
+    ]
+    positions = np.array([c.position for c in cams])
+    detector = MarkerDetector()
+    worst, outer_edge = 0.0, 0
+    for q in ([0.0, 0.0, -337.5], [40.0, -30.0, -300.0], [-50.0, 40.0, -400.0]):
+        ring = MarkerPose(RING, np.array(q), marker_normal_towards(q, positions))
+        e1, e2 = plane_basis(ring.normal)
+        for i, cam in enumerate(cams):
+            ren = CameraRenderer(cam, NOISE_FREE, rng=i)
+            tr = ren.true_centroid(ring)
+            for angle in np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False):
+                for rho in (0.0, 1.5, 2.5, 3.0, 3.5, 4.0):
+                    at = np.array(q) + rho * (math.cos(angle) * e1 + math.sin(angle) * e2)
+                    disc = MarkerPose(DISC, at, ring.normal)
+                    found = detector.detect(ren.render([disc, ring]), tr, tr)
+                    worst = max(worst, error(found.ring, tr))
+                    outer_edge += found.ring.occluded
+    print(f"oblique: worst ring {worst:.3f} px, {outer_edge} of 288 from the outer edge")
+    assert worst < 0.25
+    assert outer_edge > 0  # the case this guards
+
+
 # -- search modes -----------------------------------------------------------------------
 
 
