@@ -554,8 +554,9 @@ class MarkerDetector:
         contour: NDArray[Any],
         rect: tuple[int, int, int, int],
         background: float,
-    ) -> tuple[tuple[float, float], float] | None:
-        """Intensity-weighted centroid (roi px) and thresholded area (px²) of a disc."""
+    ) -> tuple[tuple[float, float], float, bool] | None:
+        """Intensity-weighted centroid (roi px) and thresholded area (px²) of a disc (and
+        False: the _ring_centroid flag)."""
         bx, by, grey, fg = self._patch(roi, binary, rect, background)
         own = np.zeros(grey.shape, dtype=np.uint8)
         cv2.drawContours(own, [contour], -1, 255, thickness=cv2.FILLED, offset=(-bx, -by))
