@@ -116,8 +116,9 @@ class DetectorConfig:
 
     The radius of a blob is that of the circle with its contour's area, corrected by
     half a pixel for the contour running through the boundary pixels' centres.
-    The default ranges cover Ø 8 mm and Ø 24 mm markers 1.3–1.7 m from a
-    1600 px camera with generous tolerances.
+    The default ranges cover Ø 8 mm and Ø 24 mm markers 1.3–1.9 m from a camera of
+    1200–1800 px focal length, motion blur included (a small blurred disc's blob at
+    the disc threshold measures ~0.75 px less than its true radius).
     """
 
     threshold: float | None = 95.0
@@ -125,8 +126,8 @@ class DetectorConfig:
     disc_threshold: float = 200.0
     disc_floor: float = 156.0
     window_half_px: int = 40
-    disc_radius_px: tuple[float, float] = (2.5, 7.0)
-    ring_outer_radius_px: tuple[float, float] = (7.0, 20.0)
+    disc_radius_px: tuple[float, float] = (1.5, 7.0)
+    ring_outer_radius_px: tuple[float, float] = (6.0, 20.0)
     ring_inner_ratio: tuple[float, float] = (0.4, 0.8)
     max_aspect: float = 2.0
     ring_consistency_px: float = 0.15

@@ -214,6 +214,29 @@ def test_exposure_blur_centres_on_mean_position(
                     assert np.linalg.norm(det.uv - start) > 0.8  # type: ignore[operator]
 
 
+def test_wide_lens_far_blurred_markers_found(detector: MarkerDetector) -> None:
+    """The small end of the size range: a 1200 px lens 1.9 m away (the disc Ø ~5 px)
+    and 300 mm/s of motion in the 10 ms exposure — both markers are found, the disc
+    within 0.2 px (its blob at the disc threshold measures under 2.5 px in radius)."""
+    centre = np.array([0.0, 0.0, -337.5])
+    cam = PinholeCamera(
+        position=tuple(centre + [-500.0, -1750.0, 500.0]), look_at=tuple(centre), focal_px=1200.0
+    )
+    ren = CameraRenderer(cam, RenderConfig(), rng=7)
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        p = rng.uniform(WORKSPACE_LO + 10.0, WORKSPACE_HI - 10.0)
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        centers = p + 3.0 * np.linspace(0.0, 1.0, 5)[:, None] * direction
+        disc = MarkerPose(DISC, centers, marker_normal_towards(p, [cam.position]))
+        ring_at = p + [60.0, 0.0, 0.0]
+        ring = MarkerPose(RING, ring_at, marker_normal_towards(ring_at, [cam.position]))
+        found = detector.detect(ren.render([disc, ring]))
+        assert error(found.disc, ren.true_centroid(disc)) < 0.2
+        assert error(found.ring, ren.true_centroid(ring)) < TOL_PX
+
+
 # -- loss -------------------------------------------------------------------------------
 
 
