@@ -1,11 +1,13 @@
 """Target velocity estimation in camera space (paper Appendix A; docs/math.md §5).
 
-One Kalman filter per image coordinate (four for two cameras), on filterpy's Kalman
-``predict`` / ``update``. State x = [u*, u̇*] (constant velocity) or
+One Kalman filter per image coordinate (four for two cameras), with filterpy's
+discrete white-noise process model. State x = [u*, u̇*] (constant velocity) or
 [u*, u̇*, ü*] (constant acceleration, optional). Δt is the measured time between
 frames, so late or dropped frames are handled by the model instead of being assumed
-away. The paper's B·u term with u = u̇* is ill-posed (its input is the state itself),
-so the process model is driven by white noise only.
+away; a camera that loses the target leaves its coordinates predicted while the
+others go on fusing their measurements. The paper's B·u term with u = u̇* is
+ill-posed (its input is the state itself), so the process model is driven by white
+noise only.
 """
 
 from __future__ import annotations
@@ -16,8 +18,6 @@ from typing import Literal
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import predict as kf_predict
-from filterpy.kalman import update as kf_update
 from numpy.typing import ArrayLike, NDArray
 
 from controller.validation import require_numbers
@@ -78,8 +78,10 @@ class TargetEstimate:
         velocity: ṡ*, shape (n,), px/s.
         acceleration: s̈*, shape (n,), px/s² (zero for the constant-velocity model).
         position_std: 1σ of each position, shape (n,), px.
-        frames: measurements fused since the last reset.
-        coasting_s: time since the last measurement, s (0 right after an update).
+        frames: measurements fused since the last reset (frames with at least one
+            coordinate measured).
+        coasting_s: time since the stalest coordinate's last measurement, s (0 right
+            after an update of every coordinate).
     """
 
     t: float
@@ -100,15 +102,15 @@ def _transition(dim_x: int, dt: float) -> FloatArray:
 class TargetVelocityFilter:
     """Kalman filters for the n camera coordinates of a target (n = 2 per camera).
 
-    The coordinates' filters have the same model (F, Q, H, R) and are updated on the same
-    frames, so their covariances are identical: one covariance P is propagated with
-    filterpy's ``predict``, and each coordinate's state is updated with filterpy's
-    ``update`` against it — the same arithmetic as n separate ``KalmanFilter`` objects,
-    at a fraction of the cost in the control cycle.
+    The coordinates' filters have the same model (F, Q, H, R), each its own covariance
+    (a camera may miss the target while the others see it); the n filters are stepped
+    together, as arrays — the arithmetic of n separate ``KalmanFilter`` objects at a
+    fraction of the cost in the control cycle.
 
     ``update(s_star, t)`` fuses a measurement taken at time t (s); ``update(None, t)``
-    is a predict-only step for a frame where the target was not detected. Times must
-    increase strictly.
+    is a predict-only step for a frame where the target was not detected, and
+    ``update(s_star, t, measured)`` fuses only the coordinates ``measured`` flags.
+    Times must increase strictly.
     """
 
     def __init__(self, n_coords: int = 4, config: TargetFilterConfig | None = None) -> None:
@@ -121,9 +123,9 @@ class TargetVelocityFilter:
         self._H[0, 0] = 1.0
         self._R = np.array([[self.config.measurement_noise_px**2]])
         self._X: FloatArray | None = None  # states, shape (dim_x, n): one column each
-        self._P = np.zeros((d, d))  # the coordinates' common covariance
+        self._P = np.zeros((n_coords, d, d))  # covariances, one per coordinate
         self._t: float | None = None
-        self._t_measured: float | None = None
+        self._t_measured: FloatArray | None = None  # last measurement, s, shape (n,)
         self._frames = 0
         self._model_cache: tuple[float, FloatArray, FloatArray] | None = None
 
@@ -162,52 +164,70 @@ class TargetVelocityFilter:
             cfg.initial_velocity_std**2,
             cfg.initial_acceleration_std**2,
         ][: cfg.dim_x]
-        self._P = np.diag(prior)
+        self._P = np.broadcast_to(np.diag(prior), (self.n_coords, cfg.dim_x, cfg.dim_x)).copy()
         self._t = t
-        self._t_measured = t
+        self._t_measured = np.full(self.n_coords, t)
         self._frames = 1
 
-    def update(self, s_star: ArrayLike | None, t: float) -> TargetEstimate | None:
+    def update(
+        self, s_star: ArrayLike | None, t: float, measured: ArrayLike | None = None
+    ) -> TargetEstimate | None:
         """Advance to time ``t`` (s) and fuse ``s_star`` (shape (n,), px) if given.
 
+        Args:
+            s_star: the measurement, shape (n,), px, or None (predict only).
+            t: its time, s.
+            measured: which coordinates of ``s_star`` to fuse, shape (n,), bool (None:
+                all); the others (a camera that lost the target) are predicted only and
+                may hold anything. The filters start on a frame that measures all.
         Returns the estimate, or None while no measurement has ever been fused.
         Raises:
-            ValueError: NaN / Inf, wrong shape, or a time that does not increase.
+            ValueError: NaN / Inf in a fused coordinate, wrong shapes, or a time that
+                does not increase.
         """
         if not math.isfinite(t):
             raise ValueError(f"time must be finite; got {t!r}")
-        z = None
+        z = mask = None
         if s_star is not None:
             z = np.asarray(s_star, dtype=np.float64)
             if z.shape != (self.n_coords,):
                 raise ValueError(f"s_star must have shape ({self.n_coords},); got {z.shape}")
-            if not np.all(np.isfinite(z)):
+            mask = np.ones(self.n_coords, bool)
+            if measured is not None:
+                mask = np.asarray(measured)
+                if mask.shape != (self.n_coords,) or mask.dtype != np.bool_:
+                    raise ValueError(f"measured must be {self.n_coords} booleans; got {mask!r}")
+            if not np.all(np.isfinite(z[mask])):
                 raise ValueError(f"s_star contains NaN or Inf: {z!r}")
+            if not mask.any():
+                z = mask = None
         if self._t is not None and t <= self._t:
             raise ValueError(f"time must increase: got t={t} after t={self._t}")
-        if self._t_measured is not None and t - self._t_measured > self.config.max_gap_s:
+        if self._t_measured is not None and t - self._t_measured.max() > self.config.max_gap_s:
             self.reset()
         if self._X is None:
-            if z is None:
+            if z is None or mask is None or not mask.all():
                 return None
             self._init_filters(z, t)
             return self.estimate()
-        assert self._t is not None
+        assert self._t is not None and self._t_measured is not None
         F, Q = self._model(t - self._t)
-        # x = Fx; P = FPF' + Q  (the measured Δt, not the nominal period)
-        X, P_prior = kf_predict(self._X, self._P, F, Q)
+        # x = Fx; P = FPF' + Q, every coordinate (the measured Δt, not the nominal period)
+        X = F @ self._X
+        P = F @ self._P @ F.T + Q
         self._t = t
-        if z is not None:
-            # P = (I−KH)P(I−KH)' + KRK' once (filterpy): every coordinate has the same
-            # model, covariance and so the same gain K = PH'(HPH' + R)⁻¹; then per
-            # coordinate y = z − Hx, x += Ky — all columns in one product
-            _, P = kf_update(X[:, :1], P_prior, z[:1], self._R, self._H)
-            K = P_prior @ self._H.T / (self._H @ P_prior @ self._H.T + self._R)
-            X = X + K @ (z[None, :] - self._H @ X)
-            P_prior = P
-            self._t_measured = t
+        if z is not None and mask is not None:
+            # the measured coordinates: K = PH'/(HPH' + R), x += K(z − Hx),
+            # P = (I−KH)P(I−KH)' + KRK' (Joseph form), H = [1 0 …], R = σ²
+            r = float(self._R[0, 0])
+            Pm = P[mask]  # (m, d, d)
+            K = Pm[:, :, 0] / (Pm[:, 0, 0] + r)[:, None]  # (m, d)
+            X[:, mask] += K.T * (z[mask] - X[0, mask])
+            A = np.eye(self.config.dim_x) - K[:, :, None] * self._H[0][None, None, :]
+            P[mask] = A @ Pm @ A.transpose(0, 2, 1) + r * K[:, :, None] * K[:, None, :]
+            self._t_measured = np.where(mask, t, self._t_measured)
             self._frames += 1
-        self._X, self._P = X, P_prior
+        self._X, self._P = X, P
         return self.estimate()
 
     def estimate(self, t: float | None = None) -> TargetEstimate | None:
@@ -221,14 +241,14 @@ class TargetVelocityFilter:
             raise ValueError(f"can only extrapolate forward from t={self._t}; got {t!r}")
         F = _transition(self.config.dim_x, t_eval - self._t)
         x = F @ self._X
-        var = float(F[0] @ self._P @ F[0])
+        var = np.einsum("i,nij,j->n", F[0], self._P, F[0])
         accel = x[2].copy() if self.config.dim_x == 3 else np.zeros(self.n_coords)
         return TargetEstimate(
             t=t_eval,
             position=x[0].copy(),
             velocity=x[1].copy(),
             acceleration=accel,
-            position_std=np.full(self.n_coords, math.sqrt(var)),
+            position_std=np.sqrt(var),
             frames=self._frames,
-            coasting_s=t_eval - self._t_measured,
+            coasting_s=t_eval - float(self._t_measured.min()),
         )

@@ -126,21 +126,23 @@ class MarkerTracker:
 
     def target(self, dets: Sequence[FrameDetections], t_frame: float) -> TrackedTarget | None:
         """The fixed target, or the measured ring fused into its filter at ``t_frame``
-        (s); None when the ring has been hidden longer than the coasting limit."""
+        (s); None when the ring has been hidden from a camera longer than the coasting
+        limit. A camera that does not see the ring leaves the others measured."""
         if self.mode == "pixels":
             assert self.fixed_s_star is not None
             zero = np.zeros_like(self.fixed_s_star)
             return TrackedTarget(self.fixed_s_star, zero, zero)
-        ring = None
-        if all(d.ring.uv is not None for d in dets):
-            ring = np.concatenate([d.ring.uv for d in dets if d.ring.uv is not None])
+        seen = np.repeat([d.ring.uv is not None for d in dets], 2)
+        ring = np.concatenate(
+            [d.ring.uv if d.ring.uv is not None else np.full(2, np.nan) for d in dets]
+        )
         if self.filter.t is not None and t_frame <= self.filter.t:
             est = self.filter.estimate()  # a repeated (stale) frame: nothing new to fuse
         else:
-            est = self.filter.update(ring, t_frame)
+            est = self.filter.update(ring if seen.any() else None, t_frame, seen)
         if est is None or est.coasting_s > self.coast_s:
             return None
-        # The paper measures s* and estimates only ṡ* (§4); while the ring is hidden the
+        # The paper measures s* and estimates only ṡ* (§4); where the ring is hidden the
         # filter's prediction stands in for the measurement.
-        position = est.position if self.filtered_target or ring is None else ring
+        position = est.position if self.filtered_target else np.where(seen, ring, est.position)
         return TrackedTarget(position, est.velocity, est.acceleration)

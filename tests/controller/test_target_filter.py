@@ -98,3 +98,67 @@ def test_bad_input_is_refused():
         TargetFilterConfig(model="ukf")  # type: ignore[arg-type]
     with pytest.raises(ValueError):
         TargetFilterConfig(measurement_noise_px=-0.1)
+
+
+@pytest.mark.parametrize("model", ["cv", "ca"])
+def test_partial_updates_match_filterpy_kalman_filters_one_per_coordinate(model):
+    """A camera that loses the target (its two coordinates unmeasured) leaves the others
+    fusing: the same states and variances as four filterpy ``KalmanFilter`` objects, each
+    updated only on its own measured frames."""
+    from filterpy.common import Q_discrete_white_noise
+    from filterpy.kalman import KalmanFilter
+
+    cfg = TargetFilterConfig(model=model, process_noise=300.0)
+    d = cfg.dim_x
+    filt = TargetVelocityFilter(4, cfg)
+    refs = []
+    for _ in range(4):
+        kf = KalmanFilter(dim_x=d, dim_z=1)
+        kf.H = np.eye(1, d)
+        kf.R = np.array([[cfg.measurement_noise_px**2]])
+        refs.append(kf)
+    rng = np.random.default_rng(5)
+    t = 0.0
+    for k in range(60):
+        t += 0.048 + rng.uniform(-0.003, 0.003)
+        z = S0 + V_TRUE * t + rng.normal(0.0, 0.2, 4)
+        seen = np.array([True, True, k % 7 not in (3, 4, 5), k % 7 not in (3, 4, 5)])
+        est = filt.update(z, t, seen)
+        for i, kf in enumerate(refs):
+            if k == 0:
+                kf.x = np.zeros((d, 1))
+                kf.x[0, 0] = z[i]
+                stds = [cfg.measurement_noise_px, cfg.initial_velocity_std]
+                kf.P = np.diag(np.square(stds + [cfg.initial_acceleration_std])[:d])
+                kf.t = t
+                continue
+            dt = round(t - kf.t, 6)  # the filter keys its model on Δt to the µs
+            kf.F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])[:d, :d]
+            kf.Q = Q_discrete_white_noise(d, dt=dt, var=cfg.process_noise)
+            kf.predict()
+            if seen[i]:
+                kf.update(np.array([[z[i]]]))
+            kf.t = t
+        np.testing.assert_allclose(est.position, [kf.x[0, 0] for kf in refs], atol=1e-9)
+        np.testing.assert_allclose(est.velocity, [kf.x[1, 0] for kf in refs], atol=1e-7)
+        np.testing.assert_allclose(
+            est.position_std, [np.sqrt(kf.P[0, 0]) for kf in refs], rtol=1e-9
+        )
+
+
+def test_one_camera_losing_the_target_leaves_the_other_measured():
+    rng = np.random.default_rng(6)
+    filt = TargetVelocityFilter(4)
+    t, _ = track(filt, 30, rng)
+    for _ in range(5):
+        t += 0.048
+        z = S0 + V_TRUE * t
+        est = filt.update(np.r_[z[:2], np.nan, np.nan], t, np.array([True, True, False, False]))
+    assert est.coasting_s == pytest.approx(5 * 0.048)  # the stalest coordinate's age
+    np.testing.assert_allclose(est.position[:2], z[:2], atol=0.1)  # measured: on the track
+    assert np.all(est.position_std[2:] > 1.5 * est.position_std[:2])  # predicted: growing
+    with pytest.raises(ValueError, match="booleans"):
+        filt.update(z, t + 0.048, [1, 1, 0, 0])
+    # the filters start only on a frame that measures every coordinate
+    fresh = TargetVelocityFilter(4)
+    assert fresh.update(np.r_[S0[:2], 0.0, 0.0], 0.0, np.array([True, True, False, False])) is None
