@@ -24,6 +24,7 @@ from controller.controllers import (
 )
 from controller.cycle import CycleResult, LoopState
 from controller.kinematics import DeltaGeometry, as_point
+from controller.limits import DriveLimits
 from controller.loop import run_loop
 from controller.preplan import PreplanRunner, PreplanSamples, preplan_grid, serpentine
 from controller.rig import Observation
@@ -231,18 +232,15 @@ def make_controller(
     geom: DeltaGeometry,
     preplan: PreplanSamples,
     period_s: float,
-    max_joint_speed: float,
-    max_joint_accel: float,
+    drive: DriveLimits,
 ) -> CSMController | KinematicController:
     """The trial's controller (``controller.trials.make_controller``), with the ablation
-    study's switch reverted when ``spec.ablation`` names one of ABLATIONS;
-    ``max_joint_speed`` (rad/s) and ``max_joint_accel`` (rad/s²) are the drives' limits."""
+    study's switch reverted when ``spec.ablation`` names one of ABLATIONS; ``drive`` is
+    the rig's :class:`DriveLimits`."""
     config = None
     if spec.controller == "improved" and spec.ablation in ABLATIONS:
         config = ABLATIONS[spec.ablation](controller_config(spec))
-    return trials.make_controller(
-        spec, geom, preplan, period_s, max_joint_speed, max_joint_accel, config=config
-    )
+    return trials.make_controller(spec, geom, preplan, period_s, drive, config=config)
 
 
 def run_preplan(
@@ -285,10 +283,7 @@ def run_trial(
     geom = rig_config.nominal
     scene, max_s = scene_for(spec)
     rig = SimRig(rig_config, true_robot=true_robot, noise_seed=spec.seed, scene=scene)
-    drive = rig.drive_limits
-    controller = make_controller(
-        spec, geom, preplan, rig_config.period_s, drive.max_joint_speed, drive.max_joint_accel
-    )
+    controller = make_controller(spec, geom, preplan, rig_config.period_s, rig.drive_limits)
     controller.track_marker()
     controller.start()
     monitor = TrialMonitor(spec.protocol, max_s)

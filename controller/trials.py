@@ -27,6 +27,7 @@ from controller.controllers import (
 )
 from controller.cycle import CycleResult
 from controller.kinematics import DeltaGeometry
+from controller.limits import DriveLimits
 from controller.overrides import apply_overrides
 from controller.preplan import PreplanSamples
 from controller.sim.scenes import ConveyorScene, FreehandScene, Scene, StaticScene
@@ -141,8 +142,7 @@ def make_controller(
     geom: DeltaGeometry,
     preplan: PreplanSamples,
     period_s: float,
-    max_joint_speed: float,
-    max_joint_accel: float,
+    drive: DriveLimits,
     *,
     config: ControllerConfig | None = None,
     detector: DetectorConfig | None = None,
@@ -154,10 +154,10 @@ def make_controller(
         geom: the nominal model (``DeltaGeometry``).
         preplan: the pre-plan's samples.
         period_s: the control period, s.
-        max_joint_speed: the drives' speed limit, rad/s; a controller saturates its
-            commands at it (whole vector, keeping the direction).
-        max_joint_accel: their acceleration limit, rad/s² (what a planner assumes when
-            the loop was not identified).
+        drive: the rig's drive limits (:class:`DriveLimits`): a controller saturates its
+            commands at ``max_joint_speed``, rad/s (whole vector, keeping the direction),
+            and a planner assumes ``max_joint_accel``, rad/s², when the loop was not
+            identified.
         config: the CSM configuration to use instead of ``controller_config(spec)``
             (the bench's ablations, the console's switches); the limits, the detector
             and ``spec.overrides`` still apply.
@@ -165,18 +165,10 @@ def make_controller(
     """
     if spec.controller == "kinematic":
         return KinematicController(
-            geom, preplan, max_joint_speed=max_joint_speed, detector=detector
+            geom, preplan, max_joint_speed=drive.max_joint_speed, detector=detector
         )
     config = config or controller_config(spec)
-    config = replace(
-        config,
-        law=replace(
-            config.law,
-            drive=replace(
-                config.law.drive, max_joint_speed=max_joint_speed, max_joint_accel=max_joint_accel
-            ),
-        ),
-    )
+    config = replace(config, law=replace(config.law, drive=drive))
     if detector is not None:
         config = replace(config, detector=detector)
     if spec.overrides:

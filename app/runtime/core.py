@@ -419,8 +419,7 @@ class Runtime(LoopHost):
             self.geom,
             self.samples,
             self.period_s,
-            self.setup.safety.max_joint_speed,
-            self.setup.safety.max_joint_accel,
+            self.setup.safety.drive,
             config=console_config(self.control),
             detector=self.setup.detector,
         )

@@ -183,14 +183,12 @@ def _belt_offset(config: object, robot: object, samples: PreplanSamples, ablatio
     spec = TrialSpec(
         "improved", "conveyor", 21, 0.0, "own", kalman=False, speed=20.0, ablation=ablation
     )
-    dyn = cfg.dynamics  # type: ignore[attr-defined]
     ctrl = make_controller(
         spec,
-        cfg.nominal,
+        cfg.nominal,  # type: ignore[attr-defined]
         samples,
-        cfg.period_s,
-        dyn.max_speed,
-        dyn.max_accel,  # type: ignore[attr-defined]
+        cfg.period_s,  # type: ignore[attr-defined]
+        rig.drive_limits,
     )
     ctrl.track_marker()
     ctrl.start()
