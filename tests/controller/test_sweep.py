@@ -18,6 +18,7 @@ import pytest
 from app.sweep_spec import load_sweep_spec
 from controller import sweep
 from controller.overrides import apply_overrides
+from controller.preplan import PreplanSamples
 from controller.sweep import (
     DaskBackend,
     LocalBackend,
@@ -25,6 +26,7 @@ from controller.sweep import (
     pending_trials,
     read_dataset,
     run_sweep,
+    tasks,
 )
 from controller.sweep_report import write_report
 
@@ -219,7 +221,7 @@ def test_killed_sweep_reruns_only_the_missing_trials(tmp_path):
 def test_a_trial_that_raises_is_a_failed_row(local_run, monkeypatch):
     plan, dataset, _ = local_run
     trials = sweep.expand(plan)[:2]
-    samples = sweep.PreplanSamples.load(next((dataset / "_preplans").glob("*.json")))
+    samples = PreplanSamples.load(next((dataset / "_preplans").glob("*.json")))
     calls = []
 
     def run_trial(spec, *args):
@@ -228,9 +230,9 @@ def test_a_trial_that_raises_is_a_failed_row(local_run, monkeypatch):
             raise RuntimeError("boom")
         return real(spec, *args)
 
-    real = sweep.run_trial
-    monkeypatch.setattr(sweep, "run_trial", run_trial)
-    rows = sweep.run_batch(plan.rigs[0].config, 0, samples, trials)
+    real = tasks.run_trial
+    monkeypatch.setattr(tasks, "run_trial", run_trial)
+    rows = tasks.run_batch(plan.rigs[0].config, 0, samples, trials)
     assert [r["status"] for r in rows] == ["failed", "ok"]
     assert "RuntimeError: boom" in rows[0]["error"]
 

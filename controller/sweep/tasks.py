@@ -1,0 +1,234 @@
+"""The sweep's worker tasks: a pre-plan, and a batch of trials that share it.
+
+Each trial becomes one dataset row: its parameter columns, its metrics (a headline error
+per protocol, :func:`rebound_mm`, :func:`oscillation_mm`), where and with which code it
+ran, or, for a trial that raised, a failed row with its traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import sys
+import time
+import traceback
+from collections.abc import Sequence
+from datetime import UTC, datetime
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.cycle import LoopState
+from controller.experiments import (
+    TrialResult,
+    run_preplan,
+    run_trial,
+)
+from controller.preplan import PreplanSamples, preplan_grid
+from controller.sim.rig import RigConfig, SimRig
+from controller.sweep.plan import Trial
+from controller.sweep.version import code_version, software_versions
+
+__all__ = [
+    "oscillation_mm",
+    "rebound_mm",
+    "run_batch",
+    "run_preplan_task",
+]
+
+
+FloatArray = NDArray[np.float64]
+
+
+def rebound_mm(err_mm: FloatArray) -> float:
+    """Largest rise of an error signal above its running minimum, mm.
+
+    Args:
+        err_mm: ground-truth 3D error per cycle, shape (n,), mm.
+
+    Returns:
+        0 for an error that never increases; an overshoot past a static target, an
+        oscillation about a moving one and a slow drift of the lag all count (see
+        oscillation_mm for the swings alone).
+    """
+    e = np.asarray(err_mm, dtype=np.float64)
+    e = e[np.isfinite(e)]
+    if e.size == 0:
+        return math.nan
+    return float(np.max(e - np.minimum.accumulate(e)))
+
+
+def oscillation_mm(err_mm: FloatArray, hysteresis_mm: float = 0.5) -> tuple[float, int]:
+    """Swings of an error signal between its turning points.
+
+    A turning point is a local extremum the signal then leaves by at least
+    ``hysteresis_mm`` (so noise below it is ignored). The approach (start → first
+    turning point) and the last segment (last turning point → end, e.g. a slow drift of
+    the lag) are not swings; an overshoot and an oscillation are.
+
+    Args:
+        err_mm: ground-truth 3D error per cycle, shape (n,), mm.
+        hysteresis_mm: smallest reversal that counts, mm.
+
+    Returns:
+        (largest swing, mm; number of swings): (0, 0) for a monotone approach.
+    """
+    e = np.asarray(err_mm, dtype=np.float64)
+    e = e[np.isfinite(e)]
+    if e.size < 2:
+        return 0.0, 0
+    turns: list[float] = []
+    cand, trend = float(e[0]), 0
+    for x in e[1:].tolist():
+        if trend == 0:
+            if x <= cand - hysteresis_mm or x >= cand + hysteresis_mm:
+                trend = -1 if x < cand else 1
+                cand = x
+        elif trend < 0:
+            if x < cand:
+                cand = x
+            elif x >= cand + hysteresis_mm:
+                turns.append(cand)
+                trend, cand = 1, x
+        elif x > cand:
+            cand = x
+        elif x <= cand - hysteresis_mm:
+            turns.append(cand)
+            trend, cand = -1, x
+    swings = np.abs(np.diff(turns))
+    return (float(swings.max()), int(swings.size)) if swings.size else (0.0, 0)
+
+
+def _worker_name() -> str:
+    if "distributed" in sys.modules:
+        try:
+            from distributed import get_worker
+
+            return str(get_worker().address)
+        except ValueError:
+            pass
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _row_metrics(result: TrialResult) -> dict[str, object]:
+    """The dataset's metric columns from one trial (a headline error per protocol: the
+    final error of a static trial, the RMS over the scored part of a moving one)."""
+    m = result.metrics
+    err = result.true_err_mm
+    fault = bool(result.states) and result.states[-1] == str(LoopState.FAULT)
+    tail = err[max(0, len(err) - 5) :]
+    protocol = result.spec.protocol
+    oscillation = oscillation_mm(err)
+    if protocol == "static":
+        head, vms, final, vms_final = (
+            m["error_mm"],
+            m["vms_error_mm"],
+            m["error_mm"],
+            m["vms_error_mm"],
+        )
+        duration, completed = m["duration_s"], bool(m["completed"]) and not fault
+    else:
+        head, vms = m["rms_mm"], m["vms_rms_mm"]
+        final = m.get("final_mm", float(np.mean(tail)) if tail.size else math.nan)
+        vms_final = m.get("vms_final_mm", math.nan)
+        duration, completed = float(result.t[-1]) if result.t.size else 0.0, not fault
+    return {
+        "error_mm": float(head),
+        "vms_error_mm": float(vms),
+        "final_mm": float(final),
+        "vms_final_mm": float(vms_final),
+        "duration_s": float(duration),
+        "completed": completed,
+        "fault": fault,
+        "rebound_mm": rebound_mm(err),
+        "oscillation_mm": oscillation[0],
+        "swings": oscillation[1],
+        "max_error_after_half_mm": float(np.max(err[len(err) // 2 :])) if err.size else math.nan,
+        "cycles": len(result.t),
+        "metrics": json.dumps(m, sort_keys=True, default=float),
+    }
+
+
+def _base_row(trial: Trial, worker: str) -> dict[str, object]:
+    v = software_versions()
+    return {
+        "key": trial.key,
+        **dict(trial.params),
+        "worker": worker,
+        "code_version": v["code_version"],
+        "git_commit": v["git_commit"],
+        "versions": json.dumps(v, sort_keys=True),
+    }
+
+
+def _failed_row(trial: Trial, error: str, worker: str = "") -> dict[str, object]:
+    return {
+        **_base_row(trial, worker),
+        "status": "failed",
+        "error": error[-4000:],
+        "finished_at": datetime.now(UTC),
+    }
+
+
+def run_preplan_task(
+    config: RigConfig, robot_seed: int, spacing_mm: tuple[float, float], key: str
+) -> PreplanSamples:
+    """Draw the robot from ``robot_seed`` and run the pre-plan (a worker task)."""
+    _one_thread()
+    robot = SimRig.draw_robot(config, robot_seed)
+    grid = preplan_grid(config.nominal, *spacing_mm)
+    samples, _ = run_preplan(config, robot, robot_seed, rig_id=f"sweep-{key}", grid=grid)
+    return samples
+
+
+def run_batch(
+    config: RigConfig, robot_seed: int, preplan: PreplanSamples, trials: Sequence[Trial]
+) -> list[dict[str, object]]:
+    """Run trials that share a rig, robot and pre-plan (a worker task); one row each. A
+    trial that raises gives a failed row with its traceback, and the batch goes on."""
+    _one_thread()
+    worker = _worker_name()
+    robot = SimRig.draw_robot(config, robot_seed)
+    rows: list[dict[str, object]] = []
+    for trial in trials:
+        if trial.code != code_version():
+            rows.append(
+                _failed_row(
+                    trial,
+                    f"worker {worker} runs code {code_version()}, the sweep's keys were "
+                    f"made with {trial.code}",
+                    worker,
+                )
+            )
+            continue
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        started = datetime.now(UTC)
+        try:
+            result = run_trial(trial.spec, config, robot, preplan)
+            metrics = _row_metrics(result)
+        except Exception:
+            rows.append(_failed_row(trial, traceback.format_exc(), worker))
+            continue
+        rows.append(
+            {
+                **_base_row(trial, worker),
+                "status": "ok",
+                "error": None,
+                **metrics,
+                "wall_s": time.perf_counter() - wall0,
+                "cpu_s": time.process_time() - cpu0,
+                "started_at": started,
+                "finished_at": datetime.now(UTC),
+            }
+        )
+    return rows
+
+
+def _one_thread() -> None:
+    """One OpenCV thread per worker process: trials are spread over processes."""
+    import cv2
+
+    if cv2.getNumThreads() != 1:
+        cv2.setNumThreads(1)
