@@ -14,7 +14,7 @@ import json  # noqa: E402
 import sys  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
+from typing import Any, Protocol  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -22,7 +22,7 @@ from controller.control_law import ControlLawConfig  # noqa: E402
 from controller.demo import toy_servo  # noqa: E402
 from controller.kinematics import DeltaGeometry  # noqa: E402
 
-__all__ = ["emulate_firmware", "main"]
+__all__ = ["emulate_dynamixel", "emulate_firmware", "main"]
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -368,12 +368,41 @@ def _bench_console(args: argparse.Namespace) -> int:
     return 0
 
 
-def emulate_firmware(argv: Sequence[str] | None = None) -> int:
-    """``csm-console emulate-firmware (--pty | --tcp PORT) [--seed N]``: serve the default
-    simulated robot until interrupted. Prints the URL to open on stdout."""
+class _Server(Protocol):
+    @property
+    def url(self) -> str: ...
+
+    def close(self) -> None: ...
+
+
+def _serve_until_stopped(server: _Server, what: str) -> int:
+    """Print the URL of an emulator's server on stdout, serve until SIGTERM or Ctrl-C,
+    then close it. Returns the exit status (0)."""
     import signal
     import threading
 
+    print(server.url, flush=True)
+    done = threading.Event()
+
+    def _quit(signum: int, frame: object) -> None:
+        done.set()
+
+    previous = signal.signal(signal.SIGTERM, _quit)
+    try:
+        while not done.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        server.close()
+    print(f"{what} stopped", file=sys.stderr)
+    return 0
+
+
+def emulate_firmware(argv: Sequence[str] | None = None) -> int:
+    """``csm-console emulate-firmware (--pty | --tcp PORT) [--seed N]``: serve the default
+    simulated robot until interrupted. Prints the URL to open on stdout."""
     from controller.sim.firmware import FirmwareConfig, FirmwareEmulator, default_emulator
     from controller.sim.firmware_servers import PtyServer, TcpServer, serve_pty, serve_tcp
 
@@ -403,33 +432,42 @@ def emulate_firmware(argv: Sequence[str] | None = None) -> int:
         server = serve_pty(factory)
     else:
         server = serve_tcp(args.tcp, factory, args.host)
-    print(server.url, flush=True)
-    done = threading.Event()
-
-    def _quit(signum: int, frame: object) -> None:
-        done.set()
-
-    previous = signal.signal(signal.SIGTERM, _quit)
-    try:
-        while not done.wait(0.5):
-            pass
-    except KeyboardInterrupt:
-        pass
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        server.close()
-    print("firmware emulator stopped", file=sys.stderr)
-    return 0
+    return _serve_until_stopped(server, "firmware emulator")
 
 
 def _emulate_firmware(args: argparse.Namespace) -> int:
     return emulate_firmware(args.rest)
 
 
-def _emulate_dynamixel(args: argparse.Namespace) -> int:
-    from controller.sim.dynamixel_bus import main as emulate
+def emulate_dynamixel(argv: Sequence[str] | None = None) -> int:
+    """``csm-console emulate-dynamixel (--pty | --tcp PORT) [--baud B] [--seed N]``:
+    three emulated servos (IDs 1, 2, 3) on the default simulated robot, until
+    interrupted. Prints the port to open on stdout."""
+    from controller.sim.dynamixel_bus import BusConfig, default_bus
+    from controller.sim.dynamixel_servers import PtyBus, TcpBus, serve_pty, serve_tcp
 
-    return emulate(args.rest)
+    parser = argparse.ArgumentParser(
+        prog="csm-console emulate-dynamixel",
+        description="Emulate a Dynamixel Protocol 2.0 bus of three X-series servos.",
+    )
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal")
+    where.add_argument("--tcp", type=int, metavar="PORT", help="serve on 127.0.0.1:PORT")
+    parser.add_argument("--host", default="127.0.0.1", help="TCP bind address")
+    parser.add_argument("--baud", type=int, default=1_000_000, help="emulated line rate")
+    parser.add_argument("--seed", type=int, default=0, help="draws the simulated robot")
+    args = parser.parse_args(None if argv is None else list(argv))
+    bus = default_bus(args.seed, config=BusConfig(baudrate=args.baud))
+    server: PtyBus | TcpBus
+    if args.pty:
+        server = serve_pty(bus)
+    else:
+        server = serve_tcp(bus, args.tcp, args.host)
+    return _serve_until_stopped(server, "dynamixel bus emulator")
+
+
+def _emulate_dynamixel(args: argparse.Namespace) -> int:
+    return emulate_dynamixel(args.rest)
 
 
 def _bench_dynamixel(args: argparse.Namespace) -> int:

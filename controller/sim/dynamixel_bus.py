@@ -4,9 +4,8 @@ time, over a pty, a TCP socket or any byte stream.
 
 What it speaks (ROBOTIS e-Manual, "Protocol 2.0"):
 
-* packets ``FF FF FD 00 | ID | LEN_L LEN_H | INST | params | CRC_L CRC_H`` with byte
-  stuffing (``FF FF FD`` in the body is followed by an extra ``FD``) and the CRC-16 of
-  polynomial 0x8005 over everything before the CRC;
+* Protocol 2.0 packets (:mod:`controller.sim.dynamixel_packets`: header, stuffing,
+  CRC-16);
 * PING (also broadcast), READ, WRITE, SYNC READ, SYNC WRITE and REBOOT; status packets
   (instruction 0x55) carry the error byte: 1 result fail, 2 instruction, 3 CRC,
   4 data range, 5 data length, 6 data limit, 7 access, plus 0x80 (alert) while a
@@ -28,22 +27,17 @@ Fault injection for tests: :meth:`DynamixelBus.inject_hardware_error` (e.g. over
 :meth:`DynamixelBus.corrupt_next_status` (a corrupted byte in a status packet).
 
 Only velocity control (Operating Mode 1) moves a joint; other modes hold it still.
-``csm-console emulate-dynamixel --pty`` (:func:`main`) serves one on a pseudo-terminal.
+``csm-console emulate-dynamixel --pty`` serves one on a pseudo-terminal
+(:mod:`controller.sim.dynamixel_servers`).
 """
 
 from __future__ import annotations
 
-import argparse
-import functools
 import math
-import signal
-import socket
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from enum import IntEnum
+from dataclasses import dataclass
 
 from controller.hardware.dynamixel_table import (
     ADDR,
@@ -54,171 +48,20 @@ from controller.hardware.dynamixel_table import (
     to_signed,
     to_unsigned,
 )
-from controller.sim.links import Link, Stream, as_link, open_pty
+from controller.sim.dynamixel_packets import (
+    ALERT,
+    BROADCAST_ID,
+    Instruction,
+    Packet,
+    PacketDecoder,
+    StatusError,
+    status_packet,
+)
+from controller.sim.links import Link, Stream, as_link
 from controller.sim.robot import SimRobot
 from controller.validation import require_numbers
 
-__all__ = [
-    "ALERT",
-    "BROADCAST_ID",
-    "BusConfig",
-    "DynamixelBus",
-    "Instruction",
-    "Packet",
-    "PacketDecoder",
-    "StatusError",
-    "crc16",
-    "default_bus",
-    "encode_packet",
-    "main",
-    "serve_pty",
-    "serve_tcp",
-    "stuff",
-    "unstuff",
-]
-
-HEADER = b"\xff\xff\xfd\x00"
-BROADCAST_ID = 0xFE
-ALERT = 0x80
-"""Status error bit: a hardware error is latched (read Hardware Error Status)."""
-MAX_PACKET = 1024
-
-
-class Instruction(IntEnum):
-    PING = 0x01
-    READ = 0x02
-    WRITE = 0x03
-    REBOOT = 0x08
-    STATUS = 0x55
-    SYNC_READ = 0x82
-    SYNC_WRITE = 0x83
-
-
-class StatusError(IntEnum):
-    NONE = 0
-    RESULT_FAIL = 1
-    INSTRUCTION = 2
-    CRC = 3
-    DATA_RANGE = 4
-    DATA_LENGTH = 5
-    DATA_LIMIT = 6
-    ACCESS = 7
-
-
-# --- packets (pure) ----------------------------------------------------------------------
-
-
-@functools.cache
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for i in range(256):
-        crc = i << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x8005) if crc & 0x8000 else crc << 1
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-def crc16(data: bytes, crc: int = 0) -> int:
-    """CRC-16 of Protocol 2.0 (polynomial 0x8005, initial 0, not reflected)."""
-    table = _crc_table()
-    for b in data:
-        crc = ((crc << 8) ^ table[((crc >> 8) ^ b) & 0xFF]) & 0xFFFF
-    return crc
-
-
-def stuff(body: bytes) -> bytes:
-    """Byte stuffing: an ``FD`` after every ``FF FF FD`` of ``body`` (instruction and
-    parameters), so that the header pattern never appears inside a packet."""
-    out = bytearray()
-    for b in body:
-        out.append(b)
-        if b == 0xFD and out[-3:-1] == b"\xff\xff":
-            out.append(0xFD)
-    return bytes(out)
-
-
-def unstuff(body: bytes) -> bytes:
-    """Undo :func:`stuff`: drop the ``FD`` that follows each ``FF FF FD``."""
-    out = bytearray()
-    i = 0
-    while i < len(body):
-        b = body[i]
-        out.append(b)
-        if b == 0xFD and out[-3:-1] == b"\xff\xff" and i + 1 < len(body) and body[i + 1] == 0xFD:
-            i += 1
-        i += 1
-    return bytes(out)
-
-
-def encode_packet(dxl_id: int, instruction: int, params: bytes = b"") -> bytes:
-    """A complete Protocol 2.0 packet: header, ID, length, stuffed body, CRC-16."""
-    body = stuff(bytes([instruction]) + bytes(params))
-    length = len(body) + 2
-    head = HEADER + bytes([dxl_id & 0xFF, length & 0xFF, length >> 8])
-    crc = crc16(head + body)
-    return head + body + bytes([crc & 0xFF, crc >> 8])
-
-
-def status_packet(dxl_id: int, error: int, params: bytes = b"") -> bytes:
-    """A status packet (instruction 0x55) with its error byte and parameters."""
-    return encode_packet(dxl_id, Instruction.STATUS, bytes([error & 0xFF]) + bytes(params))
-
-
-@dataclass(frozen=True)
-class Packet:
-    """A received packet, unstuffed: ``params`` excludes the instruction and CRC."""
-
-    id: int
-    instruction: int
-    params: bytes
-    size: int  # bytes on the wire
-
-
-@dataclass
-class PacketDecoder:
-    """Splits a byte stream into packets; counts CRC and framing errors."""
-
-    crc_errors: int = 0
-    framing_errors: int = 0
-    _buf: bytearray = field(default_factory=bytearray)
-
-    def reset(self) -> None:
-        self._buf.clear()
-
-    def feed(self, data: bytes) -> list[Packet]:
-        buf = self._buf
-        buf.extend(data)
-        out: list[Packet] = []
-        while True:
-            start = buf.find(HEADER)
-            if start < 0:
-                # keep a possible partial header at the end
-                keep = next((k for k in (3, 2, 1) if HEADER.startswith(bytes(buf[-k:]))), 0)
-                if len(buf) > keep:
-                    del buf[: len(buf) - keep]
-                return out
-            if start:
-                del buf[:start]
-            if len(buf) < 7:
-                return out
-            length = buf[5] | buf[6] << 8
-            if length < 3 or length > MAX_PACKET:
-                self.framing_errors += 1
-                del buf[:1]
-                continue
-            total = 7 + length
-            if len(buf) < total:
-                return out
-            raw = bytes(buf[:total])
-            if crc16(raw[:-2]) != (raw[-2] | raw[-1] << 8):
-                self.crc_errors += 1
-                del buf[:1]  # resynchronise on the next header
-                continue
-            del buf[:total]
-            body = unstuff(raw[7:-2])
-            out.append(Packet(raw[4], body[0], body[1:], total))
-
+__all__ = ["DEFAULT_JOINTS", "BusConfig", "DynamixelBus", "default_bus"]
 
 # --- servos ------------------------------------------------------------------------------
 
@@ -717,78 +560,6 @@ def _sleep_until(due: float) -> None:
         time.sleep(left)
 
 
-# --- transports ----------------------------------------------------------------------------
-
-
-@dataclass
-class PtyBus:
-    """A bus emulator on a pty: the host opens ``slave_path`` (e.g. ``PortHandler``)."""
-
-    bus: DynamixelBus
-    slave_path: str
-
-    def close(self) -> None:
-        self.bus.close()
-
-
-def serve_pty(bus: DynamixelBus) -> PtyBus:
-    """Attach ``bus`` to a fresh raw pty and start it."""
-    master, path = open_pty()
-    bus.attach(master)
-    bus.start()
-    return PtyBus(bus, path)
-
-
-class TcpBus:
-    """A bus emulator behind a TCP port, one client at a time (``socket://host:port``)."""
-
-    def __init__(self, bus: DynamixelBus, port: int = 0, host: str = "127.0.0.1") -> None:
-        self.bus = bus
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._sock.bind((host, port))
-        self._sock.listen(1)
-        self._sock.settimeout(0.05)
-        self.host = host
-        self.port: int = self._sock.getsockname()[1]
-        self._halt = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="dynamixel-tcp", daemon=True)
-
-    @property
-    def url(self) -> str:
-        return f"socket://{self.host}:{self.port}"
-
-    def start(self) -> TcpBus:
-        self.bus.start()
-        self._thread.start()
-        return self
-
-    def _serve(self) -> None:
-        while not self._halt.is_set():
-            try:
-                conn, _ = self._sock.accept()
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self.bus.attach(conn)
-            while not self._halt.is_set() and not self.bus.wait_link_gone(0.05):
-                pass
-
-    def close(self) -> None:
-        self._halt.set()
-        self._sock.close()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
-        self.bus.close()
-
-
-def serve_tcp(bus: DynamixelBus, port: int, host: str = "127.0.0.1") -> TcpBus:
-    """Serve ``bus`` on ``host:port`` (0: a free port, see ``.port``/``.url``)."""
-    return TcpBus(bus, port, host).start()
-
-
 DEFAULT_JOINTS = (JointConfig(id=1), JointConfig(id=2), JointConfig(id=3))
 
 
@@ -804,45 +575,3 @@ def default_bus(
     rig = RigConfig()
     robot = SimRobot(SimRig.draw_robot(rig, seed), rig.dynamics, rig.home())
     return DynamixelBus(robot, joints, config=config)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``csm-console emulate-dynamixel (--pty | --tcp PORT) [--baud B] [--seed N]``:
-    three emulated servos (IDs 1, 2, 3) on the default simulated robot, until
-    interrupted. Prints the port to open on stdout."""
-    parser = argparse.ArgumentParser(
-        prog="csm-console emulate-dynamixel",
-        description="Emulate a Dynamixel Protocol 2.0 bus of three X-series servos.",
-    )
-    where = parser.add_mutually_exclusive_group(required=True)
-    where.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal")
-    where.add_argument("--tcp", type=int, metavar="PORT", help="serve on 127.0.0.1:PORT")
-    parser.add_argument("--host", default="127.0.0.1", help="TCP bind address")
-    parser.add_argument("--baud", type=int, default=1_000_000, help="emulated line rate")
-    parser.add_argument("--seed", type=int, default=0, help="draws the simulated robot")
-    args = parser.parse_args(None if argv is None else list(argv))
-    bus = default_bus(args.seed, config=BusConfig(baudrate=args.baud))
-    server: PtyBus | TcpBus
-    if args.pty:
-        server = serve_pty(bus)
-        url = server.slave_path
-    else:
-        tcp = serve_tcp(bus, args.tcp, args.host)
-        server, url = tcp, tcp.url
-    print(url, flush=True)
-    done = threading.Event()
-
-    def _quit(signum: int, frame: object) -> None:
-        done.set()
-
-    previous = signal.signal(signal.SIGTERM, _quit)
-    try:
-        while not done.wait(0.5):
-            pass
-    except KeyboardInterrupt:
-        pass
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        server.close()
-    print("dynamixel bus emulator stopped", file=sys.stderr)
-    return 0

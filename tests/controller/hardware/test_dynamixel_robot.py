@@ -21,7 +21,8 @@ from controller.hardware.dynamixel_table import (
     JointConfig,
     to_signed,
 )
-from controller.sim.dynamixel_bus import BusConfig, DynamixelBus, PtyBus, default_bus, serve_pty
+from controller.sim.dynamixel_bus import BusConfig, DynamixelBus, default_bus
+from controller.sim.dynamixel_servers import PtyBus, serve_pty
 from tests.controller.hardware.conftest import wait_for
 
 JOINTS = (

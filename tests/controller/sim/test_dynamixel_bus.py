@@ -22,20 +22,17 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from controller.hardware.dynamixel_table import ADDR, HardwareError, to_signed
-from controller.sim.dynamixel_bus import (
+from controller.sim.dynamixel_bus import BusConfig, DynamixelBus, default_bus
+from controller.sim.dynamixel_packets import (
     ALERT,
-    BusConfig,
-    DynamixelBus,
     PacketDecoder,
-    PtyBus,
     StatusError,
     crc16,
-    default_bus,
     encode_packet,
-    serve_pty,
     stuff,
     unstuff,
 )
+from controller.sim.dynamixel_servers import PtyBus, serve_pty
 
 IDS = (1, 2, 3)
 

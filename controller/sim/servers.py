@@ -1,0 +1,126 @@
+"""Serve an emulated device on a pseudo-terminal or behind a TCP port.
+
+The firmware emulator (:mod:`controller.sim.firmware`) and the Dynamixel bus emulator
+(:mod:`controller.sim.dynamixel_bus`) are both a :class:`Device`: a thread that talks
+over one byte link at a time. :meth:`PtyServer.serve` attaches one to a fresh raw pty (the
+host opens ``slave_path``); :class:`TcpServer` accepts one TCP client at a time
+(``socket://host:port``), the device outliving its connections as hardware outlives a
+pulled cable. :mod:`controller.sim.firmware_servers` and
+:mod:`controller.sim.dynamixel_servers` name these for each device.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+from dataclasses import dataclass
+from typing import Generic, Protocol, Self, TypeVar
+
+from controller.sim.links import Stream, open_pty
+
+__all__ = ["Device", "PtyServer", "TcpServer"]
+
+
+class Device(Protocol):
+    """What a server needs of an emulator: a link to attach and a thread to run."""
+
+    def attach(self, stream: Stream) -> None: ...
+
+    def detach(self) -> None: ...
+
+    def wait_link_gone(self, timeout: float | None = None) -> bool: ...
+
+    def start(self) -> object: ...
+
+    def close(self) -> None: ...
+
+
+D = TypeVar("D", bound=Device)
+
+
+@dataclass
+class PtyServer(Generic[D]):
+    """A device on a pty (see :func:`serve_pty`)."""
+
+    device: D
+    master_fd: int
+    slave_path: str
+
+    @property
+    def url(self) -> str:
+        """What to pass to ``serial.serial_for_url``."""
+        return self.slave_path
+
+    @classmethod
+    def serve(cls, device: D) -> Self:
+        """Attach ``device`` to a fresh raw pty and start it; the host opens
+        ``.slave_path``."""
+        master, path = open_pty()
+        device.attach(master)
+        device.start()
+        return cls(device, master, path)
+
+    def close(self) -> None:
+        """Stop the device and close the master: the slave path disappears."""
+        self.device.close()
+
+
+class TcpServer(Generic[D]):
+    """A device behind a TCP port, one client at a time (``socket://host:port``).
+
+    The device outlives the connections: when a client goes away its link is gone (the
+    device's watchdog trips), and the next client is accepted only once the previous one
+    has gone. ``port`` 0 picks a free port (read ``.port``/``.url``).
+    """
+
+    thread_name = "device-tcp"
+
+    def __init__(self, device: D, port: int = 0, host: str = "127.0.0.1") -> None:
+        self.device = device
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._sock.bind((host, port))
+        self._sock.listen(1)
+        self._sock.settimeout(0.05)
+        self.host = host
+        self.port: int = self._sock.getsockname()[1]
+        self.clients = 0
+        self._halt = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name=self.thread_name, daemon=True)
+
+    @property
+    def url(self) -> str:
+        """What to pass to ``serial.serial_for_url``."""
+        return f"socket://{self.host}:{self.port}"
+
+    def start(self) -> Self:
+        """Start the device and accept clients (returns self)."""
+        self.device.start()
+        self._thread.start()
+        return self
+
+    def _serve(self) -> None:
+        while not self._halt.is_set():
+            try:
+                conn, _ = self._sock.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.clients += 1
+            self.device.attach(conn)
+            while not self._halt.is_set() and not self.device.wait_link_gone(0.05):
+                pass
+
+    def drop_client(self) -> None:
+        """Close the current connection (a pulled cable); the next client is accepted."""
+        self.device.detach()
+
+    def close(self) -> None:
+        """Stop accepting, close the client and stop the device."""
+        self._halt.set()
+        self._sock.close()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        self.device.close()
