@@ -54,14 +54,8 @@ def _demo(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     import cv2
 
-    from controller.bench import (
-        BenchOptions,
-        format_report,
-        load_paper_results,
-        report_json,
-        run_bench,
-        write_trials,
-    )
+    from controller.bench import BenchOptions, report_json, run_bench, write_trials
+    from controller.bench_report import format_report, load_paper_results
     from controller.experiments import CONTROLLERS
 
     cv2.setNumThreads(1)
