@@ -14,7 +14,6 @@ import json
 import logging
 import math
 import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -42,7 +41,7 @@ from app.routes import ws
 from app.scene import SceneView
 from app.settings import Settings
 from app.snapshot import CameraView, PreplanProgress, Snapshot
-from app.streams import Latest, StreamStats
+from app.streams import Latest, StreamStats, camera_message
 from controller.kinematics import DeltaGeometry
 
 __all__ = ["Player", "Recording", "ReplayServers", "create_replay_app"]
@@ -126,20 +125,19 @@ class Recording:
         tel = self.telemetry[i]
         view = tel["cameras"][camera] if camera < len(tel.get("cameras", [])) else {}
         w, h = self.image_size()
-        meta = {
-            "camera": camera,
-            "seq": tel.get("seq"),
-            "t": tel.get("t"),
-            "captured_at": self.t[i],
-            "width": w,
-            "height": h,
-            "disc": view.get("disc"),
-            "ring": view.get("ring"),
-            "s": view.get("s"),
-            "s_star": view.get("s_star"),
-        }
-        head = json.dumps(meta).encode()
-        return struct.pack(">I", len(head)) + head + self.jpegs[i][camera]
+        return camera_message(
+            camera=camera,
+            seq=tel.get("seq"),
+            t=tel.get("t"),
+            captured_at=self.t[i],
+            width=w,
+            height=h,
+            disc=view.get("disc"),
+            ring=view.get("ring"),
+            s=view.get("s"),
+            s_star=view.get("s_star"),
+            jpeg=self.jpegs[i][camera],
+        )
 
 
 class Player:

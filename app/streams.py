@@ -24,7 +24,7 @@ import numpy as np
 from app.runtime import Runtime
 from app.snapshot import Snapshot, marker_json, telemetry_json
 
-__all__ = ["Latest", "Publisher", "StreamStats", "camera_jpeg"]
+__all__ = ["Latest", "Publisher", "StreamStats", "camera_jpeg", "camera_message", "camera_payload"]
 
 log = logging.getLogger(__name__)
 V = TypeVar("V")
@@ -92,27 +92,63 @@ class StreamStats:
         return out
 
 
+def camera_message(
+    *,
+    camera: int,
+    seq: object,
+    t: object,
+    captured_at: float,
+    width: int,
+    height: int,
+    disc: object,
+    ring: object,
+    s: object,
+    s_star: object,
+    jpeg: bytes,
+) -> bytes:
+    """A ``/ws/camera/{i}`` message: 4-byte big-endian length of the JSON header, the
+    header (camera index, cycle ``seq``, loop time ``t`` in s, ``captured_at`` in s of
+    wall time, the image's ``width`` × ``height`` in px, the markers and the feature
+    vectors ``s``, ``s_star`` in px, each as JSON-ready values), then the JPEG bytes
+    (docs/api.md). The live console's (:func:`camera_payload`) and a replay's messages
+    are both made here."""
+    meta = {
+        "camera": camera,
+        "seq": seq,
+        "t": t,
+        "captured_at": captured_at,
+        "width": width,
+        "height": height,
+        "disc": disc,
+        "ring": ring,
+        "s": s,
+        "s_star": s_star,
+    }
+    head = json.dumps(meta).encode()
+    return struct.pack(">I", len(head)) + head + jpeg
+
+
 def camera_payload(snap: Snapshot, camera: int, jpeg_quality: int) -> bytes:
-    """``/ws/camera/{i}`` message: 4-byte big-endian JSON length, JSON, JPEG (docs/api.md)."""
+    """``/ws/camera/{i}`` message of a snapshot (:func:`camera_message`), its frame
+    encoded as JPEG at ``jpeg_quality`` (0–100)."""
     view = snap.cameras[camera]
     ok, jpeg = cv2.imencode(".jpg", view.frame, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
     if not ok:
         raise RuntimeError("JPEG encoding failed")
     dets = view.detections
-    meta = {
-        "camera": camera,
-        "seq": snap.seq,
-        "t": round(snap.t, 4),
-        "captured_at": snap.captured_at,
-        "width": int(view.frame.shape[1]),
-        "height": int(view.frame.shape[0]),
-        "disc": marker_json(dets.disc if dets else None),
-        "ring": marker_json(dets.ring if dets else None),
-        "s": None if view.s is None else [round(float(x), 3) for x in view.s],
-        "s_star": None if view.s_star is None else [round(float(x), 3) for x in view.s_star],
-    }
-    head = json.dumps(meta).encode()
-    return struct.pack(">I", len(head)) + head + jpeg.tobytes()
+    return camera_message(
+        camera=camera,
+        seq=snap.seq,
+        t=round(snap.t, 4),
+        captured_at=snap.captured_at,
+        width=int(view.frame.shape[1]),
+        height=int(view.frame.shape[0]),
+        disc=marker_json(dets.disc if dets else None),
+        ring=marker_json(dets.ring if dets else None),
+        s=None if view.s is None else [round(float(x), 3) for x in view.s],
+        s_star=None if view.s_star is None else [round(float(x), 3) for x in view.s_star],
+        jpeg=jpeg.tobytes(),
+    )
 
 
 def camera_jpeg(payload: bytes) -> memoryview:
