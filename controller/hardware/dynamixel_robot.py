@@ -21,14 +21,21 @@ Safety, on the servos themselves and in the driver:
   only :meth:`~DynamixelRobot.reset` (the operator's Reset) reboots a faulted servo;
 * :meth:`~DynamixelRobot.stop` sends zero and turns the torque off.
 
-See docs/hardware-dynamixel.md.
+The SDK's port on pyserial URLs is :mod:`controller.hardware.dynamixel_port`
+(:class:`UrlPortHandler`, re-exported here); the registers, units and the servos'
+configuration are :mod:`controller.hardware.dynamixel_table`. See
+docs/hardware-dynamixel.md.
+
+Length: about 650 lines, nearly all of them :class:`DynamixelRobot`, whose
+configuration, bus thread, enable/stop/reset and safety rules share one bus lock, one
+state lock and its counters; split apart they would have to expose that state to each
+other.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import select
 import threading
 import time
 from collections import deque
@@ -37,7 +44,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import serial
 from dynamixel_sdk import (
     COMM_RX_CORRUPT,
     COMM_RX_TIMEOUT,
@@ -45,23 +51,21 @@ from dynamixel_sdk import (
     GroupSyncRead,
     GroupSyncWrite,
     PacketHandler,
-    PortHandler,
 )
 from numpy.typing import ArrayLike, NDArray
 
+from controller.hardware.dynamixel_port import UrlPortHandler
 from controller.hardware.dynamixel_table import (
     ADDR,
     BUS_WATCHDOG_UNIT_S,
-    READ_BLOCK,
     READ_BLOCK_SIZE,
-    TICKS_PER_REV,
-    VELOCITY_MODE,
     VELOCITY_UNIT_RAD_S,
     JointConfig,
     ReadBlock,
+    configuration_steps,
     decode_read_block,
     hardware_error_text,
-    to_unsigned,
+    le_bytes,
 )
 from controller.validation import require_numbers
 
@@ -77,42 +81,6 @@ _ERRBIT_ALERT = 0x80
 class DriveFaultError(RuntimeError):
     """A servo reports a hardware error (or a tripped bus watchdog): the message names
     the joint and the error. Cleared only by the operator's Reset."""
-
-
-class UrlPortHandler(PortHandler):  # type: ignore[misc]  # the SDK has no type hints
-    """The SDK's PortHandler opening any pyserial URL (a device, a pty path,
-    ``socket://host:port``) instead of a device path only, and waiting for data instead
-    of spinning."""
-
-    is_open: bool
-    _fd: int | None = None
-
-    def setupPort(self, cflag_baud: int) -> bool:
-        if self.is_open:
-            self.closePort()
-        self.ser = serial.serial_for_url(
-            self.port_name, baudrate=self.baudrate, bytesize=serial.EIGHTBITS, timeout=0
-        )
-        self.is_open = True
-        self.ser.reset_input_buffer()
-        self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
-        try:
-            self._fd: int | None = self.ser.fileno()
-        except (AttributeError, OSError, ValueError):  # socket:// and loop:// ports
-            self._fd = None
-        return True
-
-    def readPort(self, length: int) -> bytes:
-        """As the SDK's, but wait up to 1 ms for data (in select, without the GIL) when
-        none is there: the SDK polls this in a loop until its packet timeout, which
-        otherwise spins a core and starves the process's other threads."""
-        data: bytes = self.ser.read(length)
-        if not data:
-            if self._fd is not None:
-                select.select([self._fd], [], [], 0.001)
-            else:
-                time.sleep(0.0002)
-        return data
 
 
 @dataclass(frozen=True)
@@ -132,10 +100,6 @@ class DxlSample:
     encoders: FloatArray
     velocities: FloatArray
     blocks: tuple[ReadBlock, ...]
-
-
-def _le(value: int, size: int) -> list[int]:
-    return list(to_unsigned(value, size).to_bytes(size, "little"))
 
 
 class DynamixelRobot:
@@ -278,28 +242,12 @@ class DynamixelRobot:
         self._thread.start()
 
     def _configure(self, k: int, j: JointConfig) -> None:
-        """Torque off, then the EEPROM settings, the read block and the watchdog."""
-        lo, hi = j.position_limit_ticks()
-        lo, hi = max(0, lo), min(TICKS_PER_REV - 1, hi)  # the registers' range
-        indirect: list[int] = []
-        for addr, size in READ_BLOCK:
-            for b in range(size):
-                indirect += _le(addr + b, 2)
-        steps: list[tuple[str, int, list[int]]] = [
-            ("Torque Enable", ADDR.TORQUE_ENABLE, [0]),
-            ("Return Delay Time", ADDR.RETURN_DELAY_TIME, [round(self.return_delay_s / 2e-6)]),
-            ("Operating Mode", ADDR.OPERATING_MODE, [VELOCITY_MODE]),
-            ("Velocity Limit", ADDR.VELOCITY_LIMIT, _le(j.velocity_limit_units(), 4)),
-            ("Max Position Limit", ADDR.MAX_POSITION_LIMIT, _le(hi, 4)),
-            ("Min Position Limit", ADDR.MIN_POSITION_LIMIT, _le(lo, 4)),
-            ("Indirect Address 1…11", ADDR.INDIRECT_ADDRESS_1, indirect),
-            ("Bus Watchdog (clear)", ADDR.BUS_WATCHDOG, [0]),
-            ("Goal Velocity", ADDR.GOAL_VELOCITY, _le(0, 4)),
-            ("Bus Watchdog", ADDR.BUS_WATCHDOG, [self._watchdog_units]),
-        ]
-        for name, addr, data in steps:
+        """Torque off, then the EEPROM settings, the read block and the watchdog
+        (:func:`configuration_steps`); an EEPROM register that already holds its value
+        is not written again (it spares the EEPROM's write cycles)."""
+        for name, addr, data in configuration_steps(j, self.return_delay_s, self._watchdog_units):
             if addr < ADDR.TORQUE_ENABLE and self._read(k, j, name, addr, len(data)) == data:
-                continue  # EEPROM: spare its write cycles
+                continue
             self._write(k, j, name, addr, data)
 
     def _retry(self, call: Callable[..., Any], *args: Any) -> Any:
@@ -404,7 +352,7 @@ class DynamixelRobot:
                 if sample is None or sample.blocks[k].bus_watchdog != self._watchdog_units:
                     self._write(k, j, "Bus Watchdog (clear)", ADDR.BUS_WATCHDOG, [0])
                     self._write(k, j, "Bus Watchdog", ADDR.BUS_WATCHDOG, [self._watchdog_units])
-            self._sync_write_all("Goal Velocity", ADDR.GOAL_VELOCITY, [_le(0, 4)] * 3)
+            self._sync_write_all("Goal Velocity", ADDR.GOAL_VELOCITY, [le_bytes(0, 4)] * 3)
             self._sync_write_all("Torque Enable", ADDR.TORQUE_ENABLE, [[1]] * 3)
             with self._lock:
                 self._enabled = True
@@ -666,7 +614,7 @@ class DynamixelRobot:
         sw = self._sync_write
         sw.clearParam()
         for j, u in zip(self.joints, self._goal_units(), strict=True):
-            sw.addParam(j.id, _le(u, 4))
+            sw.addParam(j.id, le_bytes(u, 4))
         result = sw.txPacket()
         with self._lock:
             if result == COMM_SUCCESS:

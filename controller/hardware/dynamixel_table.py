@@ -29,8 +29,10 @@ __all__ = [
     "HardwareError",
     "JointConfig",
     "ReadBlock",
+    "configuration_steps",
     "decode_read_block",
     "hardware_error_text",
+    "le_bytes",
     "to_signed",
     "to_unsigned",
 ]
@@ -134,6 +136,12 @@ def to_signed(value: int, size: int) -> int:
 def to_unsigned(value: int, size: int) -> int:
     """A Python int as a ``size``-byte two's-complement register value."""
     return value & ((1 << (8 * size)) - 1)
+
+
+def le_bytes(value: int, size: int) -> list[int]:
+    """A register value as the ``size`` little-endian bytes of a write (two's complement
+    for a negative ``value``)."""
+    return list(to_unsigned(value, size).to_bytes(size, "little"))
 
 
 @dataclass(frozen=True)
@@ -240,3 +248,35 @@ class JointConfig:
         """(Min, Max) Position Limit of ``limits_rad``, ticks."""
         a, b = (self.ticks(v) for v in self.limits_rad)
         return min(a, b), max(a, b)
+
+
+def configuration_steps(
+    joint: JointConfig, return_delay_s: float, watchdog_units: int
+) -> list[tuple[str, int, list[int]]]:
+    """The writes that configure one servo for the driver, in order: (register name,
+    address, bytes).
+
+    Torque off first (the EEPROM registers, addresses below Torque Enable, are writable
+    only then), then Return Delay Time (``return_delay_s``, s, in 2 µs units), velocity
+    mode, the joint's velocity and position limits (clipped to one turn of ticks), the
+    indirect addresses of :data:`READ_BLOCK`, Goal Velocity 0, and the Bus Watchdog
+    (``watchdog_units`` × 20 ms), cleared first so that a tripped one is reset.
+    """
+    lo, hi = joint.position_limit_ticks()
+    lo, hi = max(0, lo), min(TICKS_PER_REV - 1, hi)  # the registers' range
+    indirect: list[int] = []
+    for addr, size in READ_BLOCK:
+        for b in range(size):
+            indirect += le_bytes(addr + b, 2)
+    return [
+        ("Torque Enable", ADDR.TORQUE_ENABLE, [0]),
+        ("Return Delay Time", ADDR.RETURN_DELAY_TIME, [round(return_delay_s / 2e-6)]),
+        ("Operating Mode", ADDR.OPERATING_MODE, [VELOCITY_MODE]),
+        ("Velocity Limit", ADDR.VELOCITY_LIMIT, le_bytes(joint.velocity_limit_units(), 4)),
+        ("Max Position Limit", ADDR.MAX_POSITION_LIMIT, le_bytes(hi, 4)),
+        ("Min Position Limit", ADDR.MIN_POSITION_LIMIT, le_bytes(lo, 4)),
+        ("Indirect Address 1…11", ADDR.INDIRECT_ADDRESS_1, indirect),
+        ("Bus Watchdog (clear)", ADDR.BUS_WATCHDOG, [0]),
+        ("Goal Velocity", ADDR.GOAL_VELOCITY, le_bytes(0, 4)),
+        ("Bus Watchdog", ADDR.BUS_WATCHDOG, [watchdog_units]),
+    ]
