@@ -5,6 +5,10 @@ Both take one :class:`controller.hardware.Observation` per cycle and return a
 :class:`controller.cycle.CycleResult`; the marker tracking they share lives in
 :mod:`controller.tracking`, the law in :mod:`controller.control_law`, the loop model and
 gains in :mod:`controller.identification` and :mod:`controller.gains`.
+
+Length: about 610 lines, the two controllers of one cycle interface, each one state
+machine over its tracking, law and plan; what they share already lives in the modules
+above.
 """
 
 from __future__ import annotations

@@ -14,6 +14,9 @@ anything that cannot be represented — in particular non-finite joint velocitie
 :class:`FrameDecoder` turns a byte stream, cut anywhere, back into messages, counting and
 dropping every frame that fails COBS, length or CRC checks and resynchronising at the
 next 0x00.
+
+Length: about 640 lines, one wire protocol: its message types, their byte layouts and
+the codec stay together, so that a change to a message is made in one file.
 """
 
 from __future__ import annotations

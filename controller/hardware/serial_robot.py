@@ -8,6 +8,10 @@ closes the port and keeps trying to reopen it and handshake again — but it nev
 ENABLE by itself: after a link loss the firmware's watchdog has latched, and only an
 explicit :meth:`SerialRobot.enable` starts the robot again. The protocol is described
 in docs/serial-protocol.md.
+
+Length: about 640 lines, nearly all of them :class:`SerialRobot`, whose reader thread,
+reconnect, handshake and senders share one lock and the link's state; split apart they
+would have to expose that state to each other.
 """
 
 from __future__ import annotations
