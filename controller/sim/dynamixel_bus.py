@@ -34,7 +34,6 @@ Only velocity control (Operating Mode 1) moves a joint; other modes hold it stil
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -48,6 +47,7 @@ from controller.hardware.dynamixel_table import (
     to_signed,
     to_unsigned,
 )
+from controller.sim.device import EmulatedDevice
 from controller.sim.dynamixel_packets import (
     ALERT,
     BROADCAST_ID,
@@ -57,7 +57,7 @@ from controller.sim.dynamixel_packets import (
     StatusError,
     status_packet,
 )
-from controller.sim.links import Link, Stream, as_link
+from controller.sim.links import Stream
 from controller.sim.robot import SimRobot
 from controller.validation import require_numbers
 
@@ -236,7 +236,7 @@ class _Servo:
 # --- the bus -------------------------------------------------------------------------------
 
 
-class DynamixelBus:
+class DynamixelBus(EmulatedDevice):
     """Three emulated servos on one bus, driving ``robot``'s joints 0, 1, 2.
 
     Args:
@@ -251,6 +251,8 @@ class DynamixelBus:
         lock: held while the robot is advanced or read.
     """
 
+    thread_name = "dynamixel-bus"
+
     def __init__(
         self,
         robot: SimRobot,
@@ -262,17 +264,9 @@ class DynamixelBus:
     ) -> None:
         if len(joints) != 3 or len({j.id for j in joints}) != 3:
             raise ValueError("a Delta bus has three servos with distinct IDs")
-        self.robot = robot
+        super().__init__(robot, stream, clock)
         self.config = config or BusConfig()
-        self.lock = threading.RLock()
         self.servos = [_Servo(j, self.config) for j in joints]
-        self._clock = clock
-        self._origin: tuple[float, float] | None = None
-        self._link: Link | None = as_link(stream) if stream is not None else None
-        self._link_gone = threading.Event()
-        self._write_lock = threading.Lock()
-        self._thread: threading.Thread | None = None
-        self._halt = threading.Event()
         self._decoder = PacketDecoder()
         self._command = (0.0, 0.0, 0.0)
         self._corrupt = 0
@@ -280,65 +274,9 @@ class DynamixelBus:
         self.status_sent = 0
         self.corrupted_sent = 0
 
-    # -- clock, lifecycle ------------------------------------------------------------------
-
-    def now(self) -> float:
-        if self._clock is not None:
-            return max(self._clock(), self.robot.t)
-        if self._origin is None:
-            return self.robot.t
-        m0, t0 = self._origin
-        return t0 + time.monotonic() - m0
-
-    def true_time(self) -> float:
-        with self.lock:
-            return self.robot.t
-
-    def attach(self, stream: Stream) -> None:
-        link = as_link(stream)
-        with self._write_lock:
-            old, self._link = self._link, link
-            self._link_gone.clear()
-        if old is not None:
-            old.close()
+    def _link_attached(self) -> None:
         with self.lock:
             self._decoder.reset()
-
-    def detach(self) -> None:
-        with self._write_lock:
-            old, self._link = self._link, None
-            self._link_gone.set()
-        if old is not None:
-            old.close()
-
-    def wait_link_gone(self, timeout: float | None = None) -> bool:
-        return self._link_gone.wait(timeout)
-
-    def start(self) -> DynamixelBus:
-        if self._thread is not None:
-            return self
-        with self.lock:
-            self._origin = (time.monotonic(), self.robot.t)
-        self._halt.clear()
-        self._thread = threading.Thread(target=self._run, name="dynamixel-bus", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._halt.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self._thread = None
-
-    def close(self) -> None:
-        self.stop()
-        self.detach()
-
-    def __enter__(self) -> DynamixelBus:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # -- fault injection ------------------------------------------------------------------
 

@@ -22,7 +22,6 @@ real pyserial path can be exercised without hardware.
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -50,7 +49,8 @@ from controller.hardware.protocol import (
     encode,
     seq_diff,
 )
-from controller.sim.links import Link, Stream, as_link
+from controller.sim.device import EmulatedDevice
+from controller.sim.links import Stream
 from controller.sim.robot import SimRobot
 from controller.validation import require_numbers
 
@@ -111,7 +111,7 @@ class FirmwareConfig:
 # --- the firmware ----------------------------------------------------------------------
 
 
-class FirmwareEmulator:
+class FirmwareEmulator(EmulatedDevice):
     """The joint firmware of the Delta robot, emulated on a :class:`SimRobot`.
 
     Args:
@@ -126,6 +126,8 @@ class FirmwareEmulator:
         lock: held while the robot is advanced or read; take it to read ``robot``.
     """
 
+    thread_name = "firmware-emulator"
+
     def __init__(
         self,
         robot: SimRobot,
@@ -134,16 +136,8 @@ class FirmwareEmulator:
         config: FirmwareConfig | None = None,
         clock: Callable[[], float] | None = None,
     ) -> None:
-        self.robot = robot
+        super().__init__(robot, stream, clock)
         self.config = config or FirmwareConfig()
-        self.lock = threading.RLock()
-        self._clock = clock
-        self._origin: tuple[float, float] | None = None  # (monotonic, robot.t) at start
-        self._link: Link | None = as_link(stream) if stream is not None else None
-        self._link_gone = threading.Event()
-        self._write_lock = threading.Lock()
-        self._thread: threading.Thread | None = None
-        self._halt = threading.Event()
         self._period = 1.0 / self.config.telemetry_hz
         self.trips: list[tuple[float, FaultCode]] = []
         """(firmware time, fault) of every category-1 stop, across restarts."""
@@ -178,15 +172,6 @@ class FirmwareEmulator:
         self.accepted_commands = 0
         self.telemetry_sent = 0
         self.tx_dropped = 0
-
-    def now(self) -> float:
-        """The firmware's clock, s (never behind the robot)."""
-        if self._clock is not None:
-            return max(self._clock(), self.robot.t)
-        if self._origin is None:
-            return self.robot.t
-        m0, t0 = self._origin
-        return t0 + time.monotonic() - m0
 
     @property
     def enabled(self) -> bool:
@@ -223,11 +208,6 @@ class FirmwareEmulator:
 
     # -- what the console's simulated cameras use (other threads) -----------------------
 
-    def true_time(self) -> float:
-        """Time the robot has been simulated up to, s (on the emulator's clock)."""
-        with self.lock:
-            return self.robot.t
-
     def true_positions_at(self, times: ArrayLike) -> FloatArray:
         """True platform positions at recorded times (within the last second), shape
         (n, 3), mm, base frame."""
@@ -236,58 +216,12 @@ class FirmwareEmulator:
 
     # -- lifecycle ---------------------------------------------------------------------
 
-    def attach(self, stream: Stream) -> None:
-        """Talk over ``stream`` from now on (the previous link, if any, is closed)."""
-        link = as_link(stream)
-        with self._write_lock:
-            old, self._link = self._link, link
-            self._link_gone.clear()
-        if old is not None:
-            old.close()
+    def _link_attached(self) -> None:
         with self.lock:
             self._decoder.reset()
 
-    def detach(self) -> None:
-        """Close the link (the robot keeps being simulated: the watchdog will trip)."""
-        with self._write_lock:
-            old, self._link = self._link, None
-            self._link_gone.set()
-        if old is not None:
-            old.close()
-
-    def wait_link_gone(self, timeout: float | None = None) -> bool:
-        """Block until the current link ends (peer closed it or :meth:`detach`)."""
-        return self._link_gone.wait(timeout)
-
-    def start(self) -> FirmwareEmulator:
-        """Start the firmware thread (returns self)."""
-        if self._thread is not None:
-            return self
-        with self.lock:
-            self._origin = (time.monotonic(), self.robot.t)
-            self._boot(self.now(), first=True)
-        self._halt.clear()
-        self._thread = threading.Thread(target=self._run, name="firmware-emulator", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        """Stop the firmware thread (the link stays attached)."""
-        self._halt.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self._thread = None
-
-    def close(self) -> None:
-        """Stop the thread and close the link."""
-        self.stop()
-        self.detach()
-
-    def __enter__(self) -> FirmwareEmulator:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def _started(self) -> None:
+        self._boot(self.now(), first=True)
 
     def restart(self, downtime_s: float = 0.0) -> None:
         """Simulate a firmware reset: the drives drop out (the robot decelerates where it
