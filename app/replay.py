@@ -41,7 +41,7 @@ from app.routes import ws
 from app.scene import SceneView
 from app.settings import Settings
 from app.snapshot import CameraView, PreplanProgress, Snapshot
-from app.streams import Latest, StreamStats, camera_message
+from app.streams import Streams, camera_message
 from controller.kinematics import DeltaGeometry
 
 __all__ = ["Player", "Recording", "ReplayServers", "create_replay_app"]
@@ -140,15 +140,13 @@ class Recording:
         )
 
 
-class Player:
+class Player(Streams):
     """Plays a recording into the streams the console's page reads (the live app's
     publisher interface: ``telemetry``, ``cameras``, ``stats``)."""
 
     def __init__(self, recording: Recording) -> None:
+        super().__init__(len(recording.camera_ids))
         self.recording = recording
-        self.telemetry: Latest[tuple[float, str]] = Latest()
-        self.cameras: list[Latest[tuple[float, bytes]]] = [Latest() for _ in recording.camera_ids]
-        self.stats = StreamStats()
         self.index = 0
         self.playing = False
         self.speed = 1.0
@@ -157,11 +155,6 @@ class Player:
         self._wake = threading.Event()
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._run, name="replay", daemon=True)
-
-    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
-        self.telemetry.bind(loop)
-        for slot in self.cameras:
-            slot.bind(loop)
 
     def start(self) -> None:
         self._thread.start()

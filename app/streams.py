@@ -24,7 +24,15 @@ import numpy as np
 from app.runtime import Runtime
 from app.snapshot import Snapshot, marker_json, telemetry_json
 
-__all__ = ["Latest", "Publisher", "StreamStats", "camera_jpeg", "camera_message", "camera_payload"]
+__all__ = [
+    "Latest",
+    "Publisher",
+    "StreamStats",
+    "Streams",
+    "camera_jpeg",
+    "camera_message",
+    "camera_payload",
+]
 
 log = logging.getLogger(__name__)
 V = TypeVar("V")
@@ -157,33 +165,41 @@ def camera_jpeg(payload: bytes) -> memoryview:
     return memoryview(payload)[4 + n :]
 
 
-class Publisher:
-    """The thread that turns snapshots into payloads.
+class Streams:
+    """The streams the console's page reads (``app.routes.ws`` serves them): the live
+    console's :class:`Publisher` and a replay's player both fill them.
 
     Attributes:
         telemetry: the latest ``/ws/telemetry`` message, (captured_at, JSON text).
         cameras: per camera, the latest ``/ws/camera/{i}`` message, (captured_at, bytes).
+        stats: what was sent, and how late.
     """
 
+    def __init__(self, n_cameras: int) -> None:
+        self.telemetry: Latest[tuple[float, str]] = Latest()
+        self.cameras: list[Latest[tuple[float, bytes]]] = [Latest() for _ in range(n_cameras)]
+        self.stats = StreamStats()
+
+    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Wake the coroutines of ``loop`` when a stream gets a new message."""
+        self.telemetry.bind(loop)
+        for slot in self.cameras:
+            slot.bind(loop)
+
+
+class Publisher(Streams):
+    """The thread that turns snapshots into payloads (the live console's streams)."""
+
     def __init__(self, runtime: Runtime, jpeg_quality: int) -> None:
+        super().__init__(runtime.n_cameras)
         self.runtime = runtime
         self.jpeg_quality = jpeg_quality
-        self.telemetry: Latest[tuple[float, str]] = Latest()
-        self.cameras: list[Latest[tuple[float, bytes]]] = [
-            Latest() for _ in range(runtime.n_cameras)
-        ]
-        self.stats = StreamStats()
         # called on the publisher's thread with (seq, the telemetry JSON, the camera
         # payloads) of every snapshot it encodes (the recorder keeps them: no second
         # encode)
         self.on_encoded: list[Callable[[int, str, list[bytes]], None]] = []
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._run, name="publisher", daemon=True)
-
-    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
-        self.telemetry.bind(loop)
-        for slot in self.cameras:
-            slot.bind(loop)
 
     def start(self) -> None:
         self._thread.start()
