@@ -14,7 +14,6 @@ import json
 import logging
 import math
 import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -42,7 +41,7 @@ from app.routes import ws
 from app.scene import SceneView
 from app.settings import Settings
 from app.snapshot import CameraView, PreplanProgress, Snapshot
-from app.streams import Latest, StreamStats
+from app.streams import Streams, camera_message
 from controller.kinematics import DeltaGeometry
 
 __all__ = ["Player", "Recording", "ReplayServers", "create_replay_app"]
@@ -126,31 +125,28 @@ class Recording:
         tel = self.telemetry[i]
         view = tel["cameras"][camera] if camera < len(tel.get("cameras", [])) else {}
         w, h = self.image_size()
-        meta = {
-            "camera": camera,
-            "seq": tel.get("seq"),
-            "t": tel.get("t"),
-            "captured_at": self.t[i],
-            "width": w,
-            "height": h,
-            "disc": view.get("disc"),
-            "ring": view.get("ring"),
-            "s": view.get("s"),
-            "s_star": view.get("s_star"),
-        }
-        head = json.dumps(meta).encode()
-        return struct.pack(">I", len(head)) + head + self.jpegs[i][camera]
+        return camera_message(
+            camera=camera,
+            seq=tel.get("seq"),
+            t=tel.get("t"),
+            captured_at=self.t[i],
+            width=w,
+            height=h,
+            disc=view.get("disc"),
+            ring=view.get("ring"),
+            s=view.get("s"),
+            s_star=view.get("s_star"),
+            jpeg=self.jpegs[i][camera],
+        )
 
 
-class Player:
+class Player(Streams):
     """Plays a recording into the streams the console's page reads (the live app's
     publisher interface: ``telemetry``, ``cameras``, ``stats``)."""
 
     def __init__(self, recording: Recording) -> None:
+        super().__init__(len(recording.camera_ids))
         self.recording = recording
-        self.telemetry: Latest[tuple[float, str]] = Latest()
-        self.cameras: list[Latest[tuple[float, bytes]]] = [Latest() for _ in recording.camera_ids]
-        self.stats = StreamStats()
         self.index = 0
         self.playing = False
         self.speed = 1.0
@@ -159,11 +155,6 @@ class Player:
         self._wake = threading.Event()
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._run, name="replay", daemon=True)
-
-    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
-        self.telemetry.bind(loop)
-        for slot in self.cameras:
-            slot.bind(loop)
 
     def start(self) -> None:
         self._thread.start()
