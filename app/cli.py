@@ -498,7 +498,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     bench.add_argument(
         "--ablation",
         action="store_true",
-        help="also run improved with each of its switches reverted in turn (175 trials)",
+        help="also run improved with each of its switches reverted in turn (25 trials each)",
     )
     bench.add_argument("--json", metavar="PATH", help="write the report as JSON")
     bench.add_argument("--md", metavar="PATH", help="write the tables as Markdown")

@@ -161,7 +161,8 @@ def paper_config(k: float = 2.3, *, kalman: bool = True) -> ControllerConfig:
 
 def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) -> ControllerConfig:
     """Our best: exact J_csm (docs/math.md §3), continuous servoing instead of the stop rule, a
-    constant-acceleration target filter tuned for hand motion, the loop identified by
+    constant-acceleration target filter with the hand's tremor modelled apart (servoing
+    onto the filter's smooth estimate), the loop identified by
     the pre-plan, gains derived from it, latency predicted away, integral action and a
     limit-aware intercept planner. ``k`` and ``feedforward_lead_s`` serve only when
     ``auto_gain`` is switched off. ``switches`` override any ControllerConfig field
@@ -171,7 +172,10 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         law=ControlLawConfig(
             k=k, jacobian_mode="exact", stop_at_convergence=False, feedforward=kalman
         ),
-        target_filter=TargetFilterConfig(model="ca", process_noise=30000.0),
+        # a responsive constant-acceleration filter for the hand's motion, with its
+        # tremor modelled apart (docs/math.md §5) and servoed past, not chased
+        target_filter=TargetFilterConfig(model="ca", process_noise=3e5, tremor_hz=6.0),
+        filtered_target=True,
         feedforward_lead_s=0.07,
         refit_px=10.0,
         identify=True,

@@ -168,7 +168,12 @@ ALL_ON = "all switches on"
 ABLATIONS: dict[str, Callable[[ControllerConfig], ControllerConfig]] = {
     "paper J_csm (eq 21)": lambda c: replace(c, law=replace(c.law, jacobian_mode="paper")),
     "stop rule (1 px)": lambda c: replace(c, law=replace(c.law, stop_at_convergence=True)),
-    "paper's CV filter": lambda c: replace(c, target_filter=TargetFilterConfig()),
+    "paper's CV filter": lambda c: replace(
+        c, target_filter=TargetFilterConfig(), filtered_target=False
+    ),
+    "no tremor model": lambda c: replace(
+        c, target_filter=replace(c.target_filter, tremor_hz=0.0), filtered_target=False
+    ),
     "re-fit at every move": lambda c: replace(c, refit_px=0.0),
     "unweighted fit (eq 14)": lambda c: replace(c, weighted=False),
     "loop not identified": lambda c: replace(c, identify=False),

@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import expm
 
 from controller.validation import require_numbers
 
@@ -40,6 +41,14 @@ class TargetFilterConfig:
         initial_velocity_std: prior standard deviation of u̇* at the first frame, px/s.
         initial_acceleration_std: prior standard deviation of ü* (ca only), px/s².
         max_gap_s: a gap between frames longer than this resets the filter.
+        tremor_hz: the hand's tremor frequency, Hz (0: no tremor model). Each coordinate
+            is then the sum of the smooth motion above and a narrow-band oscillation, a
+            damped oscillator driven by white noise (docs/math.md §5); the estimate is
+            the smooth motion, so that a controller follows the hand, not its tremor
+            (with ~100 ms of loop delay, chasing a 6 Hz tremor adds error).
+        tremor_damping: the oscillator's damping ratio ζ (its band: ±ζ·tremor_hz).
+        tremor_px: the tremor's expected amplitude, px (its steady-state variance is
+            tremor_px²/2).
     """
 
     model: MotionModel = "cv"
@@ -48,6 +57,9 @@ class TargetFilterConfig:
     initial_velocity_std: float = 300.0
     initial_acceleration_std: float = 300.0
     max_gap_s: float = 1.0
+    tremor_hz: float = 0.0
+    tremor_damping: float = 0.02
+    tremor_px: float = 1.0
 
     def __post_init__(self) -> None:
         if self.model not in ("cv", "ca"):
@@ -60,12 +72,24 @@ class TargetFilterConfig:
                 "initial_velocity_std",
                 "initial_acceleration_std",
                 "max_gap_s",
+                "tremor_px",
             ),
+            non_negative=("tremor_hz",),
         )
+        if not 0.0 < self.tremor_damping < 1.0:
+            raise ValueError(
+                f"TargetFilterConfig.tremor_damping must be in (0, 1); got {self.tremor_damping}"
+            )
+
+    @property
+    def dim_smooth(self) -> int:
+        """States of the smooth motion: [u, u̇] (cv) or [u, u̇, ü] (ca)."""
+        return 2 if self.model == "cv" else 3
 
     @property
     def dim_x(self) -> int:
-        return 2 if self.model == "cv" else 3
+        """States per coordinate: the smooth motion's, and the tremor's [c, ċ] if modelled."""
+        return self.dim_smooth + (2 if self.tremor_hz > 0 else 0)
 
 
 @dataclass(frozen=True)
@@ -80,6 +104,8 @@ class TargetEstimate:
         position_std: 1σ of each position, shape (n,), px.
         frames: measurements fused since the last reset (frames with at least one
             coordinate measured).
+        tremor: the tremor's displacement (measured = smooth + tremor), shape (n,), px
+            (zero without a tremor model).
         coasting_s: time since the stalest coordinate's last measurement, s (0 right
             after an update of every coordinate).
     """
@@ -91,12 +117,32 @@ class TargetEstimate:
     position_std: FloatArray
     frames: int
     coasting_s: float
+    tremor: FloatArray
 
 
 def _transition(dim_x: int, dt: float) -> FloatArray:
+    """The smooth motion's transition over dt (s): constant velocity or acceleration."""
     if dim_x == 2:
         return np.array([[1.0, dt], [0.0, 1.0]])
     return np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+
+
+def tremor_model(
+    hz: float, zeta: float, amplitude_px: float, dt: float
+) -> tuple[FloatArray, FloatArray]:
+    """F and Q (each 2 × 2) of the tremor oscillator c̈ = −ω²c − 2ζωċ + w over dt (s):
+    ω = 2π·hz, w white with spectral density q = amplitude_px²/2 · 4ζω³ (px²/s³), which
+    gives c a steady-state variance of amplitude_px²/2 (px²). Exact discretisation
+    (Van Loan): F = e^{A·dt}, Q = ∫₀^dt e^{A·s} G e^{Aᵀ·s} ds."""
+    w = 2.0 * math.pi * hz
+    A = np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]])
+    G = np.diag([0.0, 0.5 * amplitude_px**2 * 4.0 * zeta * w**3])
+    M = np.zeros((4, 4))
+    M[:2, :2], M[:2, 2:], M[2:, 2:] = -A, G, A.T
+    E = expm(M * dt)
+    F = E[2:, 2:].T
+    Q = F @ E[:2, 2:]
+    return F, 0.5 * (Q + Q.T)
 
 
 class TargetVelocityFilter:
@@ -119,9 +165,12 @@ class TargetVelocityFilter:
         self.n_coords = n_coords
         self.config = config or TargetFilterConfig()
         d = self.config.dim_x
-        self._H = np.zeros((1, d))
-        self._H[0, 0] = 1.0
-        self._R = np.array([[self.config.measurement_noise_px**2]])
+        # the measured coordinate: the smooth position, plus the tremor if modelled
+        self._H = np.zeros(d)
+        self._H[0] = 1.0
+        if self.config.tremor_hz > 0:
+            self._H[self.config.dim_smooth] = 1.0
+        self._r = self.config.measurement_noise_px**2
         self._X: FloatArray | None = None  # states, shape (dim_x, n): one column each
         self._P = np.zeros((n_coords, d, d))  # covariances, one per coordinate
         self._t: float | None = None
@@ -134,9 +183,16 @@ class TargetVelocityFilter:
         same interval, to the µs)."""
         key = round(dt, 6)
         if self._model_cache is None or self._model_cache[0] != key:
-            d = self.config.dim_x
-            Q = Q_discrete_white_noise(d, dt=key, var=self.config.process_noise)
-            self._model_cache = (key, _transition(d, key), Q)
+            cfg = self.config
+            ds, d = cfg.dim_smooth, cfg.dim_x
+            F, Q = np.zeros((d, d)), np.zeros((d, d))
+            F[:ds, :ds] = _transition(ds, key)
+            Q[:ds, :ds] = Q_discrete_white_noise(ds, dt=key, var=cfg.process_noise)
+            if cfg.tremor_hz > 0:
+                F[ds:, ds:], Q[ds:, ds:] = tremor_model(
+                    cfg.tremor_hz, cfg.tremor_damping, cfg.tremor_px, key
+                )
+            self._model_cache = (key, F, Q)
         return self._model_cache[1], self._model_cache[2]
 
     @property
@@ -163,7 +219,10 @@ class TargetVelocityFilter:
             cfg.measurement_noise_px**2,
             cfg.initial_velocity_std**2,
             cfg.initial_acceleration_std**2,
-        ][: cfg.dim_x]
+        ][: cfg.dim_smooth]
+        if cfg.tremor_hz > 0:
+            a = cfg.tremor_px
+            prior += [0.5 * a * a, 0.5 * (a * 2.0 * math.pi * cfg.tremor_hz) ** 2]
         self._P = np.broadcast_to(np.diag(prior), (self.n_coords, cfg.dim_x, cfg.dim_x)).copy()
         self._t = t
         self._t_measured = np.full(self.n_coords, t)
@@ -218,12 +277,13 @@ class TargetVelocityFilter:
         self._t = t
         if z is not None and mask is not None:
             # the measured coordinates: K = PH'/(HPH' + R), x += K(z − Hx),
-            # P = (I−KH)P(I−KH)' + KRK' (Joseph form), H = [1 0 …], R = σ²
-            r = float(self._R[0, 0])
+            # P = (I−KH)P(I−KH)' + KRK' (Joseph form), R = σ²
+            H, r = self._H, self._r
             Pm = P[mask]  # (m, d, d)
-            K = Pm[:, :, 0] / (Pm[:, 0, 0] + r)[:, None]  # (m, d)
-            X[:, mask] += K.T * (z[mask] - X[0, mask])
-            A = np.eye(self.config.dim_x) - K[:, :, None] * self._H[0][None, None, :]
+            PH = Pm @ H  # (m, d)
+            K = PH / (PH @ H + r)[:, None]  # (m, d)
+            X[:, mask] += K.T * (z[mask] - H @ X[:, mask])
+            A = np.eye(self.config.dim_x) - K[:, :, None] * H[None, None, :]
             P[mask] = A @ Pm @ A.transpose(0, 2, 1) + r * K[:, :, None] * K[:, None, :]
             self._t_measured = np.where(mask, t, self._t_measured)
             self._frames += 1
@@ -239,10 +299,14 @@ class TargetVelocityFilter:
         t_eval = self._t if t is None else float(t)
         if not math.isfinite(t_eval) or t_eval < self._t:
             raise ValueError(f"can only extrapolate forward from t={self._t}; got {t!r}")
-        F = _transition(self.config.dim_x, t_eval - self._t)
-        x = F @ self._X
-        var = np.einsum("i,nij,j->n", F[0], self._P, F[0])
-        accel = x[2].copy() if self.config.dim_x == 3 else np.zeros(self.n_coords)
+        cfg = self.config
+        ds = cfg.dim_smooth
+        # the smooth motion, carried forward (the tremor's phase is not predicted)
+        F = _transition(ds, t_eval - self._t)
+        x = F @ self._X[:ds]
+        var = np.einsum("i,nij,j->n", F[0], self._P[:, :ds, :ds], F[0])
+        accel = x[2].copy() if ds == 3 else np.zeros(self.n_coords)
+        tremor = self._X[ds].copy() if cfg.tremor_hz > 0 else np.zeros(self.n_coords)
         return TargetEstimate(
             t=t_eval,
             position=x[0].copy(),
@@ -251,4 +315,5 @@ class TargetVelocityFilter:
             position_std=np.sqrt(var),
             frames=self._frames,
             coasting_s=t_eval - float(self._t_measured.min()),
+            tremor=tremor,
         )

@@ -1,5 +1,7 @@
 """Kalman target-velocity estimation in camera space (Appendix A)."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -162,3 +164,49 @@ def test_one_camera_losing_the_target_leaves_the_other_measured():
     # the filters start only on a frame that measures every coordinate
     fresh = TargetVelocityFilter(4)
     assert fresh.update(np.r_[S0[:2], 0.0, 0.0], 0.0, np.array([True, True, False, False])) is None
+
+
+def test_tremor_model_discretisation_has_the_stated_steady_state_variance():
+    """Iterating P = FPF' + Q over 48 ms steps settles on c's variance ½A² (A = 1.5 px)."""
+    from controller.target_filter import tremor_model
+
+    F, Q = tremor_model(6.0, 0.05, 1.5, 0.048)
+    P = np.zeros((2, 2))
+    for _ in range(5000):
+        P = F @ P @ F.T + Q
+    assert P[0, 0] == pytest.approx(0.5 * 1.5**2, rel=1e-3)
+    # and F is the oscillator's exact flow: one period of an undamped one is the identity
+    F0, _ = tremor_model(6.0, 1e-9, 1.0, 1.0 / 6.0)
+    np.testing.assert_allclose(F0, np.eye(2), atol=1e-6)
+
+
+def test_tremor_model_separates_the_hand_from_its_tremor():
+    """A track at 75 px/s with a 1 px, 6 Hz tremor: with the tremor modelled, the estimate
+    stays on the smooth track (the tremor goes into ``tremor``); without, the estimate
+    chases the tremor."""
+    rng = np.random.default_rng(7)
+    cfg = TargetFilterConfig(model="ca", process_noise=3e5)
+    plain = TargetVelocityFilter(1, cfg)
+    modelled = TargetVelocityFilter(
+        1, TargetFilterConfig(model="ca", process_noise=3e5, tremor_hz=6.0)
+    )
+    t, err_plain, err_model, tremor_err = 0.0, [], [], []
+    for k in range(200):
+        t += 0.048 + rng.uniform(-0.002, 0.002)
+        smooth = 100.0 + 75.0 * t
+        tremor = math.sin(2 * math.pi * 6.0 * t + 0.3)
+        z = np.array([smooth + tremor + rng.normal(0.0, 0.2)])
+        a, b = plain.update(z, t), modelled.update(z, t)
+        if k >= 100:  # settled
+            err_plain.append(a.position[0] - smooth)
+            err_model.append(b.position[0] - smooth)
+            tremor_err.append(b.tremor[0] - tremor)
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
+    print(f"smooth-track error: plain {rms(err_plain):.3f} px, modelled {rms(err_model):.3f} px")
+    assert rms(err_model) < 0.3 < 0.6 < rms(err_plain)
+    assert rms(tremor_err) < 0.3
+    assert np.all(plain.estimate().tremor == 0.0)
+    with pytest.raises(ValueError, match="tremor_damping"):
+        TargetFilterConfig(tremor_hz=6.0, tremor_damping=1.5)
+    with pytest.raises(ValueError):
+        TargetFilterConfig(tremor_hz=-1.0)
