@@ -174,7 +174,9 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         ),
         # a responsive constant-acceleration filter for the hand's motion, with its
         # tremor modelled apart (docs/math.md §5) and servoed past, not chased
-        target_filter=TargetFilterConfig(model="ca", process_noise=3e5, tremor_hz=6.0),
+        target_filter=TargetFilterConfig(
+            model="ca", process_noise=3e5, tremor_hz=6.0, tremor_band_hz=(3.0, 10.0)
+        ),
         filtered_target=True,
         feedforward_lead_s=0.07,
         refit_px=10.0,

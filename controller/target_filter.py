@@ -13,6 +13,7 @@ noise only.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Literal
 
@@ -23,7 +24,13 @@ from scipy.linalg import expm
 
 from controller.validation import require_numbers
 
-__all__ = ["TargetEstimate", "TargetFilterConfig", "TargetVelocityFilter"]
+__all__ = [
+    "TargetEstimate",
+    "TargetFilterConfig",
+    "TargetVelocityFilter",
+    "tremor_frequency",
+    "tremor_model",
+]
 
 FloatArray = NDArray[np.float64]
 MotionModel = Literal["cv", "ca"]
@@ -49,6 +56,11 @@ class TargetFilterConfig:
         tremor_damping: the oscillator's damping ratio ζ (its band: ±ζ·tremor_hz).
         tremor_px: the tremor's expected amplitude, px (its steady-state variance is
             tremor_px²/2).
+        tremor_band_hz: (low, high): where to look for the tremor, Hz. While the
+            target is tracked, the filter re-estimates the tremor's frequency in this
+            band from its recent measurements (:func:`tremor_frequency`) and moves its
+            oscillator there when a clear peak stands out; ``tremor_hz`` is where it
+            starts. None: the frequency stays at ``tremor_hz``.
     """
 
     model: MotionModel = "cv"
@@ -60,6 +72,7 @@ class TargetFilterConfig:
     tremor_hz: float = 0.0
     tremor_damping: float = 0.02
     tremor_px: float = 1.0
+    tremor_band_hz: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.model not in ("cv", "ca"):
@@ -76,6 +89,13 @@ class TargetFilterConfig:
             ),
             non_negative=("tremor_hz",),
         )
+        band = self.tremor_band_hz
+        if band is not None and not (
+            len(band) == 2 and all(math.isfinite(f) for f in band) and 0.0 < band[0] < band[1]
+        ):
+            raise ValueError(
+                f"TargetFilterConfig.tremor_band_hz must be (low, high) Hz; got {band!r}"
+            )
         if not 0.0 < self.tremor_damping < 1.0:
             raise ValueError(
                 f"TargetFilterConfig.tremor_damping must be in (0, 1); got {self.tremor_damping}"
@@ -145,6 +165,53 @@ def tremor_model(
     return F, 0.5 * (Q + Q.T)
 
 
+# the tremor's frequency: a peak this many times the band's median power is clear
+TREMOR_PEAK_RATIO = 15.0
+TREMOR_WINDOW = 64  # frames of history it is estimated from (3 s at 20.8 Hz)
+TREMOR_EVERY = 8  # … re-estimated every this many frames
+
+
+def tremor_frequency(
+    t: ArrayLike, z: ArrayLike, band_hz: tuple[float, float], step_hz: float = 0.1
+) -> tuple[float, float]:
+    """The strongest oscillation of a track within ``band_hz``: (frequency, Hz; its
+    power over the band's median power, summed over the coordinates).
+
+    The track's first differences (which leave the hand's smooth motion near zero
+    frequency) are Fourier-transformed at each trial frequency on their own time stamps,
+    and whitened back to the position's spectrum by |1 − e^{−iωΔt}|² (Δt the mean frame
+    interval). Frequencies above 0.45 of the frame rate are not looked at.
+
+    Args:
+        t: frame times, shape (m,), s, increasing, m ≥ 16.
+        z: positions, shape (m, n), px.
+        band_hz: (low, high), Hz.
+    Returns:
+        (nan, 0.0) when the track is too short or the band lies above the frame rate's
+        reach; a ratio of 0 when the power peaks at an edge of the band (the leakage of
+        slower motion, or of faster, rather than an oscillation within it).
+    """
+    tt = np.asarray(t, dtype=np.float64)
+    zz = np.asarray(z, dtype=np.float64).reshape(len(tt), -1)
+    if len(tt) < 16:
+        return math.nan, 0.0
+    dt = float(np.mean(np.diff(tt)))
+    hi = min(band_hz[1], 0.45 / dt)
+    freqs = np.arange(band_hz[0], hi + 1e-9, step_hz)
+    if len(freqs) < 3:
+        return math.nan, 0.0
+    dz = np.diff(zz, axis=0)  # (m − 1, n)
+    dz = dz - dz.mean(axis=0)
+    mid = 0.5 * (tt[1:] + tt[:-1])
+    w = 2.0 * math.pi * freqs
+    basis = np.exp(-1j * np.outer(w, mid))  # (nf, m − 1)
+    power = np.sum(np.abs(basis @ dz) ** 2, axis=1) / np.abs(1.0 - np.exp(-1j * w * dt)) ** 2
+    k = int(np.argmax(power))
+    if k in (0, len(freqs) - 1):  # rising into an edge: leakage of slower motion, no peak
+        return float(freqs[k]), 0.0
+    return float(freqs[k]), float(power[k] / max(float(np.median(power)), 1e-300))
+
+
 class TargetVelocityFilter:
     """Kalman filters for the n camera coordinates of a target (n = 2 per camera).
 
@@ -177,6 +244,9 @@ class TargetVelocityFilter:
         self._t_measured: FloatArray | None = None  # last measurement, s, shape (n,)
         self._frames = 0
         self._model_cache: tuple[float, FloatArray, FloatArray] | None = None
+        # the tremor's current frequency, Hz, and the fully measured frames it comes from
+        self.tremor_hz = self.config.tremor_hz
+        self._history: deque[tuple[float, FloatArray]] = deque(maxlen=TREMOR_WINDOW)
 
     def _model(self, dt: float) -> tuple[FloatArray, FloatArray]:
         """F and Q for a step of dt (s); the last pair is kept (frames mostly come at the
@@ -190,7 +260,7 @@ class TargetVelocityFilter:
             Q[:ds, :ds] = Q_discrete_white_noise(ds, dt=key, var=cfg.process_noise)
             if cfg.tremor_hz > 0:
                 F[ds:, ds:], Q[ds:, ds:] = tremor_model(
-                    cfg.tremor_hz, cfg.tremor_damping, cfg.tremor_px, key
+                    self.tremor_hz, cfg.tremor_damping, cfg.tremor_px, key
                 )
             self._model_cache = (key, F, Q)
         return self._model_cache[1], self._model_cache[2]
@@ -210,6 +280,9 @@ class TargetVelocityFilter:
         self._t = None
         self._t_measured = None
         self._frames = 0
+        self._history.clear()
+        self.tremor_hz = self.config.tremor_hz
+        self._model_cache = None
 
     def _init_filters(self, z: FloatArray, t: float) -> None:
         cfg = self.config
@@ -222,7 +295,7 @@ class TargetVelocityFilter:
         ][: cfg.dim_smooth]
         if cfg.tremor_hz > 0:
             a = cfg.tremor_px
-            prior += [0.5 * a * a, 0.5 * (a * 2.0 * math.pi * cfg.tremor_hz) ** 2]
+            prior += [0.5 * a * a, 0.5 * (a * 2.0 * math.pi * self.tremor_hz) ** 2]
         self._P = np.broadcast_to(np.diag(prior), (self.n_coords, cfg.dim_x, cfg.dim_x)).copy()
         self._t = t
         self._t_measured = np.full(self.n_coords, t)
@@ -288,7 +361,24 @@ class TargetVelocityFilter:
             self._t_measured = np.where(mask, t, self._t_measured)
             self._frames += 1
         self._X, self._P = X, P
+        if z is not None and mask is not None and mask.all():
+            self._follow_tremor(t, z)
         return self.estimate()
+
+    def _follow_tremor(self, t: float, z: FloatArray) -> None:
+        """Keep the fully measured frames; every TREMOR_EVERY of them, move the
+        oscillator to the tremor's frequency when a clear peak stands out in the band."""
+        band = self.config.tremor_band_hz
+        if self.config.tremor_hz <= 0 or band is None:
+            return
+        self._history.append((t, z.copy()))
+        if len(self._history) < TREMOR_WINDOW // 2 or self._frames % TREMOR_EVERY:
+            return
+        times = np.array([h[0] for h in self._history])
+        hz, ratio = tremor_frequency(times, np.stack([h[1] for h in self._history]), band)
+        if ratio >= TREMOR_PEAK_RATIO and abs(hz - self.tremor_hz) > 0.05:
+            self.tremor_hz = hz
+            self._model_cache = None  # the oscillator's F and Q change with it
 
     def estimate(self, t: float | None = None) -> TargetEstimate | None:
         """The current estimate, or its extrapolation to a later time ``t`` (s) without

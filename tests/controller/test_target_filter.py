@@ -210,3 +210,58 @@ def test_tremor_model_separates_the_hand_from_its_tremor():
         TargetFilterConfig(tremor_hz=6.0, tremor_damping=1.5)
     with pytest.raises(ValueError):
         TargetFilterConfig(tremor_hz=-1.0)
+
+
+@pytest.mark.parametrize("hz", [3.5, 4.5, 8.0, 9.0])
+def test_tremor_frequency_found_in_the_band(hz):
+    """A circling hand (60 px, 5 s a turn) with a 1 px tremor, 64 frames at ~20.8 Hz: the
+    peak is at the tremor's frequency and clear; without a tremor there is no clear one."""
+    from controller.target_filter import TREMOR_PEAK_RATIO, tremor_frequency
+
+    rng = np.random.default_rng(int(10 * hz))
+    t = np.cumsum(0.048 + rng.uniform(-0.002, 0.002, 64))
+    turn = 2 * np.pi * t / 5.0
+    smooth = np.stack(
+        [60 * np.cos(turn), 60 * np.sin(turn), 50 * np.cos(turn), 40 * np.sin(turn)], 1
+    )
+    tremor = np.sin(2 * np.pi * hz * t)[:, None] * np.array([0.8, -0.5, 0.9, 0.3])
+    noise = rng.normal(0.0, 0.2, smooth.shape)
+    found, ratio = tremor_frequency(t, smooth + tremor + noise, (3.0, 10.0))
+    assert found == pytest.approx(hz, abs=0.15)
+    assert ratio > 2 * TREMOR_PEAK_RATIO
+    _, ratio = tremor_frequency(t, smooth + noise, (3.0, 10.0))
+    assert ratio < TREMOR_PEAK_RATIO
+    assert tremor_frequency(t[:10], smooth[:10], (3.0, 10.0)) == (
+        pytest.approx(np.nan, nan_ok=True),
+        0.0,
+    )
+
+
+def test_the_filter_moves_its_oscillator_to_the_tremor():
+    """Started at 6 Hz, a filter watching the band finds a 4.5 Hz tremor within ~3 s and
+    then keeps the smooth track; one that does not watch keeps chasing it."""
+    rng = np.random.default_rng(8)
+    base = dict(model="ca", process_noise=3e5, tremor_hz=6.0)
+    fixed = TargetVelocityFilter(2, TargetFilterConfig(**base))
+    watching = TargetVelocityFilter(2, TargetFilterConfig(**base, tremor_band_hz=(3.0, 10.0)))
+    t, err_fixed, err_watching = 0.0, [], []
+    for k in range(250):
+        t += 0.048 + rng.uniform(-0.002, 0.002)
+        smooth = np.array([100.0 + 75.0 * t, 200.0 - 30.0 * t])
+        z = smooth + np.sin(2 * np.pi * 4.5 * t) * np.array([1.0, 0.6]) + rng.normal(0, 0.2, 2)
+        a, b = fixed.update(z, t), watching.update(z, t)
+        if k >= 120:
+            err_fixed.append(a.position - smooth)
+            err_watching.append(b.position - smooth)
+    assert watching.tremor_hz == pytest.approx(4.5, abs=0.15)
+    assert fixed.tremor_hz == 6.0
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
+    print(
+        f"smooth-track error: fixed at 6 Hz {rms(err_fixed):.3f} px, "
+        f"watching {rms(err_watching):.3f} px"
+    )
+    assert rms(err_watching) < 0.5 * rms(err_fixed)
+    watching.reset()
+    assert watching.tremor_hz == 6.0
+    with pytest.raises(ValueError, match="tremor_band_hz"):
+        TargetFilterConfig(tremor_hz=6.0, tremor_band_hz=(8.0, 3.0))
