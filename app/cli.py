@@ -51,6 +51,56 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulated_world(args: argparse.Namespace) -> tuple[str, dict[str, Any] | None]:
+    """The realism profile and the ``--rig`` file's world overrides (None without one).
+    Raises ValueError for a bad or a hardware rig file."""
+    if not args.rig:
+        return args.profile, None
+    from app.rigfile import load_rig_file
+
+    rigfile = load_rig_file(Path(args.rig))
+    if rigfile.rig.kind == "hardware":
+        raise ValueError(f"{args.rig} is a hardware rig: this command runs simulated ones")
+    file_profile, _, overrides = rigfile.world_overrides()
+    return file_profile or args.profile, overrides
+
+
+def _reach(args: argparse.Namespace) -> int:
+    """Print the lower bound on each conveyor cell's score (controller.reach)."""
+    from controller.experiments import profile_config, with_overrides
+    from controller.reach import scored_rms_bound
+    from controller.sim.scenes import ConveyorScene
+
+    try:
+        profile, overrides = _simulated_world(args)
+        speeds = [float(v) for v in args.speeds.split(",") if v.strip()]
+        if not speeds or not all(v > 0 for v in speeds):
+            raise ValueError(f"--speeds must be positive mm/s; got {args.speeds!r}")
+    except ValueError as exc:
+        print(f"csm-console reach: {exc}", file=sys.stderr)
+        return 2
+    config = profile_config(profile)
+    if overrides:
+        config = with_overrides(config, overrides)
+    # the first command acts a period after the first frame, and the drives' own delay later
+    dead_s = config.period_s + config.dynamics.command_delay_s
+    limits = config.drive_limits
+    print(
+        f"rig: {args.rig or profile}; drives {limits.max_joint_speed:g} rad/s, "
+        f"{limits.max_joint_accel:g} rad/s²; dead time {1e3 * dead_s:.0f} ms; from home"
+    )
+    print("conveyor speed  lower bound on the RMS over the scored half (any controller)")
+    for speed in speeds:
+        scene = ConveyorScene(speed=speed)
+        n = int(scene.duration_s / config.period_s) + 1
+        times = config.period_s * np.arange(n)[n // 2 :]
+        bound = scored_rms_bound(
+            times, scene.target_at(times), config.home(), limits, config.nominal, dead_s
+        )
+        print(f"{speed:7.0f} mm/s  {bound:6.2f} mm")
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     import cv2
 
@@ -68,20 +118,11 @@ def _bench(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    overrides = None
-    profile = args.profile
-    if args.rig:
-        from app.rigfile import load_rig_file
-
-        try:
-            rigfile = load_rig_file(Path(args.rig))
-            if rigfile.rig.kind == "hardware":
-                raise ValueError(f"{args.rig} is a hardware rig: the bench runs simulated ones")
-            file_profile, _, overrides = rigfile.world_overrides()
-        except ValueError as exc:
-            print(f"csm-console bench: {exc}", file=sys.stderr)
-            return 2
-        profile = file_profile or profile
+    try:
+        profile, overrides = _simulated_world(args)
+    except ValueError as exc:
+        print(f"csm-console bench: {exc}", file=sys.stderr)
+        return 2
     options = BenchOptions(
         controllers=controllers,
         profile=profile,
@@ -575,6 +616,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         add_help=False,
     )
     dxl.set_defaults(func=_emulate_dynamixel)
+    reach = sub.add_parser(
+        "reach", help="the lowest score any controller can reach on a rig's conveyor cells"
+    )
+    reach.add_argument("--rig", metavar="FILE.toml", help="a simulated rig file")
+    reach.add_argument("--profile", choices=("paper", "fast"), default="paper")
+    reach.add_argument("--speeds", default="70,95,120", help="belt speeds, mm/s")
+    reach.set_defaults(func=_reach)
     dxl_bench = sub.add_parser(
         "bench-dynamixel", help="measure the Dynamixel bus time per cycle", add_help=False
     )

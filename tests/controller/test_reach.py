@@ -1,0 +1,58 @@
+"""The reach bound: no controller gets closer to a moving target than the drives allow."""
+
+import numpy as np
+import pytest
+
+from controller.kinematics import DeltaGeometry, forward_kinematics
+from controller.limits import DriveLimits
+from controller.reach import bang_bang_reach, closest_reachable_mm, scored_rms_bound
+
+GEOM = DeltaGeometry()
+LIMITS = DriveLimits(max_joint_speed=2.0, max_joint_accel=20.0)
+
+
+def test_bang_bang_reach_accelerates_then_cruises():
+    assert bang_bang_reach(0.04, LIMITS, dead_s=0.05) == 0.0  # nothing acted yet
+    assert bang_bang_reach(0.15, LIMITS, dead_s=0.05) == pytest.approx(0.5 * 20 * 0.1**2)
+    # at 2 rad/s after 0.1 s of 20 rad/s²: 0.1 rad, then 2 rad/s
+    assert bang_bang_reach(0.45, LIMITS, dead_s=0.05) == pytest.approx(0.1 + 2.0 * 0.3)
+
+
+def test_closest_reachable_is_zero_inside_and_the_gap_outside():
+    theta0 = np.array([0.3, 0.3, 0.3])
+    p0 = forward_kinematics(theta0, GEOM)
+    assert closest_reachable_mm(p0 + [5.0, 0, 0], theta0, 0.2, LIMITS, GEOM) < 1e-3
+    # frozen joints: the distance is the offset itself
+    far = closest_reachable_mm(p0 + [0, 0, -30.0], theta0, 0.0, LIMITS, GEOM)
+    assert far == pytest.approx(30.0, abs=1e-6)
+    # a little reach: closer, not there
+    assert 0.0 < closest_reachable_mm(p0 + [0, 0, -30.0], theta0, 0.02, LIMITS, GEOM) < 30.0
+
+
+def test_scored_rms_bound_of_a_target_out_of_reach_then_within_it():
+    theta0 = np.array([0.3, 0.3, 0.3])
+    start = forward_kinematics(theta0, GEOM)
+    target = start + [0.0, 0.0, -60.0]
+    times = np.arange(0.0, 1.0, 0.05)
+    early = scored_rms_bound(times[:3], [target] * 3, start, LIMITS, GEOM, dead_s=0.05)
+    late = scored_rms_bound(times[-5:], [target] * 5, start, LIMITS, GEOM, dead_s=0.05)
+    assert early > 50.0 and late == pytest.approx(0.0, abs=1e-3)
+
+
+def test_reach_command_prints_the_slow_servo_bound(capsys):
+    """The slow-servo variant (1.5 rad/s, 15 rad/s²) cannot reach a 120 mm/s belt before
+    the scored half; the default rig can."""
+    from pathlib import Path
+
+    from app.cli import main
+
+    rig = Path(__file__).parents[2] / "docs" / "rig-variants" / "slow-servo.toml"
+    assert main(["reach", "--rig", str(rig), "--speeds", "70,120"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    bounds = {float(ln.split()[0]): float(ln.split()[2]) for ln in lines if "mm/s " in ln}
+    assert bounds[70.0] == 0.0 and bounds[120.0] > 5.0
+    assert main(["reach", "--speeds", "120"]) == 0
+    assert "  0.00 mm" in capsys.readouterr().out
+    assert main(["reach", "--speeds", "fast"]) == 2
+    assert main(["reach", "--speeds", "-5"]) == 2
+    assert "positive" in capsys.readouterr().err
