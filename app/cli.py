@@ -87,7 +87,8 @@ def _reach(args: argparse.Namespace) -> int:
     limits = config.drive_limits
     print(
         f"rig: {args.rig or profile}; drives {limits.max_joint_speed:g} rad/s, "
-        f"{limits.max_joint_accel:g} rad/s²; dead time {1e3 * dead_s:.0f} ms; from home"
+        f"{limits.max_joint_accel:g} rad/s², servo τ {1e3 * config.dynamics.tau_s:.0f} ms; "
+        f"dead time {1e3 * dead_s:.0f} ms; from home"
     )
     print("conveyor speed  lower bound on the RMS over the scored half (any controller)")
     for speed in speeds:
@@ -95,7 +96,13 @@ def _reach(args: argparse.Namespace) -> int:
         n = int(scene.duration_s / config.period_s) + 1
         times = config.period_s * np.arange(n)[n // 2 :]
         bound = scored_rms_bound(
-            times, scene.target_at(times), config.home(), limits, config.nominal, dead_s
+            times,
+            scene.target_at(times),
+            config.home(),
+            limits,
+            config.nominal,
+            dead_s,
+            config.dynamics.tau_s,
         )
         print(f"{speed:7.0f} mm/s  {bound:6.2f} mm")
     return 0

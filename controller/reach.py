@@ -1,19 +1,19 @@
 """How close any controller can be to a moving target, given the drives' limits.
 
 A lower bound, not a controller: from rest at the start pose, joint i can be anywhere
-within θ_i(0) ± d(t) at time t, with d the distance a bang-bang move covers under the
-speed limit v and acceleration limit a after the dead time t₀ in which no command has
-acted yet,
+within θ_i(0) ± d(t) at time t, d being the farthest the joint gets after the dead time
+t₀ in which no command has acted yet, commanded at full speed v from then on, through
+the drive's model ω̇ = clip((c − ω)/τ, ±a) (the loop identification's, docs/math.md):
 
-    d(t) = ½·a·τ²                 for τ = t − t₀ ≤ v/a,
-    d(t) = v²/(2a) + v·(τ − v/a)   beyond,
+    τ' = t − t₀;  ω rises at a until ω₁ = max(0, v − a·τ) (at t₁ = ω₁/a), then
+    ω = v − (v − ω₁)·e^{−(τ' − t₁)/τ},  d = ∫ω  (τ = 0: the bang-bang move)
 
-the box clipped to the joint range. No trajectory is closer to the target at time t than
-the box's closest point (the servo lag, the jerk and the need to arrive with the
-target's speed only make it farther), so the RMS of those distances over a protocol's
-scored window bounds its score from below. ``csm-console reach`` prints it for a rig's
-conveyor cells: a cell whose bound is above a fifth of the paper's method cannot be won
-by 5× by any controller.
+and the box is clipped to the joint range. No trajectory is closer to the target at
+time t than the box's closest point (the jerk, the joints' coupling and the need to
+arrive with the target's speed only make it farther), so the RMS of those distances
+over a protocol's scored window bounds its score from below. ``csm-console reach``
+prints it for a rig's conveyor cells: a cell whose bound is above a fifth of the
+paper's method's score cannot be won by 5× by any controller.
 """
 
 from __future__ import annotations
@@ -32,14 +32,21 @@ __all__ = ["bang_bang_reach", "closest_reachable_mm", "scored_rms_bound"]
 FloatArray = NDArray[np.float64]
 
 
-def bang_bang_reach(t: float, limits: DriveLimits, dead_s: float) -> float:
-    """The farthest a joint gets from rest in time t (s), rad: the speed and
-    acceleration limits of ``limits``, nothing before ``dead_s`` (s)."""
-    tau = max(0.0, t - dead_s)
+def bang_bang_reach(t: float, limits: DriveLimits, dead_s: float, tau_s: float = 0.0) -> float:
+    """The farthest a joint gets from rest in time t (s), rad: commanded at the speed
+    limit from ``dead_s`` (s) on, through a servo of time constant ``tau_s`` (s) and the
+    acceleration limit (see the module's docstring)."""
+    tp = max(0.0, t - dead_s)
     v, a = limits.max_joint_speed, limits.max_joint_accel
-    if tau <= v / a:
-        return 0.5 * a * tau * tau
-    return v * v / (2.0 * a) + v * (tau - v / a)
+    w1 = max(0.0, v - a * tau_s)  # the speed where the servo's own rate falls below a
+    t1 = w1 / a
+    if tp <= t1:
+        return 0.5 * a * tp * tp
+    d1 = 0.5 * w1 * t1
+    if tau_s <= 0.0:
+        return d1 + v * (tp - t1)
+    x = (tp - t1) / tau_s
+    return d1 + v * (tp - t1) - (v - w1) * tau_s * (1.0 - math.exp(-x))
 
 
 def closest_reachable_mm(
@@ -81,16 +88,19 @@ def scored_rms_bound(
     limits: DriveLimits,
     geom: DeltaGeometry,
     dead_s: float,
+    tau_s: float = 0.0,
 ) -> float:
     """The lowest RMS error, mm, that any controller starting at rest at ``start_mm``
     (shape (3,), mm) can reach over the cycles at ``times_s`` (shape (m,), s from the
-    start) against the target at ``targets_mm`` (shape (m, 3), mm) — see the module's
-    docstring."""
+    start) against the target at ``targets_mm`` (shape (m, 3), mm), through drives of
+    servo time constant ``tau_s`` (s) — see the module's docstring."""
     theta0 = inverse_kinematics(np.asarray(start_mm, dtype=np.float64), geom)
     t = np.asarray(times_s, dtype=np.float64)
     P = np.asarray(targets_mm, dtype=np.float64).reshape(len(t), 3)
     d = [
-        closest_reachable_mm(p, theta0, bang_bang_reach(float(tt), limits, dead_s), limits, geom)
+        closest_reachable_mm(
+            p, theta0, bang_bang_reach(float(tt), limits, dead_s, tau_s), limits, geom
+        )
         for tt, p in zip(t, P, strict=True)
     ]
     return float(np.sqrt(np.mean(np.square(d))))

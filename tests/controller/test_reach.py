@@ -56,3 +56,14 @@ def test_reach_command_prints_the_slow_servo_bound(capsys):
     assert main(["reach", "--speeds", "fast"]) == 2
     assert main(["reach", "--speeds", "-5"]) == 2
     assert "positive" in capsys.readouterr().err
+
+
+def test_the_servo_lag_is_the_drive_models_flow():
+    """With τ, the reach is the integral of ω̇ = clip((v − ω)/τ, ±a) from rest (Euler)."""
+    tau, dt = 0.04, 1e-5
+    w = d = 0.0
+    for _ in range(int(0.3 / dt)):
+        w += dt * min((2.0 - w) / tau, 20.0)
+        d += dt * w
+    assert bang_bang_reach(0.35, LIMITS, dead_s=0.05, tau_s=tau) == pytest.approx(d, rel=1e-3)
+    assert bang_bang_reach(0.35, LIMITS, 0.05, tau) < bang_bang_reach(0.35, LIMITS, 0.05)
