@@ -209,6 +209,7 @@ def _tables(rows: Sequence[dict[str, Any]], cells: Sequence[CellStats]) -> list[
             )
         lines.append("")
     lines += _matrix_table(cells)
+    lines += _variant_check(cells)
     lines += _ratio_tables(cells)
     lines += _gain_tables(cells)
     if failed:
@@ -230,16 +231,26 @@ def _tables(rows: Sequence[dict[str, Any]], cells: Sequence[CellStats]) -> list[
     return lines
 
 
+def _main_variant(cells: Sequence[CellStats], base: str) -> str | None:
+    """The variant of controller ``base`` the matrix compares: its only one, or, among
+    several, the one in its own configuration (labelled by the bare name)."""
+    variants = {c.variant for c in cells if c.base == base}
+    if len(variants) == 1:
+        return next(iter(variants))
+    return base if base in variants else None
+
+
 def _matrix_table(cells: Sequence[CellStats]) -> list[str]:
     """The robustness matrix: rig × cell, paper / improved = ratio (means over the
-    seeds), when the sweep has one variant of each."""
-    variants = {b: {c.variant for c in cells if c.base == b} for b in ("paper", "improved")}
-    if len(variants["paper"]) != 1 or len(variants["improved"]) != 1:
+    seeds), when the sweep has one variant of each (or, of several, one in its own
+    configuration: :func:`_main_variant`)."""
+    paper, improved = _main_variant(cells, "paper"), _main_variant(cells, "improved")
+    if paper is None or improved is None:
         return []
+    cells = [c for c in cells if c.variant in (paper, improved)]
     by = {(c.rig, c.base, c.cell): c for c in cells}
     rigs = list(dict.fromkeys(c.rig for c in cells))
     cols = list(dict.fromkeys(c.cell for c in sorted(cells, key=lambda c: c.order)))
-    (paper,), (improved,) = variants["paper"], variants["improved"]
     lines = [
         f"## Robustness matrix — {paper} / {improved} = ratio (mean error over the seeds, mm)",
         "",
@@ -262,6 +273,42 @@ def _matrix_table(cells: Sequence[CellStats]) -> list[str]:
     lines += ["", "Worst cell per protocol (lowest ratio):", ""]
     lines += [f"- {proto}: {r:.1f}× ({where})" for proto, (r, where) in worst.items()]
     return [*lines, ""]
+
+
+def _variant_check(cells: Sequence[CellStats]) -> list[str]:
+    """improved in its own configuration against each of its other variants (e.g. with
+    the loop identification switched off): every cell where it is worse."""
+    main = _main_variant(cells, "improved")
+    others = sorted({c.variant for c in cells if c.base == "improved"} - {main})
+    if main is None or not others:
+        return []
+    by = {(c.rig, c.variant, c.cell): c for c in cells}
+    lines: list[str] = []
+    for other in others:
+        pairs = [
+            (c, by[(c.rig, other, c.cell)])
+            for c in cells
+            if c.variant == main
+            and (c.rig, other, c.cell) in by
+            and math.isfinite(c.mean)
+            and math.isfinite(by[(c.rig, other, c.cell)].mean)
+        ]
+        worse = [(c, o) for c, o in pairs if c.mean > o.mean]
+        lines += [
+            f"## {main} against {other}: worse in {len(worse)} of {len(pairs)} cells",
+            "",
+        ]
+        if worse:
+            lines += [
+                f"| rig | cell | {main} | {other} | ratio |",
+                "|---|---|---|---|---|",
+                *(
+                    f"| {c.rig} | {c.cell} | {_f(c.mean)} | {_f(o.mean)} | {o.mean / c.mean:.2f}× |"
+                    for c, o in worse
+                ),
+                "",
+            ]
+    return lines
 
 
 def _ratio_tables(cells: Sequence[CellStats]) -> list[str]:

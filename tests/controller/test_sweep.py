@@ -309,3 +309,46 @@ def test_report_robustness_matrix_pairs_paper_and_improved():
     assert "| default | 6.00 / 1.50 = 4.0× |" in text
     assert "| slow-servo | 9.00 / 4.50 = 2.0× |" in text
     assert "conveyor: 2.0× (slow-servo" in text
+
+
+def test_report_checks_improved_against_its_other_variants():
+    """With improved twice (its own configuration and without the loop identification),
+    the matrix still pairs paper with its own configuration, and a section lists every
+    cell where the own configuration is worse than the other variant."""
+    from controller.sweep_report import _matrix_table, _variant_check, aggregate
+
+    def row(controller, rig, cell, err, identify=None):
+        return {
+            "key": f"{controller}{rig}{cell}{err}{identify}",
+            "status": "ok",
+            "controller": controller,
+            "controller_base": controller,
+            "gain": None,
+            "gain_default": True,
+            "kalman": True,
+            "protocol": "conveyor",
+            "cell": cell,
+            "speed_mm_s": float(cell.split()[0]),
+            "rig": rig,
+            "error_mm": err,
+            "vms_error_mm": err,
+            "oscillation_mm": 0.0,
+            "completed": True,
+            "ctrl.identify": identify,
+        }
+
+    rows = [
+        row("paper", "default", "70 mm/s", 6.0),
+        row("improved", "default", "70 mm/s", 1.0),
+        row("improved", "default", "70 mm/s", 1.2, identify=False),
+        row("paper", "default", "95 mm/s", 8.0),
+        row("improved", "default", "95 mm/s", 2.0),
+        row("improved", "default", "95 mm/s", 1.6, identify=False),
+    ]
+    cells = aggregate(rows)
+    assert "| default | 6.00 / 1.00 = 6.0× | 8.00 / 2.00 = 4.0× |" in "\n".join(
+        _matrix_table(cells)
+    )
+    text = "\n".join(_variant_check(cells))
+    assert "## improved against improved identify=False: worse in 1 of 2 cells" in text
+    assert "| default | 95 mm/s | 2.00 | 1.60 | 0.80× |" in text
