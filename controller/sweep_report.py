@@ -27,8 +27,11 @@ _METRIC_NAMES = {
 }
 
 
-def latest_rows(directory: str | Path) -> list[dict[str, Any]]:
-    """The newest row of every trial key (a ``--force`` re-run supersedes older ones)."""
+def latest_rows(directory: str | Path) -> tuple[list[dict[str, Any]], int]:
+    """The newest row of every trial key (a ``--force`` re-run supersedes older ones) of
+    the newest code version in the dataset, and how many trials of older versions were
+    left out: a dataset that outlived a code change keeps its older rows (under other
+    keys), and a report is of one version of the code."""
     table = read_dataset(directory)
     newest: dict[str, dict[str, Any]] = {}
 
@@ -40,7 +43,12 @@ def latest_rows(directory: str | Path) -> list[dict[str, Any]]:
         old = newest.get(row["key"])
         if old is None or when(row) >= when(old):
             newest[row["key"]] = row
-    return list(newest.values())
+    rows = list(newest.values())
+    if not rows:
+        return [], 0
+    version = max(rows, key=when).get("code_version")
+    current = [r for r in rows if r.get("code_version") == version]
+    return current, len(rows) - len(current)
 
 
 def _fmt(v: object) -> str:
@@ -537,12 +545,18 @@ def write_report(dataset: Path, out: Path) -> list[Path]:
     Raises:
         ValueError: the dataset has no rows.
     """
-    rows = latest_rows(dataset)
+    rows, older = latest_rows(dataset)
     if not rows:
         raise ValueError(f"{dataset} holds no sweep rows (part-*.parquet)")
     out.mkdir(parents=True, exist_ok=True)
     cells = aggregate(rows)
     lines = _tables(rows, cells)
+    if older:
+        lines[1:1] = [
+            "",
+            f"({older} trials of older code versions in the dataset are left out: the "
+            "report is of its newest version.)",
+        ]
     figures = _heatmaps(cells, out)
     matrix = _robustness(cells, out)
     if matrix is not None:

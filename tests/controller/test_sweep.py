@@ -249,6 +249,37 @@ def test_report_tables_and_figures(local_run, tmp_path):
         assert p.stat().st_size > 10_000
 
 
+def test_report_is_of_the_newest_code_version(local_run, tmp_path):
+    """A dataset that outlived a code change: the older version's rows (other keys) are
+    left out of the report, and the report says how many."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from controller.sweep_report import latest_rows
+
+    _, dataset, _ = local_run
+    copy = tmp_path / "dataset"
+    shutil.copytree(dataset, copy)
+    rows, older = latest_rows(copy)
+    assert older == 0 and rows
+    table = pq.read_table(next(copy.glob("part-*.parquet")))
+    stale = table.to_pylist()[:3]
+    for r in stale:
+        r["key"] = "old-" + r["key"]
+        r["code_version"] = "an-older-version"
+        r["finished_at"] = r["finished_at"].replace(year=2025)
+    pq.write_table(
+        pa.Table.from_pylist(stale, schema=table.schema), copy / "part-old-00000.parquet"
+    )
+    n_stale = len({r["key"] for r in stale})  # a retried trial's rows share their key
+    again, older = latest_rows(copy)
+    assert older == n_stale and len(again) == len(rows)
+    text = write_report(copy, tmp_path / "report")[0].read_text()
+    assert f"({n_stale} trials of older code versions in the dataset are left out" in text
+
+
 def test_oscillation_ignores_approach_drift_and_noise():
     t = np.linspace(0.0, 1.0, 200)
     approach = 100.0 * np.exp(-8 * t)
