@@ -57,10 +57,12 @@ class TargetFilterConfig:
         tremor_px: the tremor's expected amplitude, px (its steady-state variance is
             tremor_px²/2).
         tremor_band_hz: (low, high): where to look for the tremor, Hz. While the
-            target is tracked, the filter re-estimates the tremor's frequency in this
-            band from its recent measurements (:func:`tremor_frequency`) and moves its
-            oscillator there when a clear peak stands out; ``tremor_hz`` is where it
-            starts. None: the frequency stays at ``tremor_hz``.
+            target is tracked, the filter looks for the tremor in this band in its
+            recent measurements (:func:`tremor_frequency`); until a clear peak stands
+            out it assumes none (the oscillator's amplitude a hundredth of
+            ``tremor_px``: a belt does not tremble), then moves the oscillator to the
+            peak's frequency at ``tremor_px``; ``tremor_hz`` is where it starts.
+            None: the tremor is always there, at ``tremor_hz``.
     """
 
     model: MotionModel = "cv"
@@ -246,6 +248,7 @@ class TargetVelocityFilter:
         self._model_cache: tuple[float, FloatArray, FloatArray] | None = None
         # the tremor's current frequency, Hz, and the fully measured frames it comes from
         self.tremor_hz = self.config.tremor_hz
+        self.tremor_px = self._assumed_tremor_px()
         self._history: deque[tuple[float, FloatArray]] = deque(maxlen=TREMOR_WINDOW)
 
     def _model(self, dt: float) -> tuple[FloatArray, FloatArray]:
@@ -260,7 +263,7 @@ class TargetVelocityFilter:
             Q[:ds, :ds] = Q_discrete_white_noise(ds, dt=key, var=cfg.process_noise)
             if cfg.tremor_hz > 0:
                 F[ds:, ds:], Q[ds:, ds:] = tremor_model(
-                    self.tremor_hz, cfg.tremor_damping, cfg.tremor_px, key
+                    self.tremor_hz, cfg.tremor_damping, self.tremor_px, key
                 )
             self._model_cache = (key, F, Q)
         return self._model_cache[1], self._model_cache[2]
@@ -282,6 +285,7 @@ class TargetVelocityFilter:
         self._frames = 0
         self._history.clear()
         self.tremor_hz = self.config.tremor_hz
+        self.tremor_px = self._assumed_tremor_px()
         self._model_cache = None
 
     def _init_filters(self, z: FloatArray, t: float) -> None:
@@ -294,7 +298,7 @@ class TargetVelocityFilter:
             cfg.initial_acceleration_std**2,
         ][: cfg.dim_smooth]
         if cfg.tremor_hz > 0:
-            a = cfg.tremor_px
+            a = self.tremor_px
             prior += [0.5 * a * a, 0.5 * (a * 2.0 * math.pi * self.tremor_hz) ** 2]
         self._P = np.broadcast_to(np.diag(prior), (self.n_coords, cfg.dim_x, cfg.dim_x)).copy()
         self._t = t
@@ -367,7 +371,8 @@ class TargetVelocityFilter:
 
     def _follow_tremor(self, t: float, z: FloatArray) -> None:
         """Keep the fully measured frames; every TREMOR_EVERY of them, move the
-        oscillator to the tremor's frequency when a clear peak stands out in the band."""
+        oscillator to the tremor's frequency (and amplitude) when a clear peak stands
+        out in the band."""
         band = self.config.tremor_band_hz
         if self.config.tremor_hz <= 0 or band is None:
             return
@@ -376,9 +381,15 @@ class TargetVelocityFilter:
             return
         times = np.array([h[0] for h in self._history])
         hz, ratio = tremor_frequency(times, np.stack([h[1] for h in self._history]), band)
-        if ratio >= TREMOR_PEAK_RATIO and abs(hz - self.tremor_hz) > 0.05:
-            self.tremor_hz = hz
+        found = ratio >= TREMOR_PEAK_RATIO
+        if found and (abs(hz - self.tremor_hz) > 0.05 or self.tremor_px < self.config.tremor_px):
+            self.tremor_hz, self.tremor_px = hz, self.config.tremor_px
             self._model_cache = None  # the oscillator's F and Q change with it
+
+    def _assumed_tremor_px(self) -> float:
+        """The oscillator's amplitude before any tremor was found, px."""
+        cfg = self.config
+        return cfg.tremor_px if cfg.tremor_band_hz is None else 0.01 * cfg.tremor_px
 
     def estimate(self, t: float | None = None) -> TargetEstimate | None:
         """The current estimate, or its extrapolation to a later time ``t`` (s) without

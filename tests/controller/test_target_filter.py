@@ -239,7 +239,8 @@ def test_tremor_frequency_found_in_the_band(hz):
 
 def test_the_filter_moves_its_oscillator_to_the_tremor():
     """Started at 6 Hz, a filter watching the band finds a 4.5 Hz tremor within ~3 s and
-    then keeps the smooth track; one that does not watch keeps chasing it."""
+    then keeps the smooth track; one that does not watch keeps chasing it; on a belt's
+    track (no tremor) the watching filter finds none and keeps its oscillator quiet."""
     rng = np.random.default_rng(8)
     base = dict(model="ca", process_noise=3e5, tremor_hz=6.0)
     fixed = TargetVelocityFilter(2, TargetFilterConfig(**base))
@@ -261,7 +262,16 @@ def test_the_filter_moves_its_oscillator_to_the_tremor():
         f"watching {rms(err_watching):.3f} px"
     )
     assert rms(err_watching) < 0.5 * rms(err_fixed)
+    assert watching.tremor_px == 1.0  # found: the configured amplitude
     watching.reset()
-    assert watching.tremor_hz == 6.0
+    assert watching.tremor_hz == 6.0 and watching.tremor_px == 0.01
+    # a belt does not tremble: no peak, and the oscillator stays at a hundredth
+    belt = TargetVelocityFilter(2, TargetFilterConfig(**base, tremor_band_hz=(3.0, 10.0)))
+    t = 0.0
+    for _ in range(200):
+        t += 0.048 + rng.uniform(-0.002, 0.002)
+        ripple = 0.05 * 75.0 / (2 * np.pi * 1.5) * np.sin(2 * np.pi * 1.5 * t)
+        belt.update(np.array([100.0 + 75.0 * t + ripple, 200.0]) + rng.normal(0, 0.2, 2), t)
+    assert belt.tremor_px == 0.01 and belt.tremor_hz == 6.0
     with pytest.raises(ValueError, match="tremor_band_hz"):
         TargetFilterConfig(tremor_hz=6.0, tremor_band_hz=(8.0, 3.0))
