@@ -1,4 +1,10 @@
-"""``csm-console`` command line."""
+"""``csm-console`` command line.
+
+One parser, and per subcommand one function that checks its options and calls into
+``controller`` or ``app`` (each imports what it needs when it runs, so that
+``csm-console --help`` stays fast). Its length is the sum of the subcommands' options;
+none of them holds logic of its own.
+"""
 
 from __future__ import annotations
 
