@@ -417,12 +417,34 @@ class MarkerDetector:
         background: float,
     ) -> tuple[tuple[float, float], float, bool] | None:
         """Intensity-weighted centroid (roi px) and thresholded area (px²) of a disc (and
-        False: the _ring_centroid flag)."""
+        False: the _ring_centroid flag).
+
+        Where the 1 px band around the disc's region is all background (no pixel of it
+        above the marker threshold: the disc on the background, or in the hole of the
+        ring), the weights are the grey values less the band's median — the
+        anti-aliased coverage itself, whose centroid is unbiased. Otherwise (the disc
+        over the ring's band, or trailing a motion-blur tail) ``background`` (the disc
+        floor, above the ring's level) is subtracted, so that the ring's pixels weigh
+        nothing; the clipped edge then leaves up to ~0.1 px."""
         bx, by, grey, fg = self._patch(roi, binary, rect, background)
         own = np.zeros(grey.shape, dtype=np.uint8)
         cv2.drawContours(own, [contour], -1, 255, thickness=cv2.FILLED, offset=(-bx, -by))
-        region, _ = self._region(own, grey, fg, low)
-        m = cv2.moments(np.where(region, grey, np.float32(0.0)))
+        region, near = self._region(own, grey, fg, low)
+        around = cv2.dilate(region.view(np.uint8), self._kernel3) > 0
+        around &= ~region
+        if near is not None:
+            around &= ~near
+        weights = np.where(region, grey, np.float32(0.0))
+        if np.count_nonzero(around) >= 8:
+            _, _, raw, _ = self._patch(roi, binary, rect, 0.0)
+            cfg = self.config
+            marker = (
+                cfg.threshold if cfg.threshold is not None else cfg.background + cfg.min_contrast
+            )
+            if float(np.max(raw[around])) < marker:  # all background (or a hole's)
+                level = np.float32(np.median(raw[around]))
+                weights = np.where(region, np.maximum(raw - level, np.float32(0.0)), 0.0)
+        m = cv2.moments(weights.astype(np.float32))
         if not m["m00"] > 0.0:
             return None
         centre = (m["m10"] / m["m00"] + bx, m["m01"] / m["m00"] + by)

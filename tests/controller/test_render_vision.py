@@ -330,6 +330,32 @@ def test_oblique_views_disc_against_the_hole_edge_ring_found() -> None:
     assert outer_edge > 0  # the case this guards
 
 
+def test_disc_centroid_is_the_coverage_centroid(clean: list[CameraRenderer]) -> None:
+    """On the background, and in the ring's hole while the ring's edge keeps a pixel
+    away, the disc's centroid is its anti-aliased coverage's (the level around it
+    subtracted, not the disc floor): within 0.04 px noise free, where clipping the edge
+    at the floor left up to ~0.1 px (about 0.2 mm of depth at the default cameras'
+    baseline); closer to the ring's edge the floor serves, as before."""
+    detector = MarkerDetector()
+    rng = np.random.default_rng(11)
+    alone_err, held_err = [], []
+    for _ in range(12):
+        q = rng.uniform(WORKSPACE_LO + 10.0, WORKSPACE_HI - 10.0)
+        for ren in clean:
+            disc, ring = pose(DISC, q + [0.5, 0.0, 0.0]), pose(RING, q)
+            td = ren.true_centroid(disc)
+            alone = detector.detect(ren.render([disc]), td)
+            held = detector.detect(ren.render([disc, ring]), td, ren.true_centroid(ring))
+            alone_err.append(error(alone.disc, td))
+            held_err.append(error(held.disc, td))
+    print(
+        f"disc centroid: alone worst {max(alone_err):.3f} px; in the hole mean "
+        f"{np.mean(held_err):.3f}, worst {max(held_err):.3f} px"
+    )
+    assert max(alone_err) < 0.04
+    assert np.mean(held_err) < 0.03 and max(held_err) < 0.12
+
+
 # -- search modes -----------------------------------------------------------------------
 
 
