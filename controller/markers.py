@@ -49,8 +49,10 @@ class DetectorConfig:
         background: expected background grey level, subtracted before the centroid.
         disc_threshold: the disc's binarisation threshold, between the ring's level
             (150) and the disc's (250): the bright disc is found even over the ring.
-        disc_floor: grey level subtracted before the disc's centroid (the ring level
-            plus a few noise σ), so that ring pixels next to the disc weigh nothing.
+        disc_floor: grey level subtracted before the disc's centroid where the ring
+            (or a blur tail) is next to it (the ring level plus a few noise σ), so that
+            ring pixels weigh nothing; with only background around it, the level
+            around it is subtracted instead (an unbiased coverage centroid).
         window_half_px: half-size of the search window around a hint, px. A blob is
             only accepted if it lies in the window (or the image) with a margin of
             dilate_px + tail_px + 1 px, so the window must exceed the marker's radius
