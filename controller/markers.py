@@ -61,7 +61,9 @@ class DetectorConfig:
         disc_radius_px: accepted disc radius range (min, max), px.
         ring_outer_radius_px: accepted ring outer radius range (min, max), px.
         ring_inner_ratio: accepted ratio hole radius / outer radius (min, max).
-        max_aspect: largest accepted ratio of a blob's principal axes (1 = circle).
+        max_aspect: largest accepted ratio of a blob's principal axes (1 = circle): a
+            disc seen 60° off its normal reads ~2 at the disc threshold, a merge or a
+            blur streak more.
         ring_consistency_px: largest accepted distance between the centroids of a
             ring's outer circle and of its hole, px (a blob merged with the ring, or
             stuck to it, pulls them apart).
@@ -88,7 +90,7 @@ class DetectorConfig:
     disc_radius_px: tuple[float, float] = (1.5, 7.0)
     ring_outer_radius_px: tuple[float, float] = (6.0, 20.0)
     ring_inner_ratio: tuple[float, float] = (0.4, 0.8)
-    max_aspect: float = 2.0
+    max_aspect: float = 2.5
     ring_consistency_px: float = 0.15
     min_contrast: float = 40.0
     dilate_px: int = 1

@@ -114,14 +114,18 @@ def _hint(hint: ArrayLike | None, name: str) -> tuple[float, float] | None:
 
 
 def _moment_shape(m: dict[str, float]) -> tuple[float, float, float]:
-    """Centroid (u, v) and principal-axis ratio of a contour's polygon moments."""
+    """Centroid (u, v) and principal-axis ratio of a contour's polygon moments; the axes
+    (2√λ of the normalised second moments) each get the half pixel the contour loses by
+    running through the boundary pixels' centres, as the blob's radius does — without
+    it a 4 px-wide blob reads as ~30 % more elongated than it is."""
     m00 = m["m00"]
     mu20, mu02, mu11 = m["mu20"] / m00, m["mu02"] / m00, m["mu11"] / m00
     half_trace = 0.5 * (mu20 + mu02)
     root = math.sqrt(0.25 * (mu20 - mu02) ** 2 + mu11 * mu11)
     lam_min = half_trace - root
-    aspect = math.inf if lam_min <= 0.0 else math.sqrt((half_trace + root) / lam_min)
-    return m["m10"] / m00, m["m01"] / m00, aspect
+    major = 2.0 * math.sqrt(max(half_trace + root, 0.0)) + 0.5
+    minor = 2.0 * math.sqrt(max(lam_min, 0.0)) + 0.5
+    return m["m10"] / m00, m["m01"] / m00, major / minor
 
 
 class MarkerDetector:
