@@ -430,7 +430,8 @@ class MarkerDetector:
         over the ring's band, or trailing a motion-blur tail) ``background`` (the disc
         floor, above the ring's level) is subtracted, so that the ring's pixels weigh
         nothing; the clipped edge then leaves up to ~0.1 px."""
-        bx, by, grey, fg = self._patch(roi, binary, rect, background)
+        bx, by, raw, fg = self._patch(roi, binary, rect, 0.0)  # grey values as they are
+        grey = np.maximum(raw - np.float32(background), np.float32(0.0))
         own = np.zeros(grey.shape, dtype=np.uint8)
         cv2.drawContours(own, [contour], -1, 255, thickness=cv2.FILLED, offset=(-bx, -by))
         region, near = self._region(own, grey, fg, low)
@@ -438,16 +439,15 @@ class MarkerDetector:
         around &= ~region
         if near is not None:
             around &= ~near
-        weights = np.where(region, grey, np.float32(0.0))
+        level = np.float32(background)
         if np.count_nonzero(around) >= 8:
-            _, _, raw, _ = self._patch(roi, binary, rect, 0.0)
             cfg = self.config
             marker = (
                 cfg.threshold if cfg.threshold is not None else cfg.background + cfg.min_contrast
             )
             if float(np.max(raw[around])) < marker:  # all background (or a hole's)
                 level = np.float32(np.median(raw[around]))
-                weights = np.where(region, np.maximum(raw - level, np.float32(0.0)), 0.0)
+        weights = np.where(region, np.maximum(raw - level, np.float32(0.0)), np.float32(0.0))
         m = cv2.moments(weights.astype(np.float32))
         if not m["m00"] > 0.0:
             return None
