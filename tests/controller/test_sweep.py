@@ -307,28 +307,32 @@ def test_overrides_by_field_name():
         apply_overrides(paper_config(), {"law.k": -1.0}, what="ControllerConfig")
 
 
+def _conveyor_row(controller, rig, cell, err, **extra):
+    """A sweep row of a conveyor trial, as the report reads it."""
+    return {
+        "key": f"{controller}{rig}{cell}{err}{sorted(extra.items())}",
+        "status": "ok",
+        "controller": controller,
+        "controller_base": controller,
+        "gain": None,
+        "gain_default": True,
+        "kalman": True,
+        "protocol": "conveyor",
+        "cell": cell,
+        "speed_mm_s": float(cell.split()[0]),
+        "rig": rig,
+        "error_mm": err,
+        "vms_error_mm": err,
+        "oscillation_mm": 0.0,
+        "completed": True,
+        **extra,
+    }
+
+
 def test_report_robustness_matrix_pairs_paper_and_improved():
     from controller.sweep_report import _matrix_table, aggregate
 
-    def row(controller, rig, cell, err):
-        return {
-            "key": f"{controller}{rig}{cell}{err}",
-            "status": "ok",
-            "controller": controller,
-            "controller_base": controller,
-            "gain": None,
-            "gain_default": True,
-            "kalman": True,
-            "protocol": "conveyor",
-            "cell": cell,
-            "speed_mm_s": float(cell.split()[0]),
-            "rig": rig,
-            "error_mm": err,
-            "vms_error_mm": err,
-            "oscillation_mm": 0.0,
-            "completed": True,
-        }
-
+    row = _conveyor_row
     rows = [
         row("paper", "default", "70 mm/s", 6.0),
         row("improved", "default", "70 mm/s", 1.0),
@@ -349,24 +353,7 @@ def test_report_checks_improved_against_its_other_variants():
     from controller.sweep_report import _matrix_table, _variant_check, aggregate
 
     def row(controller, rig, cell, err, identify=None):
-        return {
-            "key": f"{controller}{rig}{cell}{err}{identify}",
-            "status": "ok",
-            "controller": controller,
-            "controller_base": controller,
-            "gain": None,
-            "gain_default": True,
-            "kalman": True,
-            "protocol": "conveyor",
-            "cell": cell,
-            "speed_mm_s": float(cell.split()[0]),
-            "rig": rig,
-            "error_mm": err,
-            "vms_error_mm": err,
-            "oscillation_mm": 0.0,
-            "completed": True,
-            "ctrl.identify": identify,
-        }
+        return _conveyor_row(controller, rig, cell, err, **{"ctrl.identify": identify})
 
     rows = [
         row("paper", "default", "70 mm/s", 6.0),
