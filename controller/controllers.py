@@ -83,6 +83,11 @@ class ControllerConfig:
             most this long.
         filtered_target: servo onto the filter's position estimate instead of the
             measured ring (the paper uses the measurement and filters only ṡ*).
+        still_gate: feed the target's velocity (and acceleration) forward in proportion
+            to the filter's evidence that the target moves at all
+            (:func:`controller.target_filter.motion_weight`): a still target's velocity
+            estimate is only its noise, which the arm would follow (~0.1 mm of jitter
+            with the responsive constant-acceleration filter).
         moving_threshold_px_s: target image speed above which the state is "tracking".
         detector: marker detector settings.
         identify: use the loop identified by the pre-plan (delay, lag, limits, camera
@@ -118,6 +123,7 @@ class ControllerConfig:
     feedforward_lead_s: float = 0.0
     target_coast_s: float = 0.5
     filtered_target: bool = False
+    still_gate: bool = False
     moving_threshold_px_s: float = 5.0
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     identify: bool = False
@@ -162,7 +168,8 @@ def paper_config(k: float = 2.3, *, kalman: bool = True) -> ControllerConfig:
 def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) -> ControllerConfig:
     """Our best: exact J_csm (docs/math.md §3), continuous servoing instead of the stop rule, a
     constant-acceleration target filter with the hand's tremor modelled apart (servoing
-    onto the filter's smooth estimate), the loop identified by
+    onto the filter's smooth estimate, its velocity fed forward only while the target
+    is seen to move), the loop identified by
     the pre-plan, gains derived from it, latency predicted away, integral action and a
     limit-aware intercept planner. ``k`` and ``feedforward_lead_s`` serve only when
     ``auto_gain`` is switched off. ``switches`` override any ControllerConfig field
@@ -178,6 +185,7 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
             model="ca", process_noise=3e5, tremor_hz=6.0, tremor_band_hz=(3.0, 10.0)
         ),
         filtered_target=True,
+        still_gate=True,
         feedforward_lead_s=0.07,
         refit_px=10.0,
         identify=True,
@@ -343,9 +351,14 @@ class CSMController:
             dets = self.tracker.detect(obs.frames, t_frame, prediction)
             s = self._end_effector(dets, p_nom, s_model, obs.t)
             target = self.tracker.target(dets, t_frame)
-            s_star = None if target is None else target.position
-            velocity = None if target is None else target.velocity
-            accel = None if target is None else target.acceleration
+            s_star = velocity = accel = None
+            if target is not None:
+                gate = target.moving if self.config.still_gate else 1.0
+                s_star, velocity, accel = (
+                    target.position,
+                    gate * target.velocity,
+                    gate * target.acceleration,
+                )
             if s_star is not None:
                 self._Ps = tuple(
                     est.fit(s_star[2 * c : 2 * c + 2]) for c, est in enumerate(self.estimators)
@@ -389,6 +402,7 @@ class CSMController:
                 self._schedule,
                 self.loop.tau_s,
                 self.loop.max_speed,
+                self.loop.max_accel,
             )
         self._t_model = t
 
@@ -397,7 +411,14 @@ class CSMController:
         ahead of the newest reading ``theta`` (at ``t_now``)."""
         if t >= t_now:
             th, _ = advance_joints(
-                theta, self._omega, t_now, t, self._schedule, self.loop.tau_s, self.loop.max_speed
+                theta,
+                self._omega,
+                t_now,
+                t,
+                self._schedule,
+                self.loop.tau_s,
+                self.loop.max_speed,
+                self.loop.max_accel,
             )
             return th
         times = [tt for tt, _ in self._encoders]
@@ -448,6 +469,7 @@ class CSMController:
                 self._schedule,
                 self.loop.tau_s,
                 self.loop.max_speed,
+                self.loop.max_accel,
             )
             p_c = forward_kinematics(theta_c, self.geom)
             p_frame = forward_kinematics(self._theta_at(t_frame, theta, t_now), self.geom)

@@ -8,7 +8,7 @@ C(s) = k (1 + ω_i / s), ω_i = k / n_i (n_i = 10), the open loop is
 
 with τ the servo lag and D the loop's dead time: the frame's age at the encoder latch,
 the command's delay and half a period for the zero-order hold (D shrinks to half a
-period plus the delay's uncertainty when the latency is predicted away). The rule picks
+period when the latency is predicted away). The rule picks
 the largest k whose phase margin is ``phase_margin_deg``:
 
     π − (π/2 + ω_c D + atan(ω_c τ) + atan(ω_i / ω_c)) = φ_m,  |L(jω_c)| = 1.
@@ -105,14 +105,17 @@ def derive_gains(
         phase_margin_deg: φ_m.
         integral_ratio: n_i = k / ω_i (the integral's corner a factor below crossover).
         integral: with integral action (k_i = k² / n_i) or without (k_i = 0).
-        predicted: the latency is predicted away (Smith predictor): D = T/2 + 2σ_delay.
+        predicted: the latency is predicted away (Smith predictor): D = T/2. The
+            identified delay's uncertainty is not added to D: it costs ω_c·σ of phase
+            (≈ 1° at σ ≈ 2 ms, ω_c ≈ 10 rad/s), which the margin covers, whereas two σ
+            of dead time lowered k by 6 % against a loop that was assumed exactly.
         speed_margin, accel_margin: fractions of the identified limits the planner uses.
     """
     if not (0 < phase_margin_deg < 90 and integral_ratio > 1 and period_s > 0):
         raise ValueError("derive_gains: phase margin in (0, 90)°, integral ratio > 1")
     horizon = loop.delay_s + loop.frame_age_s
     if predicted:
-        dead = 0.5 * period_s + 2.0 * loop.delay_uncertainty_s
+        dead = 0.5 * period_s
     else:
         dead = max(0.0, horizon) + 0.5 * period_s
     target = math.radians(phase_margin_deg)

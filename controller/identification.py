@@ -134,12 +134,6 @@ class LoopModel:
         the exposure starts at the latch)."""
         return self.camera_latency_s - self.frame_offset_s
 
-    @property
-    def delay_uncertainty_s(self) -> float:
-        """1-σ of the loop delay: command delay and camera latency together, s."""
-        sd = max(j.delay_sigma_s for j in self.joints)
-        return math.hypot(sd, self.camera_latency_sigma_s)
-
     def to_dict(self) -> dict[str, Any]:
         return {
             "joints": [asdict(j) for j in self.joints],

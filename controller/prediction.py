@@ -1,11 +1,20 @@
 """Joint motion predicted from the commands already sent (the Smith predictor's model).
 
-Each joint follows its command with the identified first-order lag τ (the model of
-:mod:`controller.identification`, without its acceleration limit, which the planner keeps
-the commands inside): for a command c held from t_a,
+Each joint follows its command through the identified servo model of
+:mod:`controller.identification`, ω̇ = clip((c − ω)/τ, ±a), solved in closed form for a
+command c held from t_a (s = sign(c − ω_a)):
 
-    ω(t) = c + (ω_a − c) e^{−(t − t_a)/τ}
-    θ(t) = θ_a + c (t − t_a) + (ω_a − c) τ (1 − e^{−(t − t_a)/τ}).
+    while |c − ω| > a·τ, for t_lin = (|c − ω_a| − a·τ)/a:                    (P1)
+        ω(t) = ω_a + s·a·(t − t_a),   θ(t) = θ_a + ω_a (t − t_a) + ½ s·a (t − t_a)²
+    then, from (θ₁, ω₁) at t₁ = t_a + t_lin (ω₁ = c − s·a·τ):                (P2)
+        ω(t) = c + (ω₁ − c) e^{−(t − t₁)/τ}
+        θ(t) = θ₁ + c (t − t₁) + (ω₁ − c) τ (1 − e^{−(t − t₁)/τ}).
+
+(:func:`controller.identification.simulate_joints` integrates the same model
+numerically, for many candidate parameters at once; the tests check one against the
+other.) Without the acceleration limit (a = ∞) it is the plain first-order lag: on a
+weak drive the lag alone would predict the joints reaching a new command sooner than
+they do, and the servo would correct an error that is not there.
 """
 
 from __future__ import annotations
@@ -43,6 +52,7 @@ def advance_joints(
     schedule: Schedule,
     tau_s: float,
     max_speed: float,
+    max_accel: float = math.inf,
 ) -> tuple[FloatArray, FloatArray]:
     """Joint angles and speeds at t1 from (θ, ω) at t0 under ``schedule``.
 
@@ -51,6 +61,7 @@ def advance_joints(
         t1: s, ≥ t0.
         schedule: the commands (see :data:`Schedule`), each clipped to ``max_speed``.
         tau_s: servo lag, s.
+        max_accel: the drives' acceleration limit, rad/s² (inf: none).
     Returns:
         (θ(t1), ω(t1)), each shape (3,).
     """
@@ -60,8 +71,23 @@ def advance_joints(
     cuts = [t0] + [t for t, _ in schedule if t0 < t < t1] + [t1]
     for ta, tb in itertools.pairwise(cuts):
         c = np.clip(command_at(schedule, ta), -max_speed, max_speed)
-        dt = tb - ta
-        decay = math.exp(-dt / tau_s)
-        th = th + c * dt + (om - c) * tau_s * (1.0 - decay)
-        om = c + (om - c) * decay
+        th, om = _servo_step(th, om, c, tb - ta, tau_s, max_accel)
+    return th, om
+
+
+def _servo_step(
+    th: FloatArray, om: FloatArray, c: FloatArray, dt: float, tau: float, a: float
+) -> tuple[FloatArray, FloatArray]:
+    """(θ, ω) after dt (s) of the command c held (each shape (3,)): eqs (P1), (P2)."""
+    t_lin = np.zeros_like(om)
+    if math.isfinite(a):
+        gap = c - om
+        t_lin = np.clip((np.abs(gap) - a * tau) / a, 0.0, dt)
+        step = np.sign(gap) * a * t_lin
+        th = th + (om + 0.5 * step) * t_lin  # (P1)
+        om = om + step
+    rest = dt - t_lin
+    decay = np.exp(-rest / tau)
+    th = th + c * rest + (om - c) * tau * (1.0 - decay)  # (P2)
+    om = c + (om - c) * decay
     return th, om

@@ -112,6 +112,12 @@ class CellStats:
         return float(np.std(a)) if a.size else math.nan
 
     @property
+    def sem(self) -> float:
+        """Standard error of the mean over the seeds, mm (the sample's, n − 1)."""
+        a = self._arr(self.errors)
+        return float(np.std(a, ddof=1) / math.sqrt(a.size)) if a.size > 1 else math.nan
+
+    @property
     def worst(self) -> float:
         a = self._arr(self.errors)
         return float(np.max(a)) if a.size else math.nan
@@ -285,7 +291,9 @@ def _matrix_table(cells: Sequence[CellStats]) -> list[str]:
 
 def _variant_check(cells: Sequence[CellStats]) -> list[str]:
     """improved in its own configuration against each of its other variants (e.g. with
-    the loop identification switched off): every cell where it is worse."""
+    the loop identification switched off): every cell where it is worse, and whether by
+    more than the seeds' spread (the difference of the means above two standard errors,
+    √(se₁² + se₂²)) or within it."""
     main = _main_variant(cells, "improved")
     others = sorted({c.variant for c in cells if c.base == "improved"} - {main})
     if main is None or not others:
@@ -302,21 +310,32 @@ def _variant_check(cells: Sequence[CellStats]) -> list[str]:
             and math.isfinite(by[(c.rig, other, c.cell)].mean)
         ]
         worse = [(c, o) for c, o in pairs if c.mean > o.mean]
+        beyond = [(c, o) for c, o in worse if _beyond_spread(c, o)]
         lines += [
-            f"## {main} against {other}: worse in {len(worse)} of {len(pairs)} cells",
+            f"## {main} against {other}: worse in {len(worse)} of {len(pairs)} cells, "
+            f"{len(beyond)} of them by more than the seeds' spread",
             "",
         ]
         if worse:
             lines += [
-                f"| rig | cell | {main} | {other} | ratio |",
-                "|---|---|---|---|---|",
+                f"| rig | cell | {main} | {other} | ratio | beyond the spread |",
+                "|---|---|---|---|---|---|",
                 *(
-                    f"| {c.rig} | {c.cell} | {_f(c.mean)} | {_f(o.mean)} | {o.mean / c.mean:.2f}× |"
+                    f"| {c.rig} | {c.cell} | {_f(c.mean)} ± {_f(c.sem)} | "
+                    f"{_f(o.mean)} ± {_f(o.sem)} | {o.mean / c.mean:.2f}× | "
+                    f"{'yes' if _beyond_spread(c, o) else 'no'} |"
                     for c, o in worse
                 ),
                 "",
             ]
     return lines
+
+
+def _beyond_spread(a: CellStats, b: CellStats) -> bool:
+    """a's mean error exceeds b's by more than two standard errors of the difference
+    (False when either has a single seed: no spread to compare with)."""
+    se = math.hypot(a.sem, b.sem)
+    return math.isfinite(se) and a.mean - b.mean > 2.0 * se
 
 
 def _ratio_tables(cells: Sequence[CellStats]) -> list[str]:

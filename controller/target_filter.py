@@ -7,7 +7,9 @@ frames, so late or dropped frames are handled by the model instead of being assu
 away; a camera that loses the target leaves its coordinates predicted while the
 others go on fusing their measurements. The paper's B·u term with u = u̇* is
 ill-posed (its input is the state itself), so the process model is driven by white
-noise only.
+noise only. Beside the estimate, the filter tests whether its recent measurements show
+any motion at all (:func:`motion_weight`): a still target's velocity estimate is its
+measurement noise, which a controller should not feed forward.
 """
 
 from __future__ import annotations
@@ -15,12 +17,15 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
+from scipy.special import fdtrc
+from scipy.stats import chi2
 
 from controller.validation import require_numbers
 
@@ -28,6 +33,7 @@ __all__ = [
     "TargetEstimate",
     "TargetFilterConfig",
     "TargetVelocityFilter",
+    "motion_weight",
     "tremor_frequency",
     "tremor_model",
 ]
@@ -130,6 +136,9 @@ class TargetEstimate:
             (zero without a tremor model).
         coasting_s: time since the stalest coordinate's last measurement, s (0 right
             after an update of every coordinate).
+        moving: the evidence that the target moves, in [0, 1] (:func:`motion_weight`
+            of the last :data:`STILL_WINDOW` fully measured frames; 1 until
+            :data:`STILL_MIN_FRAMES` of them are in).
     """
 
     t: float
@@ -140,6 +149,7 @@ class TargetEstimate:
     frames: int
     coasting_s: float
     tremor: FloatArray
+    moving: float = 1.0
 
 
 def _transition(dim_x: int, dt: float) -> FloatArray:
@@ -165,6 +175,61 @@ def tremor_model(
     F = E[2:, 2:].T
     Q = F @ E[:2, 2:]
     return F, 0.5 * (Q + Q.T)
+
+
+STILL_WINDOW = 16  # frames the motion test looks at (0.77 s at 20.8 Hz)
+STILL_MIN_FRAMES = 8  # … and the fewest it decides on
+STILL_QUANTILES = (0.95, 0.999)  # the test's statistic: still below the first, moving above
+
+
+@lru_cache(maxsize=8)
+def _chi2_quantiles(dof: int) -> tuple[float, float]:
+    lo, hi = STILL_QUANTILES
+    return float(chi2.ppf(lo, dof)), float(chi2.ppf(hi, dof))
+
+
+def motion_weight(t: ArrayLike, z: ArrayLike) -> float:
+    """The evidence that a track moves: 0 when its frames are what a still target's
+    noise gives, 1 when they show motion, a smooth step between.
+
+    Each coordinate is fitted by a quadratic in time, z_j ≈ a_j + b_j·τ + c_j·τ²
+    (τ = t − t̄, least squares; the quadratic also sees a reversal within the window),
+    and its motion terms β_j = (b_j, c_j) are tested against zero with the fit's own
+    residual variance s_j² = Σ r² / (m − 3), whatever the noise's level (eq. M1):
+
+        F_j = β_jᵀ (XᵀX) β_j / (2 s_j²)  ~  F(2, m − 3) for a still target,
+
+    X = [τ, τ²] centred. The coordinates' p-values p_j are combined by Fisher's method,
+    D = −2 Σ ln p_j ~ χ² with 2n degrees of freedom (eq. M2), and the weight rises from
+    0 at that χ²'s 95 % quantile to 1 at its 99.9 % quantile (smoothstep, eq. M3).
+
+    Args:
+        t: frame times, shape (m,), s, increasing, m ≥ 4.
+        z: the measured positions, shape (m, n), px.
+    Returns:
+        The weight in [0, 1].
+    Raises:
+        ValueError: fewer than 4 frames, or times that do not increase.
+    """
+    tt = np.asarray(t, dtype=np.float64)
+    zz = np.asarray(z, dtype=np.float64).reshape(len(tt), -1)
+    m, n = zz.shape
+    if m < 4 or not np.all(np.diff(tt) > 0):
+        raise ValueError(f"motion_weight needs ≥ 4 frames at increasing times; got {m}")
+    tau = tt - tt.mean()
+    X = np.column_stack([tau, tau * tau])
+    X -= X.mean(axis=0)  # the intercept is fitted apart: centred regressors
+    zc = zz - zz.mean(axis=0)
+    XtX = X.T @ X
+    beta = np.linalg.solve(XtX, X.T @ zc)  # (2, n)
+    resid = zc - X @ beta
+    s2 = np.maximum(np.sum(resid * resid, axis=0) / (m - 3), 1e-24)
+    f_stat = np.einsum("in,ij,jn->n", beta, XtX, beta) / (2.0 * s2)  # (M1)
+    p = np.maximum(fdtrc(2, m - 3, f_stat), 1e-300)
+    d = float(-2.0 * np.sum(np.log(p)))  # (M2)
+    lo, hi = _chi2_quantiles(2 * n)
+    u = min(1.0, max(0.0, (d - lo) / (hi - lo)))
+    return u * u * (3.0 - 2.0 * u)  # (M3)
 
 
 # the tremor's frequency: a peak this many times the band's median power is clear
@@ -250,6 +315,7 @@ class TargetVelocityFilter:
         self.tremor_hz = self.config.tremor_hz
         self.tremor_px = self._assumed_tremor_px()
         self._history: deque[tuple[float, FloatArray]] = deque(maxlen=TREMOR_WINDOW)
+        self._moving = 1.0  # the motion test's weight (motion_weight)
 
     def _model(self, dt: float) -> tuple[FloatArray, FloatArray]:
         """F and Q for a step of dt (s); the last pair is kept (frames mostly come at the
@@ -284,6 +350,7 @@ class TargetVelocityFilter:
         self._t_measured = None
         self._frames = 0
         self._history.clear()
+        self._moving = 1.0
         self.tremor_hz = self.config.tremor_hz
         self.tremor_px = self._assumed_tremor_px()
         self._model_cache = None
@@ -366,17 +433,26 @@ class TargetVelocityFilter:
             self._frames += 1
         self._X, self._P = X, P
         if z is not None and mask is not None and mask.all():
-            self._follow_tremor(t, z)
+            # the fully measured frames: the motion test's and the tremor's history
+            self._history.append((t, z.copy()))
+            self._test_motion()
+            self._follow_tremor()
         return self.estimate()
 
-    def _follow_tremor(self, t: float, z: FloatArray) -> None:
-        """Keep the fully measured frames; every TREMOR_EVERY of them, move the
-        oscillator to the tremor's frequency (and amplitude) when a clear peak stands
-        out in the band."""
+    def _test_motion(self) -> None:
+        """The motion test on the last STILL_WINDOW fully measured frames."""
+        if len(self._history) < STILL_MIN_FRAMES:
+            self._moving = 1.0
+            return
+        recent = list(self._history)[-STILL_WINDOW:]
+        self._moving = motion_weight([h[0] for h in recent], np.stack([h[1] for h in recent]))
+
+    def _follow_tremor(self) -> None:
+        """Every TREMOR_EVERY fully measured frames, move the oscillator to the tremor's
+        frequency (and amplitude) when a clear peak stands out in the band."""
         band = self.config.tremor_band_hz
         if self.config.tremor_hz <= 0 or band is None:
             return
-        self._history.append((t, z.copy()))
         if len(self._history) < TREMOR_WINDOW // 2 or self._frames % TREMOR_EVERY:
             return
         times = np.array([h[0] for h in self._history])
@@ -417,4 +493,5 @@ class TargetVelocityFilter:
             frames=self._frames,
             coasting_s=t_eval - float(self._t_measured.min()),
             tremor=tremor,
+            moving=self._moving,
         )

@@ -34,11 +34,13 @@ def image_points(s_star: ArrayLike, n_cams: int) -> FloatArray:
 
 @dataclass(frozen=True)
 class TrackedTarget:
-    """The target in every camera [u¹ v¹ u² v² …]: s* (px), ṡ* (px/s), s̈* (px/s²)."""
+    """The target in every camera [u¹ v¹ u² v² …]: s* (px), ṡ* (px/s), s̈* (px/s²), and
+    the evidence that it moves at all, in [0, 1] (the filter's motion test)."""
 
     position: FloatArray
     velocity: FloatArray
     acceleration: FloatArray
+    moving: float = 1.0
 
 
 class MarkerTracker:
@@ -131,7 +133,7 @@ class MarkerTracker:
         if self.mode == "pixels":
             assert self.fixed_s_star is not None
             zero = np.zeros_like(self.fixed_s_star)
-            return TrackedTarget(self.fixed_s_star, zero, zero)
+            return TrackedTarget(self.fixed_s_star, zero, zero, moving=0.0)
         seen = np.repeat([d.ring.uv is not None for d in dets], 2)
         ring = np.concatenate(
             [d.ring.uv if d.ring.uv is not None else np.full(2, np.nan) for d in dets]
@@ -145,4 +147,4 @@ class MarkerTracker:
         # The paper measures s* and estimates only ṡ* (§4); where the ring is hidden the
         # filter's prediction stands in for the measurement.
         position = est.position if self.filtered_target else np.where(seen, ring, est.position)
-        return TrackedTarget(position, est.velocity, est.acceleration)
+        return TrackedTarget(position, est.velocity, est.acceleration, est.moving)

@@ -141,6 +141,10 @@ def test_gain_rule_meets_its_phase_margin_and_slows_down_with_delay() -> None:
         (replace(loop.joints[0], tau_s=0.08),) * 3, 0.03, 0.001, 0.005, identified=True
     )
     assert derive_gains(laggy, PERIOD).k < fast.k
+    # the delay's uncertainty is left to the margin: an identified loop equal to the
+    # assumed one but for its σ gets the assumed loop's gain
+    unsure = replace(loop, joints=(replace(loop.joints[0], delay_sigma_s=0.003),) * 3)
+    assert derive_gains(unsure, PERIOD).k == pytest.approx(fast.k)
     with pytest.raises(ValueError):
         derive_gains(loop, PERIOD, phase_margin_deg=95.0)
 

@@ -349,24 +349,35 @@ def test_report_robustness_matrix_pairs_paper_and_improved():
 def test_report_checks_improved_against_its_other_variants():
     """With improved twice (its own configuration and without the loop identification),
     the matrix still pairs paper with its own configuration, and a section lists every
-    cell where the own configuration is worse than the other variant."""
+    cell where the own configuration is worse than the other variant, saying whether by
+    more than the seeds' spread."""
     from controller.sweep_report import _matrix_table, _variant_check, aggregate
 
-    def row(controller, rig, cell, err, identify=None):
-        return _conveyor_row(controller, rig, cell, err, **{"ctrl.identify": identify})
+    def rows_of(controller, cell, errors, identify=None):
+        return [
+            _conveyor_row(controller, "default", cell, e, **{"ctrl.identify": identify})
+            for e in errors
+        ]
 
     rows = [
-        row("paper", "default", "70 mm/s", 6.0),
-        row("improved", "default", "70 mm/s", 1.0),
-        row("improved", "default", "70 mm/s", 1.2, identify=False),
-        row("paper", "default", "95 mm/s", 8.0),
-        row("improved", "default", "95 mm/s", 2.0),
-        row("improved", "default", "95 mm/s", 1.6, identify=False),
+        *rows_of("paper", "70 mm/s", [6.0, 6.0, 6.0]),
+        *rows_of("improved", "70 mm/s", [1.0, 1.1, 0.9]),
+        *rows_of("improved", "70 mm/s", [1.2, 1.3, 1.1], identify=False),
+        *rows_of("paper", "95 mm/s", [8.0, 8.0, 8.0]),
+        *rows_of("improved", "95 mm/s", [2.0, 2.1, 1.9]),  # worse, beyond the spread
+        *rows_of("improved", "95 mm/s", [1.6, 1.65, 1.55], identify=False),
+        *rows_of("paper", "120 mm/s", [9.0, 9.0, 9.0]),
+        *rows_of("improved", "120 mm/s", [1.0, 1.5, 0.5]),  # worse, within the spread
+        *rows_of("improved", "120 mm/s", [0.9, 1.4, 0.4], identify=False),
     ]
     cells = aggregate(rows)
     assert "| default | 6.00 / 1.00 = 6.0× | 8.00 / 2.00 = 4.0× |" in "\n".join(
         _matrix_table(cells)
     )
     text = "\n".join(_variant_check(cells))
-    assert "## improved against improved identify=False: worse in 1 of 2 cells" in text
-    assert "| default | 95 mm/s | 2.00 | 1.60 | 0.80× |" in text
+    assert (
+        "## improved against improved identify=False: worse in 2 of 3 cells, "
+        "1 of them by more than the seeds' spread" in text
+    )
+    assert "| default | 95 mm/s | 2.00 ± 0.06 | 1.60 ± 0.03 | 0.80× | yes |" in text
+    assert "| default | 120 mm/s | 1.00 ± 0.29 | 0.90 ± 0.29 | 0.90× | no |" in text

@@ -5,7 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from controller.target_filter import TargetFilterConfig, TargetVelocityFilter
+from controller.target_filter import (
+    STILL_MIN_FRAMES,
+    TargetFilterConfig,
+    TargetVelocityFilter,
+    motion_weight,
+)
 
 V_TRUE = np.array([75.0, -20.0, 72.0, -18.0])  # px/s: a 70 mm/s conveyor in the two cameras
 S0 = np.array([250.0, 260.0, 380.0, 255.0])
@@ -275,3 +280,60 @@ def test_the_filter_moves_its_oscillator_to_the_tremor():
     assert belt.tremor_px == 0.01 and belt.tremor_hz == 6.0
     with pytest.raises(ValueError, match="tremor_band_hz"):
         TargetFilterConfig(tremor_hz=6.0, tremor_band_hz=(8.0, 3.0))
+
+
+# --- the motion test --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("noise", [0.01, 0.3])
+def test_motion_weight_of_a_still_target_is_zero_whatever_its_noise(noise):
+    rng = np.random.default_rng(7)
+    t = 0.048 * np.arange(16) + rng.uniform(-0.003, 0.003, 16)
+    weights = [motion_weight(t, S0 + rng.normal(0.0, noise, (16, 4))) for _ in range(400)]
+    print(
+        f"noise {noise} px: mean weight {np.mean(weights):.3f}, > 0.5 in "
+        f"{np.mean(np.array(weights) > 0.5):.3f}"
+    )
+    assert np.mean(weights) < 0.03  # the test's 95 % quantile: ≤ 5 % of windows above it
+    assert np.mean(np.array(weights) > 0.5) < 0.02
+
+
+def test_motion_weight_sees_slow_motion_and_a_reversal_in_its_window():
+    rng = np.random.default_rng(3)
+    t = 0.048 * np.arange(16)
+    slow = S0 + np.outer(t, [3.0, 0.0, 3.0, 0.0]) + rng.normal(0.0, 0.05, (16, 4))
+    assert motion_weight(t, slow) == 1.0  # 3 px/s (~3 mm/s) against 0.05 px of noise
+    # a zig-zag's corner in the middle of the window: no net slope, but motion
+    tc = t - t.mean()
+    corner = S0 + np.outer(np.abs(tc), [40.0, 0.0, 40.0, 0.0]) + rng.normal(0.0, 0.2, (16, 4))
+    line_slope = np.polyfit(tc, corner[:, 0], 1)[0]
+    assert abs(line_slope) < 1.0  # a line fit would call it still
+    assert motion_weight(t, corner) == 1.0
+
+
+def test_motion_weight_refuses_short_or_unordered_windows():
+    with pytest.raises(ValueError, match="4 frames"):
+        motion_weight([0.0, 0.1, 0.2], np.zeros((3, 4)))
+    with pytest.raises(ValueError, match="increasing"):
+        motion_weight([0.0, 0.2, 0.1, 0.3], np.zeros((4, 4)))
+
+
+def test_the_filter_reports_a_still_target_still_and_a_start_within_three_frames():
+    rng = np.random.default_rng(5)
+    filt = TargetVelocityFilter(4, TargetFilterConfig(model="ca", process_noise=3e5))
+    t, est = 0.0, None
+    for i in range(30):
+        t += 0.048
+        est = filt.update(S0 + rng.normal(0.0, 0.05, 4), t)
+        if i < STILL_MIN_FRAMES - 1:
+            assert est.moving == 1.0  # too few frames to tell: the filter's velocity stands
+    assert est.moving < 0.5
+    # the responsive filter's velocity at a still target: noise the gate keeps out
+    print(f"still: |velocity| {np.abs(est.velocity).max():.2f} px/s, moving {est.moving:.2f}")
+    start = t
+    for _ in range(3):  # the target starts at 70 mm/s
+        t += 0.048
+        est = filt.update(S0 + V_TRUE * (t - start) + rng.normal(0.0, 0.05, 4), t)
+    assert est.moving == 1.0
+    filt.reset()
+    assert filt.update(S0, 0.0).moving == 1.0
