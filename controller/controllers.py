@@ -99,13 +99,16 @@ class ControllerConfig:
         predict: act on the error predicted for when the command takes effect: the
             end-effector from the encoders and the commands already sent through the
             servo model (a Smith predictor), the target from its filter.
-        integral: integral action on the (predicted) error, in Cartesian space, held
-            while the planner leads or the command saturates (anti-windup).
+        integral: integral action on the (predicted) error, in Cartesian space,
+            integrating in proportion to the servo's share of the command (not while the
+            planner leads) and held while the command saturates (anti-windup).
         planner: approach and intercept in minimum time under the drives' limits
             (ruckig), blended into camera-space servoing as the error closes.
         phase_margin_deg: the gain rule's phase margin.
-        blend_mm: (below, above): pure servoing below the first error, pure planner
-            above the second, a smooth blend between, mm.
+        blend_mm: (below, above): pure servoing below the first distance, pure planner
+            above the second, a smooth blend between, mm; the distance is the error, or
+            the velocity mismatch the servo would have to take out over k, whichever is
+            larger (``_blend_plan``).
         integral_limit_mm_s: the integral term's bound per axis, mm/s (it may have to
             carry a whole belt's speed when the feed-forward is off).
     """
@@ -132,7 +135,7 @@ class ControllerConfig:
     integral: bool = False
     planner: bool = False
     phase_margin_deg: float = 50.0
-    blend_mm: tuple[float, float] = (5.0, 20.0)
+    blend_mm: tuple[float, float] = (2.0, 20.0)
     integral_limit_mm_s: float = 100.0
 
     def __post_init__(self) -> None:
@@ -482,12 +485,16 @@ class CSMController:
         q_dot = out.q_dot
         weight = 0.0
         if self._planner is not None and out.x_err is not None and out.x_ff is not None:
-            q_dot, weight = self._blend_plan(q_dot, theta_c, omega_c, p_c, out.x_err, out.x_ff)
-        if cfg.integral and weight == 0.0 and not out.saturated and out.x_err is not None:
-            # anti-windup: held while the planner leads the approach or the command
-            # saturates; the integral is for the steady offset
+            q_dot, weight = self._blend_plan(
+                q_dot, theta_c, omega_c, p_c, out.x_err, out.x_ff, out.x_dot
+            )
+        if cfg.integral and weight < 1.0 and not out.saturated and out.x_err is not None:
+            # anti-windup: the integral is for the steady offset; it integrates in
+            # proportion to the servo's share of the command (not while the planner
+            # leads the approach) and is held while the command saturates
             bound = cfg.integral_limit_mm_s / max(self.k_i, 1e-9)
-            self._z = np.clip(self._z + out.x_err * self.period_s, -bound, bound)
+            step = (1.0 - weight) * out.x_err * self.period_s
+            self._z = np.clip(self._z + step, -bound, bound)
         if (
             cfg.stiction_compensation > 0
             and not out.converged
@@ -509,11 +516,23 @@ class CSMController:
         p_c: FloatArray,
         x_err: FloatArray,
         x_ff: FloatArray,
+        x_servo: FloatArray,
     ) -> tuple[FloatArray, float]:
-        """Blend the intercept plan's speeds into the servo's by the error's size:
-        returns (q̇, the plan's weight in [0, 1])."""
+        """Blend the intercept plan's speeds into the servo's by how far the state is
+        from what the servo alone would command: returns (q̇, the plan's weight in
+        [0, 1]).
+
+        The servo commands the Cartesian velocity ``x_servo`` (k·x_err, the target's
+        feed-forward ``x_ff`` and the integral); a platform moving at v (its predicted
+        velocity J·ω) differs from it by v − x_servo, which the servo alone would have
+        to take out at once, through the drives' lag and acceleration limit — an
+        overshoot: an error of |v − x_servo| / k in the servo's own terms. The blend's
+        distance is the larger of that and |x_err|, so the planner keeps the
+        deceleration of a fast approach even once the predicted error has closed."""
         lo, hi = self.config.blend_mm
-        distance = float(np.linalg.norm(x_err))
+        v_ee = np.linalg.solve(inverse_jacobian(theta_c, p_c, self.geom), omega_c)
+        mismatch = float(np.linalg.norm(v_ee - x_servo)) / self.k
+        distance = max(float(np.linalg.norm(x_err)), mismatch)
         if distance <= lo or self._planner is None:
             self.last_plan = None
             return q_servo, 0.0

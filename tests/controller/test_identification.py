@@ -221,7 +221,8 @@ def test_integral_action_removes_the_steady_offset_on_a_constant_belt(
 ) -> None:
     """A proportional law leaves Δv / k behind a constant-velocity target when the
     feed-forward is off by Δv — here by the whole belt speed (Kalman feed-forward off,
-    20 mm/s: the offset stays below the planner's 5 mm blend, where the integral acts);
+    20 mm/s: an offset of ~2.5 mm, where the planner's blend has nearly let go and the
+    integral acts in proportion to the servo's share);
     the integral action takes it away."""
     config, robot, samples = laggy_preplan
     with_integral = _belt_offset(config, robot, samples, "")
