@@ -99,9 +99,9 @@ class ControllerConfig:
         predict: act on the error predicted for when the command takes effect: the
             end-effector from the encoders and the commands already sent through the
             servo model (a Smith predictor), the target from its filter.
-        integral: integral action on the (predicted) error, in Cartesian space,
-            integrating in proportion to the servo's share of the command (not while the
-            planner leads) and held while the command saturates (anti-windup).
+        integral: integral action on the (predicted) error, in Cartesian space, held
+            while the planner has a share of the command or the command saturates
+            (anti-windup).
         planner: approach and intercept in minimum time under the drives' limits
             (ruckig), blended into camera-space servoing as the error closes.
         phase_margin_deg: the gain rule's phase margin.
@@ -488,13 +488,13 @@ class CSMController:
             q_dot, weight = self._blend_plan(
                 q_dot, theta_c, omega_c, p_c, out.x_err, out.x_ff, out.x_dot
             )
-        if cfg.integral and weight < 1.0 and not out.saturated and out.x_err is not None:
-            # anti-windup: the integral is for the steady offset; it integrates in
-            # proportion to the servo's share of the command (not while the planner
-            # leads the approach) and is held while the command saturates
+        if cfg.integral and weight == 0.0 and not out.saturated and out.x_err is not None:
+            # anti-windup: held while the planner has any share of the command (the
+            # approach: integrating its tail wound up an overshoot, 0.70 → 0.80 mm at
+            # 120 mm/s when weighted by the servo's share) or the command saturates;
+            # the integral is for the steady offset
             bound = cfg.integral_limit_mm_s / max(self.k_i, 1e-9)
-            step = (1.0 - weight) * out.x_err * self.period_s
-            self._z = np.clip(self._z + step, -bound, bound)
+            self._z = np.clip(self._z + out.x_err * self.period_s, -bound, bound)
         if (
             cfg.stiction_compensation > 0
             and not out.converged

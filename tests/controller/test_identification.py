@@ -182,10 +182,10 @@ def _belt_offset(config: object, robot: object, samples: PreplanSamples, ablatio
     from controller.sim.scenes import ConveyorScene
 
     cfg = config  # a RigConfig
-    scene = ConveyorScene(speed=20.0, ripple=0.0, x_start=-100.0, x_end=100.0)
+    scene = ConveyorScene(speed=10.0, ripple=0.0, x_start=-50.0, x_end=50.0)
     rig = SimRig(cfg, true_robot=robot, noise_seed=21, scene=scene)  # type: ignore[arg-type]
     spec = TrialSpec(
-        "improved", "conveyor", 21, 0.0, "own", kalman=False, speed=20.0, ablation=ablation
+        "improved", "conveyor", 21, 0.0, "own", kalman=False, speed=10.0, ablation=ablation
     )
     ctrl = make_controller(
         spec,
@@ -221,12 +221,12 @@ def test_integral_action_removes_the_steady_offset_on_a_constant_belt(
 ) -> None:
     """A proportional law leaves Δv / k behind a constant-velocity target when the
     feed-forward is off by Δv — here by the whole belt speed (Kalman feed-forward off,
-    20 mm/s: an offset of ~2.5 mm, where the planner's blend has nearly let go and the
-    integral acts in proportion to the servo's share);
+    10 mm/s: the offset, ~1.2 mm, stays below the planner's 2 mm blend, where the integral
+    acts; a larger one is the planner's);
     the integral action takes it away."""
     config, robot, samples = laggy_preplan
     with_integral = _belt_offset(config, robot, samples, "")
     without = _belt_offset(config, robot, samples, "no integral action")
     print(f"steady along-belt offset: {with_integral:+.3f} mm with, {without:+.3f} mm without")
-    assert abs(without) > 1.5  # ≈ v / k
+    assert abs(without) > 0.8  # ≈ v / k
     assert abs(with_integral) < 0.2 * abs(without)
