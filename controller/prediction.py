@@ -19,7 +19,6 @@ they do, and the servo would correct an error that is not there.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 
@@ -67,27 +66,39 @@ def advance_joints(
     """
     if t1 < t0 - 1e-12:
         raise ValueError(f"advance_joints goes forward only: {t0} → {t1}")
-    th, om = np.array(theta, dtype=np.float64), np.array(omega, dtype=np.float64)
-    cuts = [t0] + [t for t, _ in schedule if t0 < t < t1] + [t1]
-    for ta, tb in itertools.pairwise(cuts):
-        c = np.clip(command_at(schedule, ta), -max_speed, max_speed)
-        th, om = _servo_step(th, om, c, tb - ta, tau_s, max_accel)
-    return th, om
+    th = [float(v) for v in theta]
+    om = [float(v) for v in omega]
+    # the command acting at t0, then each later one in turn (plain floats: three joints
+    # and a handful of segments, where numpy's per-call cost would dominate)
+    active = [0.0, 0.0, 0.0]
+    later: list[tuple[float, FloatArray]] = []
+    for t_eff, cmd in schedule:
+        if t_eff <= t0 + 1e-12:
+            active = [float(v) for v in cmd]
+        elif t_eff < t1:
+            later.append((t_eff, cmd))
+    ta = t0
+    for tb, nxt in [*later, (t1, None)]:
+        for i in range(3):
+            c = min(max(active[i], -max_speed), max_speed)
+            th[i], om[i] = _servo_step(th[i], om[i], c, tb - ta, tau_s, max_accel)
+        if nxt is not None:
+            active = [float(v) for v in nxt]
+        ta = tb
+    return np.array(th), np.array(om)
 
 
-def _servo_step(
-    th: FloatArray, om: FloatArray, c: FloatArray, dt: float, tau: float, a: float
-) -> tuple[FloatArray, FloatArray]:
-    """(θ, ω) after dt (s) of the command c held (each shape (3,)): eqs (P1), (P2)."""
-    t_lin = np.zeros_like(om)
+def _servo_step(th: float, om: float, c: float, dt: float, tau: float, a: float) -> tuple[float, float]:
+    """One joint's (θ, ω) after dt (s) of the command c held: eqs (P1), (P2)."""
+    t_lin = 0.0
     if math.isfinite(a):
         gap = c - om
-        t_lin = np.clip((np.abs(gap) - a * tau) / a, 0.0, dt)
-        step = np.sign(gap) * a * t_lin
-        th = th + (om + 0.5 * step) * t_lin  # (P1)
-        om = om + step
+        t_lin = min(max((abs(gap) - a * tau) / a, 0.0), dt)
+        step = math.copysign(a * t_lin, gap)
+        th += (om + 0.5 * step) * t_lin  # (P1)
+        om += step
     rest = dt - t_lin
-    decay = np.exp(-rest / tau)
-    th = th + c * rest + (om - c) * tau * (1.0 - decay)  # (P2)
+    decay = math.exp(-rest / tau)
+    th += c * rest + (om - c) * tau * (1.0 - decay)  # (P2)
     om = c + (om - c) * decay
     return th, om

@@ -216,15 +216,16 @@ def motion_weight(t: ArrayLike, z: ArrayLike) -> float:
     m, n = zz.shape
     if m < 4 or not np.all(np.diff(tt) > 0):
         raise ValueError(f"motion_weight needs ≥ 4 frames at increasing times; got {m}")
-    tau = tt - tt.mean()
-    X = np.column_stack([tau, tau * tau])
-    X -= X.mean(axis=0)  # the intercept is fitted apart: centred regressors
+    X = np.empty((m, 2))
+    X[:, 0] = tt - tt.mean()
+    X[:, 1] = X[:, 0] * X[:, 0]
+    X[:, 1] -= X[:, 1].mean()  # the intercept is fitted apart: centred regressors
     zc = zz - zz.mean(axis=0)
-    XtX = X.T @ X
-    beta = np.linalg.solve(XtX, X.T @ zc)  # (2, n)
-    resid = zc - X @ beta
-    s2 = np.maximum(np.sum(resid * resid, axis=0) / (m - 3), 1e-24)
-    f_stat = np.einsum("in,ij,jn->n", beta, XtX, beta) / (2.0 * s2)  # (M1)
+    XtZ = X.T @ zc  # (2, n)
+    beta = np.linalg.solve(X.T @ X, XtZ)  # (2, n)
+    explained = np.sum(beta * XtZ, axis=0)  # β_jᵀ (XᵀX) β_j
+    s2 = np.maximum(np.sum(zc * zc, axis=0) - explained, 1e-24) / (m - 3)
+    f_stat = explained / (2.0 * s2)  # (M1)
     p = np.maximum(fdtrc(2, m - 3, f_stat), 1e-300)
     d = float(-2.0 * np.sum(np.log(p)))  # (M2)
     lo, hi = _chi2_quantiles(2 * n)
