@@ -88,7 +88,9 @@ def advance_joints(
     return np.array(th), np.array(om)
 
 
-def _servo_step(th: float, om: float, c: float, dt: float, tau: float, a: float) -> tuple[float, float]:
+def _servo_step(
+    th: float, om: float, c: float, dt: float, tau: float, a: float
+) -> tuple[float, float]:
     """One joint's (θ, ω) after dt (s) of the command c held: eqs (P1), (P2)."""
     t_lin = 0.0
     if math.isfinite(a):
