@@ -74,7 +74,7 @@ def _simulated_world(args: argparse.Namespace) -> tuple[str, dict[str, Any] | No
 def _reach(args: argparse.Namespace) -> int:
     """Print the lower bound on each conveyor cell's score (controller.reach)."""
     from controller.experiments import profile_config, with_overrides
-    from controller.reach import scored_rms_bound
+    from controller.reach import best_open_loop_rms, scored_rms_bound
     from controller.sim.scenes import ConveyorScene
 
     try:
@@ -96,11 +96,15 @@ def _reach(args: argparse.Namespace) -> int:
         f"{limits.max_joint_accel:g} rad/s², servo τ {1e3 * config.dynamics.tau_s:.0f} ms; "
         f"dead time {1e3 * dead_s:.0f} ms; from home"
     )
-    print("conveyor speed  lower bound on the RMS over the scored half (any controller)")
+    header = "conveyor speed  lower bound on the RMS over the scored half (any controller)"
+    if args.open_loop:
+        header += "  |  best open-loop commands, the belt known in advance"
+    print(header)
     for speed in speeds:
         scene = ConveyorScene(speed=speed)
         n = int(scene.duration_s / config.period_s) + 1
-        times = config.period_s * np.arange(n)[n // 2 :]
+        cycles = config.period_s * np.arange(n)
+        times = cycles[n // 2 :]
         bound = scored_rms_bound(
             times,
             scene.target_at(times),
@@ -110,7 +114,20 @@ def _reach(args: argparse.Namespace) -> int:
             dead_s,
             config.dynamics.tau_s,
         )
-        print(f"{speed:7.0f} mm/s  {bound:6.2f} mm")
+        line = f"{speed:7.0f} mm/s  {bound:6.2f} mm"
+        if args.open_loop:
+            best = best_open_loop_rms(
+                cycles,
+                scene.target_at(cycles),
+                config.home(),
+                limits,
+                config.nominal,
+                dead_s,
+                config.dynamics.tau_s,
+                scored_from=n // 2,
+            )
+            line += f"  |  {best:6.2f} mm"
+        print(line)
     return 0
 
 
@@ -635,6 +652,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     reach.add_argument("--rig", metavar="FILE.toml", help="a simulated rig file")
     reach.add_argument("--profile", choices=("paper", "fast"), default="paper")
     reach.add_argument("--speeds", default="70,95,120", help="belt speeds, mm/s")
+    reach.add_argument(
+        "--open-loop",
+        action="store_true",
+        help="also find the best per-cycle joint commands knowing the belt in advance "
+        "(an achievable score: the optimum lies between the two; ~1 min a speed)",
+    )
     reach.set_defaults(func=_reach)
     dxl_bench = sub.add_parser(
         "bench-dynamixel", help="measure the Dynamixel bus time per cycle", add_help=False

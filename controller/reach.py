@@ -14,6 +14,13 @@ arrive with the target's speed only make it farther), so the RMS of those distan
 over a protocol's scored window bounds its score from below. ``csm-console reach``
 prints it for a rig's conveyor cells: a cell whose bound is above a fifth of the
 paper's method's score cannot be won by 5× by any controller.
+
+From the other side, :func:`best_open_loop_rms` finds a score that *can* be reached: the
+best sequence of per-cycle joint commands, knowing the target's whole path in advance,
+through the same servo model (:func:`controller.prediction.servo_step`), optimised by
+bounded quasi-Newton (L-BFGS-B) from two starts. It is an achievable score for a
+controller with perfect knowledge (no vision, no noise, the nominal kinematics), so the
+optimum lies between the two: how much a real controller's approach leaves on the table.
 """
 
 from __future__ import annotations
@@ -24,10 +31,17 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
 
-from controller.kinematics import DeltaGeometry, forward_kinematics, inverse_kinematics
+from controller.kinematics import (
+    DeltaGeometry,
+    forward_kinematics,
+    forward_kinematics_batch,
+    inverse_kinematics,
+    inverse_kinematics_batch,
+)
 from controller.limits import DriveLimits
+from controller.prediction import servo_step
 
-__all__ = ["bang_bang_reach", "closest_reachable_mm", "scored_rms_bound"]
+__all__ = ["bang_bang_reach", "best_open_loop_rms", "closest_reachable_mm", "scored_rms_bound"]
 
 FloatArray = NDArray[np.float64]
 
@@ -104,3 +118,80 @@ def scored_rms_bound(
         for tt, p in zip(t, P, strict=True)
     ]
     return float(np.sqrt(np.mean(np.square(d))))
+
+
+def _open_loop_angles(
+    commands: FloatArray,
+    times: FloatArray,
+    theta0: FloatArray,
+    dead_s: float,
+    tau_s: float,
+    max_accel: float,
+) -> FloatArray:
+    """Joint angles at ``times`` (shape (m,), s) from rest at ``theta0`` when the command
+    of cycle k (``commands[k]``, shape (m, 3), rad/s) acts from times[k] + dead_s."""
+    th, om = [float(v) for v in theta0], [0.0, 0.0, 0.0]
+    active, t, nxt = [0.0, 0.0, 0.0], 0.0, 0
+    out = np.empty((len(times), 3))
+    for k, tk in enumerate(times):
+        # the commands that start acting before this sample, in turn
+        while nxt < len(times) and times[nxt] + dead_s <= tk:
+            te = times[nxt] + dead_s
+            for j in range(3):
+                th[j], om[j] = servo_step(th[j], om[j], active[j], te - t, tau_s, max_accel)
+            active, t, nxt = [float(v) for v in commands[nxt]], te, nxt + 1
+        for j in range(3):
+            th[j], om[j] = servo_step(th[j], om[j], active[j], tk - t, tau_s, max_accel)
+        t = tk
+        out[k] = th
+    return out
+
+
+def best_open_loop_rms(
+    times_s: ArrayLike,
+    targets_mm: ArrayLike,
+    start_mm: ArrayLike,
+    limits: DriveLimits,
+    geom: DeltaGeometry,
+    dead_s: float,
+    tau_s: float,
+    *,
+    scored_from: int,
+    max_iter: int = 300,
+) -> float:
+    """The best RMS error, mm, over the cycles ``scored_from`` on, that per-cycle joint
+    commands (within the speed limit, held a cycle, acting ``dead_s`` after their cycle)
+    reach through the servo model of time constant ``tau_s`` (s) and the acceleration
+    limit, starting at rest at ``start_mm`` (shape (3,), mm), against the target at
+    ``targets_mm`` (shape (m, 3), mm) at ``times_s`` (shape (m,), s, the cycles) — known
+    in advance. Starts: the target's joint speeds (a direct chase) and rest; the better
+    local optimum is returned, so the true optimum is at most this."""
+    t = np.asarray(times_s, dtype=np.float64)
+    P = np.asarray(targets_mm, dtype=np.float64).reshape(len(t), 3)
+    theta0 = inverse_kinematics(np.asarray(start_mm, dtype=np.float64), geom)
+    v, a = limits.max_joint_speed, limits.max_joint_accel
+    scored = slice(scored_from, len(t))
+
+    def cost(x: FloatArray) -> float:
+        theta = _open_loop_angles(x.reshape(len(t), 3), t, theta0, dead_s, tau_s, a)
+        try:
+            d = forward_kinematics_batch(theta[scored], geom) - P[scored]
+        except ValueError:  # outside the model's assembly
+            return 1e12
+        return float(np.mean(np.sum(d * d, axis=1)))
+
+    goal = inverse_kinematics_batch(P, geom)
+    chase = np.clip(np.gradient(goal, t, axis=0), -v, v)
+    span = max(float(t[scored_from] - t[0]), 1e-9)
+    chase[:scored_from] = np.clip((goal[scored_from] - theta0) / span, -v, v)
+    best = math.inf
+    for start in (chase, np.zeros_like(chase)):
+        result = minimize(
+            cost,
+            start.ravel(),
+            method="L-BFGS-B",
+            bounds=[(-v, v)] * start.size,
+            options={"maxiter": max_iter, "maxfun": 10**6},
+        )
+        best = min(best, float(result.fun))
+    return math.sqrt(max(best, 0.0))

@@ -53,6 +53,11 @@ def test_reach_command_prints_the_slow_servo_bound(capsys):
     assert bounds[70.0] == 0.0 and bounds[120.0] > 5.0
     assert main(["reach", "--speeds", "120"]) == 0
     assert "  0.00 mm" in capsys.readouterr().out
+    # with the open-loop optimum beside it (~30 s): between the bound and a few mm
+    assert main(["reach", "--rig", str(rig), "--speeds", "95", "--open-loop"]) == 0
+    row = next(ln for ln in capsys.readouterr().out.splitlines() if "mm/s " in ln)
+    bound, best = float(row.split()[2]), float(row.split()[5])
+    assert bound == 0.0 and 0.0 < best < 2.0
     assert main(["reach", "--speeds", "fast"]) == 2
     assert main(["reach", "--speeds", "-5"]) == 2
     assert "positive" in capsys.readouterr().err
@@ -67,3 +72,25 @@ def test_the_servo_lag_is_the_drive_models_flow():
         d += dt * w
     assert bang_bang_reach(0.35, LIMITS, dead_s=0.05, tau_s=tau) == pytest.approx(d, rel=1e-3)
     assert bang_bang_reach(0.35, LIMITS, 0.05, tau) < bang_bang_reach(0.35, LIMITS, 0.05)
+
+
+def test_best_open_loop_lies_above_the_bound_and_reaches_a_target_in_range():
+    """A feasible trajectory's score can never beat the lower bound; for a target the
+    drives reach before the scored cycles, the optimiser gets there."""
+    from controller.reach import best_open_loop_rms
+
+    theta0 = np.array([0.3, 0.3, 0.3])
+    start = forward_kinematics(theta0, GEOM)
+    times = 0.05 * np.arange(16)
+    target = np.tile(start + [0.0, 0.0, -60.0], (16, 1))
+    for scored_from in (8, 2):  # from 0.4 s (in reach) and from 0.1 s (not yet)
+        bound = scored_rms_bound(
+            times[scored_from:], target[scored_from:], start, LIMITS, GEOM, dead_s=0.05
+        )
+        best = best_open_loop_rms(
+            times, target, start, LIMITS, GEOM, 0.05, 0.04, scored_from=scored_from, max_iter=60
+        )
+        print(f"scored from {times[scored_from]:.2f} s: bound {bound:.2f}, best {best:.2f} mm")
+        assert best >= bound - 1e-6
+        assert best < (0.5 if scored_from == 8 else bound + 20.0)
+    assert bound > 5.0  # the second case does bound something
