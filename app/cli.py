@@ -72,7 +72,8 @@ def _simulated_world(args: argparse.Namespace) -> tuple[str, dict[str, Any] | No
 
 
 def _reach(args: argparse.Namespace) -> int:
-    """Print the lower bound on each conveyor cell's score (controller.reach)."""
+    """Print the lower bound on each conveyor cell's score and, with ``--open-loop``, the
+    best open-loop trajectory's (controller.reach)."""
     from controller.experiments import profile_config, with_overrides
     from controller.reach import best_open_loop_rms, scored_rms_bound
     from controller.sim.scenes import ConveyorScene

@@ -180,12 +180,18 @@ def best_open_loop_rms(
             return 1e12
         return float(np.mean(np.sum(d * d, axis=1)))
 
-    goal = inverse_kinematics_batch(P, geom)
-    chase = np.clip(np.gradient(goal, t, axis=0), -v, v)
-    span = max(float(t[scored_from] - t[0]), 1e-9)
-    chase[:scored_from] = np.clip((goal[scored_from] - theta0) / span, -v, v)
+    starts = [np.zeros((len(t), 3))]
+    try:
+        goal = inverse_kinematics_batch(P, geom)
+    except ValueError:  # a target out of the model's reach somewhere: start at rest only
+        pass
+    else:
+        chase = np.clip(np.gradient(goal, t, axis=0), -v, v)
+        span = max(float(t[scored_from] - t[0]), 1e-9)
+        chase[:scored_from] = np.clip((goal[scored_from] - theta0) / span, -v, v)
+        starts.insert(0, chase)
     best = math.inf
-    for start in (chase, np.zeros_like(chase)):
+    for start in starts:
         result = minimize(
             cost,
             start.ravel(),

@@ -94,3 +94,9 @@ def test_best_open_loop_lies_above_the_bound_and_reaches_a_target_in_range():
         assert best >= bound - 1e-6
         assert best < (0.5 if scored_from == 8 else bound + 20.0)
     assert bound > 5.0  # the second case does bound something
+    # a target out of the model's reach: no chase to start from, still a finite score
+    away = np.tile(start + [0.0, 0.0, -2000.0], (16, 1))
+    far = best_open_loop_rms(
+        times, away, start, LIMITS, GEOM, 0.05, 0.04, scored_from=8, max_iter=5
+    )
+    assert 1000.0 < far < 2000.0
