@@ -83,11 +83,6 @@ class ControllerConfig:
             most this long.
         filtered_target: servo onto the filter's position estimate instead of the
             measured ring (the paper uses the measurement and filters only ṡ*).
-        still_gate: feed the target's velocity (and acceleration) forward in proportion
-            to the filter's evidence that the target moves at all
-            (:func:`controller.target_filter.motion_weight`): a still target's velocity
-            estimate is only its noise, which the arm would follow (~0.1 mm of jitter
-            with the responsive constant-acceleration filter).
         moving_threshold_px_s: target image speed above which the state is "tracking".
         detector: marker detector settings.
         identify: use the loop identified by the pre-plan (delay, lag, limits, camera
@@ -126,7 +121,6 @@ class ControllerConfig:
     feedforward_lead_s: float = 0.0
     target_coast_s: float = 0.5
     filtered_target: bool = False
-    still_gate: bool = False
     moving_threshold_px_s: float = 5.0
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     identify: bool = False
@@ -184,11 +178,16 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         ),
         # a responsive constant-acceleration filter for the hand's motion, with its
         # tremor modelled apart (docs/math.md §5) and servoed past, not chased
+        # with its motion test: a still target's velocity (noise, ~0.1 mm of jitter with
+        # this responsive filter) is not fed forward
         target_filter=TargetFilterConfig(
-            model="ca", process_noise=3e5, tremor_hz=6.0, tremor_band_hz=(3.0, 10.0)
+            model="ca",
+            process_noise=3e5,
+            tremor_hz=6.0,
+            tremor_band_hz=(3.0, 10.0),
+            motion_test=True,
         ),
         filtered_target=True,
-        still_gate=True,
         feedforward_lead_s=0.07,
         refit_px=10.0,
         identify=True,
@@ -356,11 +355,12 @@ class CSMController:
             target = self.tracker.target(dets, t_frame)
             s_star = velocity = accel = None
             if target is not None:
-                gate = target.moving if self.config.still_gate else 1.0
+                # fed forward in proportion to the filter's evidence that the target
+                # moves at all (1 without its motion test)
                 s_star, velocity, accel = (
                     target.position,
-                    gate * target.velocity,
-                    gate * target.acceleration,
+                    target.moving * target.velocity,
+                    target.moving * target.acceleration,
                 )
             if s_star is not None:
                 self._Ps = tuple(

@@ -174,7 +174,9 @@ ABLATIONS: dict[str, Callable[[ControllerConfig], ControllerConfig]] = {
     "no tremor model": lambda c: replace(
         c, target_filter=replace(c.target_filter, tremor_hz=0.0), filtered_target=False
     ),
-    "no still-target gate": lambda c: replace(c, still_gate=False),
+    "no still-target gate": lambda c: replace(
+        c, target_filter=replace(c.target_filter, motion_test=False)
+    ),
     "re-fit at every move": lambda c: replace(c, refit_px=0.0),
     "unweighted fit (eq 14)": lambda c: replace(c, weighted=False),
     "loop not identified": lambda c: replace(c, identify=False),

@@ -69,6 +69,10 @@ class TargetFilterConfig:
             ``tremor_px``: a belt does not tremble), then moves the oscillator to the
             peak's frequency at ``tremor_px``; ``tremor_hz`` is where it starts.
             None: the tremor is always there, at ``tremor_hz``.
+        motion_test: test the last :data:`STILL_WINDOW` fully measured frames for any
+            motion at all (:func:`motion_weight`), reported as the estimate's
+            ``moving``; off, ``moving`` stays 1. A still target's velocity estimate is
+            only its noise, which a controller should not feed forward.
     """
 
     model: MotionModel = "cv"
@@ -81,6 +85,7 @@ class TargetFilterConfig:
     tremor_damping: float = 0.02
     tremor_px: float = 1.0
     tremor_band_hz: tuple[float, float] | None = None
+    motion_test: bool = False
 
     def __post_init__(self) -> None:
         if self.model not in ("cv", "ca"):
@@ -138,7 +143,7 @@ class TargetEstimate:
             after an update of every coordinate).
         moving: the evidence that the target moves, in [0, 1] (:func:`motion_weight`
             of the last :data:`STILL_WINDOW` fully measured frames; 1 until
-            :data:`STILL_MIN_FRAMES` of them are in).
+            :data:`STILL_MIN_FRAMES` of them are in, and without ``motion_test``).
     """
 
     t: float
@@ -434,9 +439,12 @@ class TargetVelocityFilter:
             self._frames += 1
         self._X, self._P = X, P
         if z is not None and mask is not None and mask.all():
-            # the fully measured frames: the motion test's and the tremor's history
-            self._history.append((t, z.copy()))
-            self._test_motion()
+            cfg = self.config
+            if cfg.motion_test or (cfg.tremor_hz > 0 and cfg.tremor_band_hz is not None):
+                # the fully measured frames: the motion test's and the tremor's history
+                self._history.append((t, z.copy()))
+            if cfg.motion_test:
+                self._test_motion()
             self._follow_tremor()
         return self.estimate()
 

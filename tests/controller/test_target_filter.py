@@ -320,7 +320,8 @@ def test_motion_weight_refuses_short_or_unordered_windows():
 
 def test_the_filter_reports_a_still_target_still_and_a_start_within_three_frames():
     rng = np.random.default_rng(5)
-    filt = TargetVelocityFilter(4, TargetFilterConfig(model="ca", process_noise=3e5))
+    config = TargetFilterConfig(model="ca", process_noise=3e5, motion_test=True)
+    filt = TargetVelocityFilter(4, config)
     t, est = 0.0, None
     for i in range(30):
         t += 0.048
