@@ -25,7 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Schedule", "advance_joints", "command_at", "servo_step"]
+__all__ = ["Schedule", "advance_joints", "command_at"]
 
 FloatArray = NDArray[np.float64]
 # (time the command acts, s; joint speeds, shape (3,), rad/s), in time order
@@ -81,14 +81,14 @@ def advance_joints(
     for tb, nxt in [*later, (t1, None)]:
         for i in range(3):
             c = min(max(active[i], -max_speed), max_speed)
-            th[i], om[i] = servo_step(th[i], om[i], c, tb - ta, tau_s, max_accel)
+            th[i], om[i] = _servo_step(th[i], om[i], c, tb - ta, tau_s, max_accel)
         if nxt is not None:
             active = [float(v) for v in nxt]
         ta = tb
     return np.array(th), np.array(om)
 
 
-def servo_step(
+def _servo_step(
     th: float, om: float, c: float, dt: float, tau: float, a: float
 ) -> tuple[float, float]:
     """One joint's (θ, rad; ω, rad/s) after dt (s) of the command c (rad/s, within the

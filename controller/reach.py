@@ -17,7 +17,7 @@ paper's method's score cannot be won by 5× by any controller.
 
 From the other side, :func:`best_open_loop_rms` finds a score that *can* be reached: the
 best sequence of per-cycle joint commands, knowing the target's whole path in advance,
-through the same servo model (:func:`controller.prediction.servo_step`), optimised by
+through the same servo model (:func:`controller.prediction.advance_joints`), optimised by
 bounded quasi-Newton (L-BFGS-B) from two starts. It is an achievable score for a
 controller with perfect knowledge (no vision, no noise, the nominal kinematics), so the
 optimum lies between the two: how much a real controller's approach leaves on the table.
@@ -25,6 +25,7 @@ optimum lies between the two: how much a real controller's approach leaves on th
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -39,7 +40,7 @@ from controller.kinematics import (
     inverse_kinematics_batch,
 )
 from controller.limits import DriveLimits
-from controller.prediction import servo_step
+from controller.prediction import advance_joints
 
 __all__ = ["bang_bang_reach", "best_open_loop_rms", "closest_reachable_mm", "scored_rms_bound"]
 
@@ -126,23 +127,30 @@ def _open_loop_angles(
     theta0: FloatArray,
     dead_s: float,
     tau_s: float,
-    max_accel: float,
+    limits: DriveLimits,
 ) -> FloatArray:
     """Joint angles at ``times`` (shape (m,), s) from rest at ``theta0`` when the command
-    of cycle k (``commands[k]``, shape (m, 3), rad/s) acts from times[k] + dead_s."""
-    th, om = [float(v) for v in theta0], [0.0, 0.0, 0.0]
-    active, t, nxt = [0.0, 0.0, 0.0], 0.0, 0
+    of cycle k (``commands[k]``, shape (m, 3), rad/s) acts from times[k] + dead_s: the
+    Smith predictor's :func:`controller.prediction.advance_joints`, sample to sample,
+    each step given only the commands that act in it."""
+    acts = times + dead_s
+    schedule = list(zip(acts, commands, strict=True))
+    th, om = np.asarray(theta0, dtype=np.float64), np.zeros(3)
     out = np.empty((len(times), 3))
-    for k, tk in enumerate(times):
-        # the commands that start acting before this sample, in turn
-        while nxt < len(times) and times[nxt] + dead_s <= tk:
-            te = times[nxt] + dead_s
-            for j in range(3):
-                th[j], om[j] = servo_step(th[j], om[j], active[j], te - t, tau_s, max_accel)
-            active, t, nxt = [float(v) for v in commands[nxt]], te, nxt + 1
-        for j in range(3):
-            th[j], om[j] = servo_step(th[j], om[j], active[j], tk - t, tau_s, max_accel)
-        t = tk
+    out[0] = th
+    for k in range(1, len(times)):
+        lo = max(0, bisect.bisect_right(acts, times[k - 1] + 1e-12) - 1)
+        hi = bisect.bisect_left(acts, times[k])
+        th, om = advance_joints(
+            th,
+            om,
+            times[k - 1],
+            times[k],
+            schedule[lo:hi],
+            tau_s,
+            limits.max_joint_speed,
+            limits.max_joint_accel,
+        )
         out[k] = th
     return out
 
@@ -169,11 +177,11 @@ def best_open_loop_rms(
     t = np.asarray(times_s, dtype=np.float64)
     P = np.asarray(targets_mm, dtype=np.float64).reshape(len(t), 3)
     theta0 = inverse_kinematics(np.asarray(start_mm, dtype=np.float64), geom)
-    v, a = limits.max_joint_speed, limits.max_joint_accel
+    v = limits.max_joint_speed
     scored = slice(scored_from, len(t))
 
     def cost(x: FloatArray) -> float:
-        theta = _open_loop_angles(x.reshape(len(t), 3), t, theta0, dead_s, tau_s, a)
+        theta = _open_loop_angles(x.reshape(len(t), 3), t, theta0, dead_s, tau_s, limits)
         try:
             d = forward_kinematics_batch(theta[scored], geom) - P[scored]
         except ValueError:  # outside the model's assembly
