@@ -136,6 +136,12 @@ class DetectorConfig:
                 f"ring_consistency_px must be positive; got {self.ring_consistency_px}"
             )
 
+    @property
+    def marker_level(self) -> float:
+        """The lowest grey level that counts as a marker: the fixed threshold, or the
+        background plus the minimum contrast (the floor under Otsu's threshold)."""
+        return self.threshold if self.threshold is not None else self.background + self.min_contrast
+
 
 class MarkerStatus(enum.Enum):
     """How a marker was found in a frame."""

@@ -299,8 +299,8 @@ class MarkerDetector:
             _, binary = cv2.threshold(roi, threshold, 255, cv2.THRESH_BINARY)
         elif cfg.threshold is None:
             threshold, binary = cv2.threshold(roi, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-            if threshold < cfg.background + cfg.min_contrast:
-                threshold = cfg.background + cfg.min_contrast
+            if threshold < cfg.marker_level:
+                threshold = cfg.marker_level
                 _, binary = cv2.threshold(roi, threshold, 255, cv2.THRESH_BINARY)
         else:
             threshold = cfg.threshold
@@ -440,15 +440,10 @@ class MarkerDetector:
         if near is not None:
             around &= ~near
         level = np.float32(background)
-        if np.count_nonzero(around) >= 8:
-            cfg = self.config
-            marker = (
-                cfg.threshold if cfg.threshold is not None else cfg.background + cfg.min_contrast
-            )
-            if float(np.max(raw[around])) < marker:  # all background (or a hole's)
-                level = np.float32(np.median(raw[around]))
+        if np.count_nonzero(around) >= 8 and float(np.max(raw[around])) < self.config.marker_level:
+            level = np.float32(np.median(raw[around]))  # all background (or a hole's)
         weights = np.where(region, np.maximum(raw - level, np.float32(0.0)), np.float32(0.0))
-        m = cv2.moments(weights.astype(np.float32))
+        m = cv2.moments(weights)
         if not m["m00"] > 0.0:
             return None
         centre = (m["m10"] / m["m00"] + bx, m["m01"] / m["m00"] + by)
