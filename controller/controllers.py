@@ -31,7 +31,7 @@ from controller.control_law import ControlLawConfig, compute_joint_velocity, sat
 from controller.cycle import CycleResult, LoopState
 from controller.gains import LoopGains, derive_gains, integral_gain
 from controller.identification import LoopModel, assumed_loop
-from controller.intercept import InterceptPlanner, JointLimits
+from controller.intercept import InterceptPlanner, JointLimits, Landing
 from controller.kinematics import (
     DeltaGeometry,
     forward_kinematics,
@@ -99,6 +99,9 @@ class ControllerConfig:
             (anti-windup).
         planner: approach and intercept in minimum time under the drives' limits
             (ruckig), blended into camera-space servoing as the error closes.
+        landing_holds: the planner's last holds come from the servo's own model of a
+            hold once the target's state can be reached within this many of them
+            (:class:`controller.intercept.Landing`); 0 = ruckig's plan to the end.
         phase_margin_deg: the gain rule's phase margin.
         blend_mm: (below, above): pure servoing below the first distance, pure planner
             above the second, a smooth blend between, mm; the distance is the error, or
@@ -131,8 +134,13 @@ class ControllerConfig:
     phase_margin_deg: float = 50.0
     blend_mm: tuple[float, float] = (2.0, 20.0)
     integral_limit_mm_s: float = 100.0
+    landing_holds: int = 4
 
     def __post_init__(self) -> None:
+        if self.landing_holds == 1 or self.landing_holds < 0:
+            raise ValueError(
+                f"ControllerConfig.landing_holds must be 0 (off) or ≥ 2; got {self.landing_holds}"
+            )
         if not (0 <= self.blend_mm[0] < self.blend_mm[1]):
             raise ValueError(f"ControllerConfig.blend_mm must be (low, high); got {self.blend_mm}")
         if not 0 < self.phase_margin_deg < 90:
@@ -264,7 +272,12 @@ class CSMController:
             self.gains.max_accel,
             self.gains.max_jerk,
         )
-        self._planner = InterceptPlanner() if config.planner else None
+        landing = (
+            Landing(self.loop.tau_s, period_s, config.landing_holds)
+            if config.landing_holds
+            else None
+        )
+        self._planner = InterceptPlanner(landing) if config.planner else None
         self._encoders: deque[tuple[float, FloatArray]] = deque(maxlen=8)
         self._schedule: deque[tuple[float, FloatArray]] = deque(maxlen=8)
         self._omega = np.zeros(3)  # the servo model's joint speeds at _t_model

@@ -185,6 +185,7 @@ ABLATIONS: dict[str, Callable[[ControllerConfig], ControllerConfig]] = {
     ),
     "no latency prediction": lambda c: replace(c, predict=False),
     "no integral action": lambda c: replace(c, integral=False),
+    "no landing (ruckig to the end)": lambda c: replace(c, landing_holds=0),
     "no intercept planner": lambda c: replace(c, planner=False),
 }
 
