@@ -66,7 +66,7 @@ class InterceptPlan:
         duration_s: time to the meeting point, s.
         meeting_mm: where the platform meets the target, shape (3,), mm, base frame.
         landing: the commands are the landing's (:class:`Landing`; ``duration_s`` is then
-            its horizon, the latest it lands), not ruckig's.
+            the holds until its planned gaps have closed), not ruckig's.
     """
 
     q_dot: FloatArray
@@ -76,6 +76,7 @@ class InterceptPlan:
 
 
 _EFFORT_S = 0.01  # λ of eq (L3), s
+LANDED_RAD = 1e-4  # a planned angle gap this small has landed (~0.02 mm at the platform)
 
 
 class Landing:
@@ -128,7 +129,7 @@ class Landing:
         goal_speed: FloatArray,
         max_speed: float,
         max_accel: float,
-    ) -> FloatArray | None:
+    ) -> tuple[FloatArray, int] | None:
         """The first command of the landing, or None if a joint cannot land within the
         horizon under the limits.
 
@@ -138,11 +139,13 @@ class Landing:
             goal_speed: the target's joint speeds ω_g, shape (3,), rad/s.
             max_speed, max_accel: the planner's limits, rad/s and rad/s².
         Returns:
-            the joint commands c, shape (3,), rad/s.
+            (the joint commands c, shape (3,), rad/s; the holds after which the planned
+            angle gaps stay below ``LANDED_RAD``, at most the horizon).
         """
         n = self.holds
         step = max_accel * self.tau_s  # |c − ω| ≤ a τ
         out = np.empty(3)
+        landed = 0
         for j in range(3):
             x0 = np.array([gap_rad[j], speed_gap[j]])
             speed0 = self._speed_free @ x0
@@ -162,7 +165,10 @@ class Landing:
             if flag != 1:
                 return None
             out[j] = u[0] + goal_speed[j]
-        return out
+            gaps = self._gap @ u + self._gap_free @ x0  # (L2), after holds 1..n
+            open_ = np.flatnonzero(np.abs(gaps) > LANDED_RAD)
+            landed = max(landed, int(open_[-1]) + 1 if open_.size else 0)
+        return out, landed
 
 
 class InterceptPlanner:
@@ -209,17 +215,18 @@ class InterceptPlanner:
             theta_goal = inverse_kinematics(target_mm, geom)
             omega_goal = inverse_jacobian(theta_goal, target_mm, geom) @ target_velocity_mm_s
             if float(np.abs(omega_goal).max()) < limits.max_speed:
-                c = self.landing.command(
+                landing = self.landing.command(
                     theta - theta_goal,
                     omega - omega_goal,
                     omega_goal,
                     limits.max_speed,
                     limits.max_accel,
                 )
-                if c is not None:
-                    horizon = self.landing.holds * self.landing.period_s
-                    meeting = target_mm + target_velocity_mm_s * horizon
-                    return InterceptPlan(c, horizon, meeting, landing=True)
+                if landing is not None:
+                    c, holds = landing
+                    duration = holds * self.landing.period_s
+                    meeting = target_mm + target_velocity_mm_s * duration
+                    return InterceptPlan(c, duration, meeting, landing=True)
         inp, traj = self.inp, self.traj
         inp.current_position = [float(v) for v in theta]
         inp.current_velocity = [float(v) for v in omega]

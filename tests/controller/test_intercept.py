@@ -25,8 +25,10 @@ def _land(gap: np.ndarray, speed_gap: np.ndarray, goal_speed: np.ndarray, holds:
     gaps, holds_seen = [], []
     for k in range(holds + 3):
         t = k * T
-        c = landing.command(theta - goal_speed * t, omega - goal_speed, goal_speed, SPEED, ACCEL)
-        assert c is not None, f"the landing became infeasible at hold {k}"
+        plan = landing.command(theta - goal_speed * t, omega - goal_speed, goal_speed, SPEED, ACCEL)
+        assert plan is not None, f"the landing became infeasible at hold {k}"
+        c, landed = plan
+        assert 0 <= landed <= holds
         holds_seen.append((c, omega.copy()))
         theta, omega = advance_joints(theta, omega, t, t + T, [(t, c)], TAU, 10.0, ACCEL)
         gaps.append((theta - goal_speed * (t + T), omega - goal_speed))
@@ -67,7 +69,7 @@ def test_a_gap_the_limits_cannot_close_in_time_is_left_to_ruckig() -> None:
     near = planner.plan(
         theta_goal + 0.002, omega_goal, np.zeros(3), target, velocity, geom, limits, TAU
     )
-    assert near.landing and near.duration_s == pytest.approx(4 * T)
+    assert near.landing and 0 < near.duration_s <= 4 * T + 1e-12
     start = inverse_kinematics(np.array([-80.0, 40.0, -380.0]), geom)
     away = planner.plan(start, np.zeros(3), np.zeros(3), target, velocity, geom, limits, TAU)
     assert not away.landing and away.duration_s > 4 * T
