@@ -143,6 +143,11 @@ class Landing:
             angle gaps stay below ``LANDED_RAD``, at most the horizon).
         """
         n = self.holds
+        # no joint closes its gap faster than v_max + |ω_g|: skip the programs that
+        # cannot be feasible (most cycles of a long approach)
+        reach = n * self.period_s * (max_speed + np.abs(goal_speed))
+        if bool(np.any(np.abs(gap_rad) > reach)):
+            return None
         step = max_accel * self.tau_s  # |c − ω| ≤ a τ
         out = np.empty(3)
         landed = 0
@@ -211,22 +216,19 @@ class InterceptPlanner:
         Raises:
             ValueError: the meeting point is out of reach (IK), or ruckig fails.
         """
-        if self.landing is not None:
-            theta_goal = inverse_kinematics(target_mm, geom)
-            omega_goal = inverse_jacobian(theta_goal, target_mm, geom) @ target_velocity_mm_s
-            if float(np.abs(omega_goal).max()) < limits.max_speed:
-                landing = self.landing.command(
-                    theta - theta_goal,
-                    omega - omega_goal,
-                    omega_goal,
-                    limits.max_speed,
-                    limits.max_accel,
-                )
-                if landing is not None:
-                    c, holds = landing
-                    duration = holds * self.landing.period_s
-                    meeting = target_mm + target_velocity_mm_s * duration
-                    return InterceptPlan(c, duration, meeting, landing=True)
+        # the target's joint state when the command acts: the landing's goal, and the
+        # ruckig plan's first pass (a meeting time of zero)
+        theta_now = inverse_kinematics(target_mm, geom)
+        omega_now = inverse_jacobian(theta_now, target_mm, geom) @ target_velocity_mm_s
+        if self.landing is not None and float(np.abs(omega_now).max()) < limits.max_speed:
+            landing = self.landing.command(
+                theta - theta_now, omega - omega_now, omega_now, limits.max_speed, limits.max_accel
+            )
+            if landing is not None:
+                c, holds = landing
+                duration = holds * self.landing.period_s
+                meeting = target_mm + target_velocity_mm_s * duration
+                return InterceptPlan(c, duration, meeting, landing=True)
         inp, traj = self.inp, self.traj
         inp.current_position = [float(v) for v in theta]
         inp.current_velocity = [float(v) for v in omega]
@@ -239,10 +241,13 @@ class InterceptPlanner:
         inp.target_acceleration = [0.0, 0.0, 0.0]
         duration = 0.0
         meeting = np.asarray(target_mm, dtype=np.float64)
-        for _ in range(passes):
+        for k in range(passes):
             meeting = target_mm + target_velocity_mm_s * duration
-            theta_goal = inverse_kinematics(meeting, geom)
-            omega_goal = inverse_jacobian(theta_goal, meeting, geom) @ target_velocity_mm_s
+            if k == 0:
+                theta_goal, omega_goal = theta_now, omega_now
+            else:
+                theta_goal = inverse_kinematics(meeting, geom)
+                omega_goal = inverse_jacobian(theta_goal, meeting, geom) @ target_velocity_mm_s
             omega_goal = np.clip(omega_goal, -0.95 * limits.max_speed, 0.95 * limits.max_speed)
             inp.target_position = [float(v) for v in theta_goal]
             inp.target_velocity = [float(v) for v in omega_goal]
