@@ -497,9 +497,10 @@ class CSMController:
         )
         q_dot = out.q_dot
         weight = 0.0
+        moving = float(np.abs(s_star_dot).max()) > cfg.moving_threshold_px_s
         if self._planner is not None and out.x_err is not None and out.x_ff is not None:
             q_dot, weight = self._blend_plan(
-                q_dot, theta_c, omega_c, p_c, out.x_err, out.x_ff, out.x_dot
+                q_dot, theta_c, omega_c, p_c, out.x_err, out.x_ff, out.x_dot, moving
             )
         if cfg.integral and weight == 0.0 and not out.saturated and out.x_err is not None:
             # anti-windup: held while the planner has any share of the command (the
@@ -515,7 +516,7 @@ class CSMController:
         ):
             small = (np.abs(q_dot) > 0) & (np.abs(q_dot) < cfg.stiction_compensation)
             q_dot = np.where(small, np.sign(q_dot) * cfg.stiction_compensation, q_dot)
-        if float(np.abs(s_star_dot).max()) > cfg.moving_threshold_px_s:
+        if moving:
             return q_dot, LoopState.TRACKING, "following the moving target", s_star_dot
         if out.converged:
             return q_dot, LoopState.HOLDING, "within the convergence threshold", s_star_dot
@@ -530,10 +531,14 @@ class CSMController:
         x_err: FloatArray,
         x_ff: FloatArray,
         x_servo: FloatArray,
+        moving: bool,
     ) -> tuple[FloatArray, float]:
         """Blend the intercept plan's speeds into the servo's by how far the state is
         from what the servo alone would command: returns (q̇, the plan's weight in
-        [0, 1]).
+        [0, 1]). The landing commands the last holds only to a ``moving`` target: it
+        is there to meet a target's speed, and a still one is better approached by
+        ruckig's jerk-limited end (the step test's overshoot: 1.5 mm, against 1.9 mm
+        with the landing, which commits to the identified delay).
 
         The servo commands the Cartesian velocity ``x_servo`` (k·x_err, the target's
         feed-forward ``x_ff`` and the integral); a platform moving at v (its predicted
@@ -559,7 +564,15 @@ class CSMController:
         lead = self.loop.tau_s + self.period_s
         try:
             plan = self._planner.plan(
-                theta_c, omega_c, accel, p_c + x_err, x_ff, self.geom, self._limits, lead
+                theta_c,
+                omega_c,
+                accel,
+                p_c + x_err,
+                x_ff,
+                self.geom,
+                self._limits,
+                lead,
+                land=moving,
             )
         except ValueError:  # the meeting point is out of reach: servo only
             self.last_plan = None

@@ -201,6 +201,7 @@ class InterceptPlanner:
         lead_s: float,
         *,
         passes: int = 3,
+        land: bool = True,
     ) -> InterceptPlan:
         """Plan the intercept (see the module's docstring).
 
@@ -213,6 +214,7 @@ class InterceptPlanner:
             geom: the nominal model.
             limits: the planner's limits.
             lead_s: how far into the plan to read the commanded speed, s (the servo lag).
+            land: let the landing (if the planner has one) command the last holds.
         Raises:
             ValueError: the meeting point is out of reach (IK), or ruckig fails.
         """
@@ -220,13 +222,14 @@ class InterceptPlanner:
         # ruckig plan's first pass (a meeting time of zero)
         theta_now = inverse_kinematics(target_mm, geom)
         omega_now = inverse_jacobian(theta_now, target_mm, geom) @ target_velocity_mm_s
-        if self.landing is not None and float(np.abs(omega_now).max()) < limits.max_speed:
-            landing = self.landing.command(
+        landing_model = self.landing if land else None
+        if landing_model is not None and float(np.abs(omega_now).max()) < limits.max_speed:
+            landing = landing_model.command(
                 theta - theta_now, omega - omega_now, omega_now, limits.max_speed, limits.max_accel
             )
             if landing is not None:
                 c, holds = landing
-                duration = holds * self.landing.period_s
+                duration = holds * landing_model.period_s
                 meeting = target_mm + target_velocity_mm_s * duration
                 return InterceptPlan(c, duration, meeting, landing=True)
         inp, traj = self.inp, self.traj

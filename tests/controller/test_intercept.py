@@ -70,6 +70,11 @@ def test_a_gap_the_limits_cannot_close_in_time_is_left_to_ruckig() -> None:
         theta_goal + 0.002, omega_goal, np.zeros(3), target, velocity, geom, limits, TAU
     )
     assert near.landing and 0 < near.duration_s <= 4 * T + 1e-12
+    # a still target (the controller's call) is left to ruckig's jerk-limited end
+    still = planner.plan(
+        theta_goal + 0.002, omega_goal, np.zeros(3), target, velocity, geom, limits, TAU, land=False
+    )
+    assert not still.landing
     start = inverse_kinematics(np.array([-80.0, 40.0, -380.0]), geom)
     away = planner.plan(start, np.zeros(3), np.zeros(3), target, velocity, geom, limits, TAU)
     assert not away.landing and away.duration_s > 4 * T
