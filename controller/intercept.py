@@ -76,7 +76,7 @@ class InterceptPlan:
 
 
 _EFFORT_S = 0.01  # λ of eq (L3), s
-LANDED_RAD = 1e-4  # a planned angle gap this small has landed (~0.02 mm at the platform)
+LANDED_RAD = 1e-3  # a planned angle gap this small has landed (~0.2 mm at the platform)
 
 
 class Landing:
