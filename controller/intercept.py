@@ -170,7 +170,9 @@ class Landing:
             if flag != 1:
                 return None
             out[j] = u[0] + goal_speed[j]
-            gaps = self._gap @ u + self._gap_free @ x0  # (L2), after holds 1..n
+            # (L2): the angle gap now and after holds 1..n; landed after the last hold
+            # that leaves it open
+            gaps = np.concatenate([[gap_rad[j]], self._gap @ u + self._gap_free @ x0])
             open_ = np.flatnonzero(np.abs(gaps) > LANDED_RAD)
             landed = max(landed, int(open_[-1]) + 1 if open_.size else 0)
         return out, landed
