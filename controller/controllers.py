@@ -283,8 +283,9 @@ class CSMController:
         self._omega = np.zeros(3)  # the servo model's joint speeds at _t_model
         self._t_model: float | None = None
         self._z = np.zeros(3)  # integral of J_csm⁺ e, mm·s
-        # the latest intercept plan: (time it acts, s; meeting time, s; meeting point, mm)
-        self.last_plan: tuple[float, float, FloatArray] | None = None
+        # the latest intercept plan: (time it acts, s; meeting time, s; meeting point, mm;
+        # whether the landing made it)
+        self.last_plan: tuple[float, float, FloatArray, bool] | None = None
 
     # --- operator actions ---------------------------------------------------------------
     def track_marker(self) -> None:
@@ -577,7 +578,7 @@ class CSMController:
         except ValueError:  # the meeting point is out of reach: servo only
             self.last_plan = None
             return q_servo, 0.0
-        self.last_plan = (t_act, t_act + plan.duration_s, plan.meeting_mm)
+        self.last_plan = (t_act, t_act + plan.duration_s, plan.meeting_mm, plan.landing)
         q_dot, _ = saturate(
             weight * plan.q_dot + (1.0 - weight) * q_servo, self._law.max_joint_speed
         )

@@ -91,7 +91,8 @@ class TrialResult:
         CPU time (not inflated by preemption);
         states: loop state per cycle; metrics: the protocol's score.
         plan_meet_t: when the controller's intercept plan of that cycle meets the target,
-            s (NaN when none); plan_meet_mm: where, shape (n, 3), mm (nominal frame).
+            s (NaN when none); plan_meet_mm: where, shape (n, 3), mm (nominal frame);
+            plan_landing: whether that plan was the landing's (shape (n,), bool).
     """
 
     spec: TrialSpec
@@ -109,6 +110,7 @@ class TrialResult:
     metrics: dict[str, float] = field(default_factory=dict)
     plan_meet_t: FloatArray | None = None
     plan_meet_mm: FloatArray | None = None
+    plan_landing: NDArray[np.bool_] | None = None
 
 
 def static_targets(geom: DeltaGeometry, n: int, seed: int, margin_mm: float = 15.0) -> FloatArray:
@@ -298,7 +300,18 @@ def run_trial(
     monitor = TrialMonitor(spec.protocol, max_s)
     rec: dict[str, list[object]] = {
         k: []
-        for k in ("e_vec", "ms", "cpu_ms", "state", "ee", "target", "q_dot", "plan_t", "plan_mm")
+        for k in (
+            "e_vec",
+            "ms",
+            "cpu_ms",
+            "state",
+            "ee",
+            "target",
+            "q_dot",
+            "plan_t",
+            "plan_mm",
+            "plan_landing",
+        )
     }
     n_coords = 2 * len(rig.cameras)
     t_mid = 0.5 * rig_config.exposure_s
@@ -317,6 +330,7 @@ def run_trial(
         plan = controller.last_plan if isinstance(controller, CSMController) else None
         rec["plan_t"].append(plan[1] if plan is not None else math.nan)
         rec["plan_mm"].append(plan[2] if plan is not None else np.full(3, math.nan))
+        rec["plan_landing"].append(plan is not None and plan[3])
 
     def should_stop(t: float, last: CycleResult | None) -> bool:
         if last is not None and last.state is LoopState.FAULT:
@@ -347,6 +361,7 @@ def run_trial(
         q_dot=np.asarray(rec["q_dot"], float),
         plan_meet_t=np.asarray(rec["plan_t"], float),
         plan_meet_mm=np.asarray(rec["plan_mm"], float),
+        plan_landing=np.asarray(rec["plan_landing"], bool),
     )
     result.metrics = monitor.score(scene.moving_s)
     return result

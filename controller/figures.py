@@ -117,7 +117,8 @@ def _freehand(trials: Sequence[TrialResult], path: Path, title: str) -> None:
 def _intercept(r: TrialResult, path: Path) -> None:
     """The approach to a moving target beside the intercept the planner predicted:
     the paths in x–z with the predicted meeting points, and the predicted meeting time
-    cycle by cycle against the time the error first fell below 5 mm."""
+    cycle by cycle (ruckig's, or when the landing plans its gaps closed) against the
+    time the error first fell below 5 mm."""
     assert r.plan_meet_t is not None and r.plan_meet_mm is not None
     fig, (ax_p, ax_t) = plt.subplots(1, 2, figsize=(12, 4.8))
     ax_p.plot(r.target_mm[:, 0], r.target_mm[:, 2], label="target (belt)", lw=1.5)
@@ -142,7 +143,26 @@ def _intercept(r: TrialResult, path: Path) -> None:
     ax_p.set_title(f"Approach at {r.spec.speed:g} mm/s (RMS {r.metrics['rms_mm']:.2f} mm)")
     reached = np.flatnonzero(r.true_err_mm < 5.0)
     if ok.any():
-        ax_t.plot(r.t[ok], r.plan_meet_t[ok], "o-", ms=3, label="planned meeting time")
+        ax_t.plot(r.t[ok], r.plan_meet_t[ok], "-", color="C0", lw=1, alpha=0.5)
+        landing = ok & (r.plan_landing if r.plan_landing is not None else False)
+        ruckig = ok & ~landing
+        ax_t.plot(
+            r.t[ruckig],
+            r.plan_meet_t[ruckig],
+            "o",
+            color="C0",
+            ms=4,
+            label="planned meeting time (ruckig)",
+        )
+        if landing.any():
+            ax_t.plot(
+                r.t[landing],
+                r.plan_meet_t[landing],
+                "s",
+                color="C2",
+                ms=4,
+                label="landing: planned gaps closed by",
+            )
     if reached.size:
         ax_t.axhline(r.t[reached[0]], color="C3", ls="--", label="error < 5 mm (actual)")
     ax_t.set_xlabel("cycle time (s)")
