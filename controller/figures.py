@@ -145,24 +145,12 @@ def _intercept(r: TrialResult, path: Path) -> None:
     if ok.any():
         ax_t.plot(r.t[ok], r.plan_meet_t[ok], "-", color="C0", lw=1, alpha=0.5)
         landing = ok & (r.plan_landing if r.plan_landing is not None else False)
-        ruckig = ok & ~landing
-        ax_t.plot(
-            r.t[ruckig],
-            r.plan_meet_t[ruckig],
-            "o",
-            color="C0",
-            ms=4,
-            label="planned meeting time (ruckig)",
-        )
-        if landing.any():
-            ax_t.plot(
-                r.t[landing],
-                r.plan_meet_t[landing],
-                "s",
-                color="C2",
-                ms=4,
-                label="landing: planned gaps closed by",
-            )
+        for which, marker, color, label in (
+            (ok & ~landing, "o", "C0", "planned meeting time (ruckig)"),
+            (landing, "s", "C2", "landing: planned gaps closed by"),
+        ):
+            if which.any():
+                ax_t.plot(r.t[which], r.plan_meet_t[which], marker, color=color, ms=4, label=label)
     if reached.size:
         ax_t.axhline(r.t[reached[0]], color="C3", ls="--", label="error < 5 mm (actual)")
     ax_t.set_xlabel("cycle time (s)")
