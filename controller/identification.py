@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
 
 from controller.camera_space import project
 from controller.kinematics import DeltaGeometry, forward_kinematics_batch
@@ -230,18 +231,20 @@ def simulate_joints(
     tau_s: ArrayLike,
     max_speed: ArrayLike,
     max_accel: ArrayLike,
-    *,
-    dt: float = 1e-3,
 ) -> FloatArray:
     """Joint angle change (from the first output time) of candidate servo models.
+
+    The model's exact solution (:mod:`controller.prediction`, eqs P1–P2) from event to
+    event — a command starting to act (t_cmd + delay) or an output time — for all
+    candidates at once (the Smith predictor's :func:`controller.prediction.advance_joints`
+    solves the same equations for one model in plain floats).
 
     Args:
         t_cmd: the cycles' encoder-latch times, shape (n,), s (increasing).
         cmd: the command computed in each cycle, shape (n,), rad/s.
-        t_out: times to report, shape (m,), s, within [t_cmd[0], t_cmd[-1]].
+        t_out: times to report, shape (m,), s, increasing, within [t_cmd[0], t_cmd[-1]].
         delay_s, tau_s, max_speed, max_accel: candidate parameters, broadcastable to one
-            shape (c,) — each candidate is simulated independently.
-        dt: integration step, s.
+            shape (c,) — each candidate is simulated independently (max_accel may be inf).
     Returns:
         Shape (c, m), rad: θ(t_out) − θ(t_out[0]) for each candidate, starting at rest.
     """
@@ -254,25 +257,40 @@ def simulate_joints(
             for x in (delay_s, tau_s, max_speed, max_accel)
         )
     )
-    t0 = float(t_out_[0])
-    grid = np.arange(t0, float(t_out_[-1]) + dt, dt)
-    omega = np.zeros(d.shape)
-    theta = np.zeros(d.shape)
-    out = np.empty((d.shape[0], t_out_.shape[0]))
-    j = 0
-    for t in grid:
-        while j < t_out_.shape[0] and t_out_[j] <= t + 1e-12:
-            out[:, j] = theta
-            j += 1
-        idx = np.searchsorted(t_cmd_, t - d, side="right") - 1
-        c = np.where(idx >= 0, cmd_[np.clip(idx, 0, None)], 0.0)
-        c = np.clip(c, -vmax, vmax)
-        accel = np.clip((c - omega) / tau, -amax, amax)
-        omega = omega + accel * dt
-        theta = theta + omega * dt
-    while j < t_out_.shape[0]:
-        out[:, j] = theta
-        j += 1
+    n_c, n, m = d.shape[0], t_cmd_.shape[0], t_out_.shape[0]
+    # each candidate's events in time order: command k acts from t_cmd[k] + d (kind k),
+    # output j is read at t_out[j] (kind −1 − j); θ is continuous, so ties need no rule
+    times = np.concatenate([t_cmd_[None, :] + d[:, None], np.broadcast_to(t_out_, (n_c, m))], 1)
+    kinds = np.concatenate([np.arange(n), -1 - np.arange(m)])
+    order = np.argsort(times, axis=1, kind="stable")
+    times = np.take_along_axis(times, order, axis=1)
+    kinds = kinds[order]
+    finite = np.isfinite(amax)
+    a = np.where(finite, amax, 1.0)
+    rows = np.arange(n_c)
+    omega = np.zeros(n_c)
+    theta = np.zeros(n_c)
+    active = np.zeros(n_c)
+    t_prev = np.full(n_c, float(t_out_[0]))  # at rest until the first output time
+    out = np.empty((n_c, m))
+    for e in range(n + m):
+        te, kind = times[:, e], kinds[:, e]
+        dt = np.maximum(te - t_prev, 0.0)
+        t_prev = np.maximum(t_prev, te)
+        c = np.clip(active, -vmax, vmax)
+        gap = c - omega
+        t_lin = np.where(finite, np.clip((np.abs(gap) - a * tau) / a, 0.0, dt), 0.0)
+        step = np.sign(gap) * a * t_lin
+        theta = theta + (omega + 0.5 * step) * t_lin  # (P1)
+        omega = omega + step
+        rest = dt - t_lin
+        decay = np.exp(-rest / tau)
+        theta = theta + c * rest + (omega - c) * tau * (1.0 - decay)  # (P2)
+        omega = c + (omega - c) * decay
+        is_cmd = kind >= 0
+        active = np.where(is_cmd, cmd_[np.where(is_cmd, kind, 0)], active)
+        reading = ~is_cmd
+        out[rows[reading], -1 - kind[reading]] = theta[reading]
     return out
 
 
@@ -334,8 +352,8 @@ def fit_joint(
     sim = simulate_joints(t_[lin], c[lin], t_[lin], D, TAU, inf, inf)
     sse = np.sum((sim - y[lin][None, :]) ** 2, axis=1).reshape(d_grid.size, tau_grid.size)
     i, k = np.unravel_index(int(np.argmin(sse)), sse.shape)
-    d_hat, _ = _parabola_min(d_grid, sse[:, k], int(i))
-    tau_hat, _ = _parabola_min(tau_grid, sse[i, :], int(k))
+    d_hat = _parabola_min(d_grid, sse[:, k], int(i))[0]
+    tau_hat = _parabola_min(tau_grid, sse[i, :], int(k))[0]
 
     # 2. speed and acceleration limits on the full-speed steps
     full = slice(max(0, split - 1), len(c))
@@ -346,44 +364,96 @@ def fit_joint(
     sim = simulate_joints(t_[full], c[full], t_[full], d_hat, tau_hat, V, A)
     sse2 = np.sum((sim - yf[None, :]) ** 2, axis=1).reshape(speed_grid.size, accel_grid.size)
     iv, ia = np.unravel_index(int(np.argmin(sse2)), sse2.shape)
-    n_full = len(c) - full.start
     speed_limited = bool(speed_grid[iv] < 0.97 * peak)
-    if speed_limited:
-        v_hat, v_curv = _parabola_min(speed_grid, sse2[:, ia], int(iv))
-        v_sig = _sigma(v_curv, float(sse2[iv, ia]), n_full, 0.2 * peak)
-    else:
-        v_hat, v_sig = peak, 0.0
+    v_hat = _parabola_min(speed_grid, sse2[:, ia], int(iv))[0] if speed_limited else peak
     # the acceleration the unlimited lag would need on a full step: peak / τ
     accel_limited = bool(accel_grid[ia] < 0.9 * peak / tau_hat)
     if accel_limited:
-        log_a, a_curv = _parabola_min(np.log(accel_grid), sse2[iv, :], int(ia))
-        a_hat = math.exp(log_a)
-        a_sig = a_hat * _sigma(a_curv, float(sse2[iv, ia]), n_full, 0.5)
+        a_hat = math.exp(_parabola_min(np.log(accel_grid), sse2[iv, :], int(ia))[0])
     else:
-        a_hat, a_sig = peak / tau_hat, 0.0
+        a_hat = peak / tau_hat
     # 3. delay and lag again, on every step with those limits: where the acceleration
     # limit holds the speed rises at a_max whatever τ, which pins the delay
     sim = simulate_joints(t_, c, t_, D, TAU, speed_grid[iv], accel_grid[ia])
     sse3 = np.sum((sim - y[None, :]) ** 2, axis=1).reshape(d_grid.size, tau_grid.size)
     i, k = np.unravel_index(int(np.argmin(sse3)), sse3.shape)
     d1, tau1 = d_hat, tau_hat
-    d_hat, d_curv = _parabola_min(d_grid, sse3[:, k], int(i))
-    tau_hat, tau_curv = _parabola_min(tau_grid, sse3[i, :], int(k))
+    d_hat = _parabola_min(d_grid, sse3[:, k], int(i))[0]
+    tau_hat = _parabola_min(tau_grid, sse3[i, :], int(k))[0]
+    # 4. all of them at once by least squares from there: the grids' steps (12 % in a)
+    # and the stages' fixed values bias each parameter a little; σ from the covariance
+    bounds = {
+        "d": (0.0, float(d_grid[-1])),
+        "tau": (float(tau_grid[0]), float(tau_grid[-1])),
+        "v": (float(speed_grid[0]), float(speed_grid[-1])),
+        "a": (float(accel_grid[0]), float(accel_grid[-1])),
+    }
+    start = {"d": max(0.0, d_hat), "tau": tau_hat, "v": v_hat, "a": a_hat}
+    free = ["d", "tau"] + ["v"] * speed_limited + ["a"] * accel_limited
+    est, sig = _refine(t_, c, y, start, free, bounds)
     # the noise's share and the model's: how far the small steps alone put them
-    d_sig = math.hypot(_sigma(d_curv, float(sse3[i, k]), len(c), period_s), d1 - d_hat)
-    tau_sig = math.hypot(_sigma(tau_curv, float(sse3[i, k]), len(c), tau_hat), tau1 - tau_hat)
+    d_sig = math.hypot(sig["d"], d1 - est["d"])
+    tau_sig = math.hypot(sig["tau"], tau1 - est["tau"])
     return JointModel(
-        delay_s=max(0.0, d_hat),
+        delay_s=est["d"],
         delay_sigma_s=d_sig,
-        tau_s=tau_hat,
+        tau_s=est["tau"],
         tau_sigma_s=tau_sig,
-        max_speed=v_hat,
-        max_speed_sigma=v_sig,
-        max_accel=a_hat,
-        max_accel_sigma=a_sig,
+        max_speed=est["v"],
+        max_speed_sigma=sig.get("v", 0.0),
+        max_accel=est["a"],
+        max_accel_sigma=sig.get("a", 0.0),
         speed_limited=speed_limited,
         accel_limited=accel_limited,
     )
+
+
+def _refine(
+    t: FloatArray,
+    c: FloatArray,
+    y: FloatArray,
+    start: dict[str, float],
+    free: list[str],
+    bounds: dict[str, tuple[float, float]],
+) -> tuple[dict[str, float], dict[str, float]]:
+    """Least-squares fit of the servo model's ``free`` parameters (of d, tau, v, a: s,
+    s, rad/s, rad/s²) to the angle changes y (shape (n,), rad) from ``start``, within
+    ``bounds``. Returns (estimates, 1-σ of the free ones from s²(JᵀJ)⁻¹)."""
+
+    def model(ps: FloatArray) -> FloatArray:
+        """Angle changes of candidate parameter rows ps (shape (k, len(free)))."""
+        full = {name: np.full(ps.shape[0], start[name]) for name in start}
+        for j, name in enumerate(free):
+            full[name] = ps[:, j]
+        return simulate_joints(t, c, t, full["d"], full["tau"], full["v"], full["a"])
+
+    lo = np.array([bounds[n][0] for n in free])
+    hi = np.array([bounds[n][1] for n in free])
+    h = (
+        1e-6
+        * np.maximum(hi - lo, 1.0)
+        * np.array([1e-1 if n in ("d", "tau") else 1.0 for n in free])
+    )
+
+    def jac(p: FloatArray) -> FloatArray:
+        """Central differences, every perturbed model in one batch."""
+        steps = np.diag(h)
+        rows = model(np.concatenate([p + steps, p - steps]))
+        out: FloatArray = ((rows[: len(p)] - rows[len(p) :]) / (2.0 * h[:, None])).T
+        return out
+
+    p0 = np.clip([start[n] for n in free], lo, hi)
+    fit = least_squares(lambda p: model(p[None, :])[0] - y, p0, jac=jac, bounds=(lo, hi))
+    est = dict(start)
+    est.update({name: float(v) for name, v in zip(free, fit.x, strict=True)})
+    dof = max(len(y) - len(free), 1)
+    s2 = 2.0 * float(fit.cost) / dof
+    try:
+        cov = s2 * np.linalg.inv(fit.jac.T @ fit.jac)
+        sig = {name: float(math.sqrt(max(cov[j, j], 0.0))) for j, name in enumerate(free)}
+    except np.linalg.LinAlgError:
+        sig = {name: float(hi[j] - lo[j]) for j, name in enumerate(free)}
+    return est, sig
 
 
 def fit_camera_latency(

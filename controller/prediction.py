@@ -10,11 +10,12 @@ command c held from t_a (s = sign(c − ω_a)):
         ω(t) = c + (ω₁ − c) e^{−(t − t₁)/τ}
         θ(t) = θ₁ + c (t − t₁) + (ω₁ − c) τ (1 − e^{−(t − t₁)/τ}).
 
-(:func:`controller.identification.simulate_joints` integrates the same model
-numerically, for many candidate parameters at once; the tests check one against the
-other.) Without the acceleration limit (a = ∞) it is the plain first-order lag: on a
-weak drive the lag alone would predict the joints reaching a new command sooner than
-they do, and the servo would correct an error that is not there.
+(:func:`controller.identification.simulate_joints` solves the same equations for many
+candidate parameters at once, and the simulator's drives (:mod:`controller.sim.robot`)
+follow them substep by substep; the tests check them against a fine Euler integration.)
+Without the acceleration limit (a = ∞) it is the plain first-order lag: on a weak drive
+the lag alone would predict the joints reaching a new command sooner than they do, and
+the servo would correct an error that is not there.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Schedule", "advance_joints", "command_at"]
+__all__ = ["Schedule", "advance_joints", "command_at", "servo_step"]
 
 FloatArray = NDArray[np.float64]
 # (time the command acts, s; joint speeds, shape (3,), rad/s), in time order
@@ -81,14 +82,14 @@ def advance_joints(
     for tb, nxt in [*later, (t1, None)]:
         for i in range(3):
             c = min(max(active[i], -max_speed), max_speed)
-            th[i], om[i] = _servo_step(th[i], om[i], c, tb - ta, tau_s, max_accel)
+            th[i], om[i] = servo_step(th[i], om[i], c, tb - ta, tau_s, max_accel)
         if nxt is not None:
             active = [float(v) for v in nxt]
         ta = tb
     return np.array(th), np.array(om)
 
 
-def _servo_step(
+def servo_step(
     th: float, om: float, c: float, dt: float, tau: float, a: float
 ) -> tuple[float, float]:
     """One joint's (θ, rad; ω, rad/s) after dt (s) of the command c (rad/s, within the

@@ -20,6 +20,7 @@ from controller.kinematics import (
     inverse_kinematics_batch,
 )
 from controller.limits import DriveLimits
+from controller.prediction import servo_step
 from controller.validation import require_numbers
 
 __all__ = ["JointDynamics", "RobotErrors", "SimRobot", "TrueRobot"]
@@ -106,7 +107,8 @@ class JointDynamics:
             :class:`controller.limits.DriveLimits`).
         stiction: commands with |q̇| below this do not move the joint, rad/s.
         encoder_resolution_deg: encoder quantisation step, degrees.
-        substep_s: integration step, s.
+        substep_s: step at which the drives' exact solution is recorded, s (the cameras
+            integrate their exposure over these).
         joint_limits: (min, max) true joint angle, rad (hard stops; the drives'
             default range).
         command_delay_s: transport delay the drives add to every command (a bus or a
@@ -177,11 +179,11 @@ class SimRobot:
             target = min(max(float(self._command[i]), -dyn.max_speed), dyn.max_speed)
             if abs(target) < dyn.stiction:
                 target = 0.0
-            # first-order lag, then the acceleration limit
-            accel = (target - self._omega[i]) / dyn.tau_s
-            accel = min(max(accel, -dyn.max_accel), dyn.max_accel)
-            omega = self._omega[i] + accel * dt
-            theta = self._theta[i] + omega * dt
+            # first-order lag under the acceleration limit, solved exactly over the
+            # substep (a continuous drive; an Euler step would lead it by half a substep)
+            theta, omega = servo_step(
+                self._theta[i], self._omega[i], target, dt, dyn.tau_s, dyn.max_accel
+            )
             if theta < lo or theta > hi:  # hard stop
                 theta, omega = min(max(theta, lo), hi), 0.0
             self._omega[i], self._theta[i] = omega, theta
