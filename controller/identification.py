@@ -465,6 +465,7 @@ def fit_camera_latency(
     geom: DeltaGeometry,
     *,
     max_latency_s: float = 0.15,
+    between: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[float, float]:
     """How much older each frame is than its stamp, s, with its 1-σ.
 
@@ -478,6 +479,10 @@ def fit_camera_latency(
         stamps: each cycle's frame stamp, shape (n,), s.
         uv: the disc in every camera, shape (n, n_cams, 2), px (NaN where not seen).
         Ps: view parameters, one (3, 4) per camera.
+        between: the joint angles between the readings, (times, shape (m,), s; angles,
+            shape (m, 3), rad), from :func:`angles_between`; without it the readings are
+            interpolated linearly, which on the steps' speed changes (48 ms apart) puts
+            the joints ahead of where they were and the latency ~1 ms low.
     """
     t_ = np.asarray(t, dtype=np.float64)
     th = np.asarray(theta, dtype=np.float64)
@@ -491,11 +496,12 @@ def fit_camera_latency(
     ok = np.all(np.isfinite(d_meas), axis=1) & (np.max(np.abs(d_meas), axis=1) > 0.5)
     if int(ok.sum()) < 5:
         raise ValueError("fit_camera_latency: too few frames with disc motion")
+    t_in, th_in = (t_, th) if between is None else between
     lags = np.arange(-0.02, max_latency_s + 1e-9, 0.002)
     sse = np.empty(lags.size)
     for j, lag in enumerate(lags):
         tq = np.clip(st - lag, t_[0], t_[-1])
-        th_q = np.stack([np.interp(tq, t_, th[:, i]) for i in range(3)], axis=-1)
+        th_q = np.stack([np.interp(tq, t_in, th_in[:, i]) for i in range(3)], axis=-1)
         X = forward_kinematics_batch(th_q, geom)
         model = np.concatenate([project(P, X) for P in Ps], axis=1)
         r = np.diff(model, axis=0)[ok] - d_meas[ok]
@@ -504,6 +510,33 @@ def fit_camera_latency(
     lag_hat, curv = _parabola_min(lags, sse, i)
     sigma = _sigma(curv, float(sse[i]), int(ok.sum()) * meas.shape[1], max_latency_s)
     return lag_hat, sigma
+
+
+def angles_between(
+    t: FloatArray,
+    theta: FloatArray,
+    cmd: FloatArray,
+    joints: Sequence[JointModel],
+    dt: float = 1e-3,
+) -> tuple[FloatArray, FloatArray]:
+    """The joint angles every ``dt`` (s) between the encoder readings, by the fitted
+    servo models: from each reading, the reading plus the model's motion since it.
+
+    Args:
+        t: encoder-latch times, shape (n,), s; theta: readings, shape (n, 3), rad;
+        cmd: the commands, shape (n, 3), rad/s; joints: the three fitted models.
+    Returns:
+        (times, shape (m,), s; angles, shape (m, 3), rad).
+    """
+    grid = np.arange(float(t[0]), float(t[-1]) + 0.5 * dt, dt)
+    k = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(t) - 1)
+    out = np.empty((grid.shape[0], 3))
+    for i, j in enumerate(joints):
+        args = (j.delay_s, j.tau_s, j.max_speed, j.max_accel)
+        motion = simulate_joints(t, cmd[:, i], grid, *args)[0]
+        at_reading = simulate_joints(t, cmd[:, i], t, *args)[0]
+        out[:, i] = theta[k, i] + motion - at_reading[k]
+    return grid, out
 
 
 def identify_loop(
@@ -522,6 +555,7 @@ def identify_loop(
     c = np.asarray(cmd, dtype=np.float64)
     t_ = np.asarray(t, dtype=np.float64)
     joints = tuple(fit_joint(t_, th[:, i], c[:, i], period_s) for i in range(3))
-    lag, lag_sigma = fit_camera_latency(t_, th, stamps, uv, Ps, geom)
+    between = angles_between(t_, th, c, joints)
+    lag, lag_sigma = fit_camera_latency(t_, th, stamps, uv, Ps, geom, between=between)
     offset = float(np.mean(np.asarray(stamps, dtype=np.float64) - t_))
     return LoopModel(joints, lag, lag_sigma, offset, identified=True, cycles=int(t_.shape[0]))
