@@ -39,6 +39,7 @@ def test_scored_rms_bound_of_a_target_out_of_reach_then_within_it():
     assert early > 50.0 and late == pytest.approx(0.0, abs=1e-3)
 
 
+@pytest.mark.timeout(300)  # three reach runs, one open-loop: 80-90 s on an idle 2-core machine
 def test_reach_command_prints_the_slow_servo_bound(capsys):
     """The slow-servo variant (1.5 rad/s, 15 rad/s²) cannot reach a 120 mm/s belt before
     the scored half; the default rig can."""
