@@ -547,10 +547,7 @@ class CSMController:
         to take out at once, through the drives' lag and acceleration limit — an
         overshoot: an error of |v − x_servo| / k in the servo's own terms. The blend's
         distance is the larger of that and |x_err|, so the planner keeps the
-        deceleration of a fast approach even once the predicted error has closed. A
-        landing plan (:class:`controller.intercept.Landing`) is followed whole until that
-        distance falls below the band: its holds end on the target's state, where the
-        servo's command is the landing's own."""
+        deceleration of a fast approach even once the predicted error has closed."""
         lo, hi = self.config.blend_mm
         v_ee = np.linalg.solve(inverse_jacobian(theta_c, p_c, self.geom), omega_c)
         mismatch = float(np.linalg.norm(v_ee - x_servo)) / self.k
@@ -582,11 +579,6 @@ class CSMController:
             self.last_plan = None
             return q_servo, 0.0
         self.last_plan = (t_act, t_act + plan.duration_s, plan.meeting_mm, plan.landing)
-        if plan.landing:
-            # the landing's commands are the hold model's exact way onto the target's
-            # state; a share of the servo's, which does not know the holds to come,
-            # rounds off its last corner (the platform passed a 120 mm/s belt by 1.2 mm)
-            weight = 1.0
         q_dot, _ = saturate(
             weight * plan.q_dot + (1.0 - weight) * q_servo, self._law.max_joint_speed
         )
