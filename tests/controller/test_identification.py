@@ -52,6 +52,11 @@ def test_joint_fit_recovers_known_servo(
     dyn = JointDynamics(tau_s=tau, max_speed=speed, max_accel=accel, command_delay_s=extra)
     t, theta, moves = _step_log(dyn)
     model = fit_joint(t, theta[:, 0], moves[:, 0], PERIOD)
+    print(
+        f"τ {tau} s, {speed} rad/s, {accel} rad/s², delay {PERIOD + extra} s → "
+        f"d {model.delay_s:.4f} τ {model.tau_s:.4f} v {model.max_speed:.3f} "
+        f"a {model.max_accel:.2f} ± {model.max_accel_sigma:.2f}"
+    )
     assert abs(model.delay_s - (PERIOD + extra)) < 0.005
     assert model.tau_s == pytest.approx(tau, rel=0.15)
     assert model.max_speed == pytest.approx(speed, rel=0.15)
