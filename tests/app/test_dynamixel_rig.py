@@ -119,7 +119,8 @@ def test_an_overload_faults_the_console_until_reset_reboots_the_servo(
         app_runtime = client.app.state.runtime  # type: ignore[attr-defined]
         bus = app_runtime.setup.rig.emulator
         assert client.post("/api/target", json={"point_mm": [0.0, 0.0, -360.0]}).status_code == 200
-        assert client.post("/api/tracking/start").status_code == 200
+        started = client.post("/api/tracking/start")
+        assert started.status_code == 200, started.text
         time.sleep(0.3)
         bus.inject_hardware_error(3, HardwareError.OVERLOAD)
         st = until(client, lambda s: s["state"] == "fault", 5, "the overload fault")
