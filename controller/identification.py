@@ -30,6 +30,7 @@ from scipy.optimize import least_squares
 
 from controller.camera_space import project
 from controller.kinematics import DeltaGeometry, forward_kinematics_batch
+from controller.prediction import servo_step_batch
 from controller.validation import require_numbers
 
 __all__ = [
@@ -234,10 +235,9 @@ def simulate_joints(
 ) -> FloatArray:
     """Joint angle change (from the first output time) of candidate servo models.
 
-    The model's exact solution (:mod:`controller.prediction`, eqs P1–P2) from event to
-    event — a command starting to act (t_cmd + delay) or an output time — for all
-    candidates at once (the Smith predictor's :func:`controller.prediction.advance_joints`
-    solves the same equations for one model in plain floats).
+    The model's exact solution (:func:`controller.prediction.servo_step_batch`, eqs
+    P1–P2) from event to event — a command starting to act (t_cmd + delay) or an output
+    time — for all candidates at once.
 
     Args:
         t_cmd: the cycles' encoder-latch times, shape (n,), s (increasing).
@@ -265,8 +265,6 @@ def simulate_joints(
     order = np.argsort(times, axis=1, kind="stable")
     times = np.take_along_axis(times, order, axis=1)
     kinds = kinds[order]
-    finite = np.isfinite(amax)
-    a = np.where(finite, amax, 1.0)
     rows = np.arange(n_c)
     omega = np.zeros(n_c)
     theta = np.zeros(n_c)
@@ -277,16 +275,9 @@ def simulate_joints(
         te, kind = times[:, e], kinds[:, e]
         dt = np.maximum(te - t_prev, 0.0)
         t_prev = np.maximum(t_prev, te)
-        c = np.clip(active, -vmax, vmax)
-        gap = c - omega
-        t_lin = np.where(finite, np.clip((np.abs(gap) - a * tau) / a, 0.0, dt), 0.0)
-        step = np.sign(gap) * a * t_lin
-        theta = theta + (omega + 0.5 * step) * t_lin  # (P1)
-        omega = omega + step
-        rest = dt - t_lin
-        decay = np.exp(-rest / tau)
-        theta = theta + c * rest + (omega - c) * tau * (1.0 - decay)  # (P2)
-        omega = c + (omega - c) * decay
+        theta, omega = servo_step_batch(
+            theta, omega, np.clip(active, -vmax, vmax), dt, tau, amax
+        )  # (P1), (P2)
         is_cmd = kind >= 0
         active = np.where(is_cmd, cmd_[np.where(is_cmd, kind, 0)], active)
         reading = ~is_cmd
@@ -457,50 +448,45 @@ def _refine(
 
 
 def fit_camera_latency(
-    t: ArrayLike,
-    theta: ArrayLike,
+    angles: tuple[FloatArray, FloatArray],
     stamps: ArrayLike,
     uv: ArrayLike,
     Ps: Sequence[ArrayLike],
     geom: DeltaGeometry,
     *,
     max_latency_s: float = 0.15,
-    between: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[float, float]:
     """How much older each frame is than its stamp, s, with its 1-σ.
 
     The disc's measured image motion between consecutive frames is compared with the
-    motion the encoders predict (nominal FK of the interpolated encoder readings,
-    projected through the view parameters) at the frames' stamps shifted by a lag; the
-    lag that fits best is the latency. Differences cancel the model's static offset.
+    motion the joints predict (nominal FK of their angles, projected through the view
+    parameters) at the frames' stamps shifted by a lag; the lag that fits best is the
+    latency. Differences cancel the model's static offset.
 
     Args:
-        t: encoder-latch times, shape (n,), s; theta: encoder readings, shape (n, 3), rad.
+        angles: the joints between the encoder readings, (times, shape (m,), s; angles,
+            shape (m, 3), rad), from :func:`angles_between` — a straight line between
+            readings 48 ms apart runs ahead of a joint changing speed and put the
+            latency ~1 ms low.
         stamps: each cycle's frame stamp, shape (n,), s.
         uv: the disc in every camera, shape (n, n_cams, 2), px (NaN where not seen).
         Ps: view parameters, one (3, 4) per camera.
-        between: the joint angles between the readings, (times, shape (m,), s; angles,
-            shape (m, 3), rad), from :func:`angles_between`; without it the readings are
-            interpolated linearly, which on the steps' speed changes (48 ms apart) puts
-            the joints ahead of where they were and the latency ~1 ms low.
     """
-    t_ = np.asarray(t, dtype=np.float64)
-    th = np.asarray(theta, dtype=np.float64)
+    t_in, th_in = (np.asarray(x, dtype=np.float64) for x in angles)
     st = np.asarray(stamps, dtype=np.float64)
     uv_ = np.asarray(uv, dtype=np.float64)
-    n = t_.shape[0]
-    if th.shape != (n, 3) or st.shape != (n,) or uv_.shape[:1] != (n,):
+    n = st.shape[0]
+    if th_in.shape != (t_in.shape[0], 3) or st.ndim != 1 or uv_.shape[:1] != (n,):
         raise ValueError("fit_camera_latency: inconsistent log shapes")
     meas = uv_.reshape(n, -1)
     d_meas = np.diff(meas, axis=0)
     ok = np.all(np.isfinite(d_meas), axis=1) & (np.max(np.abs(d_meas), axis=1) > 0.5)
     if int(ok.sum()) < 5:
         raise ValueError("fit_camera_latency: too few frames with disc motion")
-    t_in, th_in = (t_, th) if between is None else between
     lags = np.arange(-0.02, max_latency_s + 1e-9, 0.002)
     sse = np.empty(lags.size)
     for j, lag in enumerate(lags):
-        tq = np.clip(st - lag, t_[0], t_[-1])
+        tq = np.clip(st - lag, t_in[0], t_in[-1])
         th_q = np.stack([np.interp(tq, t_in, th_in[:, i]) for i in range(3)], axis=-1)
         X = forward_kinematics_batch(th_q, geom)
         model = np.concatenate([project(P, X) for P in Ps], axis=1)
@@ -534,8 +520,7 @@ def angles_between(
     for i, j in enumerate(joints):
         args = (j.delay_s, j.tau_s, j.max_speed, j.max_accel)
         motion = simulate_joints(t, cmd[:, i], grid, *args)[0]
-        at_reading = simulate_joints(t, cmd[:, i], t, *args)[0]
-        out[:, i] = theta[k, i] + motion - at_reading[k]
+        out[:, i] = theta[k, i] + motion - np.interp(t, grid, motion)[k]
     return grid, out
 
 
@@ -555,7 +540,7 @@ def identify_loop(
     c = np.asarray(cmd, dtype=np.float64)
     t_ = np.asarray(t, dtype=np.float64)
     joints = tuple(fit_joint(t_, th[:, i], c[:, i], period_s) for i in range(3))
-    between = angles_between(t_, th, c, joints)
-    lag, lag_sigma = fit_camera_latency(t_, th, stamps, uv, Ps, geom, between=between)
+    angles = angles_between(t_, th, c, joints)
+    lag, lag_sigma = fit_camera_latency(angles, stamps, uv, Ps, geom)
     offset = float(np.mean(np.asarray(stamps, dtype=np.float64) - t_))
     return LoopModel(joints, lag, lag_sigma, offset, identified=True, cycles=int(t_.shape[0]))

@@ -10,9 +10,10 @@ command c held from t_a (s = sign(c − ω_a)):
         ω(t) = c + (ω₁ − c) e^{−(t − t₁)/τ}
         θ(t) = θ₁ + c (t − t₁) + (ω₁ − c) τ (1 − e^{−(t − t₁)/τ}).
 
-(:func:`controller.identification.simulate_joints` solves the same equations for many
-candidate parameters at once, and the simulator's drives (:mod:`controller.sim.robot`)
-follow them substep by substep; the tests check them against a fine Euler integration.)
+(:func:`servo_step_batch` solves the same equations for many candidate models at once,
+for :func:`controller.identification.simulate_joints`; the simulator's drives
+(:mod:`controller.sim.robot`) follow :func:`servo_step` substep by substep; the tests
+check all of them against a fine Euler integration.)
 Without the acceleration limit (a = ∞) it is the plain first-order lag: on a weak drive
 the lag alone would predict the joints reaching a new command sooner than they do, and
 the servo would correct an error that is not there.
@@ -26,7 +27,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Schedule", "advance_joints", "command_at", "servo_step"]
+__all__ = ["Schedule", "advance_joints", "command_at", "servo_step", "servo_step_batch"]
 
 FloatArray = NDArray[np.float64]
 # (time the command acts, s; joint speeds, shape (3,), rad/s), in time order
@@ -105,5 +106,24 @@ def servo_step(
     rest = dt - t_lin
     decay = math.exp(-rest / tau)
     th += c * rest + (om - c) * tau * (1.0 - decay)  # (P2)
+    om = c + (om - c) * decay
+    return th, om
+
+
+def servo_step_batch(
+    th: FloatArray, om: FloatArray, c: FloatArray, dt: FloatArray, tau: FloatArray, a: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`servo_step` for many joints or candidate models at once: every argument an
+    array of one shape (a may hold inf: no limit); eqs (P1), (P2)."""
+    finite = np.isfinite(a)
+    a_ = np.where(finite, a, 1.0)
+    gap = c - om
+    t_lin = np.where(finite, np.clip((np.abs(gap) - a_ * tau) / a_, 0.0, dt), 0.0)
+    step = np.sign(gap) * a_ * t_lin
+    th = th + (om + 0.5 * step) * t_lin  # (P1)
+    om = om + step
+    rest = dt - t_lin
+    decay = np.exp(-rest / tau)
+    th = th + c * rest + (om - c) * tau * (1.0 - decay)  # (P2)
     om = c + (om - c) * decay
     return th, om
