@@ -21,7 +21,6 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -191,10 +190,6 @@ class Runtime(LoopHost):
         self.controller: CSMController | KinematicController | None = None
         self._detect_only = _DetectOnly(self.n_cameras, self.setup.detector)
         self._preplan: PreplanRunner | None = None
-        # a finished pre-plan whose samples are being fitted (view parameters, the loop
-        # identification: ~0.6 s of CPU) off the control loop, which must keep cycling
-        self._fitting: tuple[PreplanRunner, Future[PreplanSamples]] | None = None
-        self._fit_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="preplan-fit")
         self.target = TargetStatus()
         self.proposed_mm: FloatArray | None = None  # from the 3D view, not applied
         self.tracking = False
@@ -269,7 +264,6 @@ class Runtime(LoopHost):
             self._thread.join(timeout=5.0)
         if self._trial is not None:
             self._finish_trial("incomplete", "the console was shut down during the trial")
-        self._fit_pool.shutdown(wait=True, cancel_futures=True)
         self.store.close()
         self.setup.close()
 
@@ -345,7 +339,7 @@ class Runtime(LoopHost):
             fault=self.fault,
             stopped=self.stopped,
             ramping=self._ramp,
-            preplan_running=self._preplan is not None or self._fitting is not None,
+            preplan_running=self._preplan is not None,
             trial_id=None if self._trial is None else self._trial.id,
             tracking=self.tracking,
             modelled=self.controller is not None,
@@ -381,8 +375,6 @@ class Runtime(LoopHost):
         return len(grid)
 
     def cancel_preplan(self) -> None:
-        if self._fitting is not None:
-            raise ConflictError("the pre-plan's moves are done: its samples are being fitted")
         if self._preplan is None:
             raise ConflictError("no pre-plan is running")
         self._preplan = None
@@ -865,8 +857,6 @@ class Runtime(LoopHost):
         captured_at = self._clock.woke_wall  # the frames were captured right after waking
         if self._preplan is not None and self._preplan.done:
             self._preplan_finished()
-        if self._fitting is not None and self._fitting[1].done():
-            self._preplan_fitted()
         s = result.s
         if (
             s is None
@@ -898,7 +888,7 @@ class Runtime(LoopHost):
             )
             for c in range(self.n_cameras)
         )
-        pre = self._preplan or (self._fitting[0] if self._fitting is not None else None)
+        pre = self._preplan
         snap = Snapshot(
             seq=self._next_seq(),
             t=obs.t,
@@ -1009,16 +999,8 @@ class Runtime(LoopHost):
         self._ramp = True
         if runner.cancelled:
             return
-        fit = self._fit_pool.submit(runner.samples, self.rig_id, self.camera_ids)
-        self._fitting = (runner, fit)
-
-    def _preplan_fitted(self) -> None:
-        """The loop thread takes the fitted samples on (or the reason they failed)."""
-        assert self._fitting is not None
-        fit = self._fitting[1]
-        self._fitting = None
         try:
-            samples = fit.result()
+            samples = runner.samples(self.rig_id, self.camera_ids)
         except ValueError as exc:
             self.fault = f"pre-plan failed: {exc}"
             return

@@ -207,33 +207,6 @@ def test_preplan_runs_with_progress_and_can_be_cancelled(client: TestClient) -> 
     assert client.post("/api/preplan", json={"spacing_xy_mm": 1}).status_code == 422
 
 
-def test_a_finished_preplan_is_fitted_while_the_loop_keeps_cycling(
-    client: TestClient, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """The samples' fit (view parameters and the loop identification) runs beside the
-    control loop, not in it: the loop's cycles go on meanwhile (the drives' bus
-    watchdog and the stale-frame rule need them), and the samples are taken on after."""
-    from controller.preplan import PreplanRunner
-
-    runtime = client.app.state.runtime
-    fit = PreplanRunner.samples
-    cycles: list[int] = []
-
-    def slow_fit(self, *args):  # type: ignore[no-untyped-def]
-        start = runtime._snapshot.seq
-        time.sleep(0.5)
-        cycles.append(runtime._snapshot.seq - start)
-        return fit(self, *args)
-
-    monkeypatch.setattr(PreplanRunner, "samples", slow_fit)
-    before = status(client)["preplan"]["name"]
-    r = client.post("/api/preplan", json={"spacing_xy_mm": 250, "spacing_z_mm": 112.5})
-    assert r.status_code == 202, r.text
-    st = wait_for(lambda: (s := status(client))["preplan"]["name"] != before and s, 60.0)
-    assert cycles and cycles[0] >= 5  # ~10 periods of 48 ms passed during the fit
-    assert st["preplan"]["loaded"] and st["fault"] is None
-
-
 def test_load_a_saved_preplan(client: TestClient) -> None:
     saved = status(client)["preplan"]["saved"]
     r = client.post("/api/preplan/load", json={"name": saved[0]})
