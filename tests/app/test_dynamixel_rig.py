@@ -97,7 +97,9 @@ def test_preplan_track_and_stop_through_the_sdk(tmp_path: Path) -> None:
 
         r = client.post("/api/preplan", json={"spacing_xy_mm": 250, "spacing_z_mm": 112.5})
         assert r.status_code == 202, r.text
-        until(client, lambda s: s["preplan"]["loaded"], 120, "the pre-plan")
+        until(
+            client, lambda s: s["preplan"]["loaded"], 90, "the pre-plan"
+        )  # under the 120 s test limit: fail with the state
         until(client, lambda s: s["state"] == "idle", 20, "idle after the pre-plan")
 
         track_below_1px(client, [20.0, 30.0, -380.0])
