@@ -24,7 +24,16 @@ from controller.kinematics import (
 from controller.rig import Observation
 from controller.vision import FrameDetections, MarkerDetector
 
-__all__ = ["PreplanRunner", "PreplanSamples", "preplan_grid", "serpentine"]
+__all__ = [
+    "IdentificationLog",
+    "PreplanLog",
+    "PreplanRunner",
+    "PreplanSamples",
+    "fit_preplan",
+    "identify",
+    "preplan_grid",
+    "serpentine",
+]
 
 FloatArray = NDArray[np.float64]
 FORMAT = "csm-console/preplan@1"
@@ -194,7 +203,7 @@ class PreplanRunner:
     With ``identify`` it opens with the identification steps (all joints together, down
     and back, see :func:`controller.identification.identification_moves`) at the drives'
     rated speed ``max_joint_speed``, logging commands, encoders and the disc, from which
-    :meth:`samples` identifies the loop. Then, for the grid: a planned joint
+    :func:`fit_preplan` identifies the loop. Then, for the grid: a planned joint
     move to each pose's nominal IK, a proportional correction while the robot is still
     and off by more than ``tolerance_rad``, then, once it stands still, a sample: the
     nominal FK of the encoder reading and the disc detected in every camera.
@@ -320,31 +329,107 @@ class PreplanRunner:
         self._id_log.append((obs.t, theta, q_dot, stamp, uv))
         return q_dot, f"identifying the loop: step {len(self._id_log)}/{len(self._id_moves)}"
 
-    def identify(self, X: FloatArray, uv: FloatArray) -> tuple[LoopModel | None, str]:
-        """The loop from the logged identification steps, through view parameters fitted
-        to the grid samples (``X`` shape (N, 3), mm; ``uv`` shape (n_cams, N, 2), px).
-        Returns (model, "") or (None, why not)."""
-        if not self._id_log:
-            return None, "the pre-plan ran without identification steps"
-        t, theta, cmd, stamps, uv_log = (np.asarray(v) for v in zip(*self._id_log, strict=True))
-        try:
-            Ps = [fit_view_parameters(X, uv[c]) for c in range(uv.shape[0])]
-            return identify_loop(t, theta, cmd, stamps, uv_log, Ps, self.geom, self.period_s), ""
-        except ValueError as exc:
-            return None, f"loop not identified: {exc}"
+    def log(self) -> PreplanLog:
+        """What the pre-plan recorded so far, for :func:`fit_preplan`."""
+        if self._id_log:
+            t, theta, cmd, stamps, uv_log = (
+                np.asarray(v, dtype=np.float64) for v in zip(*self._id_log, strict=True)
+            )
+            steps: IdentificationLog | None = IdentificationLog(t, theta, cmd, stamps, uv_log)
+        else:
+            steps = None
+        X = np.asarray(self._X, dtype=np.float64).reshape(-1, 3)
+        if self._uv:
+            uv = np.asarray(self._uv, dtype=np.float64).transpose(1, 0, 2)
+        else:
+            uv = np.zeros((self.n_cameras, 0, 2))
+        return PreplanLog(self.geom, self.period_s, X, uv, steps)
 
     def samples(self, rig_id: str, camera_ids: Sequence[str]) -> PreplanSamples:
-        if not self._X:
-            raise ValueError("the pre-plan recorded no samples")
-        X = np.asarray(self._X)
-        uv = np.asarray(self._uv).transpose(1, 0, 2)
-        loop, note = self.identify(X, uv)
-        return PreplanSamples(
-            X=X,
-            uv=uv,
-            rig_id=rig_id,
-            camera_ids=tuple(camera_ids),
-            created=datetime.now(UTC).isoformat(timespec="seconds"),
-            loop=loop,
-            loop_note=note,
+        """The finished pre-plan's samples, fitted here (:func:`fit_preplan` of
+        :meth:`log`)."""
+        return fit_preplan(self.log(), rig_id, camera_ids)
+
+
+@dataclass(frozen=True)
+class IdentificationLog:
+    """The identification steps as the pre-plan logged them, one row per cycle.
+
+    Attributes:
+        t: the cycles' times, shape (n,), s.
+        theta: encoder readings, shape (n, 3), rad.
+        cmd: the joint speeds commanded, shape (n, 3), rad/s.
+        stamps: the frames' capture times, shape (n,), s.
+        uv: the disc in each camera, shape (n, n_cameras, 2), px (NaN where not seen).
+    """
+
+    t: FloatArray
+    theta: FloatArray
+    cmd: FloatArray
+    stamps: FloatArray
+    uv: FloatArray
+
+
+@dataclass(frozen=True)
+class PreplanLog:
+    """Everything a pre-plan recorded and its fit needs: plain arrays and the nominal
+    model, so that it can be fitted in another process (the console does, to keep its
+    control loop cycling).
+
+    Attributes:
+        geom: the nominal model.
+        period_s: the control period, s.
+        X: the grid samples, nominal FK of the encoders, shape (N, 3), mm.
+        uv: the disc at each sample, shape (n_cameras, N, 2), px.
+        steps: the identification steps, or None (a pre-plan run without them).
+    """
+
+    geom: DeltaGeometry
+    period_s: float
+    X: FloatArray
+    uv: FloatArray
+    steps: IdentificationLog | None
+
+
+def identify(log: PreplanLog) -> tuple[LoopModel | None, str]:
+    """The loop from the logged identification steps, through view parameters fitted
+    to the grid samples. Returns (model, "") or (None, why not)."""
+    steps = log.steps
+    if steps is None:
+        return None, "the pre-plan ran without identification steps"
+    try:
+        Ps = [fit_view_parameters(log.X, log.uv[c]) for c in range(log.uv.shape[0])]
+        loop = identify_loop(
+            steps.t, steps.theta, steps.cmd, steps.stamps, steps.uv, Ps, log.geom, log.period_s
         )
+    except ValueError as exc:
+        return None, f"loop not identified: {exc}"
+    return loop, ""
+
+
+def fit_preplan(
+    log: PreplanLog, rig_id: str, camera_ids: Sequence[str], created: str | None = None
+) -> PreplanSamples:
+    """A finished pre-plan's samples, with the loop identified from its steps.
+
+    Args:
+        log: what the pre-plan recorded (:meth:`PreplanRunner.log`).
+        rig_id: the rig that ran it.
+        camera_ids: its cameras, in the order of ``log.uv``.
+        created: ISO 8601 time of collection (default: now).
+
+    Raises:
+        ValueError: the pre-plan recorded no samples, or too few to be used.
+    """
+    if log.X.shape[0] == 0:
+        raise ValueError("the pre-plan recorded no samples")
+    loop, note = identify(log)
+    return PreplanSamples(
+        X=log.X,
+        uv=log.uv,
+        rig_id=rig_id,
+        camera_ids=tuple(camera_ids),
+        created=created or datetime.now(UTC).isoformat(timespec="seconds"),
+        loop=loop,
+        loop_note=note,
+    )

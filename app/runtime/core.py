@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from app.rigs import STAND_MM, RigSetup, WakeClock, build_rig
 from app.runtime.actions import ACTIONS, ActionState, idle_refusal, refusals
+from app.runtime.fitter import PreplanFitError, PreplanFitter
 from app.runtime.host import ConflictError, LoopHost
 from app.runtime.preplans import PreplanStore
 from app.runtime.supervisor import Supervisor
@@ -190,6 +191,7 @@ class Runtime(LoopHost):
         self.controller: CSMController | KinematicController | None = None
         self._detect_only = _DetectOnly(self.n_cameras, self.setup.detector)
         self._preplan: PreplanRunner | None = None
+        self._fitter = PreplanFitter()  # a finished pre-plan's fit, in a worker process
         self.target = TargetStatus()
         self.proposed_mm: FloatArray | None = None  # from the 3D view, not applied
         self.tracking = False
@@ -264,6 +266,7 @@ class Runtime(LoopHost):
             self._thread.join(timeout=5.0)
         if self._trial is not None:
             self._finish_trial("incomplete", "the console was shut down during the trial")
+        self._fitter.close()
         self.store.close()
         self.setup.close()
 
@@ -377,7 +380,13 @@ class Runtime(LoopHost):
     def cancel_preplan(self) -> None:
         if self._preplan is None:
             raise ConflictError("no pre-plan is running")
+        self._end_preplan()
+
+    def _end_preplan(self) -> None:
+        """The pre-plan ends (done, cancelled, stopped or faulted): a pending fit of its
+        samples is dropped, the target goes back, and the robot comes to rest."""
         self._preplan = None
+        self._fitter.discard()
         self._show_target(True)
         self._ramp = True
 
@@ -595,8 +604,7 @@ class Runtime(LoopHost):
         self.supervisor.latch_stop(reason or StopReason("operator", now))
         why = self.stop_reason.describe() if self.stop_reason else "stopped"
         if self._preplan is not None:
-            self._preplan = None
-            self._show_target(True)
+            self._end_preplan()
         if self._trial is not None:
             self._finish_trial("cancelled", why)
         self._end_motion()
@@ -785,8 +793,8 @@ class Runtime(LoopHost):
         if self.fault and (self.tracking or self._preplan is not None or self._trial):
             if self._trial is not None:
                 self._finish_trial("failed", self.fault)
-            self._preplan = None
-            self._show_target(True)
+            if self._preplan is not None:
+                self._end_preplan()
             self._end_motion()
         theta = np.asarray(obs.encoders, dtype=np.float64)
         # the nominal end-effector, once per cycle: the safety filter and the snapshot
@@ -817,6 +825,8 @@ class Runtime(LoopHost):
         return q_dot
 
     def _state(self, result: CycleResult) -> tuple[str, str]:
+        if self._preplan is not None and self._preplan.done and not self.fault:
+            return "preplan", "pre-plan moves done: fitting the view parameters and the loop"
         if self._ramp:
             if self.stopped and self.stop_reason is not None:
                 return "stopping", f"{self.stop_reason.describe()}: decelerating to rest"
@@ -992,18 +1002,26 @@ class Runtime(LoopHost):
             self._end_motion()
 
     def _preplan_finished(self) -> None:
+        """The pre-plan's moves are done. Its samples are fitted in the worker process
+        (the first such cycle submits the fit) while the robot rests and the loop goes on
+        cycling; the cycle that finds the fit ended takes the samples on, or faults."""
         runner = self._preplan
         assert runner is not None
-        self._preplan = None
-        self._show_target(True)
-        self._ramp = True
         if runner.cancelled:
+            self._end_preplan()
+            return
+        if not self._fitter.pending:
+            self._fitter.submit(runner.log(), self.rig_id, self.camera_ids)
             return
         try:
-            samples = runner.samples(self.rig_id, self.camera_ids)
-        except ValueError as exc:
+            samples = self._fitter.result()
+        except PreplanFitError as exc:
+            self._end_preplan()
             self.fault = f"pre-plan failed: {exc}"
             return
+        if samples is None:
+            return  # still fitting
+        self._end_preplan()
         self._use_samples(samples, self.preplans.save(samples))
 
     # --- readers (any thread) ------------------------------------------------------------------

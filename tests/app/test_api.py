@@ -207,6 +207,34 @@ def test_preplan_runs_with_progress_and_can_be_cancelled(client: TestClient) -> 
     assert client.post("/api/preplan", json={"spacing_xy_mm": 1}).status_code == 422
 
 
+def test_a_finished_preplan_is_fitted_while_the_loop_keeps_cycling(client: TestClient) -> None:
+    """The samples' fit (view parameters and the loop identification, ~0.5 s of CPU)
+    runs in a worker process, not in the loop's cycle: the cycles go on meanwhile (the
+    drives' bus watchdog and the stale-frame rule need them), the status says so, and
+    the fitted samples are taken on and saved after."""
+    runtime = client.app.state.runtime
+    before = status(client)["preplan"]["name"]
+    r = client.post("/api/preplan", json={"spacing_xy_mm": 250, "spacing_z_mm": 112.5})
+    assert r.status_code == 202, r.text
+    fitting: set[int] = set()  # the cycles that showed the fit under way
+    deadline = time.monotonic() + 90.0
+    while time.monotonic() < deadline:
+        snap = runtime._snapshot
+        if snap is not None and "fitting" in snap.message:
+            assert snap.state == "preplan"
+            fitting.add(snap.seq)
+        if runtime.preplan_name != before:
+            break
+        time.sleep(0.005)
+    st = status(client)
+    assert st["preplan"]["name"] != before, st
+    assert st["preplan"]["loaded"] and st["fault"] is None
+    assert st["preplan"]["loop"]["identified"]
+    print(f"cycles during the fit: {len(fitting)}")
+    assert len(fitting) >= 5, fitting  # the loop cycled all through the fit
+    assert st["preplan"]["name"] in st["preplan"]["saved"]
+
+
 def test_load_a_saved_preplan(client: TestClient) -> None:
     saved = status(client)["preplan"]["saved"]
     r = client.post("/api/preplan/load", json={"name": saved[0]})
