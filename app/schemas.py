@@ -186,6 +186,9 @@ class PreplanStatus(BaseModel):
     index: int
     total: int
     skipped: int
+    fitting: bool = Field(
+        False, description="the moves are done and the samples are being fitted (about 1 s)"
+    )
     n_samples: int
     created: str | None
     name: str | None

@@ -104,6 +104,7 @@ class PreplanProgress:
     index: int = 0
     total: int = 0
     skipped: int = 0
+    fitting: bool = False  # the moves are done; the samples are being fitted
 
     @property
     def progress(self) -> float:
@@ -230,6 +231,7 @@ def telemetry_json(snap: Snapshot) -> dict[str, object]:
             "progress": round(pre.progress, 4),
             "index": pre.index,
             "total": pre.total,
+            "fitting": pre.fitting,
         },
         "trial": None if trial is None else trial.to_json(),
         "stopped": snap.stopped,

@@ -304,6 +304,18 @@ def _sigma(curvature: float, sse_min: float, n: int, span: float) -> float:
     return float(min(span, math.sqrt(2.0 * s2 / curvature)))
 
 
+def _peak_demand(t: FloatArray, cmd: FloatArray, tau_s: float) -> float:
+    """max_k |c_k − ω_k| / τ, rad/s²: the acceleration the servo's unlimited lag
+    (eq P2 with no limit) demands as each command starts to act, from rest; ``t`` and
+    ``cmd`` shape (n,) (s, rad/s), each command held until the next."""
+    omega, peak = 0.0, 0.0
+    holds = np.diff(t, append=t[-1])
+    for c_k, dt in zip(cmd, holds, strict=True):
+        peak = max(peak, abs(float(c_k) - omega))
+        omega = float(c_k) + (omega - float(c_k)) * math.exp(-float(dt) / tau_s)
+    return peak / tau_s
+
+
 def fit_joint(
     t: ArrayLike,
     theta: ArrayLike,
@@ -357,12 +369,15 @@ def fit_joint(
     iv, ia = np.unravel_index(int(np.argmin(sse2)), sse2.shape)
     speed_limited = bool(speed_grid[iv] < 0.97 * peak)
     v_hat = _parabola_min(speed_grid, sse2[:, ia], int(iv))[0] if speed_limited else peak
-    # the acceleration the unlimited lag would need on a full step: peak / τ
-    accel_limited = bool(accel_grid[ia] < 0.9 * peak / tau_hat)
+    # the largest acceleration the unlimited lag needed for these commands (peak / τ
+    # for a step from rest; less where a safety filter ramped the steps): a limit that
+    # fits above 90 % of it was not reached, and the fit cannot tell it
+    demand = _peak_demand(t_, c, tau_hat)
+    accel_limited = bool(accel_grid[ia] < 0.9 * demand)
     if accel_limited:
         a_hat = math.exp(_parabola_min(np.log(accel_grid), sse2[iv, :], int(ia))[0])
     else:
-        a_hat = peak / tau_hat
+        a_hat = demand
     # 3. delay and lag again, on every step with those limits: where the acceleration
     # limit holds the speed rises at a_max whatever τ, which pins the delay
     sim = simulate_joints(t_, c, t_, D, TAU, speed_grid[iv], accel_grid[ia])

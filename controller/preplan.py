@@ -252,6 +252,7 @@ class PreplanRunner:
             identification_moves(period_s, max_joint_speed) if identify else np.zeros((0, 3))
         )
         self._id_log: list[tuple[float, FloatArray, FloatArray, float, FloatArray]] = []
+        self._unsent = False  # the last logged command may still be changed by sent()
 
     @property
     def done(self) -> bool:
@@ -327,7 +328,19 @@ class PreplanRunner:
         uv = np.stack([d.disc.uv if d.disc.uv is not None else np.full(2, np.nan) for d in dets])
         stamp = float(np.mean(obs.frame_times))
         self._id_log.append((obs.t, theta, q_dot, stamp, uv))
+        self._unsent = True
         return q_dot, f"identifying the loop: step {len(self._id_log)}/{len(self._id_moves)}"
+
+    def sent(self, q_dot: ArrayLike) -> None:
+        """The command the rig was actually sent this cycle, shape (3,), rad/s, when a
+        safety filter between this runner and the drives changed it (the console's
+        supervisor ramps the identification's steps at its acceleration limit). The
+        identification fits the loop to what the drives received: logging the step it
+        asked for instead put the default drive's 30 rad/s² at 21."""
+        if self._unsent:
+            t, theta, _, stamp, uv = self._id_log[-1]
+            self._id_log[-1] = (t, theta, np.array(q_dot, dtype=np.float64), stamp, uv)
+            self._unsent = False
 
     def log(self) -> PreplanLog:
         """What the pre-plan recorded so far, for :func:`fit_preplan`."""

@@ -801,6 +801,8 @@ class Runtime(LoopHost):
         finite = bool(np.all(np.isfinite(theta)))
         self._p_nom = forward_kinematics(theta, self.geom) if finite else np.full(3, np.nan)
         q_dot = self._supervise(result.q_dot, theta)
+        if self._preplan is not None:  # its identification fits what the drives are sent
+            self._preplan.sent(q_dot)
         return replace(result, q_dot=q_dot)
 
     def _camera_health(self) -> tuple[bool, ...]:
@@ -913,7 +915,9 @@ class Runtime(LoopHost):
             err_true_mm=err_true,
             err_vms_mm=None if math.isnan(err_vms) else err_vms,
             cycle_ms=1e3 * result.compute_s,
-            preplan=PreplanProgress(True, pre.index, len(pre.poses), pre.skipped)
+            preplan=PreplanProgress(
+                True, pre.index, len(pre.poses), pre.skipped, fitting=self._fitter.pending
+            )
             if pre is not None
             else PreplanProgress(),
             trial=None if run is None else run.progress(),
@@ -1068,6 +1072,7 @@ class Runtime(LoopHost):
                 index=pre.index,
                 total=pre.total,
                 skipped=pre.skipped,
+                fitting=pre.fitting,
                 n_samples=0 if samples is None else len(samples.X),
                 created=None if samples is None else samples.created,
                 name=self.preplan_name,

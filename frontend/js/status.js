@@ -90,7 +90,8 @@ function setPreplanProgress(pp) {
   bar.dataset.progress = p.toFixed(4);
   bar.classList.toggle("running", Boolean(pp.running));
   let text = "—";
-  if (pp.running) text = total ? `${index} / ${total} — running` : "starting…";
+  if (pp.running && pp.fitting) text = `${index} / ${total} — fitting`;
+  else if (pp.running) text = total ? `${index} / ${total} — running` : "starting…";
   else if (total) text = `${index} / ${total}`;
   else if (loaded) text = "loaded";
   else if (p >= 1) text = "complete";
@@ -103,7 +104,8 @@ function refreshPreplanInfo(pp) {
     info.textContent = "—";
     return;
   }
-  if (pp.running) info.textContent = "Sampling the workspace grid… the robot moves.";
+  if (pp.running && pp.fitting) info.textContent = "Fitting the samples: view parameters and the loop… the robot rests.";
+  else if (pp.running) info.textContent = "Sampling the workspace grid… the robot moves.";
   else if (pp.loaded) {
     const bits = [`${pp.n_samples ?? "?"} samples loaded`];
     if (num(pp.skipped)) bits.push(`${pp.skipped} skipped`);
@@ -113,9 +115,12 @@ function refreshPreplanInfo(pp) {
     if (loop && loop.identified && loop.joints.length) {
       const j = loop.joints;
       const f = (xs, d = 0) => xs.map((x) => x.toFixed(d)).join("/");
+      // a limit the steps did not reach is only a lower bound
+      const atLeast = (key) => (j.every((x) => x[key]) ? "" : "≥ ");
       bits.push(
         `loop: delay ${f(j.map((x) => x.delay_ms))} ms, τ ${f(j.map((x) => x.tau_ms))} ms, ` +
-          `${f(j.map((x) => x.max_speed_rad_s), 2)} rad/s, ${f(j.map((x) => x.max_accel_rad_s2))} rad/s², ` +
+          `${atLeast("speed_limited")}${f(j.map((x) => x.max_speed_rad_s), 2)} rad/s, ` +
+          `${atLeast("accel_limited")}${f(j.map((x) => x.max_accel_rad_s2))} rad/s², ` +
           `camera latency ${loop.camera_latency_ms.toFixed(1)} ± ${loop.camera_latency_sigma_ms.toFixed(1)} ms`,
       );
     } else if (loop) bits.push(`loop not identified (${loop.note || "no identification steps"})`);
@@ -302,6 +307,7 @@ function onTelemetry(data) {
   }
   const prevTrial = Boolean(ui.tel && ui.tel.trial);
   const prevState = ui.tel ? ui.tel.state : tel.state;
+  const prevFitting = Boolean(ui.tel && ui.tel.preplan && ui.tel.preplan.fitting);
   ui.tel = tel;
   ui.telAt = performance.now();
   setState(tel.state, tel.message, tel.stopped, tel.fault, tel.stop_reason);
@@ -311,7 +317,8 @@ function onTelemetry(data) {
   if (tel.preplan) setPreplanProgress(tel.preplan);
   if (ui.trials) ui.trials.setRunning(tel.trial);
   // a state change usually changes the slower fields too (target, tracking, pre-plan)
-  if (prevTrial !== Boolean(tel.trial) || tel.state !== prevState) {
+  const fitting = Boolean(tel.preplan && tel.preplan.fitting);
+  if (prevTrial !== Boolean(tel.trial) || tel.state !== prevState || fitting !== prevFitting) {
     refreshControls();
     pollSoon();
   }

@@ -230,9 +230,14 @@ def test_a_finished_preplan_is_fitted_while_the_loop_keeps_cycling(client: TestC
     assert st["preplan"]["name"] != before, st
     assert st["preplan"]["loaded"] and st["fault"] is None
     assert st["preplan"]["loop"]["identified"]
-    print(f"cycles during the fit: {len(fitting)}")
     assert len(fitting) >= 5, fitting  # the loop cycled all through the fit
     assert st["preplan"]["name"] in st["preplan"]["saved"]
+    # fitted to what the safety filter sent (it ramps the steps at the rig's 30 rad/s²),
+    # the default drive's loop: one period of delay, τ 40 ms, 30 rad/s² not reached
+    for joint in st["preplan"]["loop"]["joints"]:
+        assert abs(joint["delay_ms"] - 48.0) < 5.0, joint
+        assert joint["tau_ms"] == pytest.approx(40.0, rel=0.15), joint
+        assert not joint["accel_limited"] and joint["max_accel_rad_s2"] >= 0.9 * 30.0, joint
 
 
 def test_load_a_saved_preplan(client: TestClient) -> None:

@@ -82,6 +82,36 @@ def test_joint_fit_sees_a_speed_limit_below_the_rated_one() -> None:
     assert model.max_speed == pytest.approx(1.8, rel=0.1)
 
 
+@pytest.mark.parametrize(("accel", "limited"), [(30.0, False), (12.0, True)])
+def test_joint_fit_of_steps_ramped_by_a_safety_filter(accel: float, limited: bool) -> None:
+    """The console's safety filter ramps the steps at 30 rad/s² (what the drives are sent,
+    and fitted): a 30 rad/s² drive is then never pushed to its limit — reported as not
+    reached, at least what the ramp demanded — while a 12 rad/s² one still is."""
+    dyn = JointDynamics(tau_s=0.04, max_speed=2.0, max_accel=accel)
+    robot = TrueRobot.draw(DeltaGeometry(), RobotErrors(), np.random.default_rng(3))
+    sim = SimRobot(robot, dyn, (120.0, 0.0, -225.0))
+    asked = identification_moves(PERIOD, 2.0)[:, 0]
+    ramp = 30.0 * PERIOD  # the largest change of the command per cycle
+    sent = np.zeros_like(asked)
+    t, theta = [], []
+    for k, cmd in enumerate(asked):
+        last = sent[k - 1] if k else 0.0
+        sent[k] = last + np.clip(cmd - last, -ramp, ramp)
+        sim.advance_to(k * PERIOD)
+        t.append(k * PERIOD)
+        theta.append(sim.encoders_at(k * PERIOD))
+        sim.command(np.full(3, sent[k]), (k + 1) * PERIOD)
+    model = fit_joint(np.asarray(t), np.asarray(theta)[:, 0], sent, PERIOD)
+    print(f"a {accel} rad/s² → {model.max_accel:.2f}, limited {model.accel_limited}")
+    assert abs(model.delay_s - PERIOD) < 0.005
+    assert model.tau_s == pytest.approx(0.04, rel=0.15)
+    assert model.accel_limited is limited
+    if limited:
+        assert model.max_accel == pytest.approx(accel, rel=0.15)
+    else:
+        assert model.max_accel >= 0.9 * accel
+
+
 def test_fit_joint_refuses_bad_logs() -> None:
     with pytest.raises(ValueError, match="no motion"):
         fit_joint(np.arange(20) * PERIOD, np.zeros(20), np.zeros(20), PERIOD)

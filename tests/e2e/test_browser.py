@@ -133,9 +133,21 @@ def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
         )
         page.wait_for_timeout(3000)
         page.screenshot(path=str(shots / "2-preplan.png"))
+        # the moves done, the samples are fitted beside the loop: the page says so
+        page.wait_for_function(
+            "() => document.querySelector('#state-message').textContent.includes('fitting')",
+            timeout=150_000,
+            polling=20,
+        )
+        page.wait_for_function(
+            "() => document.querySelector('#preplan-info').textContent.startsWith('Fitting')",
+            timeout=10_000,
+            polling=20,
+        )
+        page.screenshot(path=str(shots / "2b-preplan-fitting.png"))
         page.wait_for_function(
             "() => ['idle'].includes(document.querySelector('#state').dataset.state)",
-            timeout=150_000,
+            timeout=60_000,
         )
         runtime = app.state.runtime
         # (a busy machine makes the real-time loop skip a few poses; the fit needs ≥ 6)
