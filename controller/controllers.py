@@ -290,6 +290,15 @@ class CSMController:
         # whether the landing made it)
         self.last_plan: tuple[float, float, FloatArray, bool] | None = None
 
+    def sent(self, q_dot: ArrayLike) -> None:
+        """The command the drives were actually sent for the last :meth:`step`, shape
+        (3,), rad/s, where a safety filter after this controller changed it (the
+        console's supervisor: its speed and acceleration limits, a stop's ramp). The
+        servo model predicts the joints from what was sent."""
+        if self._schedule:
+            t_act, _ = self._schedule[-1]
+            self._schedule[-1] = (t_act, np.array(q_dot, dtype=np.float64))
+
     # --- operator actions ---------------------------------------------------------------
     def track_marker(self) -> None:
         """Servo onto the detected target ring (s* from the images)."""

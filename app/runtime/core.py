@@ -762,7 +762,9 @@ class Runtime(LoopHost):
                 cams = " and ".join(f"{self.camera_ids[c]} ({c})" for c in down)
                 raise ConnectionError(f"camera {cams} is down: check its cable and power")
             run = self._trial
+            stepper: object = self._detect_only  # told what the drives were sent, below
             if self._preplan is not None:
+                stepper = self._preplan
                 result = self._preplan.step(obs)
             elif run is not None and run.mover is not None:
                 result = run.mover.step(obs)
@@ -772,10 +774,12 @@ class Runtime(LoopHost):
                     self._begin_trial(run, obs.t + self.period_s)
                     run.begins_next_cycle = True
             elif self.controller is not None:
+                stepper = self.controller
                 result = self.controller.step(obs)
             else:
                 result = self._detect_only.step(obs)
         except Exception as exc:  # a fault or a bug must not leave the robot moving
+            stepper = self._detect_only
             if not isinstance(exc, ConnectionError):
                 log.exception("controller step failed")
             self.fault = f"{type(exc).__name__}: {exc}"
@@ -801,8 +805,10 @@ class Runtime(LoopHost):
         finite = bool(np.all(np.isfinite(theta)))
         self._p_nom = forward_kinematics(theta, self.geom) if finite else np.full(3, np.nan)
         q_dot = self._supervise(result.q_dot, theta)
-        if self._preplan is not None:  # its identification fits what the drives are sent
-            self._preplan.sent(q_dot)
+        # the pre-plan's identification fits, and the controller's Smith predictor
+        # predicts from, the commands the drives were sent: the safety filter's
+        if isinstance(stepper, PreplanRunner | CSMController):
+            stepper.sent(q_dot)
         return replace(result, q_dot=q_dot)
 
     def _camera_health(self) -> tuple[bool, ...]:
