@@ -327,8 +327,9 @@ def fit_joint(
     Args:
         t: encoder-latch times of the cycles, shape (n,), s.
         theta: the joint's encoder readings, shape (n,), rad.
-        cmd: the command computed in each cycle, shape (n,), rad/s (as from
-            :func:`identification_moves`, the robot at rest before the first).
+        cmd: the command sent in each cycle, shape (n,), rad/s (as from
+            :func:`identification_moves`, or as a safety filter ramped them; the robot
+            at rest before the first).
         period_s: the control period, s.
     """
     t_ = np.asarray(t, dtype=np.float64)

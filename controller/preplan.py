@@ -30,7 +30,6 @@ __all__ = [
     "PreplanRunner",
     "PreplanSamples",
     "fit_preplan",
-    "identify",
     "preplan_grid",
     "serpentine",
 ]
@@ -404,7 +403,7 @@ class PreplanLog:
     steps: IdentificationLog | None
 
 
-def identify(log: PreplanLog) -> tuple[LoopModel | None, str]:
+def _identify(log: PreplanLog) -> tuple[LoopModel | None, str]:
     """The loop from the logged identification steps, through view parameters fitted
     to the grid samples. Returns (model, "") or (None, why not)."""
     steps = log.steps
@@ -436,7 +435,7 @@ def fit_preplan(
     """
     if log.X.shape[0] == 0:
         raise ValueError("the pre-plan recorded no samples")
-    loop, note = identify(log)
+    loop, note = _identify(log)
     return PreplanSamples(
         X=log.X,
         uv=log.uv,
