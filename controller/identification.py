@@ -200,7 +200,9 @@ def identification_moves(
 ) -> FloatArray:
     """The commands of the identification steps, one row per cycle, shape (n, 3), rad/s.
 
-    All three joints move together, so the platform only moves vertically: first down
+    After a pause at rest (drives that are being enabled as the pre-plan starts drop the
+    first commands: on the Dynamixel bus that lost motion biased the whole fit), all
+    three joints move together, so the platform only moves vertically: first down
     (θ grows) then back up by the same amount, once at ``small_fraction`` of the rated
     speed (the servo's linear range: delay and lag) and once at the rated speed (its
     speed and acceleration limits), with pauses in between for the servo to settle.
@@ -213,7 +215,7 @@ def identification_moves(
     if not (period_s > 0 and rated_speed > 0 and 0 < small_fraction < 1 and amplitude_rad > 0):
         raise ValueError("identification_moves needs positive period, speed and amplitude")
     pause = max(3, math.ceil(0.2 / period_s))
-    rows: list[float] = []
+    rows: list[float] = [0.0] * pause
     for speed, amplitude in (
         (small_fraction * rated_speed, 0.5 * amplitude_rad),
         (rated_speed, amplitude_rad),
@@ -398,6 +400,13 @@ def fit_joint(
     start = {"d": max(0.0, d_hat), "tau": tau_hat, "v": v_hat, "a": a_hat}
     free = ["d", "tau"] + ["v"] * speed_limited + ["a"] * accel_limited
     est, sig = _refine(t_, c, y, start, free, bounds)
+    if accel_limited and est["a"] >= 0.9 * _peak_demand(t_, c, est["tau"]):
+        # the joint fit moved the limit to where it hardly acts (and its σ spans the
+        # bounds): not reached after all. Fit again without it; what the commands
+        # demanded is its lower bound
+        accel_limited = False
+        est, sig = _refine(t_, c, y, {**start, "a": math.inf}, free[:-1], bounds)
+        est["a"] = _peak_demand(t_, c, est["tau"])
     # the noise's share and the model's: how far the small steps alone put them
     d_sig = math.hypot(sig["d"], d1 - est["d"])
     tau_sig = math.hypot(sig["tau"], tau1 - est["tau"])

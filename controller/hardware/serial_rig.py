@@ -35,6 +35,9 @@ class _Reading(Protocol):
     @property
     def encoders(self) -> FloatArray: ...
 
+    @property
+    def velocities(self) -> FloatArray: ...
+
 
 class JointDrive(Protocol):
     """The robot's drives as the rigs use them (``SerialRobot`` and the Dynamixel
@@ -95,9 +98,14 @@ class _SerialRobotRig:
     def loop_time(self, monotonic_s: float) -> float:
         return monotonic_s - self._origin
 
-    def encoders(self) -> FloatArray:
-        """The newest encoder reading, rad; NaN when the link is down or the reading is
-        older than two periods (the controller then faults and commands nothing)."""
+    def encoders(self, t: float) -> FloatArray:
+        """The joint angles at loop time ``t`` (s), rad, shape (3,): the newest reading
+        moved on by the joint velocities it reported, over its age. The drives report on
+        their own schedule (a Dynamixel bus cycle is 25 ms), so a reading is up to a
+        cycle old when the control cycle starts — 50 mrad at 2 rad/s, which put the
+        emulated Dynamixel drives' 30 rad/s² at 21 in the loop identification. NaN when
+        the link is down or the reading is older than two periods (the controller then
+        faults and commands nothing)."""
         sample = self.robot.latest_telemetry()
         if (
             sample is None
@@ -105,7 +113,9 @@ class _SerialRobotRig:
             or time.monotonic() - sample.host_time_s > 2 * self.period_s
         ):
             return np.full(3, np.nan)
-        return np.asarray(sample.encoders, dtype=np.float64)
+        age = t - self.loop_time(sample.host_time_s)
+        theta = np.asarray(sample.encoders, dtype=np.float64)
+        return theta + np.asarray(sample.velocities, dtype=np.float64) * age
 
     def command(self, q_dot: ArrayLike, t_effective: float) -> None:
         """Send now (the firmware applies a command when it arrives). A down link or a
@@ -193,7 +203,7 @@ class HardwareRig(_SerialRobotRig):
                 frames.append(self._blank)
                 times.append(t)
         return Observation(
-            t=t, frames=tuple(frames), frame_times=tuple(times), encoders=self.encoders()
+            t=t, frames=tuple(frames), frame_times=tuple(times), encoders=self.encoders(t)
         )
 
     def status(self) -> dict[str, Any]:

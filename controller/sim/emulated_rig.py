@@ -113,7 +113,7 @@ class EmulatedRig(_SerialRobotRig):
             t=t,
             frames=frames,
             frame_times=tuple(t_mid for _ in frames),
-            encoders=self.encoders(),
+            encoders=self.encoders(t),
         )
 
     def status(self) -> dict[str, Any]:

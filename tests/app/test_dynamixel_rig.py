@@ -100,7 +100,20 @@ def test_preplan_track_and_stop_through_the_sdk(tmp_path: Path) -> None:
         until(
             client, lambda s: s["preplan"]["loaded"], 90, "the pre-plan"
         )  # under the 120 s test limit: fail with the state
-        until(client, lambda s: s["state"] == "idle", 20, "idle after the pre-plan")
+        st = until(client, lambda s: s["state"] == "idle", 20, "idle after the pre-plan")
+        # the loop identified through the bus: the emulated drives are the default
+        # rig's (τ 40 ms, 30 rad/s²), a command acts as soon as the bus writes it, and
+        # the cameras have no latency. The readings come from the bus thread's own
+        # cycle, so the rig carries them to the control cycle's time by their velocity
+        # (without that, the readings' age showed as −4.8 ms of camera latency; −1.4 ± 0.2
+        # with it, about the read's own time on the wire)
+        loop = st["preplan"]["loop"]
+        assert loop["identified"], loop
+        assert abs(loop["camera_latency_ms"]) < 3.0, loop
+        for joint in loop["joints"]:
+            assert 5.0 < joint["delay_ms"] < 35.0, joint
+            assert joint["tau_ms"] == pytest.approx(40.0, rel=0.15), joint
+            assert joint["max_accel_rad_s2"] > 15.0, joint
 
         track_below_1px(client, [20.0, 30.0, -380.0])
         stop_turns_the_torque_off(client)
