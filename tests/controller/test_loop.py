@@ -213,3 +213,23 @@ def test_real_time_driver_runs_the_same_loop_on_absolute_deadlines(sim_rig_and_p
     # on schedule, or resynchronised later after an overrun — never early
     assert np.all(steps >= config.period_s - 1e-9)
     assert clock.now() >= times[-1]
+
+
+def test_the_command_sent_replaces_the_one_computed_in_the_servo_model(sim_rig_and_preplan):
+    """A safety filter after the controller may change its command (the console's
+    supervisor); the Smith predictor then predicts from what the drives were sent."""
+    config, robot, samples = sim_rig_and_preplan
+    rig = SimRig(
+        config, true_robot=robot, noise_seed=3, scene=StaticScene(position=(20.0, 30.0, -360.0))
+    )
+    ctrl = _controller(samples, config)
+    ctrl.track_marker()
+    ctrl.start()
+    rig.advance_to(0.1 + config.exposure_s)  # the frames' exposure is recorded
+    result = ctrl.step(rig.capture(0.1))
+    t_act, computed = ctrl._schedule[-1]
+    np.testing.assert_array_equal(computed, result.q_dot)
+    assert np.any(result.q_dot)  # it moves toward the target
+    ctrl.sent(0.5 * result.q_dot)
+    assert ctrl._schedule[-1][0] == t_act
+    np.testing.assert_array_equal(ctrl._schedule[-1][1], 0.5 * result.q_dot)
