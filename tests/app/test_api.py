@@ -240,6 +240,27 @@ def test_a_finished_preplan_is_fitted_while_the_loop_keeps_cycling(client: TestC
         assert not joint["accel_limited"] and joint["max_accel_rad_s2"] >= 0.9 * 30.0, joint
 
 
+def test_a_preplan_whose_samples_cannot_be_fitted_faults_and_keeps_the_old_ones(
+    client: TestClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The worker's fit fails (here: no pose was sampled): the console faults with the
+    reason, saves nothing, and the samples loaded before stay loaded."""
+    from controller.preplan import PreplanLog, PreplanRunner
+
+    def empty_log(self: PreplanRunner) -> PreplanLog:
+        return PreplanLog(self.geom, self.period_s, np.zeros((0, 3)), np.zeros((2, 0, 2)), None)
+
+    monkeypatch.setattr(PreplanRunner, "log", empty_log)
+    before = status(client)["preplan"]
+    r = client.post("/api/preplan", json={"spacing_xy_mm": 250, "spacing_z_mm": 112.5})
+    assert r.status_code == 202, r.text
+    st = wait_for(lambda: (s := status(client))["fault"] is not None and s, 90.0)
+    assert st["fault"] == "pre-plan failed: the pre-plan recorded no samples", st
+    assert st["preplan"]["name"] == before["name"] and st["preplan"]["loaded"]
+    assert st["preplan"]["saved"] == before["saved"]
+    assert not st["preplan"]["running"]
+
+
 def test_load_a_saved_preplan(client: TestClient) -> None:
     saved = status(client)["preplan"]["saved"]
     r = client.post("/api/preplan/load", json={"name": saved[0]})
