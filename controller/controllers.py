@@ -263,18 +263,13 @@ class CSMController:
             phase_margin_deg=config.phase_margin_deg,
             integral=config.integral,
             predicted=config.predict,
+            rated_speed=law.max_joint_speed,
+            rated_accel=law.max_joint_accel,
         )
         self.k = self.gains.k if config.auto_gain else law.k
         self.k_i = integral_gain(self.k) if config.integral else 0.0
         self._law = replace(law, k=self.k)
-        # within the drives' rated limits too: the law and the console's safety filter
-        # hold every command to them, whatever the identification saw
-        accel = min(self.gains.max_accel, law.max_joint_accel)
-        self._limits = JointLimits(
-            min(self.gains.max_speed, law.max_joint_speed),
-            accel,
-            self.gains.max_jerk * accel / self.gains.max_accel,
-        )
+        self._limits = JointLimits(self.gains.max_speed, self.gains.max_accel, self.gains.max_jerk)
         landing = (
             Landing(self.loop.tau_s, period_s, config.landing_holds)
             if config.landing_holds

@@ -14,7 +14,7 @@ the largest k whose phase margin is ``phase_margin_deg``:
     π − (π/2 + ω_c D + atan(ω_c τ) + atan(ω_i / ω_c)) = φ_m,  |L(jω_c)| = 1.
 
 The feed-forward lead is the time from the frame to the command's effect plus τ, and the
-planner's limits are the identified ones with a margin.
+planner's limits are the identified ones with a margin, within the drives' rated ones.
 """
 
 from __future__ import annotations
@@ -96,6 +96,8 @@ def derive_gains(
     predicted: bool = True,
     speed_margin: float = 1.0,
     accel_margin: float = 0.9,
+    rated_speed: float = math.inf,
+    rated_accel: float = math.inf,
 ) -> LoopGains:
     """The gains for ``loop`` (see the module's docstring for the rule).
 
@@ -110,6 +112,9 @@ def derive_gains(
             (≈ 1° at σ ≈ 2 ms, ω_c ≈ 10 rad/s), which the margin covers, whereas two σ
             of dead time lowered k by 6 % against a loop that was assumed exactly.
         speed_margin, accel_margin: fractions of the identified limits the planner uses.
+        rated_speed, rated_accel: the drives' rated limits (rad/s, rad/s²), which the law
+            and the console's safety filter hold every command to: the planner's limits
+            never exceed them, whatever the identification saw.
     """
     if not (0 < phase_margin_deg < 90 and integral_ratio > 1 and period_s > 0):
         raise ValueError("derive_gains: phase margin in (0, 90)°, integral ratio > 1")
@@ -130,14 +135,14 @@ def derive_gains(
         mid = math.sqrt(lo * hi)
         lo, hi = (mid, hi) if margin(mid) > target else (lo, mid)
     k = lo
-    max_accel = accel_margin * loop.max_accel
+    max_accel = min(accel_margin * loop.max_accel, rated_accel)
     return LoopGains(
         k=k,
         k_i=integral_gain(k, integral_ratio) if integral else 0.0,
         dead_time_s=dead,
         horizon_s=horizon,
         lead_s=max(0.0, horizon) + tau,
-        max_speed=speed_margin * loop.max_speed,
+        max_speed=min(speed_margin * loop.max_speed, rated_speed),
         max_accel=max_accel,
         max_jerk=max_accel / (tau + 0.5 * period_s),
         phase_margin_deg=phase_margin_deg,

@@ -30,7 +30,7 @@ from scipy.optimize import least_squares
 
 from controller.camera_space import project
 from controller.kinematics import DeltaGeometry, forward_kinematics_batch
-from controller.prediction import servo_step_batch
+from controller.prediction import servo_step, servo_step_batch
 from controller.validation import require_numbers
 
 __all__ = [
@@ -314,7 +314,7 @@ def _peak_demand(t: FloatArray, cmd: FloatArray, tau_s: float) -> float:
     holds = np.diff(t, append=t[-1])
     for c_k, dt in zip(cmd, holds, strict=True):
         peak = max(peak, abs(float(c_k) - omega))
-        omega = float(c_k) + (omega - float(c_k)) * math.exp(-float(dt) / tau_s)
+        _, omega = servo_step(0.0, omega, float(c_k), float(dt), tau_s, math.inf)  # (P2)
     return peak / tau_s
 
 
@@ -405,7 +405,8 @@ def fit_joint(
         # bounds): not reached after all. Fit again without it; what the commands
         # demanded is its lower bound
         accel_limited = False
-        est, sig = _refine(t_, c, y, {**start, "a": math.inf}, free[:-1], bounds)
+        without = [name for name in free if name != "a"]
+        est, sig = _refine(t_, c, y, {**start, "a": math.inf}, without, bounds)
         est["a"] = _peak_demand(t_, c, est["tau"])
     # the noise's share and the model's: how far the small steps alone put them
     d_sig = math.hypot(sig["d"], d1 - est["d"])

@@ -833,7 +833,7 @@ class Runtime(LoopHost):
         return q_dot
 
     def _state(self, result: CycleResult) -> tuple[str, str]:
-        if self._preplan is not None and self._preplan.done and not self.fault:
+        if self._fitter.pending and not self.fault:
             return "preplan", "pre-plan moves done: fitting the view parameters and the loop"
         if self._ramp:
             if self.stopped and self.stop_reason is not None:

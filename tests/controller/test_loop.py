@@ -82,6 +82,19 @@ def _controller(samples, config, **switches):
     return CSMController(config.nominal, samples, improved_config(3.1, **switches), config.period_s)
 
 
+def _tracking(sim_rig_and_preplan, noise_seed, position):
+    """A rig with a static target at ``position`` (mm) and an improved controller
+    started on its marker."""
+    config, robot, samples = sim_rig_and_preplan
+    rig = SimRig(
+        config, true_robot=robot, noise_seed=noise_seed, scene=StaticScene(position=position)
+    )
+    ctrl = _controller(samples, config)
+    ctrl.track_marker()
+    ctrl.start()
+    return config, rig, ctrl
+
+
 def test_state_machine_idle_then_servoing_then_holding(sim_rig_and_preplan):
     config, robot, samples = sim_rig_and_preplan
     rig = SimRig(
@@ -111,13 +124,7 @@ def test_state_machine_idle_then_servoing_then_holding(sim_rig_and_preplan):
 
 
 def test_hidden_target_is_lost_after_coasting_and_commands_zero(sim_rig_and_preplan):
-    config, robot, samples = sim_rig_and_preplan
-    rig = SimRig(
-        config, true_robot=robot, noise_seed=4, scene=StaticScene(position=(0.0, 0.0, -380.0))
-    )
-    ctrl = _controller(samples, config)
-    ctrl.track_marker()
-    ctrl.start()
+    config, rig, ctrl = _tracking(sim_rig_and_preplan, 4, (0.0, 0.0, -380.0))
     results = []
 
     def record(obs, result):
@@ -218,13 +225,7 @@ def test_real_time_driver_runs_the_same_loop_on_absolute_deadlines(sim_rig_and_p
 def test_the_command_sent_replaces_the_one_computed_in_the_servo_model(sim_rig_and_preplan):
     """A safety filter after the controller may change its command (the console's
     supervisor); the Smith predictor then predicts from what the drives were sent."""
-    config, robot, samples = sim_rig_and_preplan
-    rig = SimRig(
-        config, true_robot=robot, noise_seed=3, scene=StaticScene(position=(20.0, 30.0, -360.0))
-    )
-    ctrl = _controller(samples, config)
-    ctrl.track_marker()
-    ctrl.start()
+    config, rig, ctrl = _tracking(sim_rig_and_preplan, 3, (20.0, 30.0, -360.0))
     rig.advance_to(0.1 + config.exposure_s)  # the frames' exposure is recorded
     result = ctrl.step(rig.capture(0.1))
     t_act, computed = ctrl._schedule[-1]
