@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import gc
 import json
 import logging
 import math
@@ -238,6 +239,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # default 5 ms switch interval it may wait that long each time it needs the GIL
         # back. With the CPU contended a shorter interval keeps the loop's p99 from
         # growing with the number of viewers (docs/reports/2026-12-12-console-bench.md).
+        # A full collection of the heap the console has built (the modules, the rig, the
+        # pre-plan: about 180 000 objects) holds the GIL for ~100 ms, as long as a
+        # hardware rig's bus thread may go silent (the servos' bus watchdog and the link
+        # timeout are 100 ms). Those objects live as long as the console: they are taken
+        # out of the collector's reach, collected once before any rig runs, so a full
+        # collection walks only what came after.
+        gc.collect()
+        gc.freeze()
         switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(settings.gil_switch_interval_s)
         try:
@@ -245,6 +254,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         except (ValueError, OSError, TimeoutError) as exc:  # a bad rig, an absent robot
             log.error("the console cannot start on its rig: %s", exc)
             raise
+        gc.freeze()  # the rig and the pre-plan too (cheap: no collection)
         publisher = Publisher(runtime, settings.jpeg_quality)
         publisher.bind(asyncio.get_running_loop())
         recorder = _recorder(runtime, settings)
@@ -282,6 +292,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 recorder.close()
             app.state.replays.close()
             sys.setswitchinterval(switch_interval)
+            gc.unfreeze()
 
     app = FastAPI(
         title="csm-console",

@@ -350,8 +350,7 @@ class DynamixelRobot:
             sample = self.latest_telemetry()
             for k, j in enumerate(self.joints):
                 if sample is None or sample.blocks[k].bus_watchdog != self._watchdog_units:
-                    self._write(k, j, "Bus Watchdog (clear)", ADDR.BUS_WATCHDOG, [0])
-                    self._write(k, j, "Bus Watchdog", ADDR.BUS_WATCHDOG, [self._watchdog_units])
+                    self._arm_watchdog(k, j)
             self._sync_write_all("Goal Velocity", ADDR.GOAL_VELOCITY, [le_bytes(0, 4)] * 3)
             self._sync_write_all("Torque Enable", ADDR.TORQUE_ENABLE, [[1]] * 3)
             with self._lock:
@@ -368,6 +367,12 @@ class DynamixelRobot:
                     self._enabled = False
                 self._torque_all(False)
                 raise ConnectionError(f"{', '.join(off)}: the torque did not turn on")
+
+    def _arm_watchdog(self, k: int, j: JointConfig) -> None:
+        """Clear servo k's Bus Watchdog (a tripped one reads −1) and set it again
+        (``_bus`` held)."""
+        self._write(k, j, "Bus Watchdog (clear)", ADDR.BUS_WATCHDOG, [0])
+        self._write(k, j, "Bus Watchdog", ADDR.BUS_WATCHDOG, [self._watchdog_units])
 
     def _sync_write_all(self, name: str, addr: int, data: list[list[int]]) -> None:
         """One SYNC WRITE of ``data[k]`` to servo k (no status packets)."""
@@ -421,8 +426,7 @@ class DynamixelRobot:
                 if block is None or block.hardware_error:
                     self._reboot(k, j)
                 elif block.bus_watchdog == -1:
-                    self._write(k, j, "Bus Watchdog (clear)", ADDR.BUS_WATCHDOG, [0])
-                    self._write(k, j, "Bus Watchdog", ADDR.BUS_WATCHDOG, [self._watchdog_units])
+                    self._arm_watchdog(k, j)
             self._cycle()
 
     def _reboot(self, k: int, j: JointConfig) -> None:
@@ -468,8 +472,9 @@ class DynamixelRobot:
     def fault(self) -> str | None:
         """A servo's hardware error, or a bus watchdog that tripped while the joints were
         commanded to move (latched until :meth:`reset`), naming the joint; None if all is
-        well. A trip at rest is no fault: the servo held still anyway, and the next
-        :meth:`enable` clears it (counted in ``watchdog_trips``). A lost link shows as
+        well. A trip at rest is no fault: the servo held still anyway; the bus thread
+        clears it at once if the drives are enabled, else the next :meth:`enable` does
+        (counted in ``watchdog_trips``). A lost link shows as
         stale encoders instead."""
         sample = self.latest_telemetry()
         if sample is None:
@@ -651,6 +656,7 @@ class DynamixelRobot:
         )
         pairs = list(zip(self.joints, blocks, strict=True))
         now = time.monotonic()
+        rearm = []
         with self._lock:
             previous = self._latest
             for k, (j, b) in enumerate(pairs):
@@ -663,6 +669,11 @@ class DynamixelRobot:
                             f"no packet for {self.bus_watchdog_s * 1000:.0f} ms, the servo "
                             "stopped"
                         )
+                # a trip at rest while enabled: the servo held still, but it refuses
+                # every Goal Velocity until its watchdog is cleared, so clear it now
+                # (a trip while moving stays latched until Reset)
+                if b.bus_watchdog == -1 and self._enabled and self._watchdog_fault is None:
+                    rearm.append((k, j))
             self.reads += 1
             self._last_ok = now
             self._bus_times.append(t1 - t0)
@@ -672,4 +683,9 @@ class DynamixelRobot:
                 encoders=np.array([j.theta(b.position) for j, b in pairs]),
                 velocities=np.array([j.omega(b.velocity) for j, b in pairs]),
                 blocks=blocks,
+            )
+        for k, j in rearm:
+            self._arm_watchdog(k, j)
+            log.info(
+                "dynamixel %s: re-armed joint %d's bus watchdog (tripped at rest)", self.url, k + 1
             )

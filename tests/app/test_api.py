@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import io
 import json
 import math
@@ -14,7 +15,8 @@ import pyarrow.parquet as pq
 import pytest
 from fastapi.testclient import TestClient
 
-from tests.app.conftest import wait_for
+from app.main import create_app
+from tests.app.conftest import console_settings, operator_client, wait_for
 
 POINT_MM = np.array([20.0, 30.0, -380.0])
 
@@ -38,6 +40,15 @@ def test_status_reports_rig_preplan_and_role(client: TestClient) -> None:
     assert st["preplan"]["loaded"] and st["preplan"]["n_samples"] > 300
     assert st["state"] == "idle" and not st["stopped"] and st["fault"] is None
     assert st["target"]["mode"] == "none"
+
+
+def test_the_consoles_start_up_heap_is_out_of_the_collectors_reach(data_dir) -> None:
+    """A full collection of the heap a console builds at start-up held the GIL for about
+    100 ms, as long as a hardware rig's bus may go silent: while the console runs, that
+    heap is frozen (a full collection walks only what came after); closed, it is not."""
+    with operator_client(create_app(console_settings(data_dir))):
+        assert gc.get_freeze_count() > 10 * len(gc.get_objects())
+    assert gc.get_freeze_count() == 0
 
 
 def test_status_shows_the_identified_loop_and_the_gains(client: TestClient) -> None:

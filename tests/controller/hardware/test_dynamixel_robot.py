@@ -240,11 +240,14 @@ def test_a_watchdog_trip_faults_only_while_moving(server: PtyBus, robot: Dynamix
         time.sleep(0.2)
     assert wait_for(lambda: robot.status()["watchdog_trips"] >= 1, 1.0) is not None
     assert robot.fault() is None  # at rest: the servo held still anyway
-    robot.enable()  # clears it
-    assert reg(bus, 1, ADDR.BUS_WATCHDOG, 1) == 5
+    # the drives are still enabled: the bus thread clears the trip by itself (a tripped
+    # servo would refuse every Goal Velocity), and the next command moves the joints
+    assert wait_for(lambda: reg(bus, 1, ADDR.BUS_WATCHDOG, 1) == 5, 1.0) is not None
+    assert robot.enabled
     for _ in range(20):
         robot.command([0.3, 0.3, 0.3])
         time.sleep(0.01)
+    assert bus.robot.omega[0] == pytest.approx(0.3, abs=0.05)
     with robot._bus:  # now it stalls mid-motion
         time.sleep(0.2)
     for _ in range(20):
