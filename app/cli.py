@@ -71,6 +71,49 @@ def _simulated_world(args: argparse.Namespace) -> tuple[str, dict[str, Any] | No
     return file_profile or args.profile, overrides
 
 
+def _draw_rigs(args: argparse.Namespace) -> int:
+    """Write ``--count`` rig files drawn at random within the robustness ranges
+    (controller.sim.variants) to ``--out``; nothing is written if any file exists."""
+    from app.rigfile import load_rig_file
+    from controller.experiments import profile_config
+    from controller.sim.variants import draw_variant, variant_toml
+
+    out = Path(args.out)
+    paths = [out / f"{args.prefix}-{i}.toml" for i in range(1, args.count + 1)]
+    problem = None
+    if args.count < 1:
+        problem = f"--count must be at least 1; got {args.count}"
+    elif out.exists() and not out.is_dir():
+        problem = f"{out} is not a directory"
+    elif existing := [str(p) for p in paths if p.exists()]:
+        problem = f"would overwrite {', '.join(existing)}: choose another --out or --prefix"
+    if problem:
+        print(f"csm-console draw-rigs: {problem}", file=sys.stderr)
+        return 2
+    base = profile_config(args.profile)
+    rng = np.random.default_rng(args.seed)
+    out.mkdir(parents=True, exist_ok=True)
+    for i, path in enumerate(paths, start=1):
+        sim = draw_variant(rng, base)
+        path.write_text(
+            variant_toml(
+                sim,
+                f"Drawn at random within the robustness ranges (csm-console draw-rigs "
+                f"--seed {args.seed}, draw {i} of {args.count}, profile {args.profile}).",
+            )
+        )
+        load_rig_file(path)  # the file must load as any rig file does
+        d = sim["dynamics"]
+        print(
+            f"{path}: τ {1e3 * d['tau_s']:.0f} ms, {d['max_speed']:g} rad/s, "
+            f"{d['max_accel']:g} rad/s², latency {1e3 * sim['camera_latency_s']:.0f} ms, "
+            f"errors ×{sim['errors']['length_mm'] / base.errors.length_mm:.2f}, "
+            f"noise {sim['render']['read_noise']:g}, k1 {sim['k1']:g}, "
+            f"f {sim['focal_px']:g} px, cameras {sim['camera_offsets']}"
+        )
+    return 0
+
+
 def _reach(args: argparse.Namespace) -> int:
     """Print the lower bound on each conveyor cell's score and, with ``--open-loop``, the
     best open-loop trajectory's (controller.reach)."""
@@ -660,6 +703,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         "(an achievable score: the optimum lies between the two; ~1 min a speed)",
     )
     reach.set_defaults(func=_reach)
+    draw = sub.add_parser(
+        "draw-rigs",
+        help="write simulated rig files drawn at random within the robustness ranges",
+    )
+    draw.add_argument("--seed", type=int, required=True, help="numpy seed of the draw")
+    draw.add_argument("--count", type=int, default=8, help="how many rigs (default 8)")
+    draw.add_argument("--out", required=True, help="directory for the rig files")
+    draw.add_argument("--prefix", default="drawn", help="file names PREFIX-1.toml, …")
+    draw.add_argument("--profile", choices=("paper", "fast"), default="paper")
+    draw.set_defaults(func=_draw_rigs)
     dxl_bench = sub.add_parser(
         "bench-dynamixel", help="measure the Dynamixel bus time per cycle", add_help=False
     )
