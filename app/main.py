@@ -235,10 +235,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        # The loop thread shares the GIL with the web and viser threads; at CPython's
-        # default 5 ms switch interval it may wait that long each time it needs the GIL
-        # back. With the CPU contended a shorter interval keeps the loop's p99 from
-        # growing with the number of viewers (docs/reports/2026-12-12-console-bench.md).
         # A full collection of the heap the console has built (the modules, the rig, the
         # pre-plan: about 180 000 objects) holds the GIL for ~100 ms, as long as a
         # hardware rig's bus thread may go silent (the servos' bus watchdog and the link
@@ -247,12 +243,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # collection walks only what came after.
         gc.collect()
         gc.freeze()
+        # The loop thread shares the GIL with the web and viser threads; at CPython's
+        # default 5 ms switch interval it may wait that long each time it needs the GIL
+        # back. With the CPU contended a shorter interval keeps the loop's p99 from
+        # growing with the number of viewers (docs/reports/2026-12-12-console-bench.md).
         switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(settings.gil_switch_interval_s)
         try:
             runtime = Runtime(settings)
         except (ValueError, OSError, TimeoutError) as exc:  # a bad rig, an absent robot
             log.error("the console cannot start on its rig: %s", exc)
+            sys.setswitchinterval(switch_interval)
+            gc.unfreeze()
             raise
         gc.freeze()  # the rig and the pre-plan too (cheap: no collection)
         publisher = Publisher(runtime, settings.jpeg_quality)
