@@ -105,8 +105,8 @@ class ControllerConfig:
         phase_margin_deg: the gain rule's phase margin.
         blend_mm: (below, above): pure servoing below the first distance, pure planner
             above the second, a smooth blend between, mm; the distance is the error, or
-            the velocity mismatch the servo would have to take out over k, whichever is
-            larger (``_blend_plan``).
+            the overshoot of the velocity mismatch the servo would have to take out,
+            whichever is larger (``_blend_plan``).
         integral_limit_mm_s: the integral term's bound per axis, mm/s (it may have to
             carry a whole belt's speed when the feed-forward is off).
     """
@@ -550,14 +550,16 @@ class CSMController:
 
         The servo commands the Cartesian velocity ``x_servo`` (k·x_err, the target's
         feed-forward ``x_ff`` and the integral); a platform moving at v (its predicted
-        velocity J·ω) differs from it by v − x_servo, which the servo alone would have
-        to take out at once, through the drives' lag and acceleration limit — an
-        overshoot: an error of |v − x_servo| / k in the servo's own terms. The blend's
-        distance is the larger of that and |x_err|, so the planner keeps the
-        deceleration of a fast approach even once the predicted error has closed."""
+        velocity J·ω, when the command acts) differs from it by v − x_servo, which the
+        servo alone would have to take out at once, through the drives' lag and
+        acceleration limit — an overshoot. The mismatch goes on for about the servo lag
+        τ before the joints answer, then decays with the servo's own time constant 1/k:
+        an overshoot of |v − x_servo|·(τ + 1/k). The blend's distance is the larger of
+        that and |x_err|, so the planner keeps the deceleration of a fast approach even
+        once the predicted error has closed."""
         lo, hi = self.config.blend_mm
         v_ee = np.linalg.solve(inverse_jacobian(theta_c, p_c, self.geom), omega_c)
-        mismatch = float(np.linalg.norm(v_ee - x_servo)) / self.k
+        mismatch = float(np.linalg.norm(v_ee - x_servo)) * (self.loop.tau_s + 1.0 / self.k)
         distance = max(float(np.linalg.norm(x_err)), mismatch)
         if distance <= lo or self._planner is None:
             self.last_plan = None
