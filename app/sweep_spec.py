@@ -17,6 +17,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from app.rigfile import load_rig_file
@@ -25,6 +26,7 @@ from controller.experiments import profile_config, with_overrides
 from controller.overrides import apply_overrides
 from controller.sim.rig import RigConfig
 from controller.sim.scenes import FREEHAND_PATHS
+from controller.sim.variants import draw_variant
 from controller.sweep import CellSpec, ControllerVariant, RigVariant, SweepPlan
 
 __all__ = ["SweepSpec", "SweepSpecError", "describe", "load_sweep_spec", "to_plan"]
@@ -117,13 +119,25 @@ class Preplan(_Strict):
     spacing_z_mm: Positive = Field(25.0, description="pre-plan grid spacing in z")
 
 
+class DrawnRigs(_Strict):
+    seed: int = Field(description="numpy seed of the draw (csm-console draw-rigs --seed)")
+    count: Annotated[int, Field(ge=1, le=1000)] = Field(description="how many rigs")
+
+
 class RigAxes(_Strict):
     profile: Literal["paper", "fast"] = "paper"
     base: dict[str, Any] = Field(default_factory=dict, description="applied to every variant")
     files: Annotated[list[str], Field(min_length=1)] | None = Field(
         None, description="axis: rig files (docs/rig-files.md), relative to the spec"
     )
-    include_base: bool = Field(False, description="with files: the base rig too (its profile)")
+    drawn: DrawnRigs | None = Field(
+        None,
+        description="axis: rigs drawn at random within the robustness ranges, drawn-1 … "
+        "drawn-N, the same as csm-console draw-rigs with that seed writes",
+    )
+    include_base: bool = Field(
+        False, description="with files or drawn rigs: the base rig too (its profile)"
+    )
     values: dict[str, Any] = Field(default_factory=dict, description="axes: any rig key")
 
 
@@ -253,9 +267,9 @@ def _rig_variants(spec: SweepSpec, base_dir: Path) -> tuple[RigVariant, ...]:
     except (ValueError, TypeError) as exc:
         raise SweepSpecError(f"rig.base: {exc}") from None
     files: list[tuple[str, RigConfig]] = [("", base)]
-    if spec.rig.files is not None:
+    if spec.rig.files is not None or spec.rig.drawn is not None:
         files = [(spec.rig.profile, base)] if spec.rig.include_base else []
-        for i, name in enumerate(spec.rig.files):
+        for i, name in enumerate(spec.rig.files or ()):
             path = (base_dir / name).resolve()
             try:
                 rigfile = load_rig_file(path)
@@ -267,6 +281,11 @@ def _rig_variants(spec: SweepSpec, base_dir: Path) -> tuple[RigVariant, ...]:
                 files.append((path.stem, with_overrides(base, overrides)))
             except (ValueError, TypeError) as exc:
                 raise SweepSpecError(f"rig.files[{i}] ({name}): {exc}") from None
+        if spec.rig.drawn is not None:
+            rng = np.random.default_rng(spec.rig.drawn.seed)
+            for i in range(1, spec.rig.drawn.count + 1):
+                drawn = with_overrides(base, draw_variant(rng, base))
+                files.append((f"drawn-{i}", drawn))
     values = _flatten(spec.rig.values)
     axes = {k: _axis(v, f"rig.values.{k}") for k, v in values.items()}
     variants: list[RigVariant] = []

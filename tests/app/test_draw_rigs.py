@@ -28,3 +28,23 @@ def test_draw_rigs_writes_loadable_files_and_never_overwrites(tmp_path: Path, ca
     assert [f.read_text() for f in files] == first
     assert main(["draw-rigs", "--seed", "6", "--count", "0", "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()
+
+
+def test_a_sweeps_drawn_rigs_are_the_ones_draw_rigs_writes(tmp_path: Path) -> None:
+    """``[rig] drawn = {seed, count}`` in a sweep spec draws the same rigs as
+    ``csm-console draw-rigs`` with that seed writes, labelled drawn-1 … drawn-N."""
+    from app.sweep_spec import load_sweep_spec
+    from controller.experiments import profile_config, with_overrides
+
+    spec = tmp_path / "drawn.toml"
+    spec.write_text(
+        'name = "d"\n[rig]\ndrawn = { seed = 5, count = 3 }\n'
+        '[[controllers]]\nname = "paper"\n[protocols.static]\ntargets = 1\n'
+    )
+    _, plan = load_sweep_spec(spec)
+    assert [r.label for r in plan.rigs] == ["drawn-1", "drawn-2", "drawn-3"]
+    out = tmp_path / "rigs"
+    assert main(["draw-rigs", "--seed", "5", "--count", "3", "--out", str(out)]) == 0
+    for rig in plan.rigs:
+        _, _, overrides = load_rig_file(out / f"{rig.label}.toml").world_overrides()
+        assert rig.config == with_overrides(profile_config("paper"), overrides)
