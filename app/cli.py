@@ -76,7 +76,7 @@ def _draw_rigs(args: argparse.Namespace) -> int:
     (controller.sim.variants) to ``--out``; nothing is written if any file exists."""
     from app.rigfile import load_rig_file
     from controller.experiments import profile_config
-    from controller.sim.variants import draw_variant, variant_toml
+    from controller.sim.variants import draw_variants, variant_toml
 
     out = Path(args.out)
     paths = [out / f"{args.prefix}-{i}.toml" for i in range(1, args.count + 1)]
@@ -91,10 +91,9 @@ def _draw_rigs(args: argparse.Namespace) -> int:
         print(f"csm-console draw-rigs: {problem}", file=sys.stderr)
         return 2
     base = profile_config(args.profile)
-    rng = np.random.default_rng(args.seed)
     out.mkdir(parents=True, exist_ok=True)
-    for i, path in enumerate(paths, start=1):
-        sim = draw_variant(rng, base)
+    drawn = draw_variants(args.seed, args.count, base)
+    for i, (path, sim) in enumerate(zip(paths, drawn, strict=True), start=1):
         path.write_text(
             variant_toml(
                 sim,

@@ -17,7 +17,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from app.rigfile import load_rig_file
@@ -26,7 +25,7 @@ from controller.experiments import profile_config, with_overrides
 from controller.overrides import apply_overrides
 from controller.sim.rig import RigConfig
 from controller.sim.scenes import FREEHAND_PATHS
-from controller.sim.variants import draw_variant
+from controller.sim.variants import draw_variants
 from controller.sweep import CellSpec, ControllerVariant, RigVariant, SweepPlan
 
 __all__ = ["SweepSpec", "SweepSpecError", "describe", "load_sweep_spec", "to_plan"]
@@ -132,8 +131,9 @@ class RigAxes(_Strict):
     )
     drawn: DrawnRigs | None = Field(
         None,
-        description="axis: rigs drawn at random within the robustness ranges, drawn-1 … "
-        "drawn-N, the same as csm-console draw-rigs with that seed writes",
+        description="axis: rigs drawn at random within the robustness ranges about the "
+        "base rig, drawn-1 … drawn-N (without rig.base, the ones csm-console draw-rigs "
+        "writes for that seed)",
     )
     include_base: bool = Field(
         False, description="with files or drawn rigs: the base rig too (its profile)"
@@ -282,10 +282,9 @@ def _rig_variants(spec: SweepSpec, base_dir: Path) -> tuple[RigVariant, ...]:
             except (ValueError, TypeError) as exc:
                 raise SweepSpecError(f"rig.files[{i}] ({name}): {exc}") from None
         if spec.rig.drawn is not None:
-            rng = np.random.default_rng(spec.rig.drawn.seed)
-            for i in range(1, spec.rig.drawn.count + 1):
-                drawn = with_overrides(base, draw_variant(rng, base))
-                files.append((f"drawn-{i}", drawn))
+            drawn = draw_variants(spec.rig.drawn.seed, spec.rig.drawn.count, base)
+            for i, sim in enumerate(drawn, start=1):
+                files.append((f"drawn-{i}", with_overrides(base, sim)))
     values = _flatten(spec.rig.values)
     axes = {k: _axis(v, f"rig.values.{k}") for k, v in values.items()}
     variants: list[RigVariant] = []

@@ -19,7 +19,8 @@ camera placement          one camera up to 300 mm off its axis position; the
 
 Each value is drawn uniformly and independently. :func:`draw_variant` gives one rig's
 ``[sim]`` section as nested overrides (the keys of a rig file, docs/rig-files.md);
-:func:`variant_toml` writes it as a rig file.
+:func:`draw_variants` the N rigs of a seed (what ``csm-console draw-rigs`` writes and a
+sweep spec's ``[rig] drawn`` runs); :func:`variant_toml` writes one as a rig file.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import numpy as np
 
 from controller.sim.rig import RigConfig
 
-__all__ = ["ROBUSTNESS_RANGES", "VariantRanges", "draw_variant", "variant_toml"]
+__all__ = ["ROBUSTNESS_RANGES", "VariantRanges", "draw_variant", "draw_variants", "variant_toml"]
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,15 @@ def draw_variant(
         },
         "render": {"read_noise": round(noise, 2)},
     }
+
+
+def draw_variants(
+    seed: int, count: int, base: RigConfig, ranges: VariantRanges = ROBUSTNESS_RANGES
+) -> list[dict[str, Any]]:
+    """The ``count`` rigs numpy seed ``seed`` draws about ``base``, in order (rig i of a
+    seed is the same whatever the count): :func:`draw_variant`'s dicts."""
+    rng = np.random.default_rng(seed)
+    return [draw_variant(rng, base, ranges) for _ in range(count)]
 
 
 def variant_toml(sim: dict[str, Any], comment: str) -> str:
