@@ -109,6 +109,12 @@ class ControllerConfig:
             whichever is larger (``_blend_plan``).
         integral_limit_mm_s: the integral term's bound per axis, mm/s (it may have to
             carry a whole belt's speed when the feed-forward is off).
+        planner_accel_margin: the share of the identified acceleration the planner plans
+            with (:func:`controller.gains.derive_gains`).
+        planner_jerk_factor: the planner's jerk limit in units of a/(τ + T/2)
+            (:func:`controller.gains.derive_gains`): 2, the plan's acceleration built up
+            in half a servo lag and a quarter period, since the lag rounds the command's
+            corners again (docs/loop-identification.md §4).
     """
 
     name: str = "improved"
@@ -135,6 +141,8 @@ class ControllerConfig:
     blend_mm: tuple[float, float] = (2.0, 20.0)
     integral_limit_mm_s: float = 100.0
     landing_holds: int = 4
+    planner_accel_margin: float = 0.9
+    planner_jerk_factor: float = 2.0
 
     def __post_init__(self) -> None:
         if self.landing_holds == 1 or self.landing_holds < 0:
@@ -145,9 +153,20 @@ class ControllerConfig:
             raise ValueError(f"ControllerConfig.blend_mm must be (low, high); got {self.blend_mm}")
         if not 0 < self.phase_margin_deg < 90:
             raise ValueError("ControllerConfig.phase_margin_deg must be in (0, 90)")
+        if not 0 < self.planner_accel_margin <= 1:
+            raise ValueError(
+                "ControllerConfig.planner_accel_margin must be in (0, 1]; got "
+                f"{self.planner_accel_margin!r}"
+            )
         require_numbers(
             self,
-            positive=("l_min_px", "target_coast_s", "moving_threshold_px_s", "integral_limit_mm_s"),
+            positive=(
+                "l_min_px",
+                "target_coast_s",
+                "moving_threshold_px_s",
+                "integral_limit_mm_s",
+                "planner_jerk_factor",
+            ),
             non_negative=(
                 "feedforward_lead_s",
                 "stiction_compensation",
@@ -263,6 +282,8 @@ class CSMController:
             phase_margin_deg=config.phase_margin_deg,
             integral=config.integral,
             predicted=config.predict,
+            accel_margin=config.planner_accel_margin,
+            jerk_factor=config.planner_jerk_factor,
             rated_speed=law.max_joint_speed,
             rated_accel=law.max_joint_accel,
         )

@@ -96,6 +96,7 @@ def derive_gains(
     predicted: bool = True,
     speed_margin: float = 1.0,
     accel_margin: float = 0.9,
+    jerk_factor: float = 1.0,
     rated_speed: float = math.inf,
     rated_accel: float = math.inf,
 ) -> LoopGains:
@@ -112,6 +113,8 @@ def derive_gains(
             (≈ 1° at σ ≈ 2 ms, ω_c ≈ 10 rad/s), which the margin covers, whereas two σ
             of dead time lowered k by 6 % against a loop that was assumed exactly.
         speed_margin, accel_margin: fractions of the identified limits the planner uses.
+        jerk_factor: the planner's jerk limit over a/(τ + T/2), the jerk at which the
+            acceleration a builds up in a servo lag and half a period.
         rated_speed, rated_accel: the drives' rated limits (rad/s, rad/s²), which the law
             and the console's safety filter hold every command to: the planner's limits
             never exceed them, whatever the identification saw.
@@ -144,6 +147,6 @@ def derive_gains(
         lead_s=max(0.0, horizon) + tau,
         max_speed=min(speed_margin * loop.max_speed, rated_speed),
         max_accel=max_accel,
-        max_jerk=max_accel / (tau + 0.5 * period_s),
+        max_jerk=jerk_factor * max_accel / (tau + 0.5 * period_s),
         phase_margin_deg=phase_margin_deg,
     )

@@ -184,6 +184,36 @@ def test_gain_rule_meets_its_phase_margin_and_slows_down_with_delay() -> None:
         derive_gains(loop, PERIOD, phase_margin_deg=95.0)
 
 
+def test_planner_limits_are_the_identified_ones_with_their_margins() -> None:
+    """The planner plans with a share of the identified acceleration, capped by the
+    drives' rated one, and a jerk limit that builds that acceleration up in
+    (τ + T/2) / jerk_factor."""
+    loop = assumed_loop(PERIOD, 2.0, 30.0)
+    tau = loop.tau_s
+    base = derive_gains(loop, PERIOD)
+    assert base.max_accel == pytest.approx(0.9 * 30.0)
+    assert base.max_jerk == pytest.approx(0.9 * 30.0 / (tau + 0.5 * PERIOD))
+    harder = derive_gains(loop, PERIOD, accel_margin=1.0, jerk_factor=2.0)
+    assert harder.max_accel == pytest.approx(30.0)
+    assert harder.max_jerk == pytest.approx(2.0 * 30.0 / (tau + 0.5 * PERIOD))
+    assert harder.k == pytest.approx(base.k)  # the servo's gain does not change with them
+    capped = derive_gains(loop, PERIOD, accel_margin=1.0, rated_accel=20.0)
+    assert capped.max_accel == pytest.approx(20.0)
+    with pytest.raises(ValueError, match="max_jerk"):
+        derive_gains(loop, PERIOD, jerk_factor=0.0)
+
+
+def test_controller_config_refuses_planner_margins_out_of_range() -> None:
+    from controller.controllers import improved_config
+
+    for bad in ({"planner_accel_margin": 0.0}, {"planner_accel_margin": 1.5}):
+        with pytest.raises(ValueError, match="planner_accel_margin"):
+            improved_config(**bad)
+    for bad_jerk in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="planner_jerk_factor"):
+            improved_config(planner_jerk_factor=bad_jerk)
+
+
 def test_joint_model_refuses_nonsense() -> None:
     with pytest.raises(ValueError, match="tau_s"):
         JointModel(0.05, 0.0, -0.01, 0.0, 2.0, 0.0, 30.0, 0.0, False, False)
