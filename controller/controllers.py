@@ -29,7 +29,13 @@ from controller.camera_space import (
 )
 from controller.control_law import ControlLawConfig, compute_joint_velocity, saturate
 from controller.cycle import CycleResult, LoopState
-from controller.gains import LoopGains, derive_gains, integral_gain
+from controller.gains import (
+    PLANNER_ACCEL_MARGIN,
+    PLANNER_JERK_FACTOR,
+    LoopGains,
+    derive_gains,
+    integral_gain,
+)
 from controller.identification import LoopModel, assumed_loop
 from controller.intercept import InterceptPlanner, JointLimits, Landing
 from controller.kinematics import (
@@ -112,9 +118,7 @@ class ControllerConfig:
         planner_accel_margin: the share of the identified acceleration the planner plans
             with (:func:`controller.gains.derive_gains`).
         planner_jerk_factor: the planner's jerk limit in units of a/(τ + T/2)
-            (:func:`controller.gains.derive_gains`): 2, the plan's acceleration built up
-            in half a servo lag and a quarter period, since the lag rounds the command's
-            corners again (docs/loop-identification.md §4).
+            (:func:`controller.gains.derive_gains`).
     """
 
     name: str = "improved"
@@ -141,8 +145,8 @@ class ControllerConfig:
     blend_mm: tuple[float, float] = (2.0, 20.0)
     integral_limit_mm_s: float = 100.0
     landing_holds: int = 4
-    planner_accel_margin: float = 0.9
-    planner_jerk_factor: float = 2.0
+    planner_accel_margin: float = PLANNER_ACCEL_MARGIN
+    planner_jerk_factor: float = PLANNER_JERK_FACTOR
 
     def __post_init__(self) -> None:
         if self.landing_holds == 1 or self.landing_holds < 0:

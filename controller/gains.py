@@ -25,11 +25,25 @@ from dataclasses import dataclass
 from controller.identification import LoopModel
 from controller.validation import require_numbers
 
-__all__ = ["INTEGRAL_RATIO", "LoopGains", "derive_gains", "integral_gain", "phase_margin"]
+__all__ = [
+    "INTEGRAL_RATIO",
+    "PLANNER_ACCEL_MARGIN",
+    "PLANNER_JERK_FACTOR",
+    "LoopGains",
+    "derive_gains",
+    "integral_gain",
+    "phase_margin",
+]
 
 # n_i = k / ω_i: the integral's corner a decade below crossover (at 4 it cost too much
 # phase and let image noise wander the hold)
 INTEGRAL_RATIO = 10.0
+# the planner's share of the identified acceleration, and its jerk limit in units of
+# a/(τ + T/2): the acceleration built up in half a servo lag and a quarter period, since
+# the servo's lag rounds the command's corners again (docs/loop-identification.md §4;
+# measured: 1 left the slow drives' approaches 10–25 % longer)
+PLANNER_ACCEL_MARGIN = 0.9
+PLANNER_JERK_FACTOR = 2.0
 
 
 @dataclass(frozen=True)
@@ -95,8 +109,8 @@ def derive_gains(
     integral: bool = True,
     predicted: bool = True,
     speed_margin: float = 1.0,
-    accel_margin: float = 0.9,
-    jerk_factor: float = 1.0,
+    accel_margin: float = PLANNER_ACCEL_MARGIN,
+    jerk_factor: float = PLANNER_JERK_FACTOR,
     rated_speed: float = math.inf,
     rated_accel: float = math.inf,
 ) -> LoopGains:

@@ -10,7 +10,12 @@ import numpy as np
 import pytest
 
 from controller.experiments import TrialSpec, profile_config, run_preplan, run_trial, with_overrides
-from controller.gains import derive_gains, phase_margin
+from controller.gains import (
+    PLANNER_ACCEL_MARGIN,
+    PLANNER_JERK_FACTOR,
+    derive_gains,
+    phase_margin,
+)
 from controller.identification import (
     JointModel,
     LoopModel,
@@ -190,12 +195,15 @@ def test_planner_limits_are_the_identified_ones_with_their_margins() -> None:
     (τ + T/2) / jerk_factor."""
     loop = assumed_loop(PERIOD, 2.0, 30.0)
     tau = loop.tau_s
-    base = derive_gains(loop, PERIOD)
+    base = derive_gains(loop, PERIOD, accel_margin=0.9, jerk_factor=1.0)
     assert base.max_accel == pytest.approx(0.9 * 30.0)
     assert base.max_jerk == pytest.approx(0.9 * 30.0 / (tau + 0.5 * PERIOD))
     harder = derive_gains(loop, PERIOD, accel_margin=1.0, jerk_factor=2.0)
     assert harder.max_accel == pytest.approx(30.0)
     assert harder.max_jerk == pytest.approx(2.0 * 30.0 / (tau + 0.5 * PERIOD))
+    own = derive_gains(loop, PERIOD)  # the controller's own margins
+    assert own.max_jerk == pytest.approx(PLANNER_JERK_FACTOR * own.max_accel / (tau + 0.5 * PERIOD))
+    assert own.max_accel == pytest.approx(PLANNER_ACCEL_MARGIN * 30.0)
     assert harder.k == pytest.approx(base.k)  # the servo's gain does not change with them
     capped = derive_gains(loop, PERIOD, accel_margin=1.0, rated_accel=20.0)
     assert capped.max_accel == pytest.approx(20.0)
