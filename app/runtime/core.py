@@ -382,6 +382,18 @@ class Runtime(LoopHost):
             raise ConflictError("no pre-plan is running")
         self._end_preplan()
 
+    def _preplan_progress(self) -> PreplanProgress:
+        """The pre-plan's progress now. The loop thread replaces ``_preplan`` whole and
+        ends a pre-plan before it sets the fault of a failed fit, so ``status()`` reads
+        this live, as it reads the fault: never a fault beside a pre-plan still running
+        (which the last snapshot, a cycle old, could show)."""
+        pre = self._preplan
+        if pre is None:
+            return PreplanProgress()
+        return PreplanProgress(
+            True, pre.index, len(pre.poses), pre.skipped, fitting=self._fitter.pending
+        )
+
     def _end_preplan(self) -> None:
         """The pre-plan ends (done, cancelled, stopped or faulted): a pending fit of its
         samples is dropped, the target goes back, and the robot comes to rest."""
@@ -906,7 +918,6 @@ class Runtime(LoopHost):
             )
             for c in range(self.n_cameras)
         )
-        pre = self._preplan
         snap = Snapshot(
             seq=self._next_seq(),
             t=obs.t,
@@ -921,11 +932,7 @@ class Runtime(LoopHost):
             err_true_mm=err_true,
             err_vms_mm=None if math.isnan(err_vms) else err_vms,
             cycle_ms=1e3 * result.compute_s,
-            preplan=PreplanProgress(
-                True, pre.index, len(pre.poses), pre.skipped, fitting=self._fitter.pending
-            )
-            if pre is not None
-            else PreplanProgress(),
+            preplan=self._preplan_progress(),
             trial=None if run is None else run.progress(),
             stopped=self.stopped,
             fault=self.fault,
@@ -1046,7 +1053,9 @@ class Runtime(LoopHost):
         caller's role, the control lease and the 3D view's address)."""
         snap = self._snapshot
         w, h = self.setup.image_size
-        pre = snap.preplan if snap is not None else PreplanProgress()
+        # the fault before the pre-plan: a failed fit ends the pre-plan, then faults
+        fault = self.fault
+        pre = self._preplan_progress()  # live, as the fault is: see _preplan_progress
         samples = self.samples
         target = self.target
         trials = self._trials  # live, not the last snapshot's: see TrialLife
@@ -1063,7 +1072,7 @@ class Runtime(LoopHost):
             stop_reason=None
             if self.stop_reason is None
             else StopReasonInfo.model_validate(self.stop_reason.to_json()),
-            fault=self.fault,
+            fault=fault,
             rig=RigInfo(
                 kind=self.setup.kind,
                 hardware=self.setup.status(),
