@@ -219,3 +219,30 @@ def test_stop_is_a_ramp_then_disabled_and_reset_does_not_move(rec: Rec) -> None:
     time.sleep(0.5)
     assert np.max(np.abs(robot.omega)) < 0.01 and not rt.tracking
     _no_jumps(rec.snaps, rt)
+
+
+def test_status_never_shows_a_fault_beside_a_preplan_still_running(data_dir: Path) -> None:
+    """A failed pre-plan fit ends the pre-plan, then faults; the last snapshot may be a
+    cycle older than both. ``status()`` reads the pre-plan live (as it reads the fault),
+    so a status with the fault never says the pre-plan is still running."""
+    from dataclasses import replace
+
+    from app.snapshot import PreplanProgress
+
+    settings = console_settings(data_dir)
+    runtime = Runtime(settings, build_rig(settings))
+    snaps: list[Snapshot] = []
+    runtime.add_listener(snaps.append)
+    runtime.start()
+    try:
+        wait_for(lambda: snaps, 10.0)
+    finally:
+        runtime.close()
+    # the loop's last snapshot was taken mid-pre-plan; the pre-plan has since ended on
+    # a failed fit
+    runtime._snapshot = replace(snaps[-1], preplan=PreplanProgress(True, 3, 10, 0))
+    runtime._preplan = None
+    runtime.fault = "pre-plan failed: the pre-plan recorded no samples"
+    st = runtime.status()
+    assert st.fault is not None and not st.preplan.running
+    assert not st.preplan.fitting
