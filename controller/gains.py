@@ -41,7 +41,7 @@ INTEGRAL_RATIO = 10.0
 # the planner's share of the identified acceleration, and its jerk limit in units of
 # a/(τ + T/2): the acceleration built up in half a servo lag and a quarter period, since
 # the servo's lag rounds the command's corners again (docs/loop-identification.md §4;
-# measured: 1 left the slow drives' approaches 10–25 % longer)
+# measured: with 1, the slow drives' 120 mm/s cells were 15–30 % worse)
 PLANNER_ACCEL_MARGIN = 0.9
 PLANNER_JERK_FACTOR = 2.0
 
