@@ -179,8 +179,7 @@ def compute_joint_velocity(
         return ControlOutput(q_dot=zero, x_dot=zero.copy(), e=e, converged=True, saturated=False)
     J_csm = csm_jacobian(Ps, p, config.jacobian_mode)
     # eq (26): ẋ = J_csm⁺ [K e + ṡ*], K = k·I — as k·J_csm⁺e + J_csm⁺ṡ* (linear)
-    x_err = pinv_solve(J_csm, e, config.rcond)
-    x_ff = pinv_solve(J_csm, ff, config.rcond)
+    x_err, x_ff = pinv_solve(J_csm, np.stack([e, ff], axis=1), config.rcond).T  # one SVD
     x_dot = config.k * x_err + x_ff
     if x_dot_extra is not None:
         x_dot = x_dot + _vector(x_dot_extra, (3,), "x_dot_extra")

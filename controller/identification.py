@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -110,22 +111,23 @@ class LoopModel:
             raise ValueError("LoopModel latencies must be finite")
 
     # -- what the controller needs, conservative over the joints ------------------------
-    @property
+    # cached (the model is frozen): the control cycle reads them several times each
+    @cached_property
     def delay_s(self) -> float:
         """Command delay, s (the joints' mean)."""
         return float(np.mean([j.delay_s for j in self.joints]))
 
-    @property
+    @cached_property
     def tau_s(self) -> float:
         """Servo lag, s (the slowest joint)."""
         return max(j.tau_s for j in self.joints)
 
-    @property
+    @cached_property
     def max_speed(self) -> float:
         """Speed every joint reaches, rad/s."""
         return min(j.max_speed for j in self.joints)
 
-    @property
+    @cached_property
     def max_accel(self) -> float:
         """Acceleration every joint reaches, rad/s²."""
         return min(j.max_accel for j in self.joints)

@@ -297,11 +297,37 @@ def inverse_kinematics_batch(p_base: ArrayLike, geom: DeltaGeometry) -> FloatArr
 
 
 def inverse_kinematics(p_base: ArrayLike, geom: DeltaGeometry) -> FloatArray:
-    """Inverse kinematics of one point: p_base shape (3,), mm -> theta shape (3,), rad."""
+    """Inverse kinematics of one point: p_base shape (3,), mm -> theta shape (3,), rad.
+
+    The same eqs (3)–(4) and roots as :func:`inverse_kinematics_batch`, in plain floats:
+    the intercept planner runs it in the control cycle.
+    """
     p = _finite_array(p_base, (3,), "p_base")
     if p.shape != (3,):
         raise ValueError(f"p_base must have shape (3,); got {p.shape} (use the _batch variant)")
-    return inverse_kinematics_batch(p, geom)
+    X, Y, Z = float(p[0]), float(p[1]), float(p[2])
+    R1, L1, L2 = geom.R1, geom.L1, geom.L2
+    S = (-X * X - Y * Y - Z * Z + L2 * L2 - L1 * L1 - R1 * R1) / L1  # eq (4)
+    theta = []
+    for i in range(3):
+        Q = 2.0 * X * float(geom._cos_alpha[i]) + 2.0 * Y * float(geom._sin_alpha[i])  # eq (4)
+        D = (  # eq (3), corrected
+            4.0 * Z * Z
+            + 4.0 * R1 * R1
+            - S * S
+            + Q * Q * (1.0 - R1 * R1 / (L1 * L1))
+            + Q * (-2.0 * R1 * S / L1 - 4.0 * R1)
+        )
+        if D < 0.0:
+            raise UnreachableError(f"point(s) {p!r} mm are outside the reachable set (D < 0)")
+        a = -2.0 * R1 - Q * (R1 / L1 - 1.0) - S
+        b = 2.0 * Z
+        c = -S - Q * R1 / L1 + 2.0 * R1 - Q
+        q = -(b + (1.0 if b >= 0.0 else -1.0) * math.sqrt(D))
+        r1 = (2.0 * math.atan2(q, a) + math.pi) % (2.0 * math.pi) - math.pi
+        r2 = (2.0 * math.atan2(c, q) + math.pi) % (2.0 * math.pi) - math.pi
+        theta.append(r1 if abs(r1) <= abs(r2) else r2)
+    return np.array(theta)
 
 
 # Relative thresholds below which J_q or J_x count as singular.

@@ -219,16 +219,18 @@ def motion_weight(t: ArrayLike, z: ArrayLike) -> float:
     tt = np.asarray(t, dtype=np.float64)
     zz = np.asarray(z, dtype=np.float64).reshape(len(tt), -1)
     m, n = zz.shape
-    if m < 4 or not np.all(np.diff(tt) > 0):
+    if m < 4 or not (tt[1:] > tt[:-1]).all():
         raise ValueError(f"motion_weight needs ≥ 4 frames at increasing times; got {m}")
     X = np.empty((m, 2))
-    X[:, 0] = tt - tt.mean()
+    X[:, 0] = tt - tt.sum() / m
     X[:, 1] = X[:, 0] * X[:, 0]
-    X[:, 1] -= X[:, 1].mean()  # the intercept is fitted apart: centred regressors
-    zc = zz - zz.mean(axis=0)
+    X[:, 1] -= X[:, 1].sum() / m  # the intercept is fitted apart: centred regressors
+    zc = zz - zz.sum(axis=0) / m
     XtZ = X.T @ zc  # (2, n)
-    beta = np.linalg.solve(X.T @ X, XtZ)  # (2, n)
-    explained = np.sum(beta * XtZ, axis=0)  # β_jᵀ (XᵀX) β_j
+    (sxx, sxy), (_, syy) = (X.T @ X).tolist()
+    det = sxx * syy - sxy * sxy  # > 0: m ≥ 4 distinct times
+    beta = np.array([syy * XtZ[0] - sxy * XtZ[1], sxx * XtZ[1] - sxy * XtZ[0]]) / det
+    explained = (beta * XtZ).sum(axis=0)  # β_jᵀ (XᵀX) β_j
     s2 = np.maximum(np.sum(zc * zc, axis=0) - explained, 1e-24) / (m - 3)
     f_stat = explained / (2.0 * s2)  # (M1)
     p = np.maximum(fdtrc(2, m - 3, f_stat), 1e-300)

@@ -441,7 +441,7 @@ class MarkerDetector:
             around &= ~near
         level = np.float32(background)
         if np.count_nonzero(around) >= 8 and float(np.max(raw[around])) < self.config.marker_level:
-            level = np.float32(np.median(raw[around]))  # all background (or a hole's)
+            level = _median(raw[around])  # all background (or a hole's)
         weights = np.where(region, np.maximum(raw - level, np.float32(0.0)), np.float32(0.0))
         m = cv2.moments(weights)
         if not m["m00"] > 0.0:
@@ -530,6 +530,17 @@ class MarkerDetector:
         m_out = cv2.moments(w_out.astype(np.float32))
         u_out, v_out = m_out["m10"] / m_out["m00"], m_out["m01"] / m_out["m00"]
         return (u_out + bx, v_out + by), float(cv2.countNonZero(annulus)), True
+
+
+def _median(values: NDArray[np.float32]) -> np.float32:
+    """The median of a 1-D float32 array (np.median's value, bit for bit, without its
+    NaN check and dispatch: a tenth of the detector's time in the control cycle)."""
+    n = values.size
+    k = n // 2
+    if n % 2:
+        return np.float32(np.partition(values, k)[k])
+    part = np.partition(values, (k - 1, k))
+    return np.float32((part[k - 1] + part[k]) / np.float32(2.0))
 
 
 def _nearest(cands: list[_Candidate], hint: tuple[float, float] | None) -> _Candidate | None:

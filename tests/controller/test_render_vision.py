@@ -587,3 +587,16 @@ def test_print_timings() -> None:
         full_ms = per_call_ms(lambda: detector.detect(image), 50)  # noqa: B023
         lines.append(f"detect {name}: window {window_ms:.3f} ms, full frame {full_ms:.3f} ms")
     print("\n" + "\n".join(lines))
+
+
+def test_the_detectors_median_is_numpys_bit_for_bit():
+    """The background level under a disc (controller.vision._median, without np.median's
+    NaN check: a tenth of the detector's time) for odd and even counts."""
+    rng = np.random.default_rng(5)
+    for n in [*range(1, 40), 101, 400]:
+        for values in (
+            rng.integers(0, 256, n).astype(np.float32),
+            rng.normal(40.0, 9.0, n).astype(np.float32),
+        ):
+            got, expected = controller.vision._median(values), np.median(values)
+            assert got == expected and got.dtype == np.float32

@@ -311,6 +311,31 @@ def test_motion_weight_sees_slow_motion_and_a_reversal_in_its_window():
     assert motion_weight(t, corner) == 1.0
 
 
+def test_motion_weight_is_the_quadratic_fits_f_test_combined_by_fisher():
+    """The closed-form 2 × 2 solve against a plain least-squares fit of a + bτ + cτ²."""
+    from scipy.special import fdtrc
+    from scipy.stats import chi2
+
+    rng = np.random.default_rng(11)
+    checked = 0
+    for speed in np.linspace(0.0, 1.2, 40):
+        t = 0.048 * np.arange(16) + rng.uniform(-0.003, 0.003, 16)
+        z = S0 + np.outer(t, speed * np.array([1.0, 0.3, 0.9, -0.2]))
+        z = z + rng.normal(0.0, 0.2, z.shape)
+        tau = t - t.mean()
+        A = np.column_stack([np.ones(16), tau, tau * tau])
+        _, res, _, _ = np.linalg.lstsq(A, z, rcond=None)
+        total = np.sum((z - z.mean(axis=0)) ** 2, axis=0)
+        f_stat = (total - res) / 2.0 / (res / 13.0)  # (M1)
+        d = -2.0 * np.sum(np.log(fdtrc(2, 13, f_stat)))  # (M2)
+        lo, hi = chi2.ppf([0.95, 0.999], 8)
+        u = min(1.0, max(0.0, (d - lo) / (hi - lo)))
+        expected = u * u * (3.0 - 2.0 * u)  # (M3)
+        assert motion_weight(t, z) == pytest.approx(expected, abs=1e-9)
+        checked += 0.0 < expected < 1.0
+    assert checked >= 3  # the ramp between still and moving was crossed, not only its ends
+
+
 def test_motion_weight_refuses_short_or_unordered_windows():
     with pytest.raises(ValueError, match="4 frames"):
         motion_weight([0.0, 0.1, 0.2], np.zeros((3, 4)))
