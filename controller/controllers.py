@@ -210,10 +210,12 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         # a responsive constant-acceleration filter for the hand's motion, with its
         # tremor modelled apart (docs/math.md §5) and servoed past, not chased
         # with its motion test: a still target's velocity (noise, ~0.1 mm of jitter with
-        # this responsive filter) is not fed forward
+        # this responsive filter) is not fed forward; a target that moves without a
+        # tremor gets a wider band (docs/math.md §5)
         target_filter=TargetFilterConfig(
             model="ca",
             process_noise=3e5,
+            moving_process_noise=1e6,
             tremor_hz=6.0,
             tremor_band_hz=(3.0, 10.0),
             motion_test=True,

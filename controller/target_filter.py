@@ -51,6 +51,13 @@ class TargetFilterConfig:
         measurement_noise_px: standard deviation of a detected centroid, px.
         process_noise: variance of the white acceleration (cv, px²/s⁴) or jerk
             (ca, px²/s⁶) in ``Q_discrete_white_noise``.
+        moving_process_noise: the smooth motion's process noise while the tremor search
+            (``tremor_band_hz``) has found no tremor, in proportion to the motion test's
+            evidence that the target moves: q = process_noise + moving ·
+            (moving_process_noise − process_noise). A target that moves without a
+            tremor (a belt, a robot-carried part) gets the wider band (docs/math.md §5);
+            a still target, and a hand once its tremor is found, keep
+            ``process_noise``. None: ``process_noise`` throughout.
         initial_velocity_std: prior standard deviation of u̇* at the first frame, px/s.
         initial_acceleration_std: prior standard deviation of ü* (ca only), px/s².
         max_gap_s: a gap between frames longer than this resets the filter.
@@ -78,6 +85,7 @@ class TargetFilterConfig:
     model: MotionModel = "cv"
     measurement_noise_px: float = 0.2
     process_noise: float = 10.0
+    moving_process_noise: float | None = None
     initial_velocity_std: float = 300.0
     initial_acceleration_std: float = 300.0
     max_gap_s: float = 1.0
@@ -102,6 +110,8 @@ class TargetFilterConfig:
             ),
             non_negative=("tremor_hz",),
         )
+        if self.moving_process_noise is not None:
+            require_numbers(self, positive=("moving_process_noise",))
         band = self.tremor_band_hz
         if band is not None and not (
             len(band) == 2 and all(math.isfinite(f) for f in band) and 0.0 < band[0] < band[1]
@@ -318,7 +328,9 @@ class TargetVelocityFilter:
         self._t: float | None = None
         self._t_measured: FloatArray | None = None  # last measurement, s, shape (n,)
         self._frames = 0
-        self._model_cache: tuple[float, FloatArray, FloatArray] | None = None
+        # per step length: F, the smooth motion's Q for a unit process noise, the tremor's Q
+        self._model_cache: tuple[float, FloatArray, FloatArray, FloatArray] | None = None
+        self._q_cache: tuple[float, float, FloatArray] | None = None  # (dt, q, Q)
         # the tremor's current frequency, Hz, and the fully measured frames it comes from
         self.tremor_hz = self.config.tremor_hz
         self.tremor_px = self._assumed_tremor_px()
@@ -326,21 +338,38 @@ class TargetVelocityFilter:
         self._moving = 1.0  # the motion test's weight (motion_weight)
 
     def _model(self, dt: float) -> tuple[FloatArray, FloatArray]:
-        """F and Q for a step of dt (s); the last pair is kept (frames mostly come at the
-        same interval, to the µs)."""
+        """F and Q for a step of dt (s); the last ones are kept (frames mostly come at the
+        same interval, to the µs, and the process noise changes only with the motion
+        test's weight)."""
         key = round(dt, 6)
+        cfg = self.config
+        ds = cfg.dim_smooth
         if self._model_cache is None or self._model_cache[0] != key:
-            cfg = self.config
-            ds, d = cfg.dim_smooth, cfg.dim_x
-            F, Q = np.zeros((d, d)), np.zeros((d, d))
+            d = cfg.dim_x
+            F, Q_tremor = np.zeros((d, d)), np.zeros((d, d))
             F[:ds, :ds] = _transition(ds, key)
-            Q[:ds, :ds] = Q_discrete_white_noise(ds, dt=key, var=cfg.process_noise)
             if cfg.tremor_hz > 0:
-                F[ds:, ds:], Q[ds:, ds:] = tremor_model(
+                F[ds:, ds:], Q_tremor[ds:, ds:] = tremor_model(
                     self.tremor_hz, cfg.tremor_damping, self.tremor_px, key
                 )
-            self._model_cache = (key, F, Q)
-        return self._model_cache[1], self._model_cache[2]
+            self._model_cache = (key, F, Q_discrete_white_noise(ds, dt=key, var=1.0), Q_tremor)
+            self._q_cache = None
+        _, F, Q_unit, Q_tremor = self._model_cache
+        q = self.process_noise
+        if self._q_cache is None or self._q_cache[:2] != (key, q):
+            Q = Q_tremor.copy()
+            Q[:ds, :ds] = Q_unit * q  # Q_discrete_white_noise is linear in its variance
+            self._q_cache = (key, q, Q)
+        return F, self._q_cache[2]
+
+    @property
+    def process_noise(self) -> float:
+        """The smooth motion's process noise now (``TargetFilterConfig.moving_process_noise``)."""
+        cfg = self.config
+        found = self.tremor_px >= cfg.tremor_px
+        if cfg.moving_process_noise is None or cfg.tremor_band_hz is None or found:
+            return cfg.process_noise
+        return cfg.process_noise + self._moving * (cfg.moving_process_noise - cfg.process_noise)
 
     @property
     def t(self) -> float | None:

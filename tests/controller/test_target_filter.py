@@ -282,6 +282,62 @@ def test_the_filter_moves_its_oscillator_to_the_tremor():
         TargetFilterConfig(tremor_hz=6.0, tremor_band_hz=(8.0, 3.0))
 
 
+def _belt_acceleration_lag_deg(filt, rng, frames=300):
+    """Run a 75 px/s belt with a ±5 % speed ripple at 1.5 Hz through ``filt``; the phase
+    lag of its acceleration estimate behind the ripple's, degrees (least squares over the
+    last 200 frames)."""
+    w, t, rows, acc = 2 * np.pi * 1.5, 0.0, [], []
+    amp = 0.05 * 75.0 / w
+    for k in range(frames):
+        t += 0.048 + rng.uniform(-0.002, 0.002)
+        z = np.array([100.0 + 75.0 * t + amp * np.sin(w * t), 200.0]) + rng.normal(0, 0.2, 2)
+        est = filt.update(z, t)
+        if k >= frames - 200:
+            rows.append([np.sin(w * t), np.cos(w * t)])
+            acc.append(est.acceleration[0])
+    (s_, c_), *_ = np.linalg.lstsq(np.array(rows), np.array(acc), rcond=None)
+    # a·sin(wt + φ) = a·cos φ·sin(wt) + a·sin φ·cos(wt); the true acceleration is
+    # −amp·w²·sin(wt), so the estimate's phase is that of (−s_, −c_); a lag is φ < 0
+    return -float(np.degrees(np.angle(complex(-s_, -c_))))
+
+
+def test_a_target_moving_without_tremor_gets_the_wider_band():
+    """The moving process noise: on a belt (moving, no tremor) the filter runs with it,
+    and its acceleration lags the belt's ripple less; on a still target and on a hand once
+    its tremor is found it runs with the process noise; None keeps it throughout."""
+    base = dict(model="ca", process_noise=3e5, tremor_hz=6.0, tremor_band_hz=(3.0, 10.0))
+    narrow = TargetVelocityFilter(2, TargetFilterConfig(**base, motion_test=True))
+    wide = TargetVelocityFilter(
+        2, TargetFilterConfig(**base, motion_test=True, moving_process_noise=1e6)
+    )
+    lag_narrow = _belt_acceleration_lag_deg(narrow, np.random.default_rng(4))
+    lag_wide = _belt_acceleration_lag_deg(wide, np.random.default_rng(4))
+    print(f"acceleration lag at 1.5 Hz: {lag_narrow:.1f}° narrow, {lag_wide:.1f}° wide")
+    assert narrow.process_noise == 3e5 and wide.process_noise == pytest.approx(1e6)
+    assert 0.0 < lag_wide < lag_narrow - 2.0  # 25° → 22°: the band grows as q^(1/6)
+    # a still target: the motion test's weight falls to 0, and with it the band
+    rng = np.random.default_rng(5)
+    still = TargetVelocityFilter(
+        2, TargetFilterConfig(**base, motion_test=True, moving_process_noise=1e6)
+    )
+    for k in range(40):
+        still.update(np.array([100.0, 200.0]) + rng.normal(0, 0.2, 2), 0.048 * (k + 1))
+    assert still.estimate().moving < 0.05
+    assert still.process_noise < 3e5 + 0.05 * (1e6 - 3e5)
+    # a hand: once the tremor is found, the band narrows to the process noise
+    hand = TargetVelocityFilter(
+        2, TargetFilterConfig(**base, motion_test=True, moving_process_noise=1e6)
+    )
+    t = 0.0
+    for _ in range(120):
+        t += 0.048 + rng.uniform(-0.002, 0.002)
+        z = np.array([100.0 + 75.0 * t, 200.0]) + np.sin(2 * np.pi * 4.5 * t) * 1.0
+        hand.update(z + rng.normal(0, 0.2, 2), t)
+    assert hand.tremor_px == 1.0 and hand.process_noise == 3e5
+    with pytest.raises(ValueError, match="moving_process_noise"):
+        TargetFilterConfig(moving_process_noise=-1.0)
+
+
 # --- the motion test --------------------------------------------------------------------
 
 
