@@ -52,12 +52,12 @@ class TargetFilterConfig:
         process_noise: variance of the white acceleration (cv, px²/s⁴) or jerk
             (ca, px²/s⁶) in ``Q_discrete_white_noise``.
         moving_process_noise: the smooth motion's process noise while the tremor search
-            (``tremor_band_hz``) has found no tremor, in proportion to the motion test's
-            evidence that the target moves: q = process_noise + moving ·
-            (moving_process_noise − process_noise). A target that moves without a
-            tremor (a belt, a robot-carried part) gets the wider band (docs/math.md §5);
-            a still target, and a hand once its tremor is found, keep
-            ``process_noise``. None: ``process_noise`` throughout.
+            (``tremor_hz`` and ``tremor_band_hz``) has found no tremor, in proportion to
+            the motion test's evidence that the target moves: q = process_noise +
+            moving · (moving_process_noise − process_noise). A target that moves
+            without a tremor (a belt, a robot-carried part) gets the wider band
+            (docs/math.md §5); a still target, and a hand once its tremor is found, keep
+            ``process_noise``. None (or no tremor search): ``process_noise`` throughout.
         initial_velocity_std: prior standard deviation of u̇* at the first frame, px/s.
         initial_acceleration_std: prior standard deviation of ü* (ca only), px/s².
         max_gap_s: a gap between frames longer than this resets the filter.
@@ -366,8 +366,8 @@ class TargetVelocityFilter:
     def process_noise(self) -> float:
         """The smooth motion's process noise now (``TargetFilterConfig.moving_process_noise``)."""
         cfg = self.config
-        found = self.tremor_px >= cfg.tremor_px
-        if cfg.moving_process_noise is None or cfg.tremor_band_hz is None or found:
+        searching = cfg.tremor_hz > 0 and cfg.tremor_band_hz is not None
+        if cfg.moving_process_noise is None or not searching or self.tremor_px >= cfg.tremor_px:
             return cfg.process_noise
         return cfg.process_noise + self._moving * (cfg.moving_process_noise - cfg.process_noise)
 

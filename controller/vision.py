@@ -534,7 +534,7 @@ class MarkerDetector:
 
 def _median(values: NDArray[np.float32]) -> np.float32:
     """The median of a 1-D float32 array (np.median's value, bit for bit, without its
-    NaN check and dispatch: a tenth of the detector's time in the control cycle)."""
+    NaN check and dispatch: a quarter of the detector's time in the control cycle)."""
     n = values.size
     k = n // 2
     if n % 2:

@@ -591,7 +591,7 @@ def test_print_timings() -> None:
 
 def test_the_detectors_median_is_numpys_bit_for_bit():
     """The background level under a disc (controller.vision._median, without np.median's
-    NaN check: a tenth of the detector's time) for odd and even counts."""
+    NaN check: a quarter of the detector's time) for odd and even counts."""
     rng = np.random.default_rng(5)
     for n in [*range(1, 40), 101, 400]:
         for values in (
