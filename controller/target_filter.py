@@ -39,7 +39,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-MotionModel = Literal["cv", "ca"]
+MotionModel = Literal["cv", "ca", "cj"]
 
 
 @dataclass(frozen=True)
@@ -47,10 +47,12 @@ class TargetFilterConfig:
     """Tuning of the per-coordinate filters.
 
     Attributes:
-        model: ``"cv"`` constant velocity (the paper's) or ``"ca"`` constant acceleration.
+        model: ``"cv"`` constant velocity (the paper's), ``"ca"`` constant acceleration
+            or ``"cj"`` constant jerk (its acceleration lags a belt's ripple less at the
+            same noise; docs/math.md §5).
         measurement_noise_px: standard deviation of a detected centroid, px.
-        process_noise: variance of the white acceleration (cv, px²/s⁴) or jerk
-            (ca, px²/s⁶) in ``Q_discrete_white_noise``.
+        process_noise: variance of the white acceleration (cv, px²/s⁴), jerk (ca,
+            px²/s⁶) or snap (cj, px²/s⁸) in ``Q_discrete_white_noise``.
         moving_process_noise: the smooth motion's process noise while the tremor search
             (``tremor_hz`` and ``tremor_band_hz``) has found no tremor, in proportion to
             the motion test's evidence that the target moves: q = process_noise +
@@ -59,7 +61,8 @@ class TargetFilterConfig:
             (docs/math.md §5); a still target, and a hand once its tremor is found, keep
             ``process_noise``. None (or no tremor search): ``process_noise`` throughout.
         initial_velocity_std: prior standard deviation of u̇* at the first frame, px/s.
-        initial_acceleration_std: prior standard deviation of ü* (ca only), px/s².
+        initial_acceleration_std: prior standard deviation of ü* (ca, cj), px/s².
+        initial_jerk_std: prior standard deviation of the jerk (cj only), px/s³.
         max_gap_s: a gap between frames longer than this resets the filter.
         tremor_hz: the hand's tremor frequency, Hz (0: no tremor model). Each coordinate
             is then the sum of the smooth motion above and a narrow-band oscillation, a
@@ -88,6 +91,7 @@ class TargetFilterConfig:
     moving_process_noise: float | None = None
     initial_velocity_std: float = 300.0
     initial_acceleration_std: float = 300.0
+    initial_jerk_std: float = 3000.0
     max_gap_s: float = 1.0
     tremor_hz: float = 0.0
     tremor_damping: float = 0.02
@@ -96,8 +100,10 @@ class TargetFilterConfig:
     motion_test: bool = False
 
     def __post_init__(self) -> None:
-        if self.model not in ("cv", "ca"):
-            raise ValueError(f"TargetFilterConfig.model must be 'cv' or 'ca'; got {self.model!r}")
+        if self.model not in ("cv", "ca", "cj"):
+            raise ValueError(
+                f"TargetFilterConfig.model must be 'cv', 'ca' or 'cj'; got {self.model!r}"
+            )
         require_numbers(
             self,
             positive=(
@@ -105,6 +111,7 @@ class TargetFilterConfig:
                 "process_noise",
                 "initial_velocity_std",
                 "initial_acceleration_std",
+                "initial_jerk_std",
                 "max_gap_s",
                 "tremor_px",
             ),
@@ -126,8 +133,8 @@ class TargetFilterConfig:
 
     @property
     def dim_smooth(self) -> int:
-        """States of the smooth motion: [u, u̇] (cv) or [u, u̇, ü] (ca)."""
-        return 2 if self.model == "cv" else 3
+        """States of the smooth motion: [u, u̇] (cv), [u, u̇, ü] (ca) or [u, u̇, ü, u⃛] (cj)."""
+        return {"cv": 2, "ca": 3, "cj": 4}[self.model]
 
     @property
     def dim_x(self) -> int:
@@ -168,10 +175,15 @@ class TargetEstimate:
 
 
 def _transition(dim_x: int, dt: float) -> FloatArray:
-    """The smooth motion's transition over dt (s): constant velocity or acceleration."""
+    """The smooth motion's transition over dt (s): constant velocity, acceleration or jerk."""
     if dim_x == 2:
         return np.array([[1.0, dt], [0.0, 1.0]])
-    return np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    if dim_x == 3:
+        return np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    h2, h3 = 0.5 * dt * dt, dt * dt * dt / 6.0
+    return np.array(
+        [[1.0, dt, h2, h3], [0.0, 1.0, dt, h2], [0.0, 0.0, 1.0, dt], [0.0, 0.0, 0.0, 1.0]]
+    )
 
 
 def tremor_model(
@@ -400,6 +412,7 @@ class TargetVelocityFilter:
             cfg.measurement_noise_px**2,
             cfg.initial_velocity_std**2,
             cfg.initial_acceleration_std**2,
+            cfg.initial_jerk_std**2,
         ][: cfg.dim_smooth]
         if cfg.tremor_hz > 0:
             a = self.tremor_px
@@ -522,7 +535,7 @@ class TargetVelocityFilter:
         F = _transition(ds, t_eval - self._t)
         x = F @ self._X[:ds]
         var = np.einsum("i,nij,j->n", F[0], self._P[:, :ds, :ds], F[0])
-        accel = x[2].copy() if ds == 3 else np.zeros(self.n_coords)
+        accel = x[2].copy() if ds >= 3 else np.zeros(self.n_coords)
         tremor = self._X[ds].copy() if cfg.tremor_hz > 0 else np.zeros(self.n_coords)
         return TargetEstimate(
             t=t_eval,

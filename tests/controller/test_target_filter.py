@@ -338,6 +338,41 @@ def test_a_target_moving_without_tremor_gets_the_wider_band():
         TargetFilterConfig(moving_process_noise=-1.0)
 
 
+def test_the_constant_jerk_model_follows_a_jerk_and_lags_the_belt_less():
+    """model "cj": a cubic track is followed without a lag in its acceleration (a CA filter
+    lags it), and on the belt's 1.5 Hz ripple its acceleration lags less than the CA's at
+    the same noise."""
+    rng = np.random.default_rng(2)
+    cj = TargetVelocityFilter(1, TargetFilterConfig(model="cj", process_noise=1e8))
+    ca = TargetVelocityFilter(1, TargetFilterConfig(model="ca", process_noise=1e6))
+    t, err_cj, err_ca = 0.0, [], []
+    for k in range(120):
+        t += 0.048 + rng.uniform(-0.002, 0.002)
+        z = np.array([100.0 + 20.0 * t + 200.0 * t**3 + rng.normal(0.0, 0.2)])
+        a, b = cj.update(z, t), ca.update(z, t)
+        if k >= 60:
+            err_cj.append(a.acceleration[0] - 1200.0 * t)
+            err_ca.append(b.acceleration[0] - 1200.0 * t)
+    print(f"cubic track, acceleration bias: cj {np.mean(err_cj):.1f}, ca {np.mean(err_ca):.1f}")
+    assert abs(np.mean(err_cj)) < 0.2 * abs(np.mean(err_ca))
+    base = dict(tremor_hz=6.0, tremor_band_hz=(3.0, 10.0), motion_test=True)
+    lag_ca = _belt_acceleration_lag_deg(
+        TargetVelocityFilter(2, TargetFilterConfig(model="ca", process_noise=1e6, **base)),
+        np.random.default_rng(4),
+    )
+    lag_cj = _belt_acceleration_lag_deg(
+        TargetVelocityFilter(2, TargetFilterConfig(model="cj", process_noise=1e8, **base)),
+        np.random.default_rng(4),
+    )
+    print(f"belt, acceleration lag at 1.5 Hz: cj {lag_cj:.1f}°, ca {lag_ca:.1f}°")
+    assert lag_cj < 0.5 * lag_ca
+    assert TargetFilterConfig(model="cj").dim_x == 4
+    with pytest.raises(ValueError, match="'cv', 'ca' or 'cj'"):
+        TargetFilterConfig(model="cs")
+    with pytest.raises(ValueError, match="initial_jerk_std"):
+        TargetFilterConfig(model="cj", initial_jerk_std=0.0)
+
+
 # --- the motion test --------------------------------------------------------------------
 
 
