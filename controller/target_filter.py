@@ -342,7 +342,7 @@ class TargetVelocityFilter:
         self._frames = 0
         # per step length: F, the smooth motion's Q for a unit process noise, the tremor's Q
         self._model_cache: tuple[float, FloatArray, FloatArray, FloatArray] | None = None
-        self._q_cache: tuple[float, float, FloatArray] | None = None  # (dt, q, Q)
+        self._q_cache: tuple[float, FloatArray] | None = None  # (q, Q) for that step length
         # the tremor's current frequency, Hz, and the fully measured frames it comes from
         self.tremor_hz = self.config.tremor_hz
         self.tremor_px = self._assumed_tremor_px()
@@ -368,11 +368,11 @@ class TargetVelocityFilter:
             self._q_cache = None
         _, F, Q_unit, Q_tremor = self._model_cache
         q = self.process_noise
-        if self._q_cache is None or self._q_cache[:2] != (key, q):
+        if self._q_cache is None or self._q_cache[0] != q:
             Q = Q_tremor.copy()
             Q[:ds, :ds] = Q_unit * q  # Q_discrete_white_noise is linear in its variance
-            self._q_cache = (key, q, Q)
-        return F, self._q_cache[2]
+            self._q_cache = (q, Q)
+        return F, self._q_cache[1]
 
     @property
     def process_noise(self) -> float:
