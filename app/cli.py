@@ -131,13 +131,13 @@ def _reach(args: argparse.Namespace) -> int:
     config = profile_config(profile)
     if overrides:
         config = with_overrides(config, overrides)
-    # the first command acts a period after the first frame, and the drives' own delay later
-    dead_s = config.period_s + config.dynamics.command_delay_s
+    dead_s = config.dead_time_s
     limits = config.drive_limits
     print(
         f"rig: {args.rig or profile}; drives {limits.max_joint_speed:g} rad/s, "
         f"{limits.max_joint_accel:g} rad/s², servo τ {1e3 * config.dynamics.tau_s:.0f} ms; "
-        f"dead time {1e3 * dead_s:.0f} ms; from home"
+        f"dead time {1e3 * dead_s:.0f} ms; from home; the nominal robot and a belt "
+        "without its ripple (a sweep records each trial's own bound: reach_bound_mm)"
     )
     header = "conveyor speed  lower bound on the RMS over the scored half (any controller)"
     if args.open_loop:

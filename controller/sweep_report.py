@@ -20,6 +20,9 @@ from controller.sweep import read_dataset
 
 __all__ = ["CellStats", "aggregate", "latest_rows", "write_report"]
 
+# the ratio over the paper's method a conveyor cell must reach (the robustness target)
+CONVEYOR_TARGET = 5.0
+
 _METRIC_NAMES = {
     "static": "final error",
     "conveyor": "RMS error, 2nd half",
@@ -90,6 +93,7 @@ class CellStats:
     errors: list[float] = field(default_factory=list)
     vms: list[float] = field(default_factory=list)
     oscillation: list[float | None] = field(default_factory=list)
+    bounds: list[float | None] = field(default_factory=list)
     completed: int = 0
     failed: int = 0
 
@@ -125,6 +129,13 @@ class CellStats:
     @property
     def vms_mean(self) -> float:
         a = self._arr(self.vms)
+        return float(np.mean(a)) if a.size else math.nan
+
+    @property
+    def bound_mean(self) -> float:
+        """Mean over the seeds of the conveyor trials' reach bounds, mm (NaN: none
+        recorded; controller.sweep.tasks.reach_bound_mm)."""
+        a = self._arr(self.bounds)
         return float(np.mean(a)) if a.size else math.nan
 
     @property
@@ -164,6 +175,7 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> list[CellStats]:
         c.errors.append(row["error_mm"])
         c.vms.append(row["vms_error_mm"])
         c.oscillation.append(row.get("oscillation_mm"))
+        c.bounds.append(row.get("reach_bound_mm"))
         c.completed += bool(row["completed"])
     return sorted(
         cells.values(),
@@ -206,21 +218,32 @@ def _tables(rows: Sequence[dict[str, Any]], cells: Sequence[CellStats]) -> list[
         if not mine:
             continue
         rig_col = len(rigs) > 1
+        bound_col = protocol == "conveyor" and any(math.isfinite(c.bound_mean) for c in mine)
         lines += [
             f"## {protocol} — {_METRIC_NAMES[protocol]}, mm",
             "",
             ("| rig " if rig_col else "")
             + "| cell | variant | n | mean ± std | worst | VMS mean | oscillation worst | "
-            "completed |",
-            ("|---" if rig_col else "") + "|---|---|---|---|---|---|---|---|",
+            + ("reach bound | " if bound_col else "")
+            + "completed |",
+            ("|---" if rig_col else "") + "|---|---|---|---|---|---|---|---|" + "---|" * bound_col,
         ]
         for c in mine:
             lines.append(
                 (f"| {c.rig} " if rig_col else "")
                 + f"| {c.cell} | {c.variant} | {c.n}{f' (+{c.failed} failed)' if c.failed else ''}"
                 f" | {_f(c.mean)} ± {_f(c.std)} | {_f(c.worst)} | {_f(c.vms_mean)} | "
-                f"{_f(c.oscillation_worst)} | {c.completed}/{c.n} |"
+                f"{_f(c.oscillation_worst)} | "
+                + (f"{_f(c.bound_mean)} | " if bound_col else "")
+                + f"{c.completed}/{c.n} |"
             )
+        if bound_col:
+            lines += [
+                "",
+                "*Reach bound*: the mean over the seeds of each trial's lower bound on its "
+                "score — what no controller could beat with that robot as built, the rig's "
+                "drives and that belt (controller/reach.py).",
+            ]
         lines.append("")
     lines += _matrix_table(cells)
     lines += _variant_check(cells)
@@ -257,7 +280,11 @@ def _main_variant(cells: Sequence[CellStats], base: str) -> str | None:
 def _matrix_table(cells: Sequence[CellStats]) -> list[str]:
     """The robustness matrix: rig × cell, paper / improved = ratio (means over the
     seeds), when the sweep has one variant of each (or, of several, one in its own
-    configuration: :func:`_main_variant`)."""
+    configuration: :func:`_main_variant`). A conveyor cell whose trials recorded reach
+    bounds also shows the best ratio any controller could have had there (the paper's
+    error over the bound) when that is under CONVEYOR_TARGET; the summary gives each
+    protocol's worst cell, and for the conveyor the worst among the cells that target
+    can be met on."""
     paper, improved = _main_variant(cells, "paper"), _main_variant(cells, "improved")
     if paper is None or improved is None:
         return []
@@ -272,6 +299,7 @@ def _matrix_table(cells: Sequence[CellStats]) -> list[str]:
         "|---|" + "---|" * len(cols),
     ]
     worst: dict[str, tuple[float, str]] = {}
+    beyond: list[str] = []
     for rig in rigs:
         out = []
         for col in cols:
@@ -280,12 +308,32 @@ def _matrix_table(cells: Sequence[CellStats]) -> list[str]:
                 out.append("—")
                 continue
             ratio = p.mean / i.mean if i.mean > 0 else math.inf
-            out.append(f"{p.mean:.2f} / {i.mean:.2f} = {ratio:.1f}×")
+            where = f"{rig}, {col}: {p.mean:.2f} / {i.mean:.2f} mm"
+            text = f"{p.mean:.2f} / {i.mean:.2f} = {ratio:.1f}×"
+            bound = i.bound_mean
+            possible = p.mean / bound if bound > 0 else math.inf
+            if possible < CONVEYOR_TARGET:
+                text += f" (≤ {possible:.1f}× possible)"
+                beyond.append(f"{where}, reach bound {bound:.2f} mm: ≤ {possible:.1f}× possible")
+            elif p.protocol == "conveyor":
+                key = "conveyor, within reach"
+                if key not in worst or ratio < worst[key][0]:
+                    worst[key] = (ratio, where)
+            out.append(text)
             if p.protocol not in worst or ratio < worst[p.protocol][0]:
-                worst[p.protocol] = (ratio, f"{rig}, {col}: {p.mean:.2f} / {i.mean:.2f} mm")
+                worst[p.protocol] = (ratio, where)
         lines.append(f"| {rig} | " + " | ".join(out) + " |")
     lines += ["", "Worst cell per protocol (lowest ratio):", ""]
-    lines += [f"- {proto}: {r:.1f}× ({where})" for proto, (r, where) in worst.items()]
+    order = ("static", "conveyor", "conveyor, within reach", "freehand")
+    lines += [f"- {k}: {worst[k][0]:.1f}× ({worst[k][1]})" for k in order if k in worst]
+    if beyond:
+        lines += [
+            "",
+            f"Conveyor cells that no controller can win by {CONVEYOR_TARGET:g}× (the "
+            "paper's error over the trials' mean reach bound is less):",
+            "",
+            *[f"- {b}" for b in beyond],
+        ]
     return [*lines, ""]
 
 

@@ -96,6 +96,13 @@ class RigConfig:
         d = self.dynamics
         return DriveLimits(d.max_speed, d.max_accel, d.joint_limits)
 
+    @property
+    def dead_time_s(self) -> float:
+        """From the first frame to the first command acting on the drives, s: a command
+        computed in a cycle takes effect at the next period, and the drives add their own
+        delay (``dynamics.command_delay_s``)."""
+        return self.period_s + self.dynamics.command_delay_s
+
     def home(self) -> FloatArray:
         """The robot's start position, shape (3,), mm, base frame."""
         if self.home_mm is not None:

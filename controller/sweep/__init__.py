@@ -32,7 +32,13 @@ from controller.sweep.plan import (
     preplan_key,
 )
 from controller.sweep.runner import SweepProgress, SweepSummary, pending_trials, run_sweep
-from controller.sweep.tasks import oscillation_mm, rebound_mm, run_batch, run_preplan_task
+from controller.sweep.tasks import (
+    oscillation_mm,
+    reach_bound_mm,
+    rebound_mm,
+    run_batch,
+    run_preplan_task,
+)
 from controller.sweep.version import code_version, software_versions
 
 __all__ = [
@@ -54,6 +60,7 @@ __all__ = [
     "oscillation_mm",
     "pending_trials",
     "preplan_key",
+    "reach_bound_mm",
     "read_dataset",
     "rebound_mm",
     "run_batch",

@@ -73,6 +73,7 @@ def _fixed_schema() -> pa.Schema:
             ("oscillation_mm", f),
             ("swings", i),
             ("max_error_after_half_mm", f),
+            ("reach_bound_mm", f),
             ("cycles", i),
             ("metrics", s),
             ("wall_s", f),

@@ -1,8 +1,9 @@
 """The sweep's worker tasks: a pre-plan, and a batch of trials that share it.
 
 Each trial becomes one dataset row: its parameter columns, its metrics (a headline error
-per protocol, :func:`rebound_mm`, :func:`oscillation_mm`), where and with which code it
-ran, or, for a trial that raised, a failed row with its traceback.
+per protocol, :func:`rebound_mm`, :func:`oscillation_mm`, and for a conveyor trial
+:func:`reach_bound_mm`), where and with which code it ran, or, for a trial that raised,
+a failed row with its traceback.
 """
 
 from __future__ import annotations
@@ -27,12 +28,15 @@ from controller.experiments import (
     run_trial,
 )
 from controller.preplan import PreplanSamples, preplan_grid
+from controller.reach import scored_rms_bound
 from controller.sim.rig import RigConfig, SimRig
+from controller.sim.robot import TrueRobot
 from controller.sweep.plan import Trial
 from controller.sweep.version import code_version, software_versions
 
 __all__ = [
     "oscillation_mm",
+    "reach_bound_mm",
     "rebound_mm",
     "run_batch",
     "run_preplan_task",
@@ -99,6 +103,38 @@ def oscillation_mm(err_mm: FloatArray, hysteresis_mm: float = 0.5) -> tuple[floa
             trend, cand = -1, x
     swings = np.abs(np.diff(turns))
     return (float(swings.max()), int(swings.size)) if swings.size else (0.0, 0)
+
+
+def reach_bound_mm(result: TrialResult, config: RigConfig, robot: TrueRobot) -> float:
+    """The lowest score any controller could have had in a conveyor trial, mm
+    (:func:`controller.reach.scored_rms_bound`): for the robot as built (its true
+    geometry, at rest at the rig's start pose when the trial began), the rig's drives and
+    servo lag, against the belt as it ran (the targets the trial recorded, ripple
+    included), over the cycles its score is taken on. A trial's error is never below it;
+    a cell whose bound is above a fifth of the paper's method's error cannot be won by
+    5× by any controller. NaN for the other protocols.
+
+    The rig's ``reach`` command gives the same bound for the nominal robot and a belt
+    without a ripple phase, which can be 20 % off a drawn robot's.
+    """
+    if result.spec.protocol != "conveyor" or result.t.size == 0:
+        return math.nan
+    half = len(result.t) // 2  # the score's cycles (controller.trials.score_arrays)
+    # the truth is taken mid-exposure; time runs from the first frame, the robot at rest
+    t = result.t[half:] - result.t[0] + 0.5 * config.exposure_s
+    targets = result.target_mm[half:]
+    ok = np.all(np.isfinite(targets), axis=1)
+    if not ok.any():
+        return math.nan
+    return scored_rms_bound(
+        t[ok],
+        targets[ok],
+        config.home(),
+        config.drive_limits,
+        robot.geometry,
+        config.dead_time_s,
+        config.dynamics.tau_s,
+    )
 
 
 def _worker_name() -> str:
@@ -208,6 +244,7 @@ def run_batch(
         try:
             result = run_trial(trial.spec, config, robot, preplan)
             metrics = _row_metrics(result)
+            metrics["reach_bound_mm"] = reach_bound_mm(result, config, robot)
         except Exception:
             rows.append(_failed_row(trial, traceback.format_exc(), worker))
             continue

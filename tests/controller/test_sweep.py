@@ -93,6 +93,19 @@ def test_local_pool_runs_every_cell_once(local_run):
     }
 
 
+def test_a_conveyor_trials_error_is_never_below_its_reach_bound(local_run):
+    """Every conveyor row records the lowest score any controller could have had there
+    (the robot as built, the belt as it ran); no trial beats it, and at 110–120 mm/s
+    from home it is not vacuous. Other protocols have none."""
+    _, dataset, _ = local_run
+    rows = _rows(dataset).values()
+    conveyor = [r for r in rows if r["protocol"] == "conveyor"]
+    assert len(conveyor) == 6
+    for r in conveyor:
+        assert 0.0 < r["reach_bound_mm"] <= r["error_mm"], r["cell"]
+    assert all(r["reach_bound_mm"] is None for r in rows if r["protocol"] == "static")
+
+
 def test_dask_local_gives_identical_metrics_row_for_row(local_run, tmp_path):
     plan, local_ds, _ = local_run
     backend = DaskBackend(n_workers=2)
@@ -344,6 +357,28 @@ def test_report_robustness_matrix_pairs_paper_and_improved():
     assert "| default | 6.00 / 1.50 = 4.0× |" in text
     assert "| slow-servo | 9.00 / 4.50 = 2.0× |" in text
     assert "conveyor: 2.0× (slow-servo" in text
+
+
+def test_report_robustness_matrix_marks_the_cells_beyond_reach():
+    """A conveyor cell whose trials' mean reach bound is above a fifth of the paper's
+    error says how much any controller could win there, and the summary also names the
+    worst cell that the 5× target can be met on."""
+    from controller.sweep_report import _matrix_table, aggregate
+
+    row = _conveyor_row
+    rows = [
+        row("paper", "default", "120 mm/s", 6.0, reach_bound_mm=0.1),
+        row("improved", "default", "120 mm/s", 1.0, reach_bound_mm=0.1),
+        row("paper", "slow-servo", "120 mm/s", 20.0, reach_bound_mm=14.0),
+        row("improved", "slow-servo", "120 mm/s", 15.0, reach_bound_mm=14.0),
+        row("improved", "slow-servo", "120 mm/s", 16.0, reach_bound_mm=15.0),
+    ]
+    text = "\n".join(_matrix_table(aggregate(rows)))
+    assert "| default | 6.00 / 1.00 = 6.0× |" in text  # 60× possible: not marked
+    assert "| slow-servo | 20.00 / 15.50 = 1.3× (≤ 1.4× possible) |" in text
+    assert "- conveyor: 1.3× (slow-servo" in text
+    assert "- conveyor, within reach: 6.0× (default" in text
+    assert "slow-servo, 120 mm/s: 20.00 / 15.50 mm, reach bound 14.50 mm" in text
 
 
 def test_report_checks_improved_against_its_other_variants():
