@@ -115,59 +115,71 @@ def _draw_rigs(args: argparse.Namespace) -> int:
 
 def _reach(args: argparse.Namespace) -> int:
     """Print the lower bound on each conveyor cell's score and, with ``--open-loop``, the
-    best open-loop trajectory's (controller.reach)."""
-    from controller.experiments import profile_config, with_overrides
-    from controller.reach import best_open_loop_rms, scored_rms_bound
-    from controller.sim.scenes import ConveyorScene
+    best open-loop trajectory's (controller.reach), for the nominal robot or, with
+    ``--robot``, a robot drawn as a bench or a sweep draws it, and a belt with the
+    ripple phase of the trial whose scene is seeded by ``--noise-seed`` (a sweep row's
+    ``noise_seed``): then the bound is the one that row records (``reach_bound_mm``)."""
+    from controller.experiments import (
+        open_loop_best_mm,
+        profile_config,
+        reach_bound_mm,
+        with_overrides,
+    )
+    from controller.sim.rig import SimRig
+    from controller.sim.scenes import ConveyorScene, Scene
+    from controller.trials import TrialSpec, scene_for
 
     try:
         profile, overrides = _simulated_world(args)
         speeds = [float(v) for v in args.speeds.split(",") if v.strip()]
         if not speeds or not all(v > 0 for v in speeds):
             raise ValueError(f"--speeds must be positive mm/s; got {args.speeds!r}")
+        for name in ("robot", "noise_seed"):
+            value = getattr(args, name)
+            if value is not None and value < 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be ≥ 0; got {value}")
     except ValueError as exc:
         print(f"csm-console reach: {exc}", file=sys.stderr)
         return 2
     config = profile_config(profile)
     if overrides:
         config = with_overrides(config, overrides)
-    dead_s = config.dead_time_s
     limits = config.drive_limits
+    if args.robot is None:
+        geometry, robot_text = config.nominal, "the nominal robot"
+    else:
+        geometry, robot_text = (
+            SimRig.draw_robot(config, args.robot).geometry,
+            (f"robot seed {args.robot} as drawn"),
+        )
+    belt_text = (
+        "a belt without its ripple phase"
+        if args.noise_seed is None
+        else f"the belt of noise seed {args.noise_seed}"
+    )
     print(
         f"rig: {args.rig or profile}; drives {limits.max_joint_speed:g} rad/s, "
         f"{limits.max_joint_accel:g} rad/s², servo τ {1e3 * config.dynamics.tau_s:.0f} ms; "
-        f"dead time {1e3 * dead_s:.0f} ms; from home; the nominal robot and a belt "
-        "without its ripple (a sweep records each trial's own bound: reach_bound_mm)"
+        f"dead time {1e3 * config.dead_time_s:.0f} ms; from home; {robot_text}, {belt_text}"
     )
     header = "conveyor speed  lower bound on the RMS over the scored half (any controller)"
     if args.open_loop:
         header += "  |  best open-loop commands, the belt known in advance"
     print(header)
     for speed in speeds:
-        scene = ConveyorScene(speed=speed)
+        scene: Scene = ConveyorScene(speed=speed)
+        if args.noise_seed is not None:
+            spec = TrialSpec("paper", "conveyor", args.noise_seed, 3.1, "3.1", speed=speed)
+            scene = scene_for(spec)[0]
         n = int(scene.duration_s / config.period_s) + 1
         cycles = config.period_s * np.arange(n)
-        times = cycles[n // 2 :]
-        bound = scored_rms_bound(
-            times,
-            scene.target_at(times),
-            config.home(),
-            limits,
-            config.nominal,
-            dead_s,
-            config.dynamics.tau_s,
-        )
+        # the scored half, its truth taken mid-exposure (as a trial's)
+        times = cycles[n // 2 :] + 0.5 * config.exposure_s
+        bound = reach_bound_mm(config, geometry, times, scene.target_at(times))
         line = f"{speed:7.0f} mm/s  {bound:6.2f} mm"
         if args.open_loop:
-            best = best_open_loop_rms(
-                cycles,
-                scene.target_at(cycles),
-                config.home(),
-                limits,
-                config.nominal,
-                dead_s,
-                config.dynamics.tau_s,
-                scored_from=n // 2,
+            best = open_loop_best_mm(
+                config, geometry, cycles, scene.target_at(cycles), scored_from=n // 2
             )
             line += f"  |  {best:6.2f} mm"
         print(line)
@@ -700,6 +712,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="also find the best per-cycle joint commands knowing the belt in advance "
         "(an achievable score: the optimum lies between the two; ~1 min a speed)",
+    )
+    reach.add_argument(
+        "--robot",
+        type=int,
+        metavar="SEED",
+        help="a robot drawn with the rig's errors, as a bench or sweep draws robot seed "
+        "SEED (default: the nominal robot)",
+    )
+    reach.add_argument(
+        "--noise-seed",
+        type=int,
+        metavar="SEED",
+        help="the belt's ripple phase of the conveyor trials whose scene this seeds (a "
+        "sweep row's noise_seed; default: phase 0)",
     )
     reach.set_defaults(func=_reach)
     draw = sub.add_parser(

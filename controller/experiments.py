@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from controller import trials
 from controller.clocks import VirtualClock
@@ -27,6 +27,7 @@ from controller.kinematics import DeltaGeometry, as_point
 from controller.limits import DriveLimits
 from controller.loop import run_loop
 from controller.preplan import PreplanRunner, PreplanSamples, preplan_grid, serpentine
+from controller.reach import best_open_loop_rms, scored_rms_bound
 from controller.rig import Observation
 from controller.sim.rig import RigConfig, SimRig
 from controller.sim.robot import TrueRobot
@@ -53,8 +54,10 @@ __all__ = [
     "TrialSpec",
     "ablation_trials",
     "make_controller",
+    "open_loop_best_mm",
     "profile_config",
     "protocol_trials",
+    "reach_bound_mm",
     "run_preplan",
     "run_trial",
     "score",
@@ -380,6 +383,49 @@ def score(result: TrialResult, scene: Scene, reached: int) -> dict[str, float]:
         result.vms_err_mm,
         reached,
         scene.moving_s,
+    )
+
+
+def reach_bound_mm(
+    config: RigConfig, geometry: DeltaGeometry, times_s: ArrayLike, targets_mm: ArrayLike
+) -> float:
+    """The lowest RMS error, mm, any controller can have against ``targets_mm`` (shape
+    (m, 3), mm) at ``times_s`` (shape (m,), s from the first frame) on a simulated rig:
+    a robot of ``geometry`` (the nominal one, or a drawn robot's true one) at rest at
+    the rig's start pose, through its drives, servo lag and dead time
+    (:func:`controller.reach.scored_rms_bound`)."""
+    return scored_rms_bound(
+        times_s,
+        targets_mm,
+        config.home(),
+        config.drive_limits,
+        geometry,
+        config.dead_time_s,
+        config.dynamics.tau_s,
+    )
+
+
+def open_loop_best_mm(
+    config: RigConfig,
+    geometry: DeltaGeometry,
+    cycles_s: ArrayLike,
+    targets_mm: ArrayLike,
+    scored_from: int,
+) -> float:
+    """The best RMS error, mm, over the cycles from ``scored_from`` on, of per-cycle joint
+    commands that know the whole target path ``targets_mm`` (shape (n, 3), mm, at the
+    cycles ``cycles_s``, shape (n,), s) in advance, on the rig and robot of
+    :func:`reach_bound_mm` (:func:`controller.reach.best_open_loop_rms`): an achievable
+    score, above that bound."""
+    return best_open_loop_rms(
+        cycles_s,
+        targets_mm,
+        config.home(),
+        config.drive_limits,
+        geometry,
+        config.dead_time_s,
+        config.dynamics.tau_s,
+        scored_from=scored_from,
     )
 
 

@@ -27,8 +27,8 @@ from controller.experiments import (
     run_preplan,
     run_trial,
 )
+from controller.experiments import reach_bound_mm as rig_reach_bound_mm
 from controller.preplan import PreplanSamples, preplan_grid
-from controller.reach import scored_rms_bound
 from controller.sim.rig import RigConfig, SimRig
 from controller.sim.robot import TrueRobot
 from controller.sweep.plan import Trial
@@ -114,8 +114,10 @@ def reach_bound_mm(result: TrialResult, config: RigConfig, robot: TrueRobot) -> 
     a cell whose bound is above a fifth of the paper's method's error cannot be won by
     5× by any controller. NaN for the other protocols.
 
-    The rig's ``reach`` command gives the same bound for the nominal robot and a belt
-    without a ripple phase, which can be 20 % off a drawn robot's.
+    ``csm-console reach --robot N --trial-seed S`` prints the same bound for a belt
+    speed; without them, for the nominal robot and a belt without a ripple phase, which
+    can differ from a drawn robot's by a third and more (random-1 at 120 mm/s: 2.39 mm
+    against 1.42 over robots 0–2).
     """
     if result.spec.protocol != "conveyor" or result.t.size == 0:
         return math.nan
@@ -126,15 +128,7 @@ def reach_bound_mm(result: TrialResult, config: RigConfig, robot: TrueRobot) -> 
     ok = np.all(np.isfinite(targets), axis=1)
     if not ok.any():
         return math.nan
-    return scored_rms_bound(
-        t[ok],
-        targets[ok],
-        config.home(),
-        config.drive_limits,
-        robot.geometry,
-        config.dead_time_s,
-        config.dynamics.tau_s,
-    )
+    return rig_reach_bound_mm(config, robot.geometry, t[ok], targets[ok])
 
 
 def _worker_name() -> str:

@@ -54,6 +54,15 @@ def test_reach_command_prints_the_slow_servo_bound(capsys):
     assert bounds[70.0] == 0.0 and bounds[120.0] > 5.0
     assert main(["reach", "--speeds", "120"]) == 0
     assert "  0.00 mm" in capsys.readouterr().out
+    # a drawn robot (its true geometry) and a trial's belt: another bound than the nominal
+    args = ["reach", "--rig", str(rig), "--speeds", "120", "--robot", "2", "--noise-seed", "7"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "robot seed 2 as drawn, the belt of noise seed 7" in out
+    drawn = float(next(ln for ln in out.splitlines() if "mm/s " in ln).split()[2])
+    assert 5.0 < drawn < bounds[120.0] - 0.3  # 13.3 against 14.0 mm
+    assert main(["reach", "--rig", str(rig), "--robot", "-1"]) == 2
+    assert "--robot must be ≥ 0" in capsys.readouterr().err
     # with the open-loop optimum beside it (~30 s): between the bound and a few mm
     assert main(["reach", "--rig", str(rig), "--speeds", "95", "--open-loop"]) == 0
     row = next(ln for ln in capsys.readouterr().out.splitlines() if "mm/s " in ln)
