@@ -315,7 +315,7 @@ def _matrix_table(cells: Sequence[CellStats]) -> list[str]:
             if possible < CONVEYOR_TARGET:
                 text += f" (≤ {possible:.1f}× possible)"
                 beyond.append(f"{where}, reach bound {bound:.2f} mm: ≤ {possible:.1f}× possible")
-            elif p.protocol == "conveyor":
+            elif p.protocol == "conveyor" and math.isfinite(bound):  # a bound says so
                 key = "conveyor, within reach"
                 if key not in worst or ratio < worst[key][0]:
                     worst[key] = (ratio, where)

@@ -357,6 +357,7 @@ def test_report_robustness_matrix_pairs_paper_and_improved():
     assert "| default | 6.00 / 1.50 = 4.0× |" in text
     assert "| slow-servo | 9.00 / 4.50 = 2.0× |" in text
     assert "conveyor: 2.0× (slow-servo" in text
+    assert "within reach" not in text and "possible" not in text  # no bounds recorded
 
 
 def test_report_robustness_matrix_marks_the_cells_beyond_reach():
