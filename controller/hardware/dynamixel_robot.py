@@ -89,7 +89,11 @@ class DxlSample:
 
     Attributes:
         seq: count of successful reads (1, 2, …).
-        host_time_s: ``time.monotonic()`` when the read completed, s.
+        host_time_s: ``time.monotonic()`` when the sync read that returned it was sent,
+            s: a servo takes its Present Position and Velocity as the instruction
+            arrives, and the reply's time on the wire, its Return Delay Time and the
+            host's wait for it come after (stamped at the reply, a reading looked a
+            transaction and any scheduling delay older than it was).
         encoders: joint angles θ_i1 from Present Position, shape (3,), rad.
         velocities: joint velocities from Present Velocity, shape (3,), rad/s.
         blocks: the raw registers of each servo.
@@ -629,6 +633,7 @@ class DynamixelRobot:
                 self.tx_failures += 1
                 self._last_error = self._ph.getTxRxResult(result)
         for attempt in range(1 + self.retries):
+            sent = time.monotonic()  # the sample's time if this attempt succeeds
             result = self._sync_read.txRxPacket()
             if result == COMM_SUCCESS:
                 break
@@ -655,7 +660,7 @@ class DynamixelRobot:
             for j in self.joints
         )
         pairs = list(zip(self.joints, blocks, strict=True))
-        now = time.monotonic()
+        now = time.monotonic()  # the read's completion: the bus is alive
         rearm = []
         with self._lock:
             previous = self._latest
@@ -679,7 +684,7 @@ class DynamixelRobot:
             self._bus_times.append(t1 - t0)
             self._latest = DxlSample(
                 seq=self.reads,
-                host_time_s=now,
+                host_time_s=sent,
                 encoders=np.array([j.theta(b.position) for j, b in pairs]),
                 velocities=np.array([j.omega(b.velocity) for j, b in pairs]),
                 blocks=blocks,

@@ -106,11 +106,12 @@ def test_preplan_track_and_stop_through_the_sdk(tmp_path: Path) -> None:
         # the cameras have no latency. The readings come from the bus thread's own
         # cycle, so the rig carries them to the control cycle's time by their velocity
         # (without that, the readings' age showed as −4.8 ms of camera latency; −1.4 ± 0.2
-        # with it, about the read's own time on the wire)
+        # with it while a reading was stamped at its reply, −0.1 to +0.7 ms stamped when
+        # its sync read is sent, as a servo latches its position then)
         loop = st["preplan"]["loop"]
         assert loop["identified"], loop
-        # within 3 ms, or three of its own σ where the bus's timing jittered during this
-        # pre-plan (−3.03 ms was seen once in CI, its joints' delay σ 6 ms against ~1)
+        # within 3 ms, or three of its own σ (stamped at the reply, a pre-plan whose bus
+        # timing jittered gave −3.03 and −3.92 ms in CI, its joints' delay σ 6 ms)
         bound = max(3.0, 3.0 * loop["camera_latency_sigma_ms"])
         assert abs(loop["camera_latency_ms"]) < bound, loop
         for joint in loop["joints"]:

@@ -233,6 +233,31 @@ def test_bus_time_per_cycle(baudrate: int) -> None:
     assert not math.isnan(median)
 
 
+def test_a_reading_is_stamped_when_its_sync_read_is_sent() -> None:
+    """A servo latches its position as the instruction arrives; its reply then takes
+    its time on the wire (66 bytes: 11.5 ms at 57 600 baud). So no reading is ever
+    younger than that reply: stamped at the reply, one fetched just after it would be."""
+    baudrate = 57_600
+    srv = serve(baudrate)
+    robot = DynamixelRobot(srv.slave_path, JOINTS, baudrate=baudrate, bus_period_s=0.05)
+    ages = []
+    try:
+        robot.connect()
+        assert wait_for(lambda: robot.latest_telemetry() is not None, 5.0) is not None
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            sample = robot.latest_telemetry()
+            assert sample is not None
+            ages.append(time.monotonic() - sample.host_time_s)
+            time.sleep(0.003)
+    finally:
+        robot.close()
+        srv.close()
+    reply_s = 3 * 22 * 10 / baudrate
+    assert len(ages) > 100
+    assert min(ages) > 0.9 * reply_s, min(ages)
+
+
 def test_a_watchdog_trip_faults_only_while_moving(server: PtyBus, robot: DynamixelRobot) -> None:
     bus = server.bus
     robot.enable()
