@@ -145,13 +145,10 @@ def _reach(args: argparse.Namespace) -> int:
     if overrides:
         config = with_overrides(config, overrides)
     limits = config.drive_limits
-    if args.robot is None:
-        geometry, robot_text = config.nominal, "the nominal robot"
-    else:
-        geometry, robot_text = (
-            SimRig.draw_robot(config, args.robot).geometry,
-            (f"robot seed {args.robot} as drawn"),
-        )
+    geometry, robot_text = config.nominal, "the nominal robot"
+    if args.robot is not None:
+        geometry = SimRig.draw_robot(config, args.robot).geometry
+        robot_text = f"robot seed {args.robot} as drawn"
     belt_text = (
         "a belt without its ripple phase"
         if args.noise_seed is None

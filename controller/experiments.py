@@ -386,6 +386,14 @@ def score(result: TrialResult, scene: Scene, reached: int) -> dict[str, float]:
     )
 
 
+def _reach_rig(
+    config: RigConfig, geometry: DeltaGeometry
+) -> tuple[FloatArray, DriveLimits, DeltaGeometry, float, float]:
+    """controller.reach's description of a simulated rig: (start pose, mm; the drives'
+    limits; the robot's geometry; dead time, s; servo lag τ, s)."""
+    return config.home(), config.drive_limits, geometry, config.dead_time_s, config.dynamics.tau_s
+
+
 def reach_bound_mm(
     config: RigConfig, geometry: DeltaGeometry, times_s: ArrayLike, targets_mm: ArrayLike
 ) -> float:
@@ -394,15 +402,7 @@ def reach_bound_mm(
     a robot of ``geometry`` (the nominal one, or a drawn robot's true one) at rest at
     the rig's start pose, through its drives, servo lag and dead time
     (:func:`controller.reach.scored_rms_bound`)."""
-    return scored_rms_bound(
-        times_s,
-        targets_mm,
-        config.home(),
-        config.drive_limits,
-        geometry,
-        config.dead_time_s,
-        config.dynamics.tau_s,
-    )
+    return scored_rms_bound(times_s, targets_mm, *_reach_rig(config, geometry))
 
 
 def open_loop_best_mm(
@@ -418,14 +418,7 @@ def open_loop_best_mm(
     :func:`reach_bound_mm` (:func:`controller.reach.best_open_loop_rms`): an achievable
     score, above that bound."""
     return best_open_loop_rms(
-        cycles_s,
-        targets_mm,
-        config.home(),
-        config.drive_limits,
-        geometry,
-        config.dead_time_s,
-        config.dynamics.tau_s,
-        scored_from=scored_from,
+        cycles_s, targets_mm, *_reach_rig(config, geometry), scored_from=scored_from
     )
 
 
