@@ -297,6 +297,8 @@ class CSMController:
         self.k_i = integral_gain(self.k) if config.integral else 0.0
         self._law = replace(law, k=self.k)
         self._limits = JointLimits(self.gains.max_speed, self.gains.max_accel, self.gains.max_jerk)
+        # the servo model's acceleration limit (the predictor's; the planner's is a margin below)
+        self._servo_accel = self.loop.accel_limit(law.max_joint_accel)
         landing = (
             Landing(self.loop.tau_s, period_s, config.landing_holds)
             if config.landing_holds
@@ -453,7 +455,7 @@ class CSMController:
                 self._schedule,
                 self.loop.tau_s,
                 self.loop.max_speed,
-                self.loop.max_accel,
+                self._servo_accel,
             )
         self._t_model = t
 
@@ -469,7 +471,7 @@ class CSMController:
                 self._schedule,
                 self.loop.tau_s,
                 self.loop.max_speed,
-                self.loop.max_accel,
+                self._servo_accel,
             )
             return th
         times = [tt for tt, _ in self._encoders]
@@ -520,7 +522,7 @@ class CSMController:
                 self._schedule,
                 self.loop.tau_s,
                 self.loop.max_speed,
-                self.loop.max_accel,
+                self._servo_accel,
             )
             p_c = forward_kinematics(theta_c, self.geom)
             p_frame = forward_kinematics(self._theta_at(t_frame, theta, t_now), self.geom)

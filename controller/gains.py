@@ -14,7 +14,9 @@ the largest k whose phase margin is ``phase_margin_deg``:
     π − (π/2 + ω_c D + atan(ω_c τ) + atan(ω_i / ω_c)) = φ_m,  |L(jω_c)| = 1.
 
 The feed-forward lead is the time from the frame to the command's effect plus τ, and the
-planner's limits are the identified ones with a margin, within the drives' rated ones.
+planner's limits are the identified ones with a margin, within the drives' rated ones
+(an acceleration limit the pre-plan never reached is the rated one:
+:meth:`controller.identification.LoopModel.accel_limit`).
 """
 
 from __future__ import annotations
@@ -152,7 +154,7 @@ def derive_gains(
         mid = math.sqrt(lo * hi)
         lo, hi = (mid, hi) if margin(mid) > target else (lo, mid)
     k = lo
-    max_accel = min(accel_margin * loop.max_accel, rated_accel)
+    max_accel = min(accel_margin * loop.accel_limit(rated_accel), rated_accel)
     return LoopGains(
         k=k,
         k_i=integral_gain(k, integral_ratio) if integral else 0.0,

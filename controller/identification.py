@@ -132,6 +132,23 @@ class LoopModel:
         """Acceleration every joint reaches, rad/s²."""
         return min(j.max_accel for j in self.joints)
 
+    def accel_limit(self, rated_accel: float = math.inf) -> float:
+        """The acceleration limit of the servo model, rad/s² (the slowest joint's).
+
+        A joint whose steps hit its limit has that limit identified. One whose steps
+        did not was held back by its lag alone: the pre-plan knows only that its limit
+        lies above what the steps demanded (``max_accel``), and the drive's rated limit
+        ``rated_accel`` stands in for it — that lower bound only when no limit is rated
+        (inf). Taking the lower bound for the limit made the planner brake and
+        accelerate a third slower than such a drive can.
+        """
+        return min(
+            j.max_accel
+            if j.accel_limited or not math.isfinite(rated_accel)
+            else max(j.max_accel, rated_accel)
+            for j in self.joints
+        )
+
     @property
     def frame_age_s(self) -> float:
         """How long before the encoder latch the frame's scene was, s (may be < 0 when
