@@ -335,7 +335,8 @@ def _timing_pass(
     the parallel trials (whose own figures include the workers preempting each other):
     the first two static trials, the first conveyor trial of each speed with the filter
     (the paper's method at k = 3.1, improved in its own configuration), and the first
-    two freehand paths."""
+    two freehand paths. CPU time (median, p99, ms), wall time, and the split: the marker
+    detection's median and the rest of the cycle's (filter, re-fit, law, planner)."""
     own = name == "improved"  # improved is timed in its own configuration (planner on)
     mine = [s for s in specs if s.controller == name and (s.gain_key == OWN) == own]
     conveyor: dict[float | None, TrialSpec] = {}
@@ -348,9 +349,20 @@ def _timing_pass(
         + [s for s in mine if s.protocol == "freehand"][:2]
     )
     runs = [run_trial(s, rig_config, robot, preplan) for s in picks]
-    cpu = _percentiles(np.concatenate([r.cpu_ms for r in runs]))
+    cpu_ms = np.concatenate([r.cpu_ms for r in runs])
+    detect_ms = np.concatenate([r.detect_cpu_ms for r in runs if r.detect_cpu_ms is not None])
+    cpu = _percentiles(cpu_ms)
     wall = _percentiles(np.concatenate([r.compute_ms for r in runs]))
-    return {**cpu, "wall_median": wall["median"], "wall_p99": wall["p99"]}
+    # the cycle less its marker detection: the filter, the re-fit, the law and the planner
+    rest = _percentiles(cpu_ms - detect_ms) if detect_ms.shape == cpu_ms.shape else None
+    return {
+        **cpu,
+        "wall_median": wall["median"],
+        "wall_p99": wall["p99"],
+        "detect_median": float(np.median(detect_ms)) if detect_ms.size else math.nan,
+        "rest_median": rest["median"] if rest else math.nan,
+        "rest_p99": rest["p99"] if rest else math.nan,
+    }
 
 
 def _summarise_ablation(results: list[TrialResult]) -> dict[str, Any]:

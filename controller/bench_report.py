@@ -146,16 +146,23 @@ def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
         "",
         "CPU time of the cycle on one core (2 static, 3 conveyor and 2 freehand trials, run "
         "after the others in this process); in brackets, wall-clock time of the same "
-        "cycles, which includes any preemption of the process (on a shared VM, steal time).",
+        "cycles, which includes any preemption of the process (on a shared VM, steal time). "
+        "Split: the median CPU time of finding both markers in every image, and the "
+        "median and p99 of the rest of the cycle (target filter, view-parameter re-fit, "
+        "law, planner).",
         "",
-        f"| controller | median | p99 | period (published {paper['control_cycle_ms']}) |",
-        "|---|---|---|---|",
+        f"| controller | median | p99 | detection, median | the rest, median / p99 "
+        f"| period (published {paper['control_cycle_ms']}) |",
+        "|---|---|---|---|---|---|",
     ]
     for n in names:
         c = ctrl[n]["cycle_ms"]
         lines.append(
             f"| {n} | {_f(c['median'], 0, 2)} ({_f(c.get('wall_median'), 0, 2)}) | "
-            f"{_f(c['p99'], 0, 2)} ({_f(c.get('wall_p99'), 0, 2)}) | {report['period_ms']:.1f} |"
+            f"{_f(c['p99'], 0, 2)} ({_f(c.get('wall_p99'), 0, 2)}) | "
+            f"{_f(c.get('detect_median'), 0, 2)} | "
+            f"{_f(c.get('rest_median'), 0, 2)} / {_f(c.get('rest_p99'), 0, 2)} | "
+            f"{report['period_ms']:.1f} |"
         )
     lines.append("")
     lines += [

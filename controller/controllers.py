@@ -389,6 +389,7 @@ class CSMController:
         zero = np.zeros(3)
         dets: tuple[FrameDetections, ...] = ()
         s = s_star = s_star_dot = e = None
+        detect_cpu = 0.0
         try:
             if theta.shape != (3,) or not np.isfinite(theta).all():
                 raise ValueError(f"encoder reading is not 3 finite angles: {theta!r}")
@@ -400,7 +401,9 @@ class CSMController:
             # the instant the frames show: their stamp less the identified latency
             t_frame = float(np.mean(obs.frame_times)) - self.loop.camera_latency_s
             prediction = None if self._disc_offset is None else s_model + self._disc_offset
+            detect_start = time.thread_time()
             dets = self.tracker.detect(obs.frames, t_frame, prediction)
+            detect_cpu = time.thread_time() - detect_start
             s = self._end_effector(dets, p_nom, s_model, obs.t)
             target = self.tracker.target(dets, t_frame)
             s_star = velocity = accel = None
@@ -435,6 +438,7 @@ class CSMController:
             detections=dets,
             compute_s=time.perf_counter() - t_start,
             cpu_s=time.thread_time() - cpu_start,
+            detect_cpu_s=detect_cpu,
             message=message,
             s=s,
             s_star=s_star,
@@ -682,7 +686,9 @@ class KinematicController:
         theta = np.asarray(obs.encoders, dtype=np.float64)
         t_frame = float(np.mean(obs.frame_times))
         # the disc is only watched (for the vision measuring system), never servoed on
+        detect_start = time.thread_time()
         dets = self.tracker.detect(obs.frames, t_frame)
+        detect_cpu = time.thread_time() - detect_start
         tracked = self.tracker.target(dets, t_frame)
         target = None if tracked is None else (tracked.position, tracked.velocity)
         q_dot, state, message = np.zeros(3), LoopState.LOST, "target not visible"
@@ -717,6 +723,7 @@ class KinematicController:
             detections=dets,
             compute_s=time.perf_counter() - t_start,
             cpu_s=time.thread_time() - cpu_start,
+            detect_cpu_s=detect_cpu,
             message=message,
             s_star=s_star,
             s_star_dot=s_star_dot,

@@ -44,6 +44,8 @@ class CycleResult:
         compute_s: wall time spent in the cycle's computation, s.
         cpu_s: CPU time the cycle's thread spent on it, s (unlike ``compute_s``, not
             inflated when the machine preempts the thread).
+        detect_cpu_s: the part of ``cpu_s`` spent finding the markers in the frames, s
+            (0 for a cycle that looks for none).
         message: why the state is what it is (for the operator).
         Ps: view parameters used, one (3, 4) per camera, or None.
     """
@@ -55,6 +57,7 @@ class CycleResult:
     detections: tuple[FrameDetections, ...]
     compute_s: float
     cpu_s: float = 0.0
+    detect_cpu_s: float = 0.0
     message: str = ""
     s: FloatArray | None = None
     s_star: FloatArray | None = None

@@ -91,7 +91,8 @@ class TrialResult:
         measuring system's 3D error (NaN where a marker was not seen); e_px: max |e| over
         the camera coordinates (NaN where unknown); e_vec: e per coordinate, shape
         (n, 2N), px; compute_ms: cycle compute time (wall clock); cpu_ms: the cycle's
-        CPU time (not inflated by preemption);
+        CPU time (not inflated by preemption); detect_cpu_ms: the part of it spent
+        finding the markers;
         states: loop state per cycle; metrics: the protocol's score.
         plan_meet_t: when the controller's intercept plan of that cycle meets the target,
             s (NaN when none); plan_meet_mm: where, shape (n, 3), mm (nominal frame);
@@ -114,6 +115,7 @@ class TrialResult:
     plan_meet_t: FloatArray | None = None
     plan_meet_mm: FloatArray | None = None
     plan_landing: NDArray[np.bool_] | None = None
+    detect_cpu_ms: FloatArray | None = None
 
 
 def static_targets(geom: DeltaGeometry, n: int, seed: int, margin_mm: float = 15.0) -> FloatArray:
@@ -310,6 +312,7 @@ def run_trial(
             "e_vec",
             "ms",
             "cpu_ms",
+            "detect_cpu_ms",
             "state",
             "ee",
             "target",
@@ -329,6 +332,7 @@ def run_trial(
         rec["e_vec"].append(result.e if result.e is not None else np.full(n_coords, math.nan))
         rec["ms"].append(1e3 * result.compute_s)
         rec["cpu_ms"].append(1e3 * result.cpu_s)
+        rec["detect_cpu_ms"].append(1e3 * result.detect_cpu_s)
         rec["state"].append(str(result.state))
         rec["ee"].append(truth.end_effector)
         rec["target"].append(truth.target)
@@ -368,6 +372,7 @@ def run_trial(
         plan_meet_t=np.asarray(rec["plan_t"], float),
         plan_meet_mm=np.asarray(rec["plan_mm"], float),
         plan_landing=np.asarray(rec["plan_landing"], bool),
+        detect_cpu_ms=np.asarray(rec["detect_cpu_ms"], float),
     )
     result.metrics = monitor.score(scene.moving_s)
     return result

@@ -62,7 +62,12 @@ def test_report_matches_the_schema(report):
         for path in PATHS:
             assert _number(block["freehand"][path]["rms_mm"])
             assert _number(block["freehand"][path]["final_mm"])
-        assert _number(block["cycle_ms"]["median"]) and _number(block["cycle_ms"]["p99"])
+        cycle = block["cycle_ms"]
+        assert _number(cycle["median"]) and _number(cycle["p99"])
+        # the split: finding the markers, and the rest of the cycle (filter, law, planner)
+        assert 0 < cycle["detect_median"] < cycle["median"], name
+        assert 0 < cycle["rest_median"] < cycle["median"] <= cycle["p99"], name
+        assert cycle["rest_p99"] >= cycle["rest_median"], name
     assert "own" in doc["controllers"]["improved"]["conveyor"]["70"]
 
 
@@ -78,6 +83,7 @@ def test_tables_and_figures_are_written(report):
     _, md, out = report
     assert "Table 1" in md and "Table 2" in md and "Table 3" in md
     assert "published" in md and "1.086" in md  # the paper's Table 1 mean beside ours
+    assert "| controller | median | p99 | detection, median | the rest, median / p99 |" in md
     figures = sorted(p.name for p in (out / "fig").iterdir())
     assert "fig6_static_paper.png" in figures and "fig8_freehand_improved.png" in figures
 
