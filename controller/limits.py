@@ -24,8 +24,9 @@ class DriveLimits:
     Attributes:
         max_joint_speed: largest joint speed, rad/s; a command is scaled as a whole
             vector (keeping its direction) to respect it.
-        max_joint_accel: largest change of the command per second, rad/s² (what a
-            planner assumes when the loop was not identified).
+        max_joint_accel: largest change of the command per second, rad/s² (the
+            planner's cap, and its model's limit where the identification did not see
+            the drives reach one: ``LoopModel.accel_limit``).
         joint_limits: (min, max) encoder angle θ_i1, rad.
     """
 

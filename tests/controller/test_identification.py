@@ -212,22 +212,23 @@ def test_planner_limits_are_the_identified_ones_with_their_margins() -> None:
 
 
 def test_an_acceleration_limit_the_steps_never_reached_is_the_rated_one() -> None:
-    """A joint held back by its lag alone tells only a lower bound on its acceleration
-    limit (what the steps demanded): the servo model and the planner take the drive's
-    rated limit for it, and that lower bound only when none is rated. A limit the steps
-    did reach stays the identified one, rated or not."""
+    """A joint whose steps were not seen to hit an acceleration limit has none
+    identified (``max_accel`` is then what the steps demanded): the servo model and the
+    planner take the drive's rated limit for it, and the demand only when none is
+    rated. A limit the steps did hit stays the identified one, rated or not."""
 
     def joint(accel: float, limited: bool) -> JointModel:
         return JointModel(PERIOD, 0.001, 0.06, 0.002, 1.7, 0.0, accel, 0.0, False, limited)
 
     lag_bound = LoopModel((joint(28.0, False),) * 3, 0.0, 0.0, 0.0)
-    assert lag_bound.max_accel == pytest.approx(28.0)  # what was reached, as reported
+    assert lag_bound.max_accel == pytest.approx(28.0)  # what the steps demanded, as reported
     assert lag_bound.accel_limit(38.0) == pytest.approx(38.0)
-    assert lag_bound.accel_limit() == pytest.approx(28.0)  # no rated limit: the bound
-    assert lag_bound.accel_limit(20.0) == pytest.approx(28.0)  # it did reach 28
+    assert lag_bound.accel_limit(20.0) == pytest.approx(20.0)  # a ramp can demand more
+    assert lag_bound.accel_limit() == pytest.approx(28.0)  # no rated limit: the demand
     mixed = LoopModel((joint(28.0, False), joint(35.0, True), joint(33.0, True)), 0.0, 0.0, 0.0)
     assert mixed.accel_limit(38.0) == pytest.approx(33.0)  # the slowest joint's
-    assert LoopModel((joint(33.0, True),) * 3, 0.0, 0.0, 0.0).accel_limit(38.0) == 33.0
+    assert mixed.accel_limit(30.0) == pytest.approx(30.0)  # the unidentified one's, rated
+    assert LoopModel((joint(33.0, True),) * 3, 0.0, 0.0, 0.0).accel_limit(20.0) == 33.0
     gains = derive_gains(lag_bound, PERIOD, rated_accel=38.0)
     assert gains.max_accel == pytest.approx(PLANNER_ACCEL_MARGIN * 38.0)
     assert derive_gains(lag_bound, PERIOD).max_accel == pytest.approx(PLANNER_ACCEL_MARGIN * 28.0)
