@@ -138,13 +138,15 @@ class LoopModel:
         A joint whose steps hit its limit has that limit identified. One whose steps
         were not seen to hit it (its lag, or a ramp of the commands, held it back: the
         fit cannot place a limit above 90 % of what the steps demanded) has no limit
-        identified, and the drive's rated limit ``rated_accel`` stands in for it; where
-        none is rated (inf), what the steps demanded (its ``max_accel``). Taking that
-        demand for the limit made the planner brake and accelerate a quarter slower
-        than a lag-bound drive can.
+        identified: the drive's rated limit ``rated_accel`` stands in for it, or what
+        the steps demanded (its ``max_accel``) where that is more or none is rated
+        (inf). Taking that demand for the limit made the planner brake and accelerate
+        a quarter slower than a lag-bound drive can.
         """
         return min(
-            j.max_accel if j.accel_limited or not math.isfinite(rated_accel) else rated_accel
+            j.max_accel
+            if j.accel_limited or not math.isfinite(rated_accel)
+            else max(j.max_accel, rated_accel)
             for j in self.joints
         )
 

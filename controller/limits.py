@@ -26,7 +26,7 @@ class DriveLimits:
             vector (keeping its direction) to respect it.
         max_joint_accel: largest change of the command per second, rad/s² (the
             planner's cap, and its model's limit where the identification did not see
-            the drives reach one: ``LoopModel.accel_limit``).
+            the drives reach one and they demanded less: ``LoopModel.accel_limit``).
         joint_limits: (min, max) encoder angle θ_i1, rad.
     """
 

@@ -158,7 +158,7 @@ def make_controller(
             commands at ``max_joint_speed``, rad/s (whole vector, keeping the direction),
             and a planner never plans beyond ``max_joint_accel``, rad/s², which is also
             its model's limit where the identification did not see the drives reach
-            one (``LoopModel.accel_limit``).
+            one and they demanded less (``LoopModel.accel_limit``).
         config: the CSM configuration to use instead of ``controller_config(spec)``
             (the bench's ablations, the console's switches); the limits, the detector
             and ``spec.overrides`` still apply.

@@ -214,8 +214,8 @@ def test_planner_limits_are_the_identified_ones_with_their_margins() -> None:
 def test_an_acceleration_limit_the_steps_never_reached_is_the_rated_one() -> None:
     """A joint whose steps were not seen to hit an acceleration limit has none
     identified (``max_accel`` is then what the steps demanded): the servo model and the
-    planner take the drive's rated limit for it, and the demand only when none is
-    rated. A limit the steps did hit stays the identified one, rated or not."""
+    planner take the drive's rated limit for it, or the demand where that is more or
+    none is rated. A limit the steps did hit stays the identified one, rated or not."""
 
     def joint(accel: float, limited: bool) -> JointModel:
         return JointModel(PERIOD, 0.001, 0.06, 0.002, 1.7, 0.0, accel, 0.0, False, limited)
@@ -223,11 +223,14 @@ def test_an_acceleration_limit_the_steps_never_reached_is_the_rated_one() -> Non
     lag_bound = LoopModel((joint(28.0, False),) * 3, 0.0, 0.0, 0.0)
     assert lag_bound.max_accel == pytest.approx(28.0)  # what the steps demanded, as reported
     assert lag_bound.accel_limit(38.0) == pytest.approx(38.0)
-    assert lag_bound.accel_limit(20.0) == pytest.approx(20.0)  # a ramp can demand more
+    # rated below the demand (a ramp's): the demand, which planned better than the
+    # rated value on laggy-camera's robots 3-5 (docs/loop-identification.md §4)
+    assert lag_bound.accel_limit(20.0) == pytest.approx(28.0)
     assert lag_bound.accel_limit() == pytest.approx(28.0)  # no rated limit: the demand
     mixed = LoopModel((joint(28.0, False), joint(35.0, True), joint(33.0, True)), 0.0, 0.0, 0.0)
     assert mixed.accel_limit(38.0) == pytest.approx(33.0)  # the slowest joint's
     assert mixed.accel_limit(30.0) == pytest.approx(30.0)  # the unidentified one's, rated
+    assert mixed.accel_limit(20.0) == pytest.approx(28.0)  # its demand, above the rating
     assert LoopModel((joint(33.0, True),) * 3, 0.0, 0.0, 0.0).accel_limit(20.0) == 33.0
     gains = derive_gains(lag_bound, PERIOD, rated_accel=38.0)
     assert gains.max_accel == pytest.approx(PLANNER_ACCEL_MARGIN * 38.0)
