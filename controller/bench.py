@@ -220,14 +220,13 @@ def trial_records(results: Sequence[TrialResult]) -> dict[str, list[Any]]:
         cols["k"].extend(range(n))
         cols["t_s"].extend(np.asarray(r.t, float).tolist())
         cols["state"].extend(r.states)
-        detect = r.detect_cpu_ms if r.detect_cpu_ms is not None else np.full(n, np.nan)
         for name, values in (
             ("true_err_mm", r.true_err_mm),
             ("vms_err_mm", r.vms_err_mm),
             ("e_max_px", r.e_px),
             ("compute_ms", r.compute_ms),
             ("cpu_ms", r.cpu_ms),
-            ("detect_cpu_ms", detect),
+            ("detect_cpu_ms", r.detect_cpu_ms),
         ):
             cols[name].extend(jsonable(np.asarray(values, float)))
         for j in range(n_e):
@@ -352,19 +351,18 @@ def _timing_pass(
     )
     runs = [run_trial(s, rig_config, robot, preplan) for s in picks]
     cpu_ms = np.concatenate([r.cpu_ms for r in runs])
-    cpu = _percentiles(cpu_ms)
+    detect_ms = np.concatenate([r.detect_cpu_ms for r in runs])
     wall = _percentiles(np.concatenate([r.compute_ms for r in runs]))
-    split = {"detect_median": math.nan, "rest_median": math.nan, "rest_p99": math.nan}
-    if all(r.detect_cpu_ms is not None for r in runs):
-        detect_ms = np.concatenate([r.detect_cpu_ms for r in runs])
-        # the cycle less its marker detection: the filter, the re-fit, the law, the planner
-        rest = _percentiles(cpu_ms - detect_ms)
-        split = {
-            "detect_median": float(np.median(detect_ms)),
-            "rest_median": rest["median"],
-            "rest_p99": rest["p99"],
-        }
-    return {**cpu, "wall_median": wall["median"], "wall_p99": wall["p99"], **split}
+    # the cycle less its marker detection: the filter, the re-fit, the law, the planner
+    rest = _percentiles(cpu_ms - detect_ms)
+    return {
+        **_percentiles(cpu_ms),
+        "wall_median": wall["median"],
+        "wall_p99": wall["p99"],
+        "detect_median": float(np.median(detect_ms)),
+        "rest_median": rest["median"],
+        "rest_p99": rest["p99"],
+    }
 
 
 def _summarise_ablation(results: list[TrialResult]) -> dict[str, Any]:

@@ -107,6 +107,7 @@ class TrialResult:
     e_vec: FloatArray
     compute_ms: FloatArray
     cpu_ms: FloatArray
+    detect_cpu_ms: FloatArray
     states: list[str]
     ee_mm: FloatArray
     target_mm: FloatArray
@@ -115,7 +116,6 @@ class TrialResult:
     plan_meet_t: FloatArray | None = None
     plan_meet_mm: FloatArray | None = None
     plan_landing: NDArray[np.bool_] | None = None
-    detect_cpu_ms: FloatArray | None = None
 
 
 def static_targets(geom: DeltaGeometry, n: int, seed: int, margin_mm: float = 15.0) -> FloatArray:
@@ -365,6 +365,7 @@ def run_trial(
         e_vec=np.asarray(rec["e_vec"], float),
         compute_ms=np.asarray(rec["ms"], float),
         cpu_ms=np.asarray(rec["cpu_ms"], float),
+        detect_cpu_ms=np.asarray(rec["detect_cpu_ms"], float),
         states=[str(s) for s in rec["state"]],
         ee_mm=np.asarray(rec["ee"], float),
         target_mm=np.asarray(rec["target"], float),
@@ -372,7 +373,6 @@ def run_trial(
         plan_meet_t=np.asarray(rec["plan_t"], float),
         plan_meet_mm=np.asarray(rec["plan_mm"], float),
         plan_landing=np.asarray(rec["plan_landing"], bool),
-        detect_cpu_ms=np.asarray(rec["detect_cpu_ms"], float),
     )
     result.metrics = monitor.score(scene.moving_s)
     return result
