@@ -176,6 +176,13 @@ class LoopStatus(BaseModel):
     gain_k: float | None = Field(description="the controller's proportional gain, 1/s")
     gain_k_i: float | None = Field(description="its integral gain, 1/s²")
     feedforward_lead_ms: float | None
+    planner_max_speed_rad_s: float | None = Field(
+        description="the joint-speed limit the intercept planner plans within, rad/s"
+    )
+    planner_max_accel_rad_s2: float | None = Field(
+        description="its joint-acceleration limit, rad/s² (the drives' rated limit where the"
+        " identification steps did not reach theirs, less the planner's margin)"
+    )
 
 
 class PreplanStatus(BaseModel):

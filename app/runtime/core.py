@@ -473,6 +473,10 @@ class Runtime(LoopHost):
             "gain_k": None if ctrl is None else ctrl.k,
             "gain_k_i": None if ctrl is None else ctrl.k_i,
             "feedforward_lead_ms": None if ctrl is None else 1e3 * ctrl.gains.lead_s,
+            # the limits the intercept planner plans within (from the identified loop and
+            # the drives' rating: docs/loop-identification.md §4), not what the steps reached
+            "planner_max_speed_rad_s": None if ctrl is None else ctrl.gains.max_speed,
+            "planner_max_accel_rad_s2": None if ctrl is None else ctrl.gains.max_accel,
         }
 
     def set_config(self, control: ControlConfig) -> ControlConfig:

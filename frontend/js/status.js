@@ -125,6 +125,13 @@ function refreshPreplanInfo(pp) {
       );
     } else if (loop) bits.push(`loop not identified (${loop.note || "no identification steps"})`);
     if (loop && loop.gain_k !== null) bits.push(`gains k = ${loop.gain_k.toFixed(2)}, kᵢ = ${loop.gain_k_i.toFixed(2)}`);
+    // what the planner takes from those figures: a limit the steps did not reach is the
+    // drives' rated one (docs/loop-identification.md §4)
+    if (loop && num(loop.planner_max_speed_rad_s) && num(loop.planner_max_accel_rad_s2))
+      bits.push(
+        `plans within ${loop.planner_max_speed_rad_s.toFixed(2)} rad/s, ` +
+          `${loop.planner_max_accel_rad_s2.toFixed(0)} rad/s²`,
+      );
     info.textContent = bits.join(" · ");
   } else info.textContent = "No pre-plan loaded — Start one or Load a saved one (needed before tracking and trials).";
   info.classList.toggle("warn", !pp.loaded && !pp.running);

@@ -62,6 +62,10 @@ def test_status_shows_the_identified_loop_and_the_gains(client: TestClient) -> N
         assert joint["delay_sigma_ms"] >= 0
     assert abs(loop["camera_latency_ms"]) < 5.0
     assert loop["gain_k"] > 0 and loop["gain_k_i"] >= 0 and loop["feedforward_lead_ms"] > 0
+    # the planner's limits: a margin under the identified ones (its drives rated 2 rad/s and
+    # 30 rad/s², whose limit the steps hit), never above the rating
+    assert 0.8 * 2.0 < loop["planner_max_speed_rad_s"] <= 2.0
+    assert 0.8 * 30.0 < loop["planner_max_accel_rad_s2"] < 0.95 * 30.0
 
 
 def test_an_old_preplan_loads_and_says_the_loop_was_not_identified(
@@ -78,6 +82,7 @@ def test_an_old_preplan_loads_and_says_the_loop_was_not_identified(
     loop = status(client)["preplan"]["loop"]
     assert not loop["identified"] and "without loop identification" in loop["note"]
     assert loop["joints"] == [] and loop["gain_k"] > 0  # the assumed loop's gains
+    assert loop["planner_max_accel_rad_s2"] > 0  # and the limits it assumes
 
 
 def test_two_clicks_set_a_target_through_the_epipolar_line(client: TestClient) -> None:

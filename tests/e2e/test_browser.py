@@ -149,6 +149,13 @@ def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
             "() => ['idle'].includes(document.querySelector('#state').dataset.state)",
             timeout=60_000,
         )
+        # the panel gives the identified loop and the limits the planner takes from it
+        page.wait_for_function(
+            "() => document.querySelector('#preplan-info').textContent.includes('loop: delay')",
+            timeout=10_000,
+        )
+        info = page.text_content("#preplan-info") or ""
+        assert "plans within" in info and "rad/s²" in info, info
         runtime = app.state.runtime
         # (a busy machine makes the real-time loop skip a few poses; the fit needs ≥ 6)
         assert runtime.samples is not None and len(runtime.samples.X) >= 20
