@@ -182,12 +182,15 @@ class _File:
                 _points(ann, t_ns, dets.ring.uv, (1.0, 0.3, 0.3, 1.0), 10.0)
             if _vec(view.s_star) is not None:
                 _points(ann, t_ns, view.s_star, (1.0, 0.85, 0.1, 1.0), 14.0)
+            if _vec(view.plan_uv) is not None:  # the intercept plan's meeting point
+                _points(ann, t_ns, view.plan_uv, (0.75, 0.45, 1.0, 1.0), 8.0)
             put(self.annotations[c], ann.SerializeToString())
             per_camera.append(
                 {
                     "camera": cid,
                     "s_px": _vec(view.s),
                     "s_star_px": _vec(view.s_star),
+                    "plan_px": _vec(view.plan_uv),
                     "e_px": _vec(view.e),
                     "e_norm_px": None
                     if view.e is None or _vec(view.e) is None

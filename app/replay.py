@@ -42,6 +42,7 @@ from app.scene import SceneView
 from app.settings import Settings
 from app.snapshot import CameraView, PreplanProgress, Snapshot
 from app.streams import Streams, camera_message
+from controller.cycle import CyclePlan
 from controller.kinematics import DeltaGeometry
 
 __all__ = ["Player", "Recording", "ReplayServers", "create_replay_app"]
@@ -137,6 +138,7 @@ class Recording:
             s=view.get("s"),
             s_star=view.get("s_star"),
             jpeg=self.jpegs[i][camera],
+            plan_uv=view.get("plan_uv"),  # (absent from recordings made before it)
         )
 
 
@@ -270,6 +272,7 @@ def snapshot_of(rec: Recording, i: int) -> Snapshot:
                 s_star=_vec(cam.get("s_star")),
                 e=_vec(cam.get("e")),
                 fresh=bool(cam.get("fresh", True)),
+                plan_uv=_vec(cam.get("plan_uv")),
             )
         )
     err = tel.get("err_3d_mm") or {}
@@ -292,6 +295,20 @@ def snapshot_of(rec: Recording, i: int) -> Snapshot:
         trial=None,
         stopped=bool(tel.get("stopped")),
         fault=tel.get("fault"),
+        plan=_plan(tel.get("plan")),
+    )
+
+
+def _plan(doc: object) -> CyclePlan | None:
+    """A recorded cycle's intercept plan (:func:`app.snapshot.plan_json`), or None."""
+    if not isinstance(doc, dict) or doc.get("meeting_mm") is None:
+        return None
+    return CyclePlan(
+        t_act=float(doc["t_act"]),
+        t_meet=float(doc["t_meet"]),
+        meeting_mm=np.asarray(doc["meeting_mm"], dtype=np.float64),
+        landing=bool(doc["landing"]),
+        weight=float(doc["weight"]),
     )
 
 

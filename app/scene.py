@@ -227,6 +227,10 @@ class SceneView:
         self._end_effector = scene.add_icosphere(
             "/end_effector", radius=0.007, color=(30, 200, 30), visible=False
         )
+        # where the intercept plan means to meet the target (the cameras' violet diamond)
+        self._plan = scene.add_icosphere(
+            "/intercept_plan", radius=0.005, color=(192, 132, 252), visible=False
+        )
         self._trail_handle = scene.add_line_segments(
             "/trail",
             np.zeros((1, 2, 3), np.float32),
@@ -478,6 +482,12 @@ class SceneView:
             self._target.visible = True
         else:
             self._target.visible = False
+        meeting = None if snap.plan is None else snap.plan.meeting_mm
+        if meeting is not None and np.all(np.isfinite(meeting)):
+            self._plan.position = _pos(meeting)
+            self._plan.visible = True
+        else:
+            self._plan.visible = False
         p = np.asarray(snap.p_mm, dtype=np.float64)
         if not np.all(np.isfinite(p)):
             self._end_effector.visible = False

@@ -16,6 +16,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from controller.cycle import CyclePlan
 from controller.vision import FrameDetections, MarkerDetection, MarkerStatus
 
 __all__ = [
@@ -25,6 +26,7 @@ __all__ = [
     "StopReason",
     "TrialProgress",
     "marker_json",
+    "plan_json",
     "telemetry_json",
 ]
 
@@ -87,6 +89,8 @@ class CameraView:
         e: s* − s, shape (2,), px, or None.
         fresh: the frame was new and at most two periods old (else the controller got a
             blank image for this camera this cycle).
+        plan_uv: where the intercept plan meets the target, in this camera (its
+            meeting point through the view parameters), shape (2,), px, or None.
     """
 
     frame: NDArray[np.uint8]
@@ -96,6 +100,7 @@ class CameraView:
     s_star: FloatArray | None = None
     e: FloatArray | None = None
     fresh: bool = True
+    plan_uv: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -155,6 +160,7 @@ class Snapshot:
         stopped: the stop latch is set (reset clears it).
         fault: the fault message, or None.
         stop_reason: why the stop latch is set, or None.
+        plan: the intercept plan that shaped this cycle's command, or None.
     """
 
     seq: int
@@ -175,6 +181,7 @@ class Snapshot:
     stopped: bool
     fault: str | None
     stop_reason: StopReason | None = None
+    plan: CyclePlan | None = None
 
 
 def _point(x: FloatArray | None) -> list[float] | None:
@@ -209,6 +216,7 @@ def telemetry_json(snap: Snapshot) -> dict[str, object]:
                 "disc": marker_json(dets.disc if dets else None),
                 "ring": marker_json(dets.ring if dets else None),
                 "fresh": view.fresh,
+                "plan_uv": _point(view.plan_uv),
             }
         )
     pre = snap.preplan
@@ -237,4 +245,20 @@ def telemetry_json(snap: Snapshot) -> dict[str, object]:
         "stopped": snap.stopped,
         "stop_reason": None if snap.stop_reason is None else snap.stop_reason.to_json(),
         "fault": snap.fault,
+        "plan": None if snap.plan is None else plan_json(snap.plan, snap.t),
+    }
+
+
+def plan_json(plan: CyclePlan, t: float) -> dict[str, object]:
+    """A cycle's intercept plan for JSON: when its command acts and when it meets the
+    target (loop time, s), the time to the meeting from the cycle's time ``t`` (s), the
+    meeting point (mm, base frame), whether the landing made it and its share of the
+    command."""
+    return {
+        "t_act": round(plan.t_act, 4),
+        "t_meet": round(plan.t_meet, 4),
+        "eta_s": round(max(plan.t_meet - t, 0.0), 3),
+        "meeting_mm": _point(plan.meeting_mm),
+        "landing": plan.landing,
+        "weight": round(plan.weight, 3),
     }

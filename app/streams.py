@@ -113,11 +113,13 @@ def camera_message(
     s: object,
     s_star: object,
     jpeg: bytes,
+    plan_uv: object = None,
 ) -> bytes:
     """A ``/ws/camera/{i}`` message: 4-byte big-endian length of the JSON header, the
     header (camera index, cycle ``seq``, loop time ``t`` in s, ``captured_at`` in s of
     wall time, the image's ``width`` × ``height`` in px, the markers and the feature
-    vectors ``s``, ``s_star`` in px, each as JSON-ready values), then the JPEG bytes
+    vectors ``s``, ``s_star`` and the intercept plan's meeting point ``plan_uv`` in px,
+    each as JSON-ready values), then the JPEG bytes
     (docs/api.md). The live console's (:func:`camera_payload`) and a replay's messages
     are both made here."""
     meta = {
@@ -131,6 +133,7 @@ def camera_message(
         "ring": ring,
         "s": s,
         "s_star": s_star,
+        "plan_uv": plan_uv,
     }
     head = json.dumps(meta).encode()
     return struct.pack(">I", len(head)) + head + jpeg
@@ -156,6 +159,7 @@ def camera_payload(snap: Snapshot, camera: int, jpeg_quality: int) -> bytes:
         s=None if view.s is None else [round(float(x), 3) for x in view.s],
         s_star=None if view.s_star is None else [round(float(x), 3) for x in view.s_star],
         jpeg=jpeg.tobytes(),
+        plan_uv=None if view.plan_uv is None else [round(float(x), 3) for x in view.plan_uv],
     )
 
 

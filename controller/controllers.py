@@ -28,7 +28,7 @@ from controller.camera_space import (
     triangulate,
 )
 from controller.control_law import ControlLawConfig, compute_joint_velocity, saturate
-from controller.cycle import CycleResult, LoopState
+from controller.cycle import CyclePlan, CycleResult, LoopState
 from controller.gains import (
     PLANNER_ACCEL_MARGIN,
     PLANNER_JERK_FACTOR,
@@ -310,9 +310,7 @@ class CSMController:
         self._omega = np.zeros(3)  # the servo model's joint speeds at _t_model
         self._t_model: float | None = None
         self._z = np.zeros(3)  # integral of J_csm⁺ e, mm·s
-        # the latest intercept plan: (time it acts, s; meeting time, s; meeting point, mm;
-        # whether the landing made it)
-        self.last_plan: tuple[float, float, FloatArray, bool] | None = None
+        self._plan: CyclePlan | None = None  # this cycle's intercept plan (CycleResult.plan)
 
     def sent(self, q_dot: ArrayLike) -> None:
         """The command the drives were actually sent for the last :meth:`step`, shape
@@ -390,6 +388,7 @@ class CSMController:
         dets: tuple[FrameDetections, ...] = ()
         s = s_star = s_star_dot = e = None
         detect_cpu = 0.0
+        self._plan = None
         try:
             if theta.shape != (3,) or not np.isfinite(theta).all():
                 raise ValueError(f"encoder reading is not 3 finite angles: {theta!r}")
@@ -445,6 +444,7 @@ class CSMController:
             s_star_dot=s_star_dot,
             e=e,
             Ps=self._Ps,
+            plan=self._plan,
         )
 
     # --- the servo model (latency compensation) ---------------------------------------------
@@ -595,7 +595,6 @@ class CSMController:
         mismatch = float(np.linalg.norm(v_ee - x_servo)) * (self.loop.tau_s + 1.0 / self.k)
         distance = max(float(np.linalg.norm(x_err)), mismatch)
         if distance <= lo or self._planner is None:
-            self.last_plan = None
             return q_servo, 0.0
         u = min(1.0, (distance - lo) / (hi - lo))
         weight = u * u * (3.0 - 2.0 * u)  # smoothstep: no jump at either end
@@ -618,9 +617,10 @@ class CSMController:
                 land=moving,
             )
         except ValueError:  # the meeting point is out of reach: servo only
-            self.last_plan = None
             return q_servo, 0.0
-        self.last_plan = (t_act, t_act + plan.duration_s, plan.meeting_mm, plan.landing)
+        self._plan = CyclePlan(
+            t_act, t_act + plan.duration_s, plan.meeting_mm, plan.landing, weight
+        )
         q_dot, _ = saturate(
             weight * plan.q_dot + (1.0 - weight) * q_servo, self._law.max_joint_speed
         )

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from controller.vision import FrameDetections
 
-__all__ = ["CycleResult", "LoopState"]
+__all__ = ["CyclePlan", "CycleResult", "LoopState"]
 
 FloatArray = NDArray[np.float64]
 
@@ -25,6 +25,27 @@ class LoopState(enum.StrEnum):
     TRACKING = "tracking"
     LOST = "lost"
     FAULT = "fault"
+
+
+@dataclass(frozen=True)
+class CyclePlan:
+    """The intercept plan that shaped a cycle's command (docs/loop-identification.md §4).
+
+    Attributes:
+        t_act: when the command acts, s (the cycle's time plus the identified delay).
+        t_meet: when the plan meets the target, s; for the landing, when its planned
+            angle gaps have closed.
+        meeting_mm: where it meets the target, shape (3,), mm, base frame (the nominal
+            model's, as the controller sees it).
+        landing: the command is the landing's (the last holds), not ruckig's.
+        weight: the plan's share of the command, in (0, 1] (the rest is the servo's).
+    """
+
+    t_act: float
+    t_meet: float
+    meeting_mm: FloatArray
+    landing: bool
+    weight: float
 
 
 @dataclass(frozen=True)
@@ -48,6 +69,8 @@ class CycleResult:
             (0 for a cycle that looks for none).
         message: why the state is what it is (for the operator).
         Ps: view parameters used, one (3, 4) per camera, or None.
+        plan: the intercept plan that shaped this cycle's command, or None (no planner,
+            the error closed, or no command).
     """
 
     t: float
@@ -64,3 +87,4 @@ class CycleResult:
     s_star_dot: FloatArray | None = None
     e: FloatArray | None = None
     Ps: tuple[FloatArray, ...] | None = None
+    plan: CyclePlan | None = None

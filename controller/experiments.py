@@ -337,10 +337,10 @@ def run_trial(
         rec["ee"].append(truth.end_effector)
         rec["target"].append(truth.target)
         rec["q_dot"].append(result.q_dot)
-        plan = controller.last_plan if isinstance(controller, CSMController) else None
-        rec["plan_t"].append(plan[1] if plan is not None else math.nan)
-        rec["plan_mm"].append(plan[2] if plan is not None else np.full(3, math.nan))
-        rec["plan_landing"].append(plan is not None and plan[3])
+        plan = result.plan
+        rec["plan_t"].append(plan.t_meet if plan is not None else math.nan)
+        rec["plan_mm"].append(plan.meeting_mm if plan is not None else np.full(3, math.nan))
+        rec["plan_landing"].append(plan is not None and plan.landing)
 
     def should_stop(t: float, last: CycleResult | None) -> bool:
         if last is not None and last.state is LoopState.FAULT:

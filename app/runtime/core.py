@@ -910,6 +910,7 @@ class Runtime(LoopHost):
         run = self._trial  # the cycle that ends a trial still belongs to it (its recording)
         self._record(result, state, s, e, err_true, err_vms, captured_at)
         dets: tuple[FrameDetections | None, ...] = result.detections or (None,) * self.n_cameras
+        plan_uv = self._plan_pixels(result)
         cameras = tuple(
             CameraView(
                 frame=obs.frames[c],
@@ -919,6 +920,7 @@ class Runtime(LoopHost):
                 s_star=_split(s_star, c),
                 e=_split(e, c),
                 fresh=c not in self.supervisor.stale,
+                plan_uv=None if plan_uv is None else plan_uv[c],
             )
             for c in range(self.n_cameras)
         )
@@ -941,11 +943,23 @@ class Runtime(LoopHost):
             stopped=self.stopped,
             fault=self.fault,
             stop_reason=self.stop_reason,
+            plan=result.plan,
         )
         self.cycle_ms.append(snap.cycle_ms)
         self.loop_ms.append(1e3 * (time.perf_counter() - self._clock.woke_at))
         del self.cycle_ms[:-HISTORY], self.loop_ms[:-HISTORY]
         self._publish(snap)
+
+    @staticmethod
+    def _plan_pixels(result: CycleResult) -> list[FloatArray] | None:
+        """The intercept plan's meeting point in each camera (the view parameters'
+        projection, (2,) px each), or None without a plan."""
+        if result.plan is None or result.Ps is None:
+            return None
+        try:
+            return [project(P, result.plan.meeting_mm) for P in result.Ps]
+        except ValueError:  # on a camera's principal plane: nowhere to draw it
+            return None
 
     @staticmethod
     def _measure(

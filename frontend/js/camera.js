@@ -9,6 +9,7 @@ const COLORS = {
   s: "#22d3ee",
   epi: "#a3e635",
   pending: "#ffffff",
+  plan: "#c084fc",
 };
 
 const decoder = new TextDecoder();
@@ -327,6 +328,7 @@ export class CameraView {
       if (isPt(meta.s_star)) this.drawCrosshair(meta.s_star, k);
       if (isPt(meta.s) && isPt(meta.s_star)) this.drawArrow(meta.s, meta.s_star, k);
       if (isPt(meta.s)) this.drawDot(meta.s, COLORS.s, k);
+      if (isPt(meta.plan_uv)) this.drawDiamond(meta.plan_uv, k);
     }
     if (this.pending) this.drawPending(this.pending, k);
     if (this.hover && this.clickable) this.drawHover(this.hover, k);
@@ -358,6 +360,30 @@ export class CameraView {
       ctx.setLineDash([]);
       this.label(`${name}?`, u + r + 3 * k, v - r, color, k);
     }
+    ctx.restore();
+  }
+
+  /** The intercept plan's meeting point: where the planner means to meet the target. */
+  drawDiamond([u, v], k) {
+    const ctx = this.ctx;
+    const r = 7 * k;
+    const path = () => {
+      ctx.beginPath();
+      ctx.moveTo(u, v - r);
+      ctx.lineTo(u + r, v);
+      ctx.lineTo(u, v + r);
+      ctx.lineTo(u - r, v);
+      ctx.closePath();
+    };
+    ctx.save();
+    ctx.strokeStyle = "rgba(0,0,0,0.7)";
+    ctx.lineWidth = 4 * k;
+    path();
+    ctx.stroke();
+    ctx.strokeStyle = COLORS.plan;
+    ctx.lineWidth = 2 * k;
+    path();
+    ctx.stroke();
     ctx.restore();
   }
 

@@ -305,6 +305,20 @@ const replay = new ReplayBar({
 
 // ---------------------------------------------------------------- telemetry
 
+/** The intercept plan of the newest cycle: when and where it meets the target (the
+ * cameras draw the meeting point), and whether its landing is commanding. */
+function setPlan(plan) {
+  const el = $("plan-info");
+  const p = plan && Array.isArray(plan.meeting_mm) ? plan : null;
+  el.hidden = !p;
+  if (!p) return;
+  const at = p.meeting_mm.map((x) => x.toFixed(0)).join(", ");
+  const how = p.landing ? "landing" : "minimum-time approach";
+  const share = `${Math.round(100 * p.weight)} % of the command`;
+  const text = `Intercept: meets the target in ${p.eta_s.toFixed(2)} s at (${at}) mm · ${how}, ${share}`;
+  if (el.textContent !== text) el.textContent = text;
+}
+
 function onTelemetry(data) {
   let tel;
   try {
@@ -319,6 +333,7 @@ function onTelemetry(data) {
   ui.telAt = performance.now();
   setState(tel.state, tel.message, tel.stopped, tel.fault, tel.stop_reason);
   setEMax(tel.cameras);
+  setPlan(tel.plan);
   const camsTel = Array.isArray(tel.cameras) ? tel.cameras : [];
   ui.cams.forEach((cam, i) => cam.setTelemetry(camsTel[i]));
   if (tel.preplan) setPreplanProgress(tel.preplan);

@@ -351,6 +351,37 @@ def test_bad_trial_requests(client: TestClient, body: dict) -> None:
     assert client.get("/api/trials").json() == []
 
 
+def test_the_streams_show_the_approachs_intercept_plan(client: TestClient) -> None:
+    """While the planner shapes the approach, the camera stream marks the plan's meeting
+    point and the telemetry says when it meets the target."""
+    assert client.post("/api/target", json={"point_mm": [20.0, 30.0, -380.0]}).status_code == 200
+    s_star = client.get("/api/status").json()["target"]["s_star"][0]
+    with (
+        client.websocket_connect("/ws/camera/0") as cam,
+        client.websocket_connect("/ws/telemetry") as tel,
+    ):
+        r = client.post("/api/trials", json={"protocol": "current", "duration_s": 1.0})
+        assert r.status_code == 202, r.text
+        for _ in range(60):
+            data = cam.receive_bytes()
+            (n,) = struct.unpack(">I", data[:4])
+            meta = json.loads(data[4 : 4 + n])
+            if meta["plan_uv"] is not None:
+                break
+        else:
+            raise AssertionError("no camera frame of the approach carried the plan")
+        assert np.linalg.norm(np.subtract(meta["plan_uv"], s_star)) < 15.0  # at the target
+        for _ in range(60):
+            msg = json.loads(tel.receive_text())
+            if msg["plan"] is not None:
+                break
+        else:
+            raise AssertionError("no telemetry of the approach carried the plan")
+        assert msg["plan"]["eta_s"] >= 0.0 and 0.0 < msg["plan"]["weight"] <= 1.0
+        assert msg["cameras"][0]["plan_uv"] is not None
+    wait_for(lambda: client.get("/api/status").json()["trial"] is None, 20.0)
+
+
 def test_camera_stream_sends_jpeg_with_detections(client: TestClient) -> None:
     with client.websocket_connect("/ws/camera/1") as ws:
         seqs = []
@@ -361,6 +392,7 @@ def test_camera_stream_sends_jpeg_with_detections(client: TestClient) -> None:
             image = cv2.imdecode(np.frombuffer(data[4 + n :], np.uint8), cv2.IMREAD_GRAYSCALE)
             assert image.shape == (meta["height"], meta["width"]) == (480, 640)
             assert meta["camera"] == 1 and meta["disc"]["status"] == "found"
+            assert meta["plan_uv"] is None  # idle: no intercept plan
             seqs.append(meta["seq"])
         assert seqs == sorted(set(seqs))
     with pytest.raises(Exception), client.websocket_connect("/ws/camera/7") as ws:  # noqa: B017

@@ -141,3 +141,34 @@ def test_the_oldest_recordings_go_beyond_the_cap(data_dir: Path, caplog) -> None
         assert c.get(f"/api/trials/{first}.mcap").status_code == 404
         assert c.get(f"/api/trials/{second}.mcap").status_code == 200
     assert "deleted the oldest" in caplog.text
+
+
+def test_the_approach_records_its_intercept_plan(client: TestClient) -> None:
+    """The approach from rest is shaped by the intercept planner: each cycle it does so,
+    the telemetry carries its plan (a still target: met where it stands, ever sooner) and
+    every camera's view of the meeting point, which the annotations draw as well."""
+    reader = make_reader(io.BytesIO(record_trial(client, duration_s=1.0)))
+    plans, pixels, marks = [], [], []
+    for _schema, channel, message in reader.iter_messages():
+        if channel.topic == "/console/telemetry":
+            tel = json.loads(message.data)
+            if tel["plan"] is not None:
+                plans.append(tel["plan"])
+                pixels.append([(c["plan_uv"], c["s_star"]) for c in tel["cameras"]])
+        elif channel.topic.endswith("/annotations"):
+            marks.append(len(ImageAnnotations.FromString(message.data).points))
+    assert len(plans) >= 3, len(plans)
+    for plan in plans:
+        assert 0.0 < plan["weight"] <= 1.0 and not plan["landing"]  # no landing on a still target
+        assert plan["t_meet"] >= plan["t_act"] and plan["eta_s"] >= 0.0
+        # (the first plans' meeting point is the one-step linear reading of the error, a
+        # few mm off while the platform is still far: 7 mm, 9 px at the first)
+        assert np.linalg.norm(np.subtract(plan["meeting_mm"], POINT_MM)) < 15.0
+    assert plans[-1]["eta_s"] < plans[0]["eta_s"]
+    final = plans[-1]["meeting_mm"]  # and exact once close
+    assert np.linalg.norm(np.subtract(final, POINT_MM)) < 1.0
+    for cams in pixels:  # the meeting point seen where the target is, in every camera
+        for uv, s_star in cams:
+            assert uv is not None and np.linalg.norm(np.subtract(uv, s_star)) < 15.0
+    # the planned cycles' annotations hold one more point (the disc, the ring, s*, the plan)
+    assert max(marks) == min(marks) + 1

@@ -3,6 +3,7 @@ control routes refuse), and its cursor: seek, play, speed."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import struct
 from pathlib import Path
@@ -66,6 +67,15 @@ def test_replay_is_read_only_and_seeks(
             assert img.shape[:2] == (meta["height"], meta["width"])
         hist = c.get("/api/replay/telemetry", params={"start": 0, "end": 5}).json()
         assert len(hist) == 6 and hist[5]["seq"] == tel["seq"]
+        # a cycle of the approach: the camera message draws the recorded plan's meeting point
+        planned = [i for i, h in enumerate(hist) if h["plan"] is not None]
+        assert planned, "the approach's first cycles were not shaped by the planner"
+        c.post("/api/replay", json={"index": planned[-1]})
+        with c.websocket_connect("/ws/camera/1") as ws:
+            msg = ws.receive_bytes()
+            (k,) = struct.unpack(">I", msg[:4])
+            meta = json.loads(msg[4 : 4 + k])
+        assert meta["plan_uv"] == hist[planned[-1]]["cameras"][1]["plan_uv"] is not None
 
         c.post("/api/replay", json={"speed": 8, "playing": True})
         end = wait_for(lambda: (s := c.get("/api/replay").json())["index"] == n - 1 and s, 10)
@@ -85,6 +95,15 @@ def test_the_3d_view_draws_the_replayed_cycles(recording: Path) -> None:
             assert snap.theta.shape == (3,) and np.all(np.isfinite(snap.theta))
             assert snap.cameras[0].frame.shape[:2] == rec.image_size()[::-1]
             scene.draw(snap)
+        # the recorded intercept plan comes back, and the view marks its meeting point
+        i = next(i for i, tel in enumerate(rec.telemetry) if tel["plan"] is not None)
+        snap = snapshot_of(rec, i)
+        assert snap.plan is not None
+        assert snap.plan.meeting_mm.tolist() == rec.telemetry[i]["plan"]["meeting_mm"]
+        scene.draw(snap)
+        assert scene._plan.visible
+        scene.draw(dataclasses.replace(snap, plan=None))  # a cycle without one
+        assert not scene._plan.visible
     finally:
         scene.close()
 

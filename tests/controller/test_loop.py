@@ -144,6 +144,10 @@ def test_hidden_target_is_lost_after_coasting_and_commands_zero(sim_rig_and_prep
     assert results[-1].state is LoopState.LOST
     np.testing.assert_array_equal(results[-1].q_dot, 0.0)
     assert "target" in results[-1].message
+    # the approach was planned; a cycle that commands nothing has no plan (none carried over)
+    planned = [r.plan for r in results[:20] if r.plan is not None]
+    assert planned and all(0.0 < p.weight <= 1.0 and p.t_meet >= p.t_act for p in planned)
+    assert results[-1].plan is None
 
 
 def test_nan_encoders_fault_with_zero_command_until_reset(sim_rig_and_preplan):

@@ -171,8 +171,16 @@ def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
         _wait(lambda: runtime.target.mode == "pixels", "the second click")
         assert np.linalg.norm(runtime.target.point_mm - TARGET_MM) < 10.0
 
-        # track until the camera-space error is below 1 px
+        # track until the camera-space error is below 1 px; the approach is planned, and
+        # the page says when and where the plan meets the target
         page.click("#track-start")
+        page.wait_for_function(
+            "() => { const el = document.querySelector('#plan-info');"
+            " return !el.hidden && el.textContent.startsWith('Intercept: meets the target'); }",
+            timeout=10_000,
+            polling=20,
+        )
+        page.screenshot(path=str(shots / "4a-approach.png"))
         page.wait_for_function(
             "() => { const v = document.querySelector('#e-max').dataset.value;"
             " return v !== '' && v !== undefined && Number(v) < 1.0; }",
