@@ -104,6 +104,22 @@ class ControlConfig(Strict):
         description="improved: derive k, k_i and the lead from the pre-plan's identified loop "
         "(gain and feedforward_lead_s are then unused)",
     )
+    identify: bool = Field(
+        True,
+        description="improved: model the loop the pre-plan identified (false: the nominal "
+        "loop, one period of delay, a 40 ms servo, no camera latency, the rated limits)",
+    )
+    predict: bool = Field(
+        True,
+        description="improved: act on the error predicted for when the command acts "
+        "(the servo model: a Smith predictor)",
+    )
+    integral: bool = Field(True, description="improved: integral action on the error")
+    planner: bool = Field(
+        True,
+        description="improved: approach by the minimum-time intercept under the drives' "
+        "limits (ruckig, landed by the servo's model of a hold)",
+    )
 
 
 class TrialRequest(Strict):

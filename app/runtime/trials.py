@@ -81,7 +81,14 @@ def console_config(c: ControlConfig) -> ControllerConfig | None:
     if c.controller == "paper":
         return paper_config(c.gain, kalman=c.kalman)
     config = improved_config(
-        c.gain, kalman=c.kalman, feedforward_lead_s=c.feedforward_lead_s, auto_gain=c.auto_gain
+        c.gain,
+        kalman=c.kalman,
+        feedforward_lead_s=c.feedforward_lead_s,
+        auto_gain=c.auto_gain,
+        identify=c.identify,
+        predict=c.predict,
+        integral=c.integral,
+        planner=c.planner,
     )
     config = replace(
         config,

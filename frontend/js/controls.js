@@ -101,7 +101,9 @@ export function refreshControls() {
 
 // ---------------------------------------------------------------- controller settings
 
-const CONFIG_KEYS = ["controller", "gain", "kalman", "auto_gain", "exact_jacobian", "stop_rule", "ca_filter", "feedforward_lead_s"];
+// the improved controller's switches (checkboxes named as the ControlSettings fields)
+const SWITCHES = ["kalman", "auto_gain", "exact_jacobian", "stop_rule", "ca_filter", "identify", "predict", "integral", "planner"];
+const CONFIG_KEYS = ["controller", "gain", "feedforward_lead_s", ...SWITCHES];
 
 export function fillConfig(cfg) {
   if (!cfg) return;
@@ -120,11 +122,7 @@ function readConfig() {
   const cfg = { ...base };
   cfg.controller = el.controller.value;
   cfg.gain = Number(el.gain.value);
-  cfg.kalman = el.kalman.checked;
-  cfg.exact_jacobian = el.exact_jacobian.checked;
-  cfg.stop_rule = el.stop_rule.checked;
-  cfg.ca_filter = el.ca_filter.checked;
-  cfg.auto_gain = el.auto_gain.checked;
+  for (const k of SWITCHES) cfg[k] = el[k].checked;
   cfg.feedforward_lead_s = Number(el.feedforward_lead_s.value);
   return cfg;
 }

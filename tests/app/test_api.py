@@ -211,6 +211,23 @@ def test_config_round_trip_and_validation(client: TestClient) -> None:
     assert client.get("/api/config").json() == new
 
 
+def test_the_improved_switches_reach_the_controller(client: TestClient) -> None:
+    """The ablation switches from the console: the nominal loop instead of the identified
+    one, no planner, no prediction, no integral — the status's gains say which loop."""
+    identified = status(client)["preplan"]["loop"]
+    cfg = client.get("/api/config").json()
+    off = {**cfg, "identify": False, "predict": False, "integral": False, "planner": False}
+    assert client.put("/api/config", json=off).json() == off
+    ctrl = client.app.state.runtime.controller  # type: ignore[attr-defined]
+    assert ctrl._planner is None and not ctrl.loop.identified
+    assert not ctrl.config.predict and ctrl.k_i == 0.0
+    loop = status(client)["preplan"]["loop"]
+    assert loop["identified"]  # the pre-plan still holds it; the controller assumes the nominal
+    assert loop["gain_k_i"] == 0.0 and loop["gain_k"] != identified["gain_k"]
+    assert client.put("/api/config", json=cfg).json() == cfg
+    assert client.app.state.runtime.controller._planner is not None  # type: ignore[attr-defined]
+
+
 def test_preplan_runs_with_progress_and_can_be_cancelled(client: TestClient) -> None:
     r = client.post("/api/preplan", json={"spacing_xy_mm": 125, "spacing_z_mm": 75})
     assert r.status_code == 202 and r.json()["data"]["poses"] == 36

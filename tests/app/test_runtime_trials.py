@@ -22,6 +22,13 @@ def test_the_console_defaults_are_the_benchs_own_improved_configuration() -> Non
     assert replace(console, law=replace(console.law, k=bench.law.k)) == bench == improved_config()
 
 
+def test_the_improved_switches_are_the_benchs_ablation_switches() -> None:
+    off = {"identify": False, "predict": False, "integral": False, "planner": False}
+    for name, value in off.items():
+        config = console_config(ControlConfig(**{name: value}))
+        assert config == improved_config(4.0, **{name: value})  # the console's default k
+
+
 def test_paper_at_a_gain_is_the_benchs() -> None:
     c = ControlConfig(controller="paper", gain=2.7, kalman=False)
     spec = control_spec(c)
