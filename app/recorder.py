@@ -10,10 +10,11 @@ so that the file opens in Foxglove (docs/foxglove-layout.json arranges it).
 Channels (one message per recorded cycle on each):
 
 - ``/camera/<id>/image`` ``foxglove.CompressedImage`` (JPEG)
-- ``/camera/<id>/annotations`` ``foxglove.ImageAnnotations``: disc, ring, s, s*
+- ``/camera/<id>/annotations`` ``foxglove.ImageAnnotations``: the detected disc and ring,
+  s*, and the intercept plan's meeting point while a plan shapes the command
 - ``/robot/joint_state`` (JSON): encoder angles ``theta_rad``, (3,)
 - ``/robot/joint_command`` (JSON): commanded velocities ``q_dot_rad_s``, (3,)
-- ``/csm/image`` (JSON): s, s*, e = s* − s, px, per camera
+- ``/csm/image`` (JSON): s, s*, the plan's meeting point, e = s* − s, px, per camera
 - ``/csm/error_3d`` (JSON): ground-truth and vision-measured 3D errors, mm
 - ``/tf`` ``foxglove.FrameTransform``: base → end_effector, m
 - ``/console/telemetry`` (JSON): the console's ``/ws/telemetry`` message (replay)

@@ -192,12 +192,17 @@ class LoopStatus(BaseModel):
     gain_k: float | None = Field(description="the controller's proportional gain, 1/s")
     gain_k_i: float | None = Field(description="its integral gain, 1/s²")
     feedforward_lead_ms: float | None
+    controller_loop: Literal["identified", "nominal"] | None = Field(
+        description="the loop the controller models: the one identified here, or the nominal"
+        " one it assumes (the paper's method, or improved with `identify` off)"
+    )
     planner_max_speed_rad_s: float | None = Field(
-        description="the joint-speed limit the intercept planner plans within, rad/s"
+        description="the joint-speed limit the intercept planner plans within, rad/s (the"
+        " lowest the joints reached, at most the rated one); None without a planner"
     )
     planner_max_accel_rad_s2: float | None = Field(
-        description="its joint-acceleration limit, rad/s² (the drives' rated limit where the"
-        " identification steps did not reach theirs, less the planner's margin)"
+        description="its joint-acceleration limit, rad/s²: a margin under the identified one"
+        " (the drives' rated one where the steps did not reach theirs), at most the rated one"
     )
 
 

@@ -310,7 +310,6 @@ class CSMController:
         self._omega = np.zeros(3)  # the servo model's joint speeds at _t_model
         self._t_model: float | None = None
         self._z = np.zeros(3)  # integral of J_csm⁺ e, mm·s
-        self._plan: CyclePlan | None = None  # this cycle's intercept plan (CycleResult.plan)
 
     def sent(self, q_dot: ArrayLike) -> None:
         """The command the drives were actually sent for the last :meth:`step`, shape
@@ -388,7 +387,7 @@ class CSMController:
         dets: tuple[FrameDetections, ...] = ()
         s = s_star = s_star_dot = e = None
         detect_cpu = 0.0
-        self._plan = None
+        plan = None
         try:
             if theta.shape != (3,) or not np.isfinite(theta).all():
                 raise ValueError(f"encoder reading is not 3 finite angles: {theta!r}")
@@ -420,13 +419,13 @@ class CSMController:
                 )
             if s is not None and s_star is not None:
                 e = s_star - s
-            q_dot, state, message, s_star_dot = self._command(
+            q_dot, state, message, s_star_dot, plan = self._command(
                 obs.t, t_frame, theta, p_nom, s, s_star, velocity, accel
             )
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             self.fault_message = f"{type(exc).__name__}: {exc}"
             self._active = False
-            q_dot, state, message = zero, LoopState.FAULT, self.fault_message
+            q_dot, state, message, plan = zero, LoopState.FAULT, self.fault_message, None
         self._schedule.append((obs.t + self.loop.delay_s, q_dot))
         self.state = state
         return CycleResult(
@@ -444,7 +443,7 @@ class CSMController:
             s_star_dot=s_star_dot,
             e=e,
             Ps=self._Ps,
-            plan=self._plan,
+            plan=plan,
         )
 
     # --- the servo model (latency compensation) ---------------------------------------------
@@ -492,8 +491,9 @@ class CSMController:
         s_star: FloatArray | None,
         velocity: FloatArray | None,
         accel: FloatArray | None,
-    ) -> tuple[FloatArray, LoopState, str, FloatArray | None]:
-        """The command, the state, its message and the feed-forward ṡ* used."""
+    ) -> tuple[FloatArray, LoopState, str, FloatArray | None, CyclePlan | None]:
+        """The command, the state, its message, the feed-forward ṡ* used and the intercept
+        plan that shaped the command (None: none did)."""
         zero = np.zeros(3)
         cfg = self.config
         if velocity is None or accel is None:
@@ -507,12 +507,12 @@ class CSMController:
             )
             s_star_dot = velocity + accel * lead
         if self.state is LoopState.FAULT:
-            return zero, LoopState.FAULT, self.fault_message, s_star_dot
+            return zero, LoopState.FAULT, self.fault_message, s_star_dot, None
         if not self._active:
-            return zero, LoopState.IDLE, "not started", s_star_dot
+            return zero, LoopState.IDLE, "not started", s_star_dot, None
         if s is None or s_star is None or s_star_dot is None or velocity is None:
             what = "end-effector marker" if s is None else "target"
-            return zero, LoopState.LOST, f"{what} not visible in every camera", s_star_dot
+            return zero, LoopState.LOST, f"{what} not visible in every camera", s_star_dot, None
         theta_c, p_c, s_c, s_star_c = theta, p_nom, s, s_star
         omega_c = self._omega
         if cfg.predict:
@@ -537,12 +537,13 @@ class CSMController:
             theta_c, self._Ps, s_c, s_star_c, s_star_dot, self.geom, self._law, p_c, extra
         )
         q_dot = out.q_dot
-        weight = 0.0
+        plan = None
         moving = float(np.abs(s_star_dot).max()) > cfg.moving_threshold_px_s
         if self._planner is not None and out.x_err is not None and out.x_ff is not None:
-            q_dot, weight = self._blend_plan(
+            q_dot, plan = self._blend_plan(
                 q_dot, theta_c, omega_c, p_c, out.x_err, out.x_ff, out.x_dot, moving
             )
+        weight = 0.0 if plan is None else plan.weight
         if cfg.integral and weight == 0.0 and not out.saturated and out.x_err is not None:
             # anti-windup: held while the planner has any share of the command (the
             # approach: integrating its tail wound up an overshoot, 0.70 → 0.80 mm at
@@ -558,10 +559,10 @@ class CSMController:
             small = (np.abs(q_dot) > 0) & (np.abs(q_dot) < cfg.stiction_compensation)
             q_dot = np.where(small, np.sign(q_dot) * cfg.stiction_compensation, q_dot)
         if moving:
-            return q_dot, LoopState.TRACKING, "following the moving target", s_star_dot
+            return q_dot, LoopState.TRACKING, "following the moving target", s_star_dot, plan
         if out.converged:
-            return q_dot, LoopState.HOLDING, "within the convergence threshold", s_star_dot
-        return q_dot, LoopState.APPROACHING, "approaching the target", s_star_dot
+            return q_dot, LoopState.HOLDING, "within the convergence threshold", s_star_dot, plan
+        return q_dot, LoopState.APPROACHING, "approaching the target", s_star_dot, plan
 
     def _blend_plan(
         self,
@@ -573,13 +574,14 @@ class CSMController:
         x_ff: FloatArray,
         x_servo: FloatArray,
         moving: bool,
-    ) -> tuple[FloatArray, float]:
+    ) -> tuple[FloatArray, CyclePlan | None]:
         """Blend the intercept plan's speeds into the servo's by how far the state is
-        from what the servo alone would command: returns (q̇, the plan's weight in
-        [0, 1]). The landing commands the last holds only to a ``moving`` target: it
-        is there to meet a target's speed, and a still one is better approached by
-        ruckig's jerk-limited end (the step test's overshoot: 1.5 mm, against 1.9 mm
-        with the landing, which commits to the identified delay).
+        from what the servo alone would command: returns (q̇, the plan with its weight
+        in (0, 1], or None where the servo alone commands). The landing commands the
+        last holds only to a ``moving`` target: it is there to meet a target's speed,
+        and a still one is better approached by ruckig's jerk-limited end (the step
+        test's overshoot: 1.5 mm, against 1.9 mm with the landing, which commits to the
+        identified delay).
 
         The servo commands the Cartesian velocity ``x_servo`` (k·x_err, the target's
         feed-forward ``x_ff`` and the integral); a platform moving at v (its predicted
@@ -595,7 +597,7 @@ class CSMController:
         mismatch = float(np.linalg.norm(v_ee - x_servo)) * (self.loop.tau_s + 1.0 / self.k)
         distance = max(float(np.linalg.norm(x_err)), mismatch)
         if distance <= lo or self._planner is None:
-            return q_servo, 0.0
+            return q_servo, None
         u = min(1.0, (distance - lo) / (hi - lo))
         weight = u * u * (3.0 - 2.0 * u)  # smoothstep: no jump at either end
         # the joints' acceleration when this command acts, under the previous command
@@ -617,14 +619,17 @@ class CSMController:
                 land=moving,
             )
         except ValueError:  # the meeting point is out of reach: servo only
-            return q_servo, 0.0
-        self._plan = CyclePlan(
-            t_act, t_act + plan.duration_s, plan.meeting_mm, plan.landing, weight
-        )
+            return q_servo, None
         q_dot, _ = saturate(
             weight * plan.q_dot + (1.0 - weight) * q_servo, self._law.max_joint_speed
         )
-        return q_dot, weight
+        return q_dot, CyclePlan(
+            t_act=t_act,
+            t_meet=t_act + plan.duration_s,
+            meeting_mm=plan.meeting_mm,
+            landing=plan.landing,
+            weight=weight,
+        )
 
 
 class KinematicController:

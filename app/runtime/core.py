@@ -72,7 +72,7 @@ from controller.controllers import (
     CSMController,
     KinematicController,
 )
-from controller.cycle import CycleResult, LoopState
+from controller.cycle import CyclePlan, CycleResult, LoopState
 from controller.experiments import static_targets
 from controller.joint_move import JointMove, JointMoveConfig
 from controller.kinematics import (
@@ -449,6 +449,7 @@ class Runtime(LoopHost):
         """The pre-plan's identified loop and the gains the controller derived."""
         loop = samples.loop
         ctrl = self.controller if isinstance(self.controller, CSMController) else None
+        gains = ctrl.gains if ctrl is not None and ctrl.config.planner else None
         joints = [
             {
                 "delay_ms": 1e3 * j.delay_s,
@@ -473,10 +474,16 @@ class Runtime(LoopHost):
             "gain_k": None if ctrl is None else ctrl.k,
             "gain_k_i": None if ctrl is None else ctrl.k_i,
             "feedforward_lead_ms": None if ctrl is None else 1e3 * ctrl.gains.lead_s,
-            # the limits the intercept planner plans within (from the identified loop and
-            # the drives' rating: docs/loop-identification.md §4), not what the steps reached
-            "planner_max_speed_rad_s": None if ctrl is None else ctrl.gains.max_speed,
-            "planner_max_accel_rad_s2": None if ctrl is None else ctrl.gains.max_accel,
+            # which loop the controller models: the pre-plan's, or the nominal one assumed
+            "controller_loop": None
+            if ctrl is None
+            else "identified"
+            if ctrl.loop.identified
+            else "nominal",
+            # the limits its intercept planner plans within (from that loop and the drives'
+            # rating: docs/loop-identification.md §4); None without a planner
+            "planner_max_speed_rad_s": None if gains is None else gains.max_speed,
+            "planner_max_accel_rad_s2": None if gains is None else gains.max_accel,
         }
 
     def set_config(self, control: ControlConfig) -> ControlConfig:
@@ -910,7 +917,10 @@ class Runtime(LoopHost):
         run = self._trial  # the cycle that ends a trial still belongs to it (its recording)
         self._record(result, state, s, e, err_true, err_vms, captured_at)
         dets: tuple[FrameDetections | None, ...] = result.detections or (None,) * self.n_cameras
-        plan_uv = self._plan_pixels(result)
+        # a plan shapes the command only while the robot servos (not when the console
+        # stops it: a drive fault, STOP, or its latch)
+        plan = result.plan if state in ("approaching", "holding", "tracking", "lost") else None
+        plan_uv = self._plan_pixels(plan, result.Ps)
         cameras = tuple(
             CameraView(
                 frame=obs.frames[c],
@@ -943,7 +953,7 @@ class Runtime(LoopHost):
             stopped=self.stopped,
             fault=self.fault,
             stop_reason=self.stop_reason,
-            plan=result.plan,
+            plan=plan,
         )
         self.cycle_ms.append(snap.cycle_ms)
         self.loop_ms.append(1e3 * (time.perf_counter() - self._clock.woke_at))
@@ -951,13 +961,15 @@ class Runtime(LoopHost):
         self._publish(snap)
 
     @staticmethod
-    def _plan_pixels(result: CycleResult) -> list[FloatArray] | None:
-        """The intercept plan's meeting point in each camera (the view parameters'
-        projection, (2,) px each), or None without a plan."""
-        if result.plan is None or result.Ps is None:
+    def _plan_pixels(
+        plan: CyclePlan | None, Ps: tuple[FloatArray, ...] | None
+    ) -> list[FloatArray] | None:
+        """The intercept plan's meeting point in each camera (its projection through the
+        view parameters ``Ps``, (2,) px each), or None without a plan."""
+        if plan is None or Ps is None:
             return None
         try:
-            return [project(P, result.plan.meeting_mm) for P in result.Ps]
+            return [project(P, plan.meeting_mm) for P in Ps]
         except ValueError:  # on a camera's principal plane: nowhere to draw it
             return None
 

@@ -101,7 +101,7 @@ export function refreshControls() {
 
 // ---------------------------------------------------------------- controller settings
 
-// the improved controller's switches (checkboxes named as the ControlSettings fields)
+// the settings' checkboxes, named as the ControlSettings fields (all but kalman: improved's)
 const SWITCHES = ["kalman", "auto_gain", "exact_jacobian", "stop_rule", "ca_filter", "identify", "predict", "integral", "planner"];
 const CONFIG_KEYS = ["controller", "gain", "feedforward_lead_s", ...SWITCHES];
 
@@ -132,9 +132,10 @@ function refreshImprovedOpts() {
   const improved = el.controller.value === "improved";
   $("improved-opts").classList.toggle("inactive", !improved);
   $("improved-opts").title = improved ? "" : "These switches only affect the improved controller.";
-  // improved with its own gains: k and the lead come from the pre-plan's identified loop
+  // improved with its own gains: k and the lead come from its loop model (the identified
+  // loop, or the nominal one with identification off)
   const own = improved && el.auto_gain.checked;
-  el.gain.title = own ? "unused: improved takes its gain from the identified loop (pre-plan panel)" : "";
+  el.gain.title = own ? "unused: improved takes its gain from its loop model (pre-plan panel)" : "";
   el.feedforward_lead_s.title = el.gain.title;
   el.gain.classList.toggle("inactive", own);
   el.feedforward_lead_s.classList.toggle("inactive", own);

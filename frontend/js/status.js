@@ -124,12 +124,16 @@ function refreshPreplanInfo(pp) {
           `camera latency ${loop.camera_latency_ms.toFixed(1)} ± ${loop.camera_latency_sigma_ms.toFixed(1)} ms`,
       );
     } else if (loop) bits.push(`loop not identified (${loop.note || "no identification steps"})`);
-    if (loop && loop.gain_k !== null) bits.push(`gains k = ${loop.gain_k.toFixed(2)}, kᵢ = ${loop.gain_k_i.toFixed(2)}`);
-    // what the planner takes from those figures: a limit the steps did not reach is the
-    // drives' rated one (docs/loop-identification.md §4)
+    if (loop && loop.gain_k !== null) {
+      // the controller may model the nominal loop instead (the paper's, or identification off)
+      const which = loop.controller_loop === "nominal" ? " (the controller assumes the nominal loop)" : "";
+      bits.push(`gains k = ${loop.gain_k.toFixed(2)}, kᵢ = ${loop.gain_k_i.toFixed(2)}${which}`);
+    }
+    // the planner's limits: an acceleration limit the steps did not reach is the drives'
+    // rated one (docs/loop-identification.md §4)
     if (loop && num(loop.planner_max_speed_rad_s) && num(loop.planner_max_accel_rad_s2))
       bits.push(
-        `plans within ${loop.planner_max_speed_rad_s.toFixed(2)} rad/s, ` +
+        `planner limits ${loop.planner_max_speed_rad_s.toFixed(2)} rad/s, ` +
           `${loop.planner_max_accel_rad_s2.toFixed(0)} rad/s²`,
       );
     info.textContent = bits.join(" · ");
@@ -374,6 +378,7 @@ export function initStatus() {
       ui.telConnected = on;
       if (!on) {
         setEMax(null);
+        setPlan(null);
         for (const cam of ui.cams) cam.setTelemetry(null);
       }
       refreshBanner();

@@ -62,8 +62,9 @@ def test_status_shows_the_identified_loop_and_the_gains(client: TestClient) -> N
         assert joint["delay_sigma_ms"] >= 0
     assert abs(loop["camera_latency_ms"]) < 5.0
     assert loop["gain_k"] > 0 and loop["gain_k_i"] >= 0 and loop["feedforward_lead_ms"] > 0
-    # the planner's limits: a margin under the identified ones (its drives rated 2 rad/s and
-    # 30 rad/s², whose limit the steps hit), never above the rating
+    # the planner's limits: the speed the joints reached and a margin under the acceleration
+    # limit they hit (drives rated 2 rad/s and 30 rad/s²), never above the rating
+    assert loop["controller_loop"] == "identified"
     assert 0.8 * 2.0 < loop["planner_max_speed_rad_s"] <= 2.0
     assert 0.8 * 30.0 < loop["planner_max_accel_rad_s2"] < 0.95 * 30.0
 
@@ -223,7 +224,9 @@ def test_the_improved_switches_reach_the_controller(client: TestClient) -> None:
     assert not ctrl.config.predict and ctrl.k_i == 0.0
     loop = status(client)["preplan"]["loop"]
     assert loop["identified"]  # the pre-plan still holds it; the controller assumes the nominal
-    assert loop["gain_k_i"] == 0.0 and loop["gain_k"] != identified["gain_k"]
+    assert loop["controller_loop"] == "nominal" and loop["gain_k_i"] == 0.0
+    assert loop["gain_k"] != identified["gain_k"]
+    assert loop["planner_max_speed_rad_s"] is None is loop["planner_max_accel_rad_s2"]
     assert client.put("/api/config", json=cfg).json() == cfg
     assert client.app.state.runtime.controller._planner is not None  # type: ignore[attr-defined]
 
@@ -368,7 +371,7 @@ def test_bad_trial_requests(client: TestClient, body: dict) -> None:
     assert client.get("/api/trials").json() == []
 
 
-def test_the_streams_show_the_approachs_intercept_plan(client: TestClient) -> None:
+def test_the_streams_show_the_intercept_plan_of_the_approach(client: TestClient) -> None:
     """While the planner shapes the approach, the camera stream marks the plan's meeting
     point and the telemetry says when it meets the target."""
     assert client.post("/api/target", json={"point_mm": [20.0, 30.0, -380.0]}).status_code == 200
@@ -394,7 +397,9 @@ def test_the_streams_show_the_approachs_intercept_plan(client: TestClient) -> No
                 break
         else:
             raise AssertionError("no telemetry of the approach carried the plan")
-        assert msg["plan"]["eta_s"] >= 0.0 and 0.0 < msg["plan"]["weight"] <= 1.0
+        plan = msg["plan"]
+        assert plan["eta_s"] > 0.0 and abs(plan["eta_s"] - (plan["t_meet"] - msg["t"])) < 2e-3
+        assert 0.0 < plan["weight"] <= 1.0
         assert msg["cameras"][0]["plan_uv"] is not None
     wait_for(lambda: client.get("/api/status").json()["trial"] is None, 20.0)
 

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import io
 import json
-from collections import Counter
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from fastapi.testclient import TestClient
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -146,29 +147,39 @@ def test_the_oldest_recordings_go_beyond_the_cap(data_dir: Path, caplog) -> None
 def test_the_approach_records_its_intercept_plan(client: TestClient) -> None:
     """The approach from rest is shaped by the intercept planner: each cycle it does so,
     the telemetry carries its plan (a still target: met where it stands, ever sooner) and
-    every camera's view of the meeting point, which the annotations draw as well."""
+    every camera's view of the meeting point, which that cycle's annotations draw too."""
     reader = make_reader(io.BytesIO(record_trial(client, duration_s=1.0)))
-    plans, pixels, marks = [], [], []
+    plans: dict[int, dict | None] = {}
+    plan_uv: dict[int, list] = {}
+    pixels: list = []
+    marks: defaultdict[int, list] = defaultdict(list)
     for _schema, channel, message in reader.iter_messages():
         if channel.topic == "/console/telemetry":
             tel = json.loads(message.data)
+            plans[message.sequence] = tel["plan"]
+            plan_uv[message.sequence] = [c["plan_uv"] for c in tel["cameras"]]
             if tel["plan"] is not None:
-                plans.append(tel["plan"])
                 pixels.append([(c["plan_uv"], c["s_star"]) for c in tel["cameras"]])
-        elif channel.topic.endswith("/annotations"):
-            marks.append(len(ImageAnnotations.FromString(message.data).points))
-    assert len(plans) >= 3, len(plans)
-    for plan in plans:
+        elif channel.topic.endswith("/annotations"):  # the plan's point: violet, 8 px
+            points = ImageAnnotations.FromString(message.data).points
+            violet = [p for p in points if p.thickness == 8.0 and p.outline_color.r == 0.75]
+            marks[message.sequence].append([(q.x, q.y) for p in violet for q in p.points])
+    planned = [p for p in plans.values() if p is not None]
+    assert 3 <= len(planned) < len(plans), (len(planned), len(plans))
+    for plan in planned:
         assert 0.0 < plan["weight"] <= 1.0 and not plan["landing"]  # no landing on a still target
-        assert plan["t_meet"] >= plan["t_act"] and plan["eta_s"] >= 0.0
+        assert plan["t_meet"] > plan["t_act"] and plan["eta_s"] > 0.0
         # (the first plans' meeting point is the one-step linear reading of the error, a
         # few mm off while the platform is still far: 7 mm, 9 px at the first)
         assert np.linalg.norm(np.subtract(plan["meeting_mm"], POINT_MM)) < 15.0
-    assert plans[-1]["eta_s"] < plans[0]["eta_s"]
-    final = plans[-1]["meeting_mm"]  # and exact once close
+    assert planned[-1]["eta_s"] < planned[0]["eta_s"]
+    final = planned[-1]["meeting_mm"]  # and exact once close
     assert np.linalg.norm(np.subtract(final, POINT_MM)) < 1.0
     for cams in pixels:  # the meeting point seen where the target is, in every camera
         for uv, s_star in cams:
             assert uv is not None and np.linalg.norm(np.subtract(uv, s_star)) < 15.0
-    # the planned cycles' annotations hold one more point (the disc, the ring, s*, the plan)
-    assert max(marks) == min(marks) + 1
+    # each planned cycle's annotations mark the meeting point in every camera, the others none
+    for seq, plan in plans.items():
+        want = [[] if p is None else [pytest.approx(tuple(p), abs=1e-3)] for p in plan_uv[seq]]
+        assert plan is None or all(want), seq
+        assert marks[seq] == want, seq

@@ -104,6 +104,15 @@ def test_the_3d_view_draws_the_replayed_cycles(recording: Path) -> None:
         assert scene._plan.visible
         scene.draw(dataclasses.replace(snap, plan=None))  # a cycle without one
         assert not scene._plan.visible
+        # a recording made before plans were recorded: no plan, no meeting point
+        old = {k: v for k, v in rec.telemetry[i].items() if k != "plan"}
+        old["cameras"] = [{k: v for k, v in c.items() if k != "plan_uv"} for c in old["cameras"]]
+        rec.telemetry[i] = old
+        assert snapshot_of(rec, i).plan is None
+        assert snapshot_of(rec, i).cameras[0].plan_uv is None
+        msg = rec.camera_payload(i, 0)
+        (k,) = struct.unpack(">I", msg[:4])
+        assert json.loads(msg[4 : 4 + k])["plan_uv"] is None
     finally:
         scene.close()
 

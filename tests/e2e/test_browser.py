@@ -155,7 +155,7 @@ def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
             timeout=10_000,
         )
         info = page.text_content("#preplan-info") or ""
-        assert "plans within" in info and "rad/s²" in info, info
+        assert "planner limits" in info and "rad/s²" in info, info
         runtime = app.state.runtime
         # (a busy machine makes the real-time loop skip a few poses; the fit needs ≥ 6)
         assert runtime.samples is not None and len(runtime.samples.X) >= 20
