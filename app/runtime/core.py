@@ -612,8 +612,14 @@ class Runtime(LoopHost):
         self._ramp = False
 
     def stop_tracking(self) -> None:
+        """Bring the robot to rest (not latched). A trial's motion is the trial: it ends
+        too, kept and marked cancelled (a trial left running would go on recording, and
+        be scored, with the robot at rest — or, during its move to the start pose, the
+        move would carry on)."""
         if not self.tracking:
             raise ConflictError("not tracking")
+        if self._trial is not None:
+            self._finish_trial("cancelled", "tracking stopped by the operator")
         self._end_motion()
 
     def stop(self, reason: StopReason | None = None) -> None:

@@ -54,3 +54,26 @@ def test_trials_back_to_back_following_the_status(
     assert [trials[i]["status"] for i in ids] == ["complete"] * len(ids)
     # 0.25 s of 48 ms cycles: five, fewer when a loaded machine makes cycles overrun
     assert all(trials[i]["n_samples"] >= 2 for i in ids)
+
+
+@pytest.mark.parametrize("protocol", ["current", "conveyor"])
+def test_stop_tracking_during_a_trial_ends_it(client: TestClient, protocol: str) -> None:
+    """A trial's motion is the trial: Stop tracking brings the robot to rest and ends the
+    trial, kept and marked cancelled — in its move to the start pose (conveyor) as well
+    as on the target ("current") — instead of leaving it to record a robot at rest."""
+    assert client.post("/api/target", json={"point_mm": POINT_MM}).status_code == 200
+    body = {"protocol": protocol, "duration_s": 5.0}
+    r = client.post(
+        "/api/trials", json={**body, "speed_mm_s": 95} if protocol == "conveyor" else body
+    )
+    assert r.status_code == 202, r.text
+    trial_id = r.json()["id"]
+    wait_for(lambda: status(client)["state"] in ("homing", "approaching", "tracking"), 10.0)
+    r = client.post("/api/tracking/stop")
+    assert r.status_code == 200, r.text
+    st = wait_for(lambda: (s := status(client))["trial"] is None and s, 5.0)
+    assert st["last_trial"] == {"id": trial_id, "status": "cancelled"}
+    trial = client.get(f"/api/trials/{trial_id}").json()
+    assert trial["status"] == "cancelled" and "tracking stopped" in trial["message"]
+    st = wait_for(lambda: (s := status(client))["state"] == "idle" and s, 10.0)
+    assert not st["stopped"] and "trial_start" in st["allowed"]  # not latched
