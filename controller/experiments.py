@@ -50,6 +50,7 @@ __all__ = [
     "CONVEYOR_GAINS",
     "CONVEYOR_SPEEDS",
     "OWN",
+    "PAPER_FILTER",
     "TrialResult",
     "TrialSpec",
     "ablation_trials",
@@ -172,12 +173,11 @@ def protocol_trials(
 
 # What each of improved's additions buys: the switch reverted to the paper's choice.
 ALL_ON = "all switches on"
+PAPER_FILTER = "paper's CV filter"  # the console's "constant-acceleration filter" off
 ABLATIONS: dict[str, Callable[[ControllerConfig], ControllerConfig]] = {
     "paper J_csm (eq 21)": lambda c: replace(c, law=replace(c.law, jacobian_mode="paper")),
     "stop rule (1 px)": lambda c: replace(c, law=replace(c.law, stop_at_convergence=True)),
-    "paper's CV filter": lambda c: replace(
-        c, target_filter=TargetFilterConfig(), filtered_target=False
-    ),
+    PAPER_FILTER: lambda c: replace(c, target_filter=TargetFilterConfig(), filtered_target=False),
     "no tremor model": lambda c: replace(
         c, target_filter=replace(c.target_filter, tremor_hz=0.0), filtered_target=False
     ),

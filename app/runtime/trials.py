@@ -12,9 +12,9 @@ import numpy as np
 from app.schemas import ControlConfig, TrialRequest
 from app.snapshot import TrialProgress
 from controller.controllers import ControllerConfig, improved_config, paper_config
+from controller.experiments import ABLATIONS, PAPER_FILTER
 from controller.joint_move import JointMove
 from controller.sim.scenes import Scene
-from controller.target_filter import TargetFilterConfig
 from controller.trials import OWN, TrialMonitor, TrialSpec
 
 __all__ = [
@@ -98,8 +98,8 @@ def console_config(c: ControlConfig) -> ControllerConfig | None:
             stop_at_convergence=c.stop_rule,
         ),
     )
-    if not c.ca_filter:
-        config = replace(config, target_filter=TargetFilterConfig())
+    if not c.ca_filter:  # the bench's ablation of the same switch
+        config = ABLATIONS[PAPER_FILTER](config)
     return config
 
 

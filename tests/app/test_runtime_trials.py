@@ -8,6 +8,7 @@ from dataclasses import replace
 from app.runtime.trials import console_config, control_spec
 from app.schemas import ControlConfig
 from controller.controllers import improved_config, paper_config
+from controller.experiments import ABLATIONS, PAPER_FILTER
 from controller.trials import OWN, TrialMonitor, controller_config
 
 
@@ -27,6 +28,12 @@ def test_the_improved_switches_are_the_benchs_ablation_switches() -> None:
     for name, value in off.items():
         config = console_config(ControlConfig(**{name: value}))
         assert config == improved_config(4.0, **{name: value})  # the console's default k
+
+
+def test_the_consoles_filter_switch_is_the_benchs_ablation() -> None:
+    config = console_config(ControlConfig(ca_filter=False))
+    assert config == ABLATIONS[PAPER_FILTER](improved_config(4.0))
+    assert not config.filtered_target  # the paper's filter: servo onto the measurement
 
 
 def test_paper_at_a_gain_is_the_benchs() -> None:
