@@ -286,13 +286,15 @@ class ControlInfo(BaseModel):
 
 
 class StopReasonInfo(BaseModel):
-    kind: Literal["operator", "lease_expired"] = Field(
+    kind: Literal["operator", "lease_expired", "lease_released"] = Field(
         description="operator: STOP was pressed; lease_expired: the operator's heartbeats "
-        "stopped, so the console halted the robot"
+        "stopped, so the console halted the robot; lease_released: the operator gave the "
+        "lease up (its page closed) while the robot moved, so the console halted it"
     )
     at: str = Field(description="UTC, ISO 8601")
     holder: str | None = Field(
-        description="whose lease expired, or who pressed STOP (null: an operator without the lease)"
+        description="whose lease expired or was given up, or who pressed STOP (null: an "
+        "operator without the lease)"
     )
     timeout_s: float | None = Field(description="lease_expired: the lease timeout, s")
 

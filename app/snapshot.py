@@ -39,15 +39,17 @@ class StopReason:
     parse the message).
 
     Attributes:
-        kind: ``operator`` (STOP was pressed) or ``lease_expired`` (the operator's page
-            stopped sending heartbeats, so the console halted the robot).
+        kind: ``operator`` (STOP was pressed), ``lease_expired`` (the operator's page
+            stopped sending heartbeats, so the console halted the robot) or
+            ``lease_released`` (the operator gave the lease up, its page closing, while
+            the robot moved: the console halted it).
         at: when, UTC, ISO 8601.
-        holder: the control lease's holder: whose lease expired, or who pressed STOP
-            (None: an operator without the lease).
+        holder: the control lease's holder: whose lease expired or was given up, or who
+            pressed STOP (None: an operator without the lease).
         timeout_s: for ``lease_expired``, the lease timeout that ran out, s.
     """
 
-    kind: Literal["operator", "lease_expired"]
+    kind: Literal["operator", "lease_expired", "lease_released"]
     at: str
     holder: str | None = None
     timeout_s: float | None = None
@@ -59,6 +61,11 @@ class StopReason:
             when = datetime.fromisoformat(self.at).strftime("%H:%M:%S UTC")
         except ValueError:
             when = self.at
+        if self.kind == "lease_released":
+            return (
+                f"the control lease of {self.holder!r} was given up at {when} while the robot "
+                "moved (its page closed), so the robot was halted"
+            )
         if self.kind == "lease_expired":
             return (
                 f"the control lease of {self.holder!r} expired at {when} (no heartbeat for "

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import logging
+from datetime import UTC, datetime
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException, Request, status
 
 from app.access import ControlLease, LeaseHeader, LeaseHeldError, require_operator
+from app.deps import RuntimeDep
+from app.runtime import ConflictError
 from app.schemas import ActionResult, LeaseGranted, LeaseRequest
+from app.snapshot import StopReason
+
+log = logging.getLogger(__name__)
 
 router = APIRouter(
     prefix="/api/session", tags=["session"], dependencies=[Depends(require_operator)]
@@ -49,9 +56,21 @@ def heartbeat(lease: LeaseDep, lease_token: LeaseHeader = None) -> LeaseGranted:
 
 
 @router.delete("/lease")
-def release(lease: LeaseDep, lease_token: LeaseHeader = None) -> ActionResult:
-    """Give the lease up (the robot is not stopped: stop it first if it moves)."""
+def release(lease: LeaseDep, runtime: RuntimeDep, lease_token: LeaseHeader = None) -> ActionResult:
+    """Give the lease up. If the robot is moving (tracking, a trial, a pre-plan) it is
+    halted, latched, as when a lease expires: nobody would be left in control of it (a
+    page gives its lease up when it closes)."""
     holder = lease.release(lease_token)
     if holder is None:
         raise _lost(lease, lease_token)
+    at = datetime.now(UTC).isoformat(timespec="seconds")
+    reason = StopReason("lease_released", at, holder=holder)
+    try:
+        halted = runtime.call(lambda: runtime.halt_if_moving(reason))
+    except (ConflictError, TimeoutError) as exc:  # no loop running: nothing moves it
+        log.error("checking for motion after the lease was given up failed: %s", exc)
+        halted = False
+    if halted:
+        log.warning("control lease of %r given up while the robot moved: halted it", holder)
+        return ActionResult(detail=f"control released by {holder!r}; the robot was halted")
     return ActionResult(detail=f"control released by {holder!r}")

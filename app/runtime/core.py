@@ -638,6 +638,14 @@ class Runtime(LoopHost):
             self._finish_trial("cancelled", why)
         self._end_motion()
 
+    def halt_if_moving(self, reason: StopReason) -> bool:
+        """The category-1 stop of :meth:`stop` for ``reason``, if the robot is commanded
+        to move (tracking, a trial, a pre-plan); True if it stopped it."""
+        if not (self.tracking or self._trial is not None or self._preplan is not None):
+            return False
+        self.stop(reason)
+        return True
+
     def reset(self) -> None:
         """Clear the stop latch and any fault; does not move and does not start."""
         if self._ramp:

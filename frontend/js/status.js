@@ -29,6 +29,8 @@ const STATE_LABEL = {
 function describeStop(reason) {
   if (reason && reason.kind === "lease_expired")
     return `STOPPED — the control lease of ${reason.holder} expired at ${clock(reason.at)} (no heartbeat for ${reason.timeout_s} s), so the robot was halted. The stop is latched.`;
+  if (reason && reason.kind === "lease_released")
+    return `STOPPED — the control lease of ${reason.holder} was given up at ${clock(reason.at)} while the robot moved (its page closed), so the robot was halted. The stop is latched.`;
   if (reason && reason.kind === "operator")
     return `STOPPED by ${reason.holder ? `the operator (${reason.holder})` : "an operator"} at ${clock(reason.at)} — the stop is latched.`;
   return "STOPPED — the stop is latched.";

@@ -102,6 +102,7 @@ def test_heartbeat_and_release(client: TestClient) -> None:
     assert r.json()["lease"] == client.headers["X-CSM-Lease"]
     r = client.delete("/api/session/lease")
     assert r.status_code == 200 and "released" in r.json()["detail"]
+    assert "halted" not in r.json()["detail"] and not client.get("/api/status").json()["stopped"]
     control = _control(client)
     assert control["holder"] is None and not control["you"]
     assert control["events"][-1]["kind"] == "released"

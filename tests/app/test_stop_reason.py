@@ -74,3 +74,17 @@ def test_the_operators_stop_says_who_pressed_it(client: TestClient) -> None:
     assert client.post("/api/stop").status_code == 200
     reason = wait_for(lambda: status(client)["stop_reason"], 5.0)
     assert reason["kind"] == "operator" and reason["holder"] is None
+
+
+def test_giving_the_lease_up_while_the_robot_moves_halts_it(client: TestClient) -> None:
+    """A page gives its lease up when it closes: with the robot moving, nobody would be
+    left in control, so the console halts it (latched) and says whose lease it was."""
+    assert client.post("/api/target", json={"point_mm": POINT_MM}).status_code == 200
+    assert client.post("/api/tracking/start").status_code == 200
+    r = client.delete("/api/session/lease")
+    assert r.status_code == 200 and "halted" in r.json()["detail"], r.text
+    st = wait_for(lambda: (s := status(client))["state"] == "stopped" and s, 5.0)
+    reason = st["stop_reason"]
+    assert reason["kind"] == "lease_released" and reason["holder"] == "pytest", reason
+    assert "control lease of 'pytest' was given up" in st["message"]
+    assert not st["tracking"]["active"]
