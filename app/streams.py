@@ -20,6 +20,7 @@ from typing import Generic, TypeVar
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from app.runtime import Runtime
 from app.snapshot import Snapshot, marker_json, telemetry_json
@@ -156,11 +157,16 @@ def camera_payload(snap: Snapshot, camera: int, jpeg_quality: int) -> bytes:
         height=int(view.frame.shape[0]),
         disc=marker_json(dets.disc if dets else None),
         ring=marker_json(dets.ring if dets else None),
-        s=None if view.s is None else [round(float(x), 3) for x in view.s],
-        s_star=None if view.s_star is None else [round(float(x), 3) for x in view.s_star],
+        s=_px(view.s),
+        s_star=_px(view.s_star),
         jpeg=jpeg.tobytes(),
-        plan_uv=None if view.plan_uv is None else [round(float(x), 3) for x in view.plan_uv],
+        plan_uv=_px(view.plan_uv),
     )
+
+
+def _px(uv: NDArray[np.float64] | None) -> list[float] | None:
+    """An image point for the header: px to 3 decimals, or None."""
+    return None if uv is None else [round(float(x), 3) for x in uv]
 
 
 def camera_jpeg(payload: bytes) -> memoryview:

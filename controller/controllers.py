@@ -543,8 +543,7 @@ class CSMController:
             q_dot, plan = self._blend_plan(
                 q_dot, theta_c, omega_c, p_c, out.x_err, out.x_ff, out.x_dot, moving
             )
-        weight = 0.0 if plan is None else plan.weight
-        if cfg.integral and weight == 0.0 and not out.saturated and out.x_err is not None:
+        if cfg.integral and plan is None and not out.saturated and out.x_err is not None:
             # anti-windup: held while the planner has any share of the command (the
             # approach: integrating its tail wound up an overshoot, 0.70 → 0.80 mm at
             # 120 mm/s when weighted by the servo's share) or the command saturates;

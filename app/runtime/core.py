@@ -65,6 +65,7 @@ from controller.camera_space import (
     epipolar_line,
     fundamental_matrix,
     project,
+    project_views,
     triangulate,
 )
 from controller.clocks import VirtualClock
@@ -638,10 +639,15 @@ class Runtime(LoopHost):
             self._finish_trial("cancelled", why)
         self._end_motion()
 
+    @property
+    def _moving(self) -> bool:
+        """The robot is commanded to move: tracking, a trial or a pre-plan runs."""
+        return self.tracking or self._trial is not None or self._preplan is not None
+
     def halt_if_moving(self, reason: StopReason) -> bool:
         """The category-1 stop of :meth:`stop` for ``reason``, if the robot is commanded
-        to move (tracking, a trial, a pre-plan); True if it stopped it."""
-        if not (self.tracking or self._trial is not None or self._preplan is not None):
+        to move; True if it stopped it."""
+        if not self._moving:
             return False
         self.stop(reason)
         return True
@@ -831,7 +837,7 @@ class Runtime(LoopHost):
             )
         if result.state is LoopState.FAULT and self.fault is None:
             self.fault = result.message or "fault"
-        if self.fault and (self.tracking or self._preplan is not None or self._trial):
+        if self.fault and self._moving:
             if self._trial is not None:
                 self._finish_trial("failed", self.fault)
             if self._preplan is not None:
@@ -933,7 +939,7 @@ class Runtime(LoopHost):
         dets: tuple[FrameDetections | None, ...] = result.detections or (None,) * self.n_cameras
         # a plan shapes the command only while the robot servos (not when the console
         # stops it: a drive fault, STOP, or its latch)
-        plan = result.plan if state in ("approaching", "holding", "tracking", "lost") else None
+        plan = result.plan if state not in ("fault", "stopping", "stopped") else None
         plan_uv = self._plan_pixels(plan, result.Ps)
         cameras = tuple(
             CameraView(
@@ -944,7 +950,7 @@ class Runtime(LoopHost):
                 s_star=_split(s_star, c),
                 e=_split(e, c),
                 fresh=c not in self.supervisor.stale,
-                plan_uv=None if plan_uv is None else plan_uv[c],
+                plan_uv=_split(plan_uv, c),
             )
             for c in range(self.n_cameras)
         )
@@ -977,13 +983,13 @@ class Runtime(LoopHost):
     @staticmethod
     def _plan_pixels(
         plan: CyclePlan | None, Ps: tuple[FloatArray, ...] | None
-    ) -> list[FloatArray] | None:
-        """The intercept plan's meeting point in each camera (its projection through the
-        view parameters ``Ps``, (2,) px each), or None without a plan."""
+    ) -> FloatArray | None:
+        """The intercept plan's meeting point in every camera (its projection through the
+        view parameters ``Ps``, [u¹ v¹ u² v² …] px, as s), or None without a plan."""
         if plan is None or Ps is None:
             return None
         try:
-            return [project(P, plan.meeting_mm) for P in Ps]
+            return project_views(Ps, plan.meeting_mm)
         except ValueError:  # on a camera's principal plane: nowhere to draw it
             return None
 

@@ -367,22 +367,18 @@ export class CameraView {
   drawDiamond([u, v], k) {
     const ctx = this.ctx;
     const r = 7 * k;
-    const path = () => {
-      ctx.beginPath();
-      ctx.moveTo(u, v - r);
-      ctx.lineTo(u + r, v);
-      ctx.lineTo(u, v + r);
-      ctx.lineTo(u - r, v);
-      ctx.closePath();
-    };
     ctx.save();
-    ctx.strokeStyle = "rgba(0,0,0,0.7)";
+    ctx.beginPath();
+    ctx.moveTo(u, v - r);
+    ctx.lineTo(u + r, v);
+    ctx.lineTo(u, v + r);
+    ctx.lineTo(u - r, v);
+    ctx.closePath();
+    ctx.strokeStyle = "rgba(0,0,0,0.7)"; // a dark outline, then the colour on the same path
     ctx.lineWidth = 4 * k;
-    path();
     ctx.stroke();
     ctx.strokeStyle = COLORS.plan;
     ctx.lineWidth = 2 * k;
-    path();
     ctx.stroke();
     ctx.restore();
   }
