@@ -305,6 +305,7 @@ class CSMController:
             else None
         )
         self._planner = InterceptPlanner(landing) if config.planner else None
+        self._engaged = False  # the planner had a share of the last command
         self._encoders: deque[tuple[float, FloatArray]] = deque(maxlen=8)
         self._schedule: deque[tuple[float, FloatArray]] = deque(maxlen=8)
         self._omega = np.zeros(3)  # the servo model's joint speeds at _t_model
@@ -594,7 +595,10 @@ class CSMController:
         lo, hi = self.config.blend_mm
         v_ee = np.linalg.solve(inverse_jacobian(theta_c, p_c, self.geom), omega_c)
         mismatch = float(np.linalg.norm(v_ee - x_servo)) * (self.loop.tau_s + 1.0 / self.k)
-        distance = max(float(np.linalg.norm(x_err)), mismatch)
+        distance = float(np.linalg.norm(x_err))
+        if self._engaged or distance > lo:
+            distance = max(distance, mismatch)
+        self._engaged = distance > lo
         if distance <= lo or self._planner is None:
             return q_servo, None
         u = min(1.0, (distance - lo) / (hi - lo))

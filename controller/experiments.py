@@ -41,6 +41,7 @@ from controller.trials import (
     controller_config,
     scene_for,
     score_arrays,
+    smoothness_arrays,
     vms_error,
 )
 
@@ -374,7 +375,13 @@ def run_trial(
         plan_meet_mm=np.asarray(rec["plan_mm"], float),
         plan_landing=np.asarray(rec["plan_landing"], bool),
     )
-    result.metrics = monitor.score(scene.moving_s)
+    result.metrics = monitor.score(scene.moving_s) | smoothness_arrays(
+        spec.protocol,
+        result.t,
+        result.q_dot,
+        rig.drive_limits.max_joint_accel,
+        scene.moving_s,
+    )
     return result
 
 

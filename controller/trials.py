@@ -46,6 +46,7 @@ __all__ = [
     "make_controller",
     "scene_for",
     "score_arrays",
+    "smoothness_arrays",
     "vms_error",
 ]
 
@@ -59,6 +60,7 @@ STATIC_DURATION_S = 12.0  # a static trial's longest run, s
 STATIC_HOLD_CYCLES = 50  # a static trial ends this many cycles after reaching the target
 STATIC_REACHED_MM = 2.0  # reached: ground-truth error below this, mm
 STATIC_REACHED_PX = 1.0  # reached, where no ground truth exists: max |e| below this, px
+APPROACH_S = 0.5  # a static trial's smoothness is scored from this time on, s
 
 
 @dataclass(frozen=True)
@@ -311,3 +313,86 @@ def vms_error(result: CycleResult) -> float:
     ring = np.stack([d.ring.uv for d in dets if d.ring.uv is not None])
     pts = triangulate(result.Ps, np.stack([disc, ring], axis=1))
     return float(np.linalg.norm(pts[0] - pts[1]))
+
+
+def smoothness_window(protocol: str, t: FloatArray, moving_s: float = math.inf) -> slice:
+    """The cycles a trial's smoothness is scored over: the conveyor's scored second
+    half; the freehand's second half of the motion *and* the hand's dead stop after it
+    (the step that stop may need is counted, not hidden); a static trial from
+    :data:`APPROACH_S` on (the first step from rest is the approach's start).
+
+    Args:
+        protocol: "static", "conveyor", "freehand" (anything else: the whole trial).
+        t: cycle times, shape (n,), s (trial time).
+        moving_s: freehand: how long the hand moves, s.
+    """
+    n = len(t)
+    if protocol == "conveyor":
+        return slice(n // 2, n)
+    if protocol == "freehand":
+        moving = int(np.count_nonzero(t < moving_s))
+        return slice(moving // 2, n)
+    if protocol == "static":
+        return slice(int(np.searchsorted(t, APPROACH_S)), n)
+    return slice(0, n)
+
+
+def smoothness_arrays(
+    protocol: str,
+    t: FloatArray,
+    q_dot: FloatArray,
+    max_joint_accel: float,
+    moving_s: float = math.inf,
+) -> dict[str, float]:
+    """How smooth a trial's joint-velocity command was over its scored window
+    (:func:`smoothness_window`; docs/bench.md).
+
+    The change of the command from one cycle to the next, Δq̇_k = q̇_k − q̇_{k−1} (eq. S1),
+    is what a drive sees as a current step; the acceleration the command implies is
+    Δq̇_k / Δt_k (eq. S2). A cycle is *clipped* where max_i |Δq̇_k,i| exceeds
+    ``max_joint_accel``·Δt_k: there the console's safety filter cuts the command
+    (``controller.safety.limit_command``), so the controller asked for more than the
+    drives can give (eq. S3).
+
+    Args:
+        protocol: "static", "conveyor" or "freehand".
+        t: cycle times, shape (n,), s.
+        q_dot: the commands, shape (n, 3), rad/s.
+        max_joint_accel: the drives' acceleration limit, rad/s².
+        moving_s: freehand: how long the hand moves, s.
+    Returns:
+        dq_mean_rad_s: mean |Δq̇| over joints and cycles, rad/s per cycle;
+        dq_p99_rad_s: its 99th percentile; dq_max_rad_s: its largest;
+        qddot_rms_rad_s2: RMS of eq. S2 over joints and cycles, rad/s²;
+        clipped_cycles: how many cycles eq. S3 counts, and clipped_share their share;
+        stop_step_rad_s: freehand: the largest |Δq̇| once the hand has stopped (NaN for
+        the other protocols). NaN throughout when the window has under two cycles.
+    """
+    window = smoothness_window(protocol, t, moving_s)
+    tt = np.asarray(t, float)[window]
+    q = np.asarray(q_dot, float).reshape(len(t), 3)[window]
+    nan = math.nan
+    if len(tt) < 2:
+        keys = ("dq_mean_rad_s", "dq_p99_rad_s", "dq_max_rad_s", "qddot_rms_rad_s2")
+        return {
+            **dict.fromkeys(keys, nan),
+            "clipped_cycles": 0.0,
+            "clipped_share": nan,
+            "stop_step_rad_s": nan,
+        }
+    dq = np.abs(np.diff(q, axis=0))  # (S1)
+    dt = np.diff(tt)
+    qddot = dq / dt[:, None]  # (S2)
+    clipped = int(np.count_nonzero(dq.max(axis=1) > max_joint_accel * dt * (1 + 1e-9)))  # (S3)
+    stopped = tt[1:] >= moving_s
+    return {
+        "dq_mean_rad_s": float(dq.mean()),
+        "dq_p99_rad_s": float(np.percentile(dq, 99)),
+        "dq_max_rad_s": float(dq.max()),
+        "qddot_rms_rad_s2": float(np.sqrt(np.mean(qddot * qddot))),
+        "clipped_cycles": float(clipped),
+        "clipped_share": clipped / len(dt),
+        "stop_step_rad_s": float(dq[stopped].max())
+        if protocol == "freehand" and stopped.any()
+        else nan,
+    }
