@@ -91,6 +91,9 @@ class ControllerConfig:
             measured ring (the paper uses the measurement and filters only ṡ*).
         moving_threshold_px_s: target image speed above which the state is "tracking".
         detector: marker detector settings.
+        identified_noise: take the target filter's measurement noise from the ring's
+            noise the pre-plan identified (``PreplanSamples.noise``; the configured
+            ``target_filter.measurement_noise_px`` where it has none).
         identify: use the loop identified by the pre-plan (delay, lag, limits, camera
             latency); otherwise, or when the pre-plan has none, assume the nominal loop
             (:func:`controller.identification.assumed_loop`).
@@ -136,6 +139,7 @@ class ControllerConfig:
     filtered_target: bool = False
     moving_threshold_px_s: float = 5.0
     detector: DetectorConfig = field(default_factory=DetectorConfig)
+    identified_noise: bool = False
     identify: bool = False
     auto_gain: bool = False
     predict: bool = False
@@ -209,17 +213,18 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         ),
         # a responsive constant-acceleration filter for the hand's motion, with its
         # tremor modelled apart (docs/math.md §5) and servoed past, not chased
-        # with its motion test: a still target's velocity (noise, ~0.1 mm of jitter with
-        # this responsive filter) is not fed forward; a target that moves without a
-        # tremor gets a wider band (docs/math.md §5)
+        # with its motion test: a still target's velocity (its noise) is not fed
+        # forward; its measurement noise identified by the pre-plan, its process noise moved by
+        # the consistency of its innovations from a narrow start (docs/math.md §5)
         target_filter=TargetFilterConfig(
             model="ca",
-            process_noise=3e5,
-            moving_process_noise=1e6,
+            process_noise=1e4,
             tremor_hz=6.0,
             tremor_band_hz=(3.0, 10.0),
             motion_test=True,
+            adapt=True,
         ),
+        identified_noise=True,
         filtered_target=True,
         feedforward_lead_s=0.07,
         refit_px=10.0,
@@ -270,6 +275,16 @@ class CSMController:
             coast_s=config.target_coast_s,
             filtered_target=config.filtered_target,
         )
+        ring_noise = preplan.noise.ring_sigma_px() if preplan.noise is not None else None
+        # where the filter's measurement noise comes from (the console shows it)
+        self.noise_source = "configured"
+        if (
+            config.identified_noise
+            and ring_noise is not None
+            and len(ring_noise) == 2 * self.n_cams
+        ):
+            self.tracker.filter.set_measurement_noise(ring_noise)
+            self.noise_source = "identified"
         self.state = LoopState.IDLE
         self.fault_message = ""
         self._active = False
@@ -605,7 +620,8 @@ class CSMController:
         weight = u * u * (3.0 - 2.0 * u)  # smoothstep: no jump at either end
         # the joints' acceleration when this command acts, under the previous command
         t_act = (self._t_model or 0.0) + self.loop.delay_s
-        accel = (command_at(self._schedule, t_act) - omega_c) / self.loop.tau_s
+        last_command = command_at(self._schedule, t_act)
+        accel = (last_command - omega_c) / self.loop.tau_s
         # the plan's speed read a servo lag and a period ahead: the command holds for a
         # period and the joints reach it a lag later (half a period overshot a step)
         lead = self.loop.tau_s + self.period_s
@@ -620,6 +636,7 @@ class CSMController:
                 self._limits,
                 lead,
                 land=moving,
+                last_command=last_command,
             )
         except ValueError:  # the meeting point is out of reach: servo only
             return q_servo, None

@@ -31,7 +31,7 @@ from controller.reach import best_open_loop_rms, scored_rms_bound
 from controller.rig import Observation
 from controller.sim.rig import RigConfig, SimRig
 from controller.sim.robot import TrueRobot
-from controller.sim.scenes import FREEHAND_PATHS, Scene
+from controller.sim.scenes import FREEHAND_PATHS, Scene, StaticScene
 from controller.target_filter import TargetFilterConfig
 from controller.trials import (
     CONTROLLERS,
@@ -274,8 +274,9 @@ def run_preplan(
     """Execute the pre-plan grid (or ``grid``, shape (N, 3), mm, base frame) on the
     simulated robot. Returns (samples, cycles run)."""
     geom = rig_config.nominal
-    rig = SimRig(rig_config, true_robot=true_robot, noise_seed=noise_seed)
-    rig.target_visible = False
+    # the target ring stands still in view, where a lab sets it down for the pre-plan:
+    # its held frames identify its noise (controller.noise)
+    rig = SimRig(rig_config, true_robot=true_robot, noise_seed=noise_seed, scene=StaticScene())
     runner = PreplanRunner(
         geom,
         serpentine(preplan_grid(geom) if grid is None else grid),

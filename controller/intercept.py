@@ -22,11 +22,15 @@ acceleration limit a out of play (the gap c − ω only shrinks during the hold)
 
 and the N holds' commands solve, per joint, the quadratic program
 
-    minimise Σ_{i=1..N} θ̃_i² + (λ)² Σ_j u_j²   subject to   x_N = 0,
+    minimise Σ_{i=1..N} θ̃_i² + λ² Σ_j u_j² + T² Σ_j (u_j − u_{j−1})²
+    subject to   x_N = 0,
         −v_max − ω_g ≤ u_j ≤ v_max − ω_g,   |u_j − ω̃_j| ≤ a τ                  (L3)
 
 (θ̃_i, ω̃_i: the two components of x_i; λ = 10 ms: a command costs the distance it covers
-in 10 ms, small beside the gaps, which keeps the program strictly convex). Summing the
+in 10 ms, small beside the gaps, which keeps the program strictly convex; u_{−1} is the
+command in effect before the first hold, and a change of the command costs the angle it
+would cover in one hold T: without that term the program is a deadbeat law, which turns
+every cycle's noise in the target's state into a full step of the command). Summing the
 gaps makes the joint close as early as the limits allow. The first command is sent; the
 program is solved again next cycle from the new prediction (receding horizon).
 """
@@ -116,7 +120,10 @@ class Landing:
         self._speed_free = np.stack([powers[i][1] for i in range(n)])  # (n, 2)
         self._end_free = powers[n]
         end = np.stack([powers[n - 1 - j] @ b for j in range(n)], axis=1)  # (2, n)
-        self._hessian = gap.T @ gap + _EFFORT_S**2 * np.eye(n)  # (L3)
+        # the command's changes: D u − e₁ u_{−1}, D the first difference of the holds
+        diff = np.eye(n) - np.eye(n, k=-1)
+        self._hessian = gap.T @ gap + _EFFORT_S**2 * np.eye(n) + period_s**2 * diff.T @ diff  # (L3)
+        self._change_linear = -(period_s**2) * diff[0]  # ∂/∂u of the first change's cost / u_{−1}
         self._constraints = np.vstack([np.eye(n) - speed, end])
         # daqp: the first n bounds are u's own, then one row per constraint; sense 5 marks
         # an equality, and it reads one entry per bound (a short array overruns)
@@ -129,6 +136,7 @@ class Landing:
         goal_speed: FloatArray,
         max_speed: float,
         max_accel: float,
+        last_command: FloatArray | None = None,
     ) -> tuple[FloatArray, int] | None:
         """The first command of the landing, or None if a joint cannot land within the
         horizon under the limits.
@@ -138,6 +146,8 @@ class Landing:
             speed_gap: ω − ω_g then, shape (3,), rad/s.
             goal_speed: the target's joint speeds ω_g, shape (3,), rad/s.
             max_speed, max_accel: the planner's limits, rad/s and rad/s².
+            last_command: the command in effect before the first hold, shape (3,),
+                rad/s (None: the joints' speed then, ω).
         Returns:
             (the joint commands c, shape (3,), rad/s; the holds after which the planned
             angle gaps stay below ``LANDED_RAD``, at most the horizon).
@@ -149,6 +159,8 @@ class Landing:
         if bool(np.any(np.abs(gap_rad) > reach)):
             return None
         step = max_accel * self.tau_s  # |c − ω| ≤ a τ
+        # u_{−1}, relative to the goal's speed
+        last = speed_gap if last_command is None else np.asarray(last_command) - goal_speed
         out = np.empty(3)
         landed = 0
         for j in range(3):
@@ -161,7 +173,7 @@ class Landing:
             lower = np.concatenate([np.full(n, lo), -step + speed0, end])
             u, _, flag, _ = daqp.solve(
                 self._hessian,
-                self._gap.T @ (self._gap_free @ x0),
+                self._gap.T @ (self._gap_free @ x0) + self._change_linear * last[j],
                 self._constraints,
                 upper,
                 lower,
@@ -204,6 +216,7 @@ class InterceptPlanner:
         *,
         passes: int = 3,
         land: bool = True,
+        last_command: FloatArray | None = None,
     ) -> InterceptPlan:
         """Plan the intercept (see the module's docstring).
 
@@ -217,6 +230,8 @@ class InterceptPlanner:
             limits: the planner's limits.
             lead_s: how far into the plan to read the commanded speed, s (the servo lag).
             land: let the landing (if the planner has one) command the last holds.
+            last_command: the command in effect when this one acts, shape (3,), rad/s
+                (the landing's u_{−1}; None: ``omega``).
         Raises:
             ValueError: the meeting point is out of reach (IK), or ruckig fails.
         """
@@ -227,7 +242,12 @@ class InterceptPlanner:
         landing_model = self.landing if land else None
         if landing_model is not None and float(np.abs(omega_now).max()) < limits.max_speed:
             landing = landing_model.command(
-                theta - theta_now, omega - omega_now, omega_now, limits.max_speed, limits.max_accel
+                theta - theta_now,
+                omega - omega_now,
+                omega_now,
+                limits.max_speed,
+                limits.max_accel,
+                last_command,
             )
             if landing is not None:
                 c, holds = landing

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ from controller.kinematics import (
     forward_kinematics,
     inverse_kinematics_batch,
 )
+from controller.noise import MIN_HOLD_FRAMES, NoiseModel, identify_noise
 from controller.rig import Observation
 from controller.vision import FrameDetections, MarkerDetector
 
@@ -72,6 +74,8 @@ class PreplanSamples:
         loop: the loop identified from the pre-plan's opening steps, or None (a pre-plan
             saved before identification existed, or one whose steps could not be fitted).
         loop_note: why ``loop`` is None ("" when it is not).
+        noise: the markers' noise identified from the held frames, or None (a pre-plan
+            saved before it was identified, or one without holds).
     """
 
     X: FloatArray
@@ -81,6 +85,7 @@ class PreplanSamples:
     created: str = ""
     loop: LoopModel | None = None
     loop_note: str = ""
+    noise: NoiseModel | None = None
 
     def __post_init__(self) -> None:
         X = np.asarray(self.X, dtype=np.float64)
@@ -115,6 +120,7 @@ class PreplanSamples:
             "uv_px": self.uv.tolist(),
             "loop": self.loop.to_dict() if self.loop is not None else None,
             "loop_note": self.loop_note,
+            "noise": self.noise.to_dict() if self.noise is not None else None,
         }
         tmp = Path(str(path) + ".tmp")
         tmp.write_text(json.dumps(doc))
@@ -152,7 +158,37 @@ class PreplanSamples:
             created=str(doc.get("created", "")),
             loop=loop,
             loop_note=note,
+            noise=_noise_from(doc.get("noise"), path),
         )
+
+
+def _noise_from(doc: object, path: str | Path) -> NoiseModel | None:
+    """A saved noise model, or None where the file has none."""
+    if doc is None:
+        return None
+    try:
+        assert isinstance(doc, dict)
+        return NoiseModel.from_dict(doc)
+    except (AssertionError, KeyError, TypeError, ValueError):
+        raise ValueError(f"pre-plan {path} has an unreadable noise model") from None
+
+
+def _held(dets: tuple[FrameDetections, ...]) -> FloatArray:
+    """One held frame: per camera, the disc's u, v (px), area (px²) and the ring's,
+    NaN where not seen; shape (n_cameras, 6)."""
+    nan3 = [math.nan] * 3
+    return np.array(
+        [
+            ([*d.disc.uv, d.disc.area_px] if d.disc.uv is not None else nan3)
+            + (
+                [*d.ring.uv, d.ring.area_px]
+                if d.ring.uv is not None and not d.ring.occluded
+                else nan3
+            )
+            for d in dets
+        ],
+        dtype=np.float64,
+    )
 
 
 def serpentine(grid: FloatArray) -> FloatArray:
@@ -208,7 +244,9 @@ class PreplanRunner:
     nominal FK of the encoder reading and the disc detected in every camera.
 
     Poses where the disc is not detected in every camera (or that time out) are skipped
-    and counted.
+    and counted. At every ``noise_every``-th pose the robot holds still for
+    ``noise_frames`` frames in all, whose centroids of the disc (and of the target ring,
+    where it is in view) identify the markers' noise (:mod:`controller.noise`).
     """
 
     def __init__(
@@ -225,7 +263,14 @@ class PreplanRunner:
         tolerance_rad: float = 3e-3,
         max_cycles_per_pose: int = 60,
         identify: bool = True,
+        noise_every: int = 24,
+        noise_frames: int = 6,
     ) -> None:
+        if noise_every < 1 or not (noise_frames == 0 or noise_frames >= MIN_HOLD_FRAMES):
+            raise ValueError(
+                f"noise_every must be ≥ 1 and noise_frames 0 or ≥ {MIN_HOLD_FRAMES}; "
+                f"got {noise_every}, {noise_frames}"
+            )
         self.geom = geom
         self.poses = np.asarray(poses, dtype=np.float64)
         self.goals = inverse_kinematics_batch(self.poses, geom)
@@ -252,6 +297,11 @@ class PreplanRunner:
         )
         self._id_log: list[tuple[float, FloatArray, FloatArray, float, FloatArray]] = []
         self._unsent = False  # the last logged command may still be changed by sent()
+        self.noise_every, self.noise_frames = noise_every, noise_frames
+        # the frames of the hold under way, and of every finished hold: per frame, per
+        # camera (disc u, v, area, ring u, v, area), NaN where not seen
+        self._hold: list[FloatArray] = []
+        self._holds: list[FloatArray] = []
 
     @property
     def done(self) -> bool:
@@ -295,15 +345,15 @@ class PreplanRunner:
         if self._move_left > 0:
             self._move_left -= 1
             q_dot = self._move
-        elif near and still:
-            # Record where the robot *is* (nominal FK of the encoders), not the goal.
-            if all(d.disc.uv is not None for d in dets):
-                self._X.append(forward_kinematics(theta, self.geom))
-                self._uv.append(np.stack([d.disc.uv for d in dets if d.disc.uv is not None]))
-            else:
-                self.skipped += 1
-            self.index += 1
-            self._cycles_here = 0
+        elif self._hold or (near and still):
+            if self._hold or self._sample(theta, dets):
+                self._hold.append(_held(dets))
+            if len(self._hold) >= self.noise_frames or not self._holding_here():
+                if len(self._hold) >= self.noise_frames:
+                    self._holds.append(np.stack(self._hold))
+                self._hold = []
+                self.index += 1
+                self._cycles_here = 0
         elif self._cycles_here > self.max_cycles_per_pose:
             self.skipped += 1
             self.index += 1
@@ -317,6 +367,21 @@ class PreplanRunner:
         )
         message = f"pre-plan pose {self.index}/{len(self.poses)}"
         return _result(obs, dets, q_dot, message, t_start, cpu_start, s=s)
+
+    def _sample(self, theta: FloatArray, dets: tuple[FrameDetections, ...]) -> bool:
+        """Record the pose's sample: where the robot *is* (nominal FK of the encoders),
+        not the goal, and the disc in every camera; False (counted as skipped) where a
+        camera does not see the disc."""
+        if all(d.disc.uv is not None for d in dets):
+            self._X.append(forward_kinematics(theta, self.geom))
+            self._uv.append(np.stack([d.disc.uv for d in dets if d.disc.uv is not None]))
+            return True
+        self.skipped += 1
+        return False
+
+    def _holding_here(self) -> bool:
+        """This pose is one where the robot holds still for the noise's frames."""
+        return self.noise_frames > 0 and self.index % self.noise_every == 0
 
     def _identification_step(
         self, obs: Observation, theta: FloatArray, dets: tuple[FrameDetections, ...]
@@ -355,7 +420,8 @@ class PreplanRunner:
             uv = np.asarray(self._uv, dtype=np.float64).transpose(1, 0, 2)
         else:
             uv = np.zeros((self.n_cameras, 0, 2))
-        return PreplanLog(self.geom, self.period_s, X, uv, steps)
+        holds = np.stack(self._holds) if self._holds else None
+        return PreplanLog(self.geom, self.period_s, X, uv, steps, holds)
 
     def samples(self, rig_id: str, camera_ids: Sequence[str]) -> PreplanSamples:
         """The finished pre-plan's samples, fitted here (:func:`fit_preplan` of
@@ -394,6 +460,8 @@ class PreplanLog:
         X: the grid samples, nominal FK of the encoders, shape (N, 3), mm.
         uv: the disc at each sample, shape (n_cameras, N, 2), px.
         steps: the identification steps, or None (a pre-plan run without them).
+        holds: the frames held still for the noise, shape (poses, frames, n_cameras, 6):
+            disc u, v (px), area (px²), ring u, v, area, NaN where not seen; or None.
     """
 
     geom: DeltaGeometry
@@ -401,6 +469,7 @@ class PreplanLog:
     X: FloatArray
     uv: FloatArray
     steps: IdentificationLog | None
+    holds: FloatArray | None = None
 
 
 def _identify(log: PreplanLog) -> tuple[LoopModel | None, str]:
@@ -436,6 +505,10 @@ def fit_preplan(
     if log.X.shape[0] == 0:
         raise ValueError("the pre-plan recorded no samples")
     loop, note = _identify(log)
+    noise = None
+    if log.holds is not None:
+        h = log.holds.transpose(2, 0, 1, 3)  # (cameras, poses, frames, 6)
+        noise = identify_noise(h[..., 0:2], h[..., 2], h[..., 3:5], h[..., 5])
     return PreplanSamples(
         X=log.X,
         uv=log.uv,
@@ -444,4 +517,5 @@ def fit_preplan(
         created=created or datetime.now(UTC).isoformat(timespec="seconds"),
         loop=loop,
         loop_note=note,
+        noise=noise,
     )

@@ -34,6 +34,7 @@ __all__ = [
     "TargetFilterConfig",
     "TargetVelocityFilter",
     "motion_weight",
+    "nis_test",
     "tremor_frequency",
     "tremor_model",
 ]
@@ -83,6 +84,13 @@ class TargetFilterConfig:
             motion at all (:func:`motion_weight`), reported as the estimate's
             ``moving``; off, ``moving`` stays 1. A still target's velocity estimate is
             only its noise, which a controller should not feed forward.
+        adapt: check the filter's consistency from its innovations and move the smooth
+            motion's process noise only when they say it is wrong (:func:`nis_test`,
+            docs/math.md §5): every :data:`NIS_WINDOW` fully measured frames, a mean
+            normalised innovation squared outside its 99 % band multiplies the process
+            noise by :data:`NIS_STEP` (too large innovations) or divides it (too small),
+            within :data:`NIS_RANGE` of ``process_noise``. A belt's smooth motion narrows
+            the band, a hand that turns widens it.
     """
 
     model: MotionModel = "cv"
@@ -98,6 +106,7 @@ class TargetFilterConfig:
     tremor_px: float = 1.0
     tremor_band_hz: tuple[float, float] | None = None
     motion_test: bool = False
+    adapt: bool = False
 
     def __post_init__(self) -> None:
         if self.model not in ("cv", "ca", "cj"):
@@ -262,6 +271,39 @@ def motion_weight(t: ArrayLike, z: ArrayLike) -> float:
     return u * u * (3.0 - 2.0 * u)  # (M3)
 
 
+NIS_WINDOW = 16  # fully measured frames per consistency test (0.77 s at 20.8 Hz)
+NIS_FAST = 4  # … and per test for innovations too large only (a turn, a start)
+NIS_QUANTILES = (0.005, 0.995)  # the band a consistent filter's mean NIS stays in
+NIS_STEP = 4.0  # the process noise's factor per inconsistent window
+NIS_RANGE = (1e-4, 1e2)  # … and its bounds, as multiples of the configured process noise
+
+
+@lru_cache(maxsize=64)
+def _nis_band(count: int) -> tuple[float, float]:
+    lo, hi = NIS_QUANTILES
+    return float(chi2.ppf(lo, count)) / count, float(chi2.ppf(hi, count)) / count
+
+
+def nis_test(nis_sum: float, count: int) -> int:
+    """The consistency test of a Kalman filter's innovations: -1 when they are smaller
+    than its covariance says, +1 when larger, 0 when consistent.
+
+    For a consistent filter each normalised innovation squared ν²/S (ν = z − Hx⁻,
+    S = HP⁻Hᵀ + r, per coordinate and frame) is χ²(1), so their sum over ``count``
+    of them is χ²(count) (eq. N1); the test compares the mean with that distribution's
+    :data:`NIS_QUANTILES` (eq. N2).
+
+    Args:
+        nis_sum: Σ ν²/S over the window.
+        count: how many terms, ≥ 1.
+    """
+    if count < 1:
+        raise ValueError(f"nis_test needs at least one innovation; got {count}")
+    lo, hi = _nis_band(count)  # (N1)
+    mean = nis_sum / count
+    return 1 if mean > hi else -1 if mean < lo else 0  # (N2)
+
+
 # the tremor's frequency: a peak this many times the band's median power is clear
 TREMOR_PEAK_RATIO = 15.0
 TREMOR_WINDOW = 64  # frames of history it is estimated from (3 s at 20.8 Hz)
@@ -334,7 +376,13 @@ class TargetVelocityFilter:
         self._H[0] = 1.0
         if self.config.tremor_hz > 0:
             self._H[self.config.dim_smooth] = 1.0
-        self._r = self.config.measurement_noise_px**2
+        self._r = np.full(n_coords, self.config.measurement_noise_px**2)  # px², per coordinate
+        self._q_scale = 1.0  # the consistency test's multiple of the smooth motion's q
+        # Σ ν²/S and its count over the current long and fast windows, and the fully
+        # measured frames in each
+        self._nis = np.zeros(2)
+        self._nis_fast = np.zeros(2)
+        self._nis_frames = 0
         self._X: FloatArray | None = None  # states, shape (dim_x, n): one column each
         self._P = np.zeros((n_coords, d, d))  # covariances, one per coordinate
         self._t: float | None = None
@@ -376,12 +424,29 @@ class TargetVelocityFilter:
 
     @property
     def process_noise(self) -> float:
-        """The smooth motion's process noise now (``TargetFilterConfig.moving_process_noise``)."""
+        """The smooth motion's process noise now: the configured one, times the
+        consistency test's factor (``adapt``), widened while moving
+        (``moving_process_noise``)."""
         cfg = self.config
+        q = cfg.process_noise * self._q_scale
         searching = cfg.tremor_hz > 0 and cfg.tremor_band_hz is not None
         if cfg.moving_process_noise is None or not searching or self.tremor_px >= cfg.tremor_px:
-            return cfg.process_noise
-        return cfg.process_noise + self._moving * (cfg.moving_process_noise - cfg.process_noise)
+            return q
+        return q + self._moving * (cfg.moving_process_noise - cfg.process_noise)
+
+    @property
+    def measurement_noise_px(self) -> FloatArray:
+        """The measurement noise of each coordinate, 1σ, shape (n,), px."""
+        out: FloatArray = np.sqrt(self._r)
+        return out
+
+    def set_measurement_noise(self, sigma_px: ArrayLike) -> None:
+        """Use identified measurement noise (1σ per coordinate, shape (n,), or one value
+        for all, px, each > 0) from the next update on; bad input changes nothing."""
+        sigma = np.broadcast_to(np.asarray(sigma_px, dtype=np.float64), (self.n_coords,))
+        if not (np.all(np.isfinite(sigma)) and np.all(sigma > 0)):
+            raise ValueError(f"measurement noise must be positive and finite; got {sigma_px!r}")
+        self._r = sigma * sigma
 
     @property
     def t(self) -> float | None:
@@ -403,13 +468,18 @@ class TargetVelocityFilter:
         self.tremor_hz = self.config.tremor_hz
         self.tremor_px = self._assumed_tremor_px()
         self._model_cache = None
+        self._q_scale = 1.0
+        self._restart_windows()
+
+    def _restart_windows(self) -> None:
+        self._nis, self._nis_fast, self._nis_frames = np.zeros(2), np.zeros(2), 0
 
     def _init_filters(self, z: FloatArray, t: float) -> None:
         cfg = self.config
         self._X = np.zeros((cfg.dim_x, self.n_coords))
         self._X[0] = z
         prior = [
-            cfg.measurement_noise_px**2,
+            float(np.max(self._r)),
             cfg.initial_velocity_std**2,
             cfg.initial_acceleration_std**2,
             cfg.initial_jerk_std**2,
@@ -472,13 +542,20 @@ class TargetVelocityFilter:
         if z is not None and mask is not None:
             # the measured coordinates: K = PH'/(HPH' + R), x += K(z − Hx),
             # P = (I−KH)P(I−KH)' + KRK' (Joseph form), R = σ²
-            H, r = self._H, self._r
+            H, r = self._H, self._r[mask]
             Pm = P[mask]  # (m, d, d)
             PH = Pm @ H  # (m, d)
-            K = PH / (PH @ H + r)[:, None]  # (m, d)
-            X[:, mask] += K.T * (z[mask] - H @ X[:, mask])
+            S = PH @ H + r  # (m,)
+            K = PH / S[:, None]  # (m, d)
+            nu = z[mask] - H @ X[:, mask]  # the innovations, px
+            X[:, mask] += K.T * nu
             A = np.eye(self.config.dim_x) - K[:, :, None] * H[None, None, :]
-            P[mask] = A @ Pm @ A.transpose(0, 2, 1) + r * K[:, :, None] * K[:, None, :]
+            P[mask] = (
+                A @ Pm @ A.transpose(0, 2, 1) + r[:, None, None] * K[:, :, None] * K[:, None, :]
+            )
+            terms = np.array([float(np.sum(nu * nu / S)), nu.size])
+            self._nis += terms
+            self._nis_fast += terms
             self._t_measured = np.where(mask, t, self._t_measured)
             self._frames += 1
         self._X, self._P = X, P
@@ -490,7 +567,30 @@ class TargetVelocityFilter:
             if cfg.motion_test:
                 self._test_motion()
             self._follow_tremor()
+            if cfg.adapt:
+                self._adapt()
         return self.estimate()
+
+    def _adapt(self) -> None:
+        """The consistency tests: every NIS_FAST fully measured frames for innovations
+        too large (the motion changed: widen at once), every NIS_WINDOW frames both
+        ways (narrow only on a whole window's evidence). A step restarts both windows."""
+        self._nis_frames += 1
+        verdict = 0
+        if self._nis_frames % NIS_FAST == 0:
+            verdict = max(0, nis_test(float(self._nis_fast[0]), int(self._nis_fast[1])))
+            self._nis_fast = np.zeros(2)
+        if verdict == 0 and self._nis_frames >= NIS_WINDOW:
+            verdict = nis_test(float(self._nis[0]), int(self._nis[1]))
+            self._restart_windows()
+        if verdict == 0:
+            return
+        self._restart_windows()
+        lo, hi = NIS_RANGE
+        scale = min(hi, max(lo, self._q_scale * NIS_STEP**verdict))
+        if scale != self._q_scale:
+            self._q_scale = scale
+            self._q_cache = None
 
     def _test_motion(self) -> None:
         """The motion test on the last STILL_WINDOW fully measured frames."""
@@ -514,6 +614,7 @@ class TargetVelocityFilter:
         if found and (abs(hz - self.tremor_hz) > 0.05 or self.tremor_px < self.config.tremor_px):
             self.tremor_hz, self.tremor_px = hz, self.config.tremor_px
             self._model_cache = None  # the oscillator's F and Q change with it
+            self._restart_windows()  # a new model: new windows
 
     def _assumed_tremor_px(self) -> float:
         """The oscillator's amplitude before any tremor was found, px."""
