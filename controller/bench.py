@@ -319,9 +319,49 @@ def _summarise(results: list[TrialResult]) -> dict[str, Any]:
         out[("freehand" if gain_key == "2.7" else f"freehand_{gain_key}") + "_vms"] = {
             p: {"rms_mm": m["vms_rms_mm"], "final_mm": m["vms_final_mm"]} for p, m in paths.items()
         }
+    out["smoothness"] = _smoothness(results)
     out["cycle_ms_parallel"] = _percentiles(
         np.concatenate([r.cpu_ms for r in results]) if results else np.zeros(1)
     )
+    return out
+
+
+SMOOTHNESS_KEYS = ("dq_mean_rad_s", "dq_p99_rad_s", "qddot_rms_rad_s2", "clipped_share")
+
+
+def _smoothness(results: Sequence[TrialResult]) -> dict[str, dict[str, float]]:
+    """The command's smoothness (``controller.trials.smoothness_arrays``) per protocol
+    cell of the controller's own configuration (improved's derived gains, the paper's
+    published gains with the filter): the mean over the cell's trials of each trial's
+    mean |Δq̇|, the worst trial's p99 and RMS acceleration, the clipped cycles' share
+    of the worst trial, and a freehand stop's largest step. Cells: "static", "conveyor <speed>",
+    "freehand <path>"."""
+    own = {"static": ("2.3", OWN), "conveyor": ("3.1", OWN), "freehand": ("2.7", OWN)}
+    cells: dict[str, list[TrialResult]] = defaultdict(list)
+    for r in results:
+        s = r.spec
+        if s.gain_key not in own[s.protocol] or not s.kalman:
+            continue
+        name = {"static": "static", "conveyor": f"conveyor {s.speed:g}"}.get(
+            s.protocol, f"freehand {s.path}"
+        )
+        cells[name].append(r)
+    out: dict[str, dict[str, float]] = {}
+    for name, trials in sorted(cells.items()):
+        m = [t.metrics for t in trials]
+        clipped = sum(x["clipped_cycles"] for x in m)
+        stops = [
+            x["stop_step_rad_s"] for x in m if math.isfinite(x.get("stop_step_rad_s", math.nan))
+        ]
+        out[name] = {
+            "dq_mean_rad_s": float(np.nanmean([x["dq_mean_rad_s"] for x in m])),
+            "dq_p99_rad_s": float(np.nanmax([x["dq_p99_rad_s"] for x in m])),
+            "qddot_rms_rad_s2": float(np.nanmax([x["qddot_rms_rad_s2"] for x in m])),
+            "clipped_cycles": float(clipped),
+            "clipped_share": float(np.nanmax([x["clipped_share"] for x in m]) if clipped else 0.0),
+            "stop_step_rad_s": float(max(stops)) if stops else math.nan,
+            "trials": float(len(trials)),
+        }
     return out
 
 
@@ -373,7 +413,13 @@ def _summarise_ablation(results: list[TrialResult]) -> dict[str, Any]:
             conveyor[f"{r.spec.speed:g}"].append(r.metrics["rms_mm"])
     freehand = [r.metrics["rms_mm"] for r in results if r.spec.protocol == "freehand"]
     final = [r.metrics["final_mm"] for r in results if r.spec.protocol == "freehand"]
+    dq = {
+        p: float(np.mean([r.metrics["dq_mean_rad_s"] for r in results if r.spec.protocol == p]))
+        for p in ("static", "conveyor", "freehand")
+        if any(r.spec.protocol == p for r in results)
+    }
     return {
+        "dq_mean_rad_s": dq,
         "static_mean_mm": float(np.mean(static)),
         "conveyor_rms_mm": {k: float(np.mean(v)) for k, v in conveyor.items()},
         "freehand_rms_mm": {"mean": float(np.mean(freehand)), "max": float(np.max(freehand))},

@@ -37,6 +37,43 @@ def _ratio(published: float | None, ours: float | None) -> str:
     return f"{published / ours:6.1f}×"
 
 
+def _smoothness_table(ctrl: dict[str, Any]) -> list[str]:
+    """The command's smoothness per controller and cell (docs/bench.md)."""
+    names = [n for n in ctrl if "smoothness" in ctrl[n]]
+    cells = sorted({c for n in names for c in ctrl[n]["smoothness"]})
+    if not cells:
+        return []
+    lines = [
+        "## The command's smoothness (|Δq̇| per cycle over the scored window, rad/s)",
+        "",
+        "Per cell, each controller's mean |Δq̇| (mean over its trials) / the worst "
+        "trial's p99 / its share of cycles the safety filter's acceleration limit clips "
+        "(a freehand path adds the largest step at the hand's stop). The window: the "
+        "conveyor's second half, the freehand's second half of the motion and the stop "
+        "after it, a static trial from 0.5 s on.",
+        "",
+        "| cell | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(names),
+    ]
+    for cell in cells:
+        row = []
+        for n in names:
+            m = ctrl[n]["smoothness"].get(cell)
+            if m is None:
+                row.append("—")
+                continue
+            text = (
+                f"{_f(m['dq_mean_rad_s'], 0, 3)} / {_f(m['dq_p99_rad_s'], 0, 2)} / "
+                f"{100 * m['clipped_share']:.1f} %"
+            )
+            if math.isfinite(m.get("stop_step_rad_s", math.nan)):
+                text += f" (stop {m['stop_step_rad_s']:.2f})"
+            row.append(text)
+        lines.append(f"| {cell} | " + " | ".join(row) + " |")
+    lines.append("")
+    return lines
+
+
 def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
     """Tables 1–3 as Markdown-compatible text, published numbers beside ours."""
     ctrl = report["controllers"]
@@ -165,6 +202,7 @@ def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
             f"{report['period_ms']:.1f} |"
         )
     lines.append("")
+    lines += _smoothness_table(ctrl)
     lines += [
         "## Vision measuring system beside ground truth (mean of the errors above, mm)",
         "",
@@ -203,17 +241,21 @@ def format_report(report: dict[str, Any], paper: dict[str, Any]) -> str:
             "reverted at a time, same seeds)",
             "",
             "| variant | static mean | conveyor 70 | conveyor 95 | conveyor 120 | "
-            "freehand RMS mean / max | freehand final max |",
-            "|---|---|---|---|---|---|---|",
+            "freehand RMS mean / max | freehand final max | mean \\|Δq̇\\| static / "
+            "conveyor / freehand, rad/s per cycle |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for name, a in report["ablation"].items():
             c = a["conveyor_rms_mm"]
+            dq = a.get("dq_mean_rad_s", {})
             lines.append(
                 f"| {name} | {_f(a['static_mean_mm'])} | {_f(c.get('70'))} | "
                 f"{_f(c.get('95'))} | {_f(c.get('120'))} | "
                 f"{_f(a['freehand_rms_mm']['mean'], 0)} / "
                 f"{_f(a['freehand_rms_mm']['max'], 0)} | "
-                f"{_f(a['freehand_final_mm']['max'])} |"
+                f"{_f(a['freehand_final_mm']['max'])} | "
+                + " / ".join(_f(dq.get(p), 0, 3) for p in ("static", "conveyor", "freehand"))
+                + " |"
             )
     vms = paper["vision_measuring_system"]
     lines += [

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -94,6 +94,7 @@ class CellStats:
     vms: list[float] = field(default_factory=list)
     oscillation: list[float | None] = field(default_factory=list)
     bounds: list[float | None] = field(default_factory=list)
+    smoothness: list[float | None] = field(default_factory=list)  # mean |Δq̇|, rad/s
     completed: int = 0
     failed: int = 0
 
@@ -139,6 +140,12 @@ class CellStats:
         return float(np.mean(a)) if a.size else math.nan
 
     @property
+    def smoothness_worst(self) -> float:
+        """The worst seed's mean |Δq̇| per cycle, rad/s (NaN: not recorded)."""
+        a = self._arr(self.smoothness)
+        return float(np.max(a)) if a.size else math.nan
+
+    @property
     def oscillation_worst(self) -> float:
         a = self._arr(self.oscillation)
         return float(np.max(a)) if a.size else math.nan
@@ -176,6 +183,7 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> list[CellStats]:
         c.vms.append(row["vms_error_mm"])
         c.oscillation.append(row.get("oscillation_mm"))
         c.bounds.append(row.get("reach_bound_mm"))
+        c.smoothness.append(row.get("dq_mean_rad_s"))
         c.completed += bool(row["completed"])
     return sorted(
         cells.values(),
@@ -549,9 +557,49 @@ def _heatmaps(cells: Sequence[CellStats], out: Path) -> list[Path]:
     return paths
 
 
-def _robustness(cells: Sequence[CellStats], out: Path) -> Path | None:
-    """Variant (rig × controller variant) × cell: colour = worst error over the seeds
-    relative to the best variant in that cell (1 = best), text = worst error, mm."""
+def _robustness(cells: Sequence[CellStats], out: Path) -> list[Path]:
+    """The matrix's two heatmaps, variant (rig × controller variant) × cell: the worst
+    error over the seeds relative to the best variant in that cell (robustness.png),
+    and the worst seed's mean |Δq̇| per cycle against the protocol's smoothness target
+    (smoothness.png)."""
+    paths = []
+    error = _matrix_figure(
+        cells,
+        out / "robustness.png",
+        lambda c: c.worst,
+        "Robustness: worst error over the seeds, mm",
+        relative=True,
+    )
+    if error is not None:
+        paths.append(error)
+    if any(c.smoothness_worst == c.smoothness_worst for c in cells):  # any recorded
+        smooth = _matrix_figure(
+            cells,
+            out / "smoothness.png",
+            lambda c: c.smoothness_worst,
+            "Smoothness: worst seed's mean |Δq̇| per cycle, rad/s",
+            relative=False,
+        )
+        if smooth is not None:
+            paths.append(smooth)
+    return paths
+
+
+# the command's smoothness targets, mean |Δq̇| per 48 ms cycle, rad/s (docs/bench.md)
+SMOOTHNESS_TARGET = {"static": 0.05, "conveyor": 0.03, "freehand": 0.05}
+
+
+def _matrix_figure(
+    cells: Sequence[CellStats],
+    path: Path,
+    value: Callable[[CellStats], float],
+    title: str,
+    *,
+    relative: bool,
+) -> Path | None:
+    """One variant × cell heatmap of ``value``; the colour is the value over the best
+    variant's in its cell (``relative``) or over the protocol's smoothness target, the
+    text the value itself."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -564,20 +612,27 @@ def _robustness(cells: Sequence[CellStats], out: Path) -> Path | None:
     if len(rows) < 2 and len(cols) < 2:
         return None
     by = {(c.rig, c.variant, c.protocol, c.cell): c for c in cells}
-    worst = np.array(
-        [[by[(*r, *k)].worst if (*r, *k) in by else np.nan for k in cols] for r in rows]
+    values = np.array(
+        [[value(by[(*r, *k)]) if (*r, *k) in by else np.nan for k in cols] for r in rows]
     )
-    best = np.nanmin(np.where(np.isfinite(worst), worst, np.nan), axis=0, keepdims=True)
+    if relative:
+        scale = np.nanmin(np.where(np.isfinite(values), values, np.nan), axis=0, keepdims=True)
+        scale = np.maximum(scale, 1e-3)
+        label = "× the best variant in the cell"
+    else:
+        scale = np.array([[SMOOTHNESS_TARGET.get(p, 0.05) for p, _ in cols]])
+        label = "× the protocol's target"
     with np.errstate(invalid="ignore", divide="ignore"):
-        rel = worst / np.maximum(best, 1e-3)
+        rel = values / scale
     labels = [f"{v} — {r}" if len(rigs) > 1 else v for r, v in rows]
     fig, ax = plt.subplots(
         figsize=(max(6.0, 3.5 + 0.85 * len(cols)), max(2.5, 1.4 + 0.36 * len(rows))),
         layout="constrained",
     )
     finite = rel[np.isfinite(rel)]
+    vmin = 1.0 if relative else min(0.1, float(finite.min())) if finite.size else 0.1
     vmax = max(2.0, float(finite.max())) if finite.size else 2.0
-    im = ax.imshow(rel, aspect="auto", cmap="RdYlGn_r", norm=mcolors.LogNorm(vmin=1.0, vmax=vmax))
+    im = ax.imshow(rel, aspect="auto", cmap="RdYlGn_r", norm=mcolors.LogNorm(vmin=vmin, vmax=vmax))
     ax.set_xticks(
         range(len(cols)),
         [f"{p[:4]}. {c}" if p != "static" else c for p, c in cols],
@@ -585,22 +640,15 @@ def _robustness(cells: Sequence[CellStats], out: Path) -> Path | None:
         ha="right",
     )
     ax.set_yticks(range(len(rows)), labels, fontsize=8 if len(rows) > 12 else 9)
-    for (i, j), v in np.ndenumerate(worst):
+    for (i, j), v in np.ndenumerate(values):
         if math.isfinite(v):
-            ax.text(
-                j,
-                i,
-                f"{v:.1f}" if v >= 10 else f"{v:.2f}",
-                ha="center",
-                va="center",
-                fontsize=7 if len(cols) > 10 else 8,
-            )
-    bar = fig.colorbar(im, ax=ax, label="× the best variant in the cell")
-    ticks = [t for t in (1, 1.5, 2, 3, 5, 10, 20, 50, 100) if t <= vmax]
+            text = f"{v:.1f}" if v >= 10 else f"{v:.2f}" if relative or v >= 0.1 else f"{v:.3f}"
+            ax.text(j, i, text, ha="center", va="center", fontsize=7 if len(cols) > 10 else 8)
+    bar = fig.colorbar(im, ax=ax, label=label)
+    ticks = [t for t in (0.1, 0.2, 0.5, 1, 1.5, 2, 3, 5, 10, 20, 50, 100) if vmin <= t <= vmax]
     bar.set_ticks(ticks, labels=[f"{t:g}×" for t in ticks])
     bar.minorticks_off()
-    ax.set_title("Robustness: worst error over the seeds, mm", fontsize=11)
-    path = out / "robustness.png"
+    ax.set_title(title, fontsize=11)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -625,9 +673,7 @@ def write_report(dataset: Path, out: Path) -> list[Path]:
             "report is of its newest version.)",
         ]
     figures = _heatmaps(cells, out)
-    matrix = _robustness(cells, out)
-    if matrix is not None:
-        figures.append(matrix)
+    figures += _robustness(cells, out)
     if figures:
         lines += ["## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures] + [""]
     report = out / "report.md"

@@ -177,6 +177,11 @@ def _row_metrics(result: TrialResult) -> dict[str, object]:
         "swings": oscillation[1],
         "max_error_after_half_mm": float(np.max(err[len(err) // 2 :])) if err.size else math.nan,
         "cycles": len(result.t),
+        # the command's smoothness (controller.trials.smoothness_arrays)
+        "dq_mean_rad_s": float(m["dq_mean_rad_s"]),
+        "dq_p99_rad_s": float(m["dq_p99_rad_s"]),
+        "qddot_rms_rad_s2": float(m["qddot_rms_rad_s2"]),
+        "clipped_cycles": int(m["clipped_cycles"]),
         "metrics": json.dumps(m, sort_keys=True, default=float),
     }
 

@@ -42,11 +42,11 @@ def test_the_landing_reaches_the_targets_state_within_its_horizon() -> None:
     gaps, holds_seen = _land(gap, speed_gap, goal_speed, holds=4)
     worst = [float(np.abs(th).max()) for th, _ in gaps]
     # each cycle's plan lands at its horizon; re-planned every hold (the horizon moves
-    # on), the gaps fall by more than 2× a hold: ~0.01 mm at the platform after four
-    # holds (1e-4 rad), nothing after seven
-    assert all(b < a / 2 for a, b in itertools.pairwise(worst))
-    assert worst[3] < 1e-4 and float(np.abs(gaps[3][1]).max()) < 5e-3
-    assert worst[6] < 1e-6
+    # on, and each change of the command costs), the gaps close over the holds: from
+    # 7e-3 rad after the first to ~0.04 mm at the platform (2e-4 rad) after seven
+    assert worst[0] < 1e-2 and worst[-1] < worst[0] / 20
+    assert all(b < a for a, b in itertools.pairwise(worst[2:]))
+    assert worst[6] < 3e-4 and float(np.abs(gaps[6][1]).max()) < 1e-2
     for c, omega in holds_seen:
         assert np.abs(c).max() <= SPEED + 1e-9
         # the model holds only while the acceleration limit stays out of play

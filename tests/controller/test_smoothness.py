@@ -1,0 +1,139 @@
+"""The command's smoothness figure, the identified noise and the filter's consistency test."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.noise import identify_noise, pooled_noise
+from controller.target_filter import (
+    NIS_FAST,
+    NIS_WINDOW,
+    TargetFilterConfig,
+    TargetVelocityFilter,
+    nis_test,
+)
+from controller.trials import smoothness_arrays, smoothness_window
+
+
+def test_smoothness_counts_the_change_of_the_command_over_the_scored_half():
+    t = np.arange(100) * 0.048
+    q = np.zeros((100, 3))
+    q[60::2, 0] = 0.5  # a chatter of ±0.5 rad/s on joint 0 in the second half
+    m = smoothness_arrays("conveyor", t, q, max_joint_accel=30.0)
+    # 49 changes of 0.5 on one joint of three, over the 49 steps of the scored window
+    dq = np.abs(np.diff(q[50:], axis=0))
+    assert m["dq_mean_rad_s"] == pytest.approx(dq.mean())
+    assert m["dq_max_rad_s"] == pytest.approx(0.5)
+    assert m["qddot_rms_rad_s2"] == pytest.approx(math.sqrt(np.mean((dq / 0.048) ** 2)))
+    # 0.5 rad/s in 48 ms is 10.4 rad/s²: clipped by a 10 rad/s² drive, not by a 30 one
+    assert m["clipped_cycles"] == 0
+    clipped = smoothness_arrays("conveyor", t, q, max_joint_accel=10.0)
+    assert clipped["clipped_cycles"] == np.count_nonzero(dq[:, 0] > 0)
+    assert clipped["clipped_share"] == pytest.approx(clipped["clipped_cycles"] / 49)
+    assert math.isnan(m["stop_step_rad_s"])
+
+
+def test_a_chatter_in_the_first_half_of_a_conveyor_trial_is_not_scored():
+    t = np.arange(100) * 0.048
+    q = np.zeros((100, 3))
+    q[:40:2] = 1.0
+    m = smoothness_arrays("conveyor", t, q, max_joint_accel=30.0)
+    assert m["dq_mean_rad_s"] == 0.0 and m["clipped_cycles"] == 0
+
+
+def test_a_freehand_window_includes_the_stop_and_reports_its_step():
+    t = np.arange(100) * 0.048
+    q = np.full((100, 3), 0.3)
+    q[80:] = 0.0  # the hand stops at t = 80 cycles: one step of 0.3
+    m = smoothness_arrays("freehand", t, q, max_joint_accel=30.0, moving_s=t[80] - 1e-9)
+    assert smoothness_window("freehand", t, t[80] - 1e-9) == slice(40, 100)
+    assert m["stop_step_rad_s"] == pytest.approx(0.3)
+    assert m["dq_max_rad_s"] == pytest.approx(0.3)
+
+
+def test_a_static_window_starts_after_the_approach():
+    t = np.arange(50) * 0.048
+    window = smoothness_window("static", t)
+    assert t[window.start] >= 0.5 and t[window.start - 1] < 0.5
+
+
+def test_nis_test_says_which_way_the_filter_is_wrong():
+    rng = np.random.default_rng(1)
+    count = 64
+    consistent = float(np.sum(rng.standard_normal(count) ** 2))
+    assert nis_test(consistent, count) == 0
+    assert nis_test(5.0 * count, count) == 1
+    assert nis_test(0.1 * count, count) == -1
+    with pytest.raises(ValueError):
+        nis_test(1.0, 0)
+
+
+def _track(filt: TargetVelocityFilter, z: np.ndarray, dt: float = 0.048) -> None:
+    for k, zk in enumerate(z):
+        filt.update(zk, 0.1 + k * dt)
+
+
+def test_the_consistency_test_narrows_on_a_smooth_track_and_widens_on_a_turn():
+    rng = np.random.default_rng(0)
+    cfg = TargetFilterConfig(model="ca", measurement_noise_px=0.05, process_noise=1e4, adapt=True)
+    n = 8 * NIS_WINDOW
+    t = np.arange(n) * 0.048
+    straight = np.stack([100 + 50 * t] * 2, axis=1) + 0.05 * rng.standard_normal((n, 2))
+    filt = TargetVelocityFilter(2, cfg)
+    _track(filt, straight)
+    assert filt.process_noise < cfg.process_noise  # innovations far below the band
+    narrowed = filt.process_noise
+    # then the target turns hard: within a few fast windows the band widens
+    turn = straight[-1] + np.stack([300 * np.sin(6 * t[:16]), 300 * (1 - np.cos(6 * t[:16]))], 1)
+    for k, zk in enumerate(turn):
+        filt.update(zk, 0.1 + (n + k) * 0.048)
+    assert filt.process_noise > narrowed
+    # without the switch, nothing moves
+    still = TargetVelocityFilter(2, TargetFilterConfig(model="ca", process_noise=1e4))
+    _track(still, straight)
+    assert still.process_noise == 1e4
+    assert NIS_FAST < NIS_WINDOW
+
+
+def test_identified_measurement_noise_is_used_and_bad_values_change_nothing():
+    filt = TargetVelocityFilter(4, TargetFilterConfig(measurement_noise_px=0.2))
+    filt.set_measurement_noise([0.01, 0.01, 0.02, 0.02])
+    assert filt.measurement_noise_px == pytest.approx([0.01, 0.01, 0.02, 0.02])
+    for bad in ([0.01, 0.0, 0.02, 0.02], [math.nan] * 4, [0.1, 0.1]):
+        with pytest.raises(ValueError):
+            filt.set_measurement_noise(bad)
+    assert filt.measurement_noise_px == pytest.approx([0.01, 0.01, 0.02, 0.02])
+
+
+def test_pooled_noise_recovers_a_known_sigma_robustly():
+    rng = np.random.default_rng(3)
+    poses, frames, sigma = 15, 6, 0.02
+    centres = rng.uniform(100, 500, (poses, 1, 2))
+    uv = centres + sigma * rng.standard_normal((poses, frames, 2))
+    uv[2] += rng.uniform(-3, 3, (frames, 2))  # a pose where the other marker crossed
+    uv[4, 1:] = np.nan  # a pose seen once: unusable
+    est, per_pose = pooled_noise(uv)
+    assert est == pytest.approx(sigma, rel=0.25)
+    assert math.isnan(per_pose[4])
+    with pytest.raises(ValueError):
+        pooled_noise(np.zeros((3, 4)))
+
+
+def test_identify_noise_fits_the_size_law_and_leaves_an_unseen_ring_out():
+    rng = np.random.default_rng(4)
+    cams, poses, frames = 2, 30, 30
+    area = rng.uniform(20, 80, (cams, poses, 1)) * np.ones((1, 1, frames))
+    sigma = 0.3 / np.sqrt(area[..., :1])  # σ ∝ area^-0.5
+    disc = 300 + sigma[..., None] * rng.standard_normal((cams, poses, frames, 2))
+    ring = np.full_like(disc, np.nan)
+    ring[0] = 200 + 0.03 * rng.standard_normal((poses, frames, 2))
+    model = identify_noise(disc, area, ring, np.where(np.isfinite(ring[..., 0]), 250.0, np.nan))
+    assert model is not None
+    assert model.disc[0].size_exponent == pytest.approx(-0.5, abs=0.15)
+    assert model.ring[0] is not None and model.ring[0].sigma_px == pytest.approx(0.03, rel=0.25)
+    assert model.ring[1] is None and model.ring_sigma_px() is None
+    again = type(model).from_dict(model.to_dict())
+    assert again == model
