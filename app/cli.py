@@ -16,6 +16,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
@@ -76,29 +77,53 @@ def _draw_rigs(args: argparse.Namespace) -> int:
     (controller.sim.variants) to ``--out``; nothing is written if any file exists."""
     from app.rigfile import load_rig_file
     from controller.experiments import profile_config
-    from controller.sim.variants import draw_variants, variant_toml
+    from controller.sim.variants import ROBUSTNESS_RANGES, draw_variants, variant_toml
 
     out = Path(args.out)
     paths = [out / f"{args.prefix}-{i}.toml" for i in range(1, args.count + 1)]
     problem = None
-    if args.count < 1:
+    ranges = ROBUSTNESS_RANGES
+    for flag, field_name in (("read_noise", "read_noise"), ("focal_px", "focal_px")):
+        text = getattr(args, flag)
+        if text is None or problem:
+            continue
+        full = getattr(ROBUSTNESS_RANGES, field_name)
+        try:
+            lo, hi = (float(v) for v in text.split(","))
+        except ValueError:
+            problem = f"--{flag.replace('_', '-')} must be LOW,HIGH; got {text!r}"
+            continue
+        if not full[0] <= lo < hi <= full[1]:
+            problem = (
+                f"--{flag.replace('_', '-')} must lie within the robustness range "
+                f"{full[0]:g}–{full[1]:g}; got {text!r}"
+            )
+            continue
+        ranges = dataclasses.replace(ranges, **{field_name: (lo, hi)})
+    if problem is None and args.count < 1:
         problem = f"--count must be at least 1; got {args.count}"
-    elif out.exists() and not out.is_dir():
+    elif problem is None and out.exists() and not out.is_dir():
         problem = f"{out} is not a directory"
-    elif existing := [str(p) for p in paths if p.exists()]:
+    elif problem is None and (existing := [str(p) for p in paths if p.exists()]):
         problem = f"would overwrite {', '.join(existing)}: choose another --out or --prefix"
     if problem:
         print(f"csm-console draw-rigs: {problem}", file=sys.stderr)
         return 2
     base = profile_config(args.profile)
     out.mkdir(parents=True, exist_ok=True)
-    drawn = draw_variants(args.seed, args.count, base)
+    drawn = draw_variants(args.seed, args.count, base, ranges)
+    narrowed = "".join(
+        f" --{flag.replace('_', '-')} {getattr(args, flag)}"
+        for flag in ("read_noise", "focal_px")
+        if getattr(args, flag) is not None
+    )
     for i, (path, sim) in enumerate(zip(paths, drawn, strict=True), start=1):
         path.write_text(
             variant_toml(
                 sim,
                 f"Drawn at random within the robustness ranges (csm-console draw-rigs "
-                f"--seed {args.seed}, draw {i} of {args.count}, profile {args.profile}).",
+                f"--seed {args.seed}{narrowed}, draw {i} of {args.count}, "
+                f"profile {args.profile}).",
             )
         )
         load_rig_file(path)  # the file must load as any rig file does
@@ -734,6 +759,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     draw.add_argument("--out", required=True, help="directory for the rig files")
     draw.add_argument("--prefix", default="drawn", help="file names PREFIX-1.toml, …")
     draw.add_argument("--profile", choices=("paper", "fast"), default="paper")
+    draw.add_argument(
+        "--read-noise", help="LOW,HIGH grey levels: a narrower read-noise range (within 1–5)"
+    )
+    draw.add_argument(
+        "--focal-px", help="LOW,HIGH px: a narrower focal-length range (within 1200–1800)"
+    )
     draw.set_defaults(func=_draw_rigs)
     dxl_bench = sub.add_parser(
         "bench-dynamixel", help="measure the Dynamixel bus time per cycle", add_help=False

@@ -94,6 +94,8 @@ class ControllerConfig:
         identified_noise: take the target filter's measurement noise from the ring's
             noise the pre-plan identified (``PreplanSamples.noise``; the configured
             ``target_filter.measurement_noise_px`` where it has none).
+        shrink_acceleration: feed the target's acceleration forward in proportion to
+            its signal-to-noise ratio (``CSMController._trusted``).
         identify: use the loop identified by the pre-plan (delay, lag, limits, camera
             latency); otherwise, or when the pre-plan has none, assume the nominal loop
             (:func:`controller.identification.assumed_loop`).
@@ -140,6 +142,7 @@ class ControllerConfig:
     moving_threshold_px_s: float = 5.0
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     identified_noise: bool = False
+    shrink_acceleration: bool = False
     identify: bool = False
     auto_gain: bool = False
     predict: bool = False
@@ -225,6 +228,7 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
             adapt=True,
         ),
         identified_noise=True,
+        shrink_acceleration=True,
         filtered_target=True,
         feedforward_lead_s=0.07,
         refit_px=10.0,
@@ -427,7 +431,7 @@ class CSMController:
                 s_star, velocity, accel = (
                     target.position,
                     target.moving * target.velocity,
-                    target.moving * target.acceleration,
+                    target.moving * self._trusted(target.acceleration, target.acceleration_std),
                 )
             if s_star is not None:
                 self._Ps = tuple(
@@ -461,6 +465,18 @@ class CSMController:
             Ps=self._Ps,
             plan=plan,
         )
+
+    def _trusted(self, accel: FloatArray, accel_std: FloatArray | None) -> FloatArray:
+        """The target's acceleration as fed forward: with ``shrink_acceleration``, each
+        coordinate shrunk by its signal-to-noise ratio, a²/(a² + σ_a²) (eq. F1; the
+        minimum-MSE gain of an estimate whose own spread is σ_a): a hand's turn is fed
+        forward, a belt's acceleration noise, which the feed-forward would extrapolate
+        over the whole lead, is not."""
+        if not self.config.shrink_acceleration or accel_std is None:
+            return accel
+        a2 = accel * accel
+        out: FloatArray = accel * a2 / np.maximum(a2 + accel_std * accel_std, 1e-12)  # (F1)
+        return out
 
     # --- the servo model (latency compensation) ---------------------------------------------
     def _advance_model(self, t: float) -> None:

@@ -185,9 +185,11 @@ ABLATIONS: dict[str, Callable[[ControllerConfig], ControllerConfig]] = {
     "no still-target gate": lambda c: replace(
         c, target_filter=replace(c.target_filter, motion_test=False)
     ),
-    "no wider band when moving": lambda c: replace(
-        c, target_filter=replace(c.target_filter, moving_process_noise=None)
+    "no consistency test (fixed band)": lambda c: replace(
+        c, target_filter=replace(c.target_filter, adapt=False)
     ),
+    "noise not identified": lambda c: replace(c, identified_noise=False),
+    "acceleration fed forward whole": lambda c: replace(c, shrink_acceleration=False),
     "re-fit at every move": lambda c: replace(c, refit_px=0.0),
     "unweighted fit (eq 14)": lambda c: replace(c, weighted=False),
     "loop not identified": lambda c: replace(c, identify=False),

@@ -33,8 +33,10 @@ __all__ = [
     "TargetEstimate",
     "TargetFilterConfig",
     "TargetVelocityFilter",
+    "lag_test",
     "motion_weight",
     "nis_test",
+    "tremor_amplitude",
     "tremor_frequency",
     "tremor_model",
 ]
@@ -170,6 +172,8 @@ class TargetEstimate:
         moving: the evidence that the target moves, in [0, 1] (:func:`motion_weight`
             of the last :data:`STILL_WINDOW` fully measured frames; 1 until
             :data:`STILL_MIN_FRAMES` of them are in, and without ``motion_test``).
+        acceleration_std: 1σ of each acceleration, shape (n,), px/s² (zero for the
+            constant-velocity model, whose acceleration is not estimated).
     """
 
     t: float
@@ -181,6 +185,7 @@ class TargetEstimate:
     coasting_s: float
     tremor: FloatArray
     moving: float = 1.0
+    acceleration_std: FloatArray | None = None
 
 
 def _transition(dim_x: int, dt: float) -> FloatArray:
@@ -304,6 +309,55 @@ def nis_test(nis_sum: float, count: int) -> int:
     return 1 if mean > hi else -1 if mean < lo else 0  # (N2)
 
 
+def tremor_amplitude(t: ArrayLike, z: ArrayLike, hz: float) -> float:
+    """The RMS over the coordinates of a track's oscillation amplitude at ``hz``, px.
+
+    The first differences (which leave a hand's smooth motion near a constant) are
+    fitted by c_j + a_j cos ωτ + b_j sin ωτ at the differences' mid-times τ, least
+    squares (eq. T1); a sinusoid of amplitude A differenced over Δt has amplitude
+    2A·sin(ωΔt/2) (T2), Δt the mean frame interval.
+
+    Args:
+        t: frame times, shape (m,), s, increasing, m ≥ 8.
+        z: positions, shape (m, n), px.
+        hz: the oscillation's frequency, Hz, > 0.
+    """
+    tt = np.asarray(t, dtype=np.float64)
+    zz = np.asarray(z, dtype=np.float64).reshape(len(tt), -1)
+    if len(tt) < 8 or not hz > 0:
+        raise ValueError(f"tremor_amplitude needs ≥ 8 frames and hz > 0; got {len(tt)}, {hz}")
+    w = 2.0 * math.pi * hz
+    mid = 0.5 * (tt[1:] + tt[:-1])
+    basis = np.column_stack([np.ones_like(mid), np.cos(w * mid), np.sin(w * mid)])
+    coef, *_ = np.linalg.lstsq(basis, np.diff(zz, axis=0), rcond=None)  # (T1)
+    diff_amplitude = np.hypot(coef[1], coef[2])  # (n,)
+    dt = float(np.mean(np.diff(tt)))
+    gain = 2.0 * abs(math.sin(0.5 * w * dt))  # (T2)
+    return float(np.sqrt(np.mean(diff_amplitude**2)) / max(gain, 1e-9))
+
+
+LAG_Z = 2.576  # the whiteness test's one-sided 0.5 % point of N(0, 1)
+
+
+def lag_test(lag_sum: float, count: int) -> bool:
+    """The whiteness test of a Kalman filter's normalised innovations ν̃ = ν/√S: True
+    when successive ones are positively correlated beyond chance — the filter lags.
+
+    For a consistent filter the ν̃ are white N(0, 1), so Σ ν̃_k ν̃_{k−1} over ``count``
+    pairs has mean 0 and variance ``count`` (eq. N3); the test is that sum over
+    √count against :data:`LAG_Z` (N4). A filter whose band is too narrow for the
+    motion leaves innovations of one sign for several frames (a hand's corner), which
+    the NIS test misses when a tremor's variance is in S.
+
+    Args:
+        lag_sum: Σ ν̃_k ν̃_{k−1}.
+        count: how many pairs (0: no evidence, False).
+    """
+    if count < 1:
+        return False
+    return lag_sum / math.sqrt(count) > LAG_Z  # (N3, N4)
+
+
 # the tremor's frequency: a peak this many times the band's median power is clear
 TREMOR_PEAK_RATIO = 15.0
 TREMOR_WINDOW = 64  # frames of history it is estimated from (3 s at 20.8 Hz)
@@ -383,6 +437,10 @@ class TargetVelocityFilter:
         self._nis = np.zeros(2)
         self._nis_fast = np.zeros(2)
         self._nis_frames = 0
+        # the whiteness test: each coordinate's last normalised innovation (NaN: none
+        # yet), and Σ ν̃_k ν̃_{k−1} with its count over the long window
+        self._last_nu = np.full(n_coords, math.nan)
+        self._lag = np.zeros(2)
         self._X: FloatArray | None = None  # states, shape (dim_x, n): one column each
         self._P = np.zeros((n_coords, d, d))  # covariances, one per coordinate
         self._t: float | None = None
@@ -394,6 +452,7 @@ class TargetVelocityFilter:
         # the tremor's current frequency, Hz, and the fully measured frames it comes from
         self.tremor_hz = self.config.tremor_hz
         self.tremor_px = self._assumed_tremor_px()
+        self.tremor_found = False  # the tremor search found one
         self._history: deque[tuple[float, FloatArray]] = deque(maxlen=TREMOR_WINDOW)
         self._moving = 1.0  # the motion test's weight (motion_weight)
 
@@ -430,7 +489,7 @@ class TargetVelocityFilter:
         cfg = self.config
         q = cfg.process_noise * self._q_scale
         searching = cfg.tremor_hz > 0 and cfg.tremor_band_hz is not None
-        if cfg.moving_process_noise is None or not searching or self.tremor_px >= cfg.tremor_px:
+        if cfg.moving_process_noise is None or not searching or self.tremor_found:
             return q
         return q + self._moving * (cfg.moving_process_noise - cfg.process_noise)
 
@@ -467,12 +526,14 @@ class TargetVelocityFilter:
         self._moving = 1.0
         self.tremor_hz = self.config.tremor_hz
         self.tremor_px = self._assumed_tremor_px()
+        self.tremor_found = False
         self._model_cache = None
         self._q_scale = 1.0
         self._restart_windows()
 
     def _restart_windows(self) -> None:
         self._nis, self._nis_fast, self._nis_frames = np.zeros(2), np.zeros(2), 0
+        self._lag = np.zeros(2)
 
     def _init_filters(self, z: FloatArray, t: float) -> None:
         cfg = self.config
@@ -556,6 +617,12 @@ class TargetVelocityFilter:
             terms = np.array([float(np.sum(nu * nu / S)), nu.size])
             self._nis += terms
             self._nis_fast += terms
+            normalised = nu / np.sqrt(S)
+            before = self._last_nu[mask]
+            paired = np.isfinite(before)
+            self._lag += [float(np.sum(normalised[paired] * before[paired])), paired.sum()]
+            self._last_nu[mask] = normalised
+            self._last_nu[~mask] = math.nan
             self._t_measured = np.where(mask, t, self._t_measured)
             self._frames += 1
         self._X, self._P = X, P
@@ -582,6 +649,11 @@ class TargetVelocityFilter:
             self._nis_fast = np.zeros(2)
         if verdict == 0 and self._nis_frames >= NIS_WINDOW:
             verdict = nis_test(float(self._nis[0]), int(self._nis[1]))
+            lags = lag_test(float(self._lag[0]), int(self._lag[1]))
+            # innovations that keep their sign from frame to frame: the filter lags the
+            # motion, whatever their size says — widen, and never narrow then
+            if lags:
+                verdict = 1
             self._restart_windows()
         if verdict == 0:
             return
@@ -610,9 +682,15 @@ class TargetVelocityFilter:
             return
         times = np.array([h[0] for h in self._history])
         hz, ratio = tremor_frequency(times, np.stack([h[1] for h in self._history]), band)
-        found = ratio >= TREMOR_PEAK_RATIO
-        if found and (abs(hz - self.tremor_hz) > 0.05 or self.tremor_px < self.config.tremor_px):
-            self.tremor_hz, self.tremor_px = hz, self.config.tremor_px
+        if ratio < TREMOR_PEAK_RATIO:
+            return
+        amplitude = self.config.tremor_px
+        if self.config.adapt:  # the tremor's size too, as the rest of the model
+            amplitude = tremor_amplitude(times, np.stack([h[1] for h in self._history]), hz)
+        moved = abs(hz - self.tremor_hz) > 0.05 or not self.tremor_found
+        if moved or abs(math.log(amplitude / self.tremor_px)) > math.log(1.25):
+            self.tremor_hz, self.tremor_px = hz, amplitude
+            self.tremor_found = True
             self._model_cache = None  # the oscillator's F and Q change with it
             self._restart_windows()  # a new model: new windows
 
@@ -637,6 +715,11 @@ class TargetVelocityFilter:
         x = F @ self._X[:ds]
         var = np.einsum("i,nij,j->n", F[0], self._P[:, :ds, :ds], F[0])
         accel = x[2].copy() if ds >= 3 else np.zeros(self.n_coords)
+        if ds >= 3:
+            Fa = F[2]  # the acceleration's row of the transition
+            accel_std = np.sqrt(np.einsum("i,nij,j->n", Fa, self._P[:, :ds, :ds], Fa))
+        else:
+            accel_std = np.zeros(self.n_coords)
         tremor = self._X[ds].copy() if cfg.tremor_hz > 0 else np.zeros(self.n_coords)
         return TargetEstimate(
             t=t_eval,
@@ -648,4 +731,5 @@ class TargetVelocityFilter:
             coasting_s=t_eval - float(self._t_measured.min()),
             tremor=tremor,
             moving=self._moving,
+            acceleration_std=accel_std,
         )

@@ -34,13 +34,15 @@ def image_points(s_star: ArrayLike, n_cams: int) -> FloatArray:
 
 @dataclass(frozen=True)
 class TrackedTarget:
-    """The target in every camera [u¹ v¹ u² v² …]: s* (px), ṡ* (px/s), s̈* (px/s²), and
-    the evidence that it moves at all, in [0, 1] (the filter's motion test)."""
+    """The target in every camera [u¹ v¹ u² v² …]: s* (px), ṡ* (px/s), s̈* (px/s²), the
+    evidence that it moves at all, in [0, 1] (the filter's motion test), and the
+    acceleration's 1σ (px/s², None: not estimated)."""
 
     position: FloatArray
     velocity: FloatArray
     acceleration: FloatArray
     moving: float = 1.0
+    acceleration_std: FloatArray | None = None
 
 
 class MarkerTracker:
@@ -147,4 +149,6 @@ class MarkerTracker:
         # The paper measures s* and estimates only ṡ* (§4); where the ring is hidden the
         # filter's prediction stands in for the measurement.
         position = est.position if self.filtered_target else np.where(seen, ring, est.position)
-        return TrackedTarget(position, est.velocity, est.acceleration, est.moving)
+        return TrackedTarget(
+            position, est.velocity, est.acceleration, est.moving, est.acceleration_std
+        )
