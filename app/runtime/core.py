@@ -768,6 +768,7 @@ class Runtime(LoopHost):
             "camera_ids": list(setup.camera_ids),
             "image_size_px": list(setup.image_size),
             "max_joint_speed_rad_s": setup.safety.max_joint_speed,
+            "max_joint_accel_rad_s2": setup.safety.max_joint_accel,
         }
 
     def cancel_trial(self) -> None:
@@ -783,7 +784,7 @@ class Runtime(LoopHost):
         # one step from running to ended, as every reader sees it
         self._trials = TrialLife(running=None, last=TrialEnd(run.id, status))
         t = run.monitor.t
-        metrics = trial_metrics(run) if t else {}
+        metrics = trial_metrics(run, self.setup.safety.max_joint_accel) if t else {}
         self.store.finish(run.id, status, metrics, t[-1] if t else 0.0, message)
         if run.scene is not None and run.mover is None:  # the target goes back on its stand
             self._set_scene(StaticScene(position=STAND_MM), self.rig.t)
@@ -1063,6 +1064,7 @@ class Runtime(LoopHost):
         )
         e_max = float(np.max(np.abs(e))) if e is not None else math.nan
         run.monitor.record(t, math.nan if err_true is None else err_true, err_vms, e_max)
+        run.record_command(result.q_dot, self.supervisor.accel_limited)
         run.k += 1
         if run.monitor.done(t + self.period_s):
             self._finish_trial("complete")

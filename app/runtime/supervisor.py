@@ -42,6 +42,9 @@ class Supervisor:
         stale: cameras whose frame was not fresh this cycle.
         fresh_at: per camera, when its last fresh frame was used, s (rig time).
         last_q_dot: the command last sent, shape (3,), rad/s.
+        step_rad_s: the largest change over the joints of the command sent this cycle
+            from the one sent the cycle before, max_i |Δq̇_i|, rad/s (what a drive sees
+            as a current step: the |Δq̇| of controller.trials.smoothness_arrays).
     """
 
     def __init__(
@@ -65,6 +68,19 @@ class Supervisor:
         self._used: list[float | None] = [None] * n_cameras
         self.fresh_at: list[float] = [0.0] * n_cameras
         self.last_q_dot = np.zeros(3)
+        self.step_rad_s = 0.0
+
+    @property
+    def step_limit_rad_s(self) -> float:
+        """The largest change of the command per cycle the acceleration limit lets
+        through, max_joint_accel · period, rad/s: a controller whose steps reach it is
+        clipped."""
+        return self.safety.max_joint_accel * self.period_s
+
+    @property
+    def accel_limited(self) -> bool:
+        """The acceleration limit cut this cycle's command (``limit_command``'s reason)."""
+        return "acceleration limit" in self.limited
 
     def latch_stop(self, reason: StopReason) -> None:
         """Set the stop latch; a stop while it is set keeps the first reason."""
@@ -138,5 +154,6 @@ class Supervisor:
             q_dot, self.limited = limit_command(
                 q_dot, self.last_q_dot, theta, self.geom, self.safety, self.period_s, p_base=p_base
             )
+        self.step_rad_s = float(np.max(np.abs(q_dot - self.last_q_dot)))
         self.last_q_dot = q_dot
         return q_dot, disable

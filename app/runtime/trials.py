@@ -4,10 +4,11 @@ controller choice as a trial spec, a trial's life cycle and its score."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from app.schemas import ControlConfig, TrialRequest
 from app.snapshot import TrialProgress
@@ -15,7 +16,9 @@ from controller.controllers import ControllerConfig, improved_config, paper_conf
 from controller.experiments import ABLATIONS, PAPER_FILTER
 from controller.joint_move import JointMove
 from controller.sim.scenes import Scene
-from controller.trials import OWN, TrialMonitor, TrialSpec
+from controller.trials import OWN, TrialMonitor, TrialSpec, smoothness_arrays, smoothness_window
+
+FloatArray = NDArray[np.float64]
 
 __all__ = [
     "TrialEnd",
@@ -23,8 +26,19 @@ __all__ = [
     "TrialRun",
     "console_config",
     "control_spec",
+    "smoothness_metrics",
     "trial_metrics",
 ]
+
+# smoothness_arrays' keys of the console's trials, renamed where the meaning differs
+# from the bench's: the console scores the commands the drives were *sent* (after its
+# safety filter), so a step over the limit there is one the filter let through (the
+# immediate zero that replaces a non-finite command), not one it would have clipped;
+# the bench's count's counterpart is the filter's own, filter_clipped_cycles
+SENT_RENAMES = {
+    "clipped_cycles": "sent_over_limit_cycles",
+    "clipped_share": "sent_over_limit_share",
+}
 
 
 @dataclass
@@ -43,6 +57,15 @@ class TrialRun:
     t0: float = 0.0  # rig time of the trial's first cycle, s (set when it starts)
     begins_next_cycle: bool = False  # the move ended this cycle: record from the next
     k: int = 0
+    # per recorded cycle: the command the drives were sent, shape (3,), rad/s, and
+    # whether the safety filter's acceleration limit cut the controller's command
+    sent_q_dot: list[FloatArray] = field(default_factory=list)
+    accel_limited: list[bool] = field(default_factory=list)
+
+    def record_command(self, q_dot: FloatArray, accel_limited: bool) -> None:
+        """One recorded cycle's sent command and the safety filter's verdict on it."""
+        self.sent_q_dot.append(np.array(q_dot, dtype=np.float64))
+        self.accel_limited.append(accel_limited)
 
     @property
     def phase(self) -> str:
@@ -120,8 +143,44 @@ def control_spec(
     )
 
 
-def trial_metrics(run: TrialRun) -> dict[str, float]:
-    """The trial model's score (a "current" trial: final and RMS error, duration)."""
+def smoothness_metrics(run: TrialRun, max_joint_accel: float) -> dict[str, float]:
+    """How smooth the command the drives were sent was, over the trial's scored window
+    (``controller.trials.smoothness_arrays``, the bench's figures, with its two
+    "clipped" keys renamed ``sent_over_limit_*``: see :data:`SENT_RENAMES`), and how
+    often the console's safety filter actually cut the controller's command at the
+    acceleration limit in that window (``filter_clipped_cycles``, ``filter_clipped_share``:
+    the console's counterpart of the bench's ``clipped_cycles``).
+
+    Args:
+        run: the trial, its cycles recorded.
+        max_joint_accel: the rig's acceleration limit (the safety filter's), rad/s².
+    """
+    m = run.monitor
+    t = np.asarray(m.t, dtype=np.float64)
+    moving_s = run.scene.moving_s if run.scene is not None else math.inf
+    protocol = run.params.protocol
+    q_dot = np.asarray(run.sent_q_dot, dtype=np.float64).reshape(len(run.sent_q_dot), 3)
+    if len(q_dot) != len(t):  # one command per recorded cycle, always
+        raise ValueError(f"{len(q_dot)} commands recorded for {len(t)} cycles")
+    sent = smoothness_arrays(protocol, t, q_dot, max_joint_accel, moving_s)
+    out = {SENT_RENAMES.get(k, k): v for k, v in sent.items()}
+    window = smoothness_window(protocol, t, moving_s)
+    # the cycles whose step the smoothness figures count: the window's second on
+    limited = np.asarray(run.accel_limited, dtype=bool)[window][1:]
+    out["filter_clipped_cycles"] = float(np.count_nonzero(limited))
+    out["filter_clipped_share"] = (
+        float(np.count_nonzero(limited)) / len(limited) if len(limited) else math.nan
+    )
+    return out
+
+
+def trial_metrics(run: TrialRun, max_joint_accel: float) -> dict[str, float]:
+    """The trial model's score (a "current" trial: final and RMS error, duration), and
+    the sent command's smoothness (:func:`smoothness_metrics`)."""
+    return _score(run) | smoothness_metrics(run, max_joint_accel)
+
+
+def _score(run: TrialRun) -> dict[str, float]:
     m = run.monitor
     if run.scene is None:
         true = np.asarray(m.true_err_mm)

@@ -324,8 +324,15 @@ def test_static_trial_is_recorded_and_exported(client: TestClient) -> None:
     assert trial["metrics"]["final_mm"] < 2.0
     assert trial["n_samples"] > 50 and len(trial["series"]["t"]) == trial["n_samples"]
     assert trial["config"]["controller"] == "improved"
+    # the sent command's smoothness, and the cycles the safety filter clipped
+    m = trial["metrics"]
+    assert 0 <= m["dq_mean_rad_s"] <= m["dq_p99_rad_s"] <= m["dq_max_rad_s"]
+    assert m["dq_max_rad_s"] <= 30.0 * 0.048 + 1e-9  # the filter's per-cycle limit
+    assert m["qddot_rms_rad_s2"] >= 0 and m["sent_over_limit_cycles"] == 0
+    assert 0 <= m["filter_clipped_cycles"] and 0 <= m["filter_clipped_share"] <= 1
+    assert "clipped_cycles" not in m  # the bench's name, a different count
     listed = client.get("/api/trials").json()
-    assert listed[0]["id"] == trial_id
+    assert listed[0]["id"] == trial_id and listed[0]["metrics"] == m
     csv = client.get(f"/api/trials/{trial_id}.csv")
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
     lines = csv.text.strip().splitlines()
@@ -339,11 +346,13 @@ def test_static_trial_is_recorded_and_exported(client: TestClient) -> None:
     assert meta["controller"] == "improved" and meta["protocol"] == "static"
     assert meta["seed"] == trial["params"]["seed"] and meta["rig"]["kind"] == "sim"
     assert meta["rig_id"] == trial["rig_id"] and meta["config"] == trial["config"]
+    assert meta["rig"]["max_joint_accel_rad_s2"] == 30.0  # the smoothness's threshold
     assert [c["name"] for c in meta["columns"]] == header
     table = client.get("/api/trials.csv")
     assert table.status_code == 200 and table.headers["content-type"].startswith("text/csv")
     rows = table.text.strip().splitlines()
     assert len(rows) == 2 and "config_gain" in rows[0] and "metric_final_mm" in rows[0]
+    assert "metric_dq_p99_rad_s" in rows[0] and "metric_filter_clipped_cycles" in rows[0]
     parquet = client.get("/api/trials.parquet")
     assert parquet.status_code == 200 and parquet.content[:4] == b"PAR1"
     assert pq.read_table(io.BytesIO(parquet.content)).column("id").to_pylist() == [trial_id]

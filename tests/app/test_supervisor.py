@@ -73,3 +73,19 @@ def test_old_and_duplicate_frames_are_blanked() -> None:
     assert sup.stale == (0, 1)
     assert again.frames[0].max() == 0 and again.frames[1].max() == 0
     assert sup.fresh_at == [1.0, 1.0]
+
+
+def test_the_step_of_the_sent_command_and_the_acceleration_limit_are_reported() -> None:
+    sup = supervisor()
+    limit = SafetyLimits().max_joint_accel * PERIOD
+    assert sup.step_limit_rad_s == limit
+    sup.command(np.array([0.1, -0.05, 0.0]), THETA, P)
+    assert sup.step_rad_s == 0.1 and not sup.accel_limited  # the largest joint's change
+    sup.command(np.array([0.1, 0.05, 0.0]), THETA, P)
+    assert abs(sup.step_rad_s - 0.1) < 1e-12 and not sup.accel_limited
+    # a jump beyond the acceleration limit is cut to it, and says so
+    big, _ = sup.command(np.array([2.5, 0.05, 0.0]), THETA, P)
+    assert sup.accel_limited and "acceleration limit" in sup.limited
+    assert abs(sup.step_rad_s - limit) < 1e-9  # the step that was sent, not the one asked
+    sup.command(big, THETA, P)
+    assert sup.step_rad_s == 0.0 and not sup.accel_limited
