@@ -168,6 +168,11 @@ class Snapshot:
         fault: the fault message, or None.
         stop_reason: why the stop latch is set, or None.
         plan: the intercept plan that shaped this cycle's command, or None.
+        dq_rad_s: the change of the sent command since the previous cycle, max over the
+            joints of |Δq̇|, rad/s (None: unknown, e.g. a replayed cycle).
+        dq_clip_rad_s: the step the safety filter's acceleration limit lets through,
+            max_joint_accel · period, rad/s.
+        accel_limited: the safety filter's acceleration limit cut this cycle's command.
     """
 
     seq: int
@@ -189,6 +194,9 @@ class Snapshot:
     fault: str | None
     stop_reason: StopReason | None = None
     plan: CyclePlan | None = None
+    dq_rad_s: float | None = None
+    dq_clip_rad_s: float | None = None
+    accel_limited: bool = False
 
 
 def _point(x: FloatArray | None) -> list[float] | None:
@@ -196,6 +204,14 @@ def _point(x: FloatArray | None) -> list[float] | None:
     if x is None or not np.all(np.isfinite(x)):
         return None
     return [round(float(v), 3) for v in x]
+
+
+def _round(x: float) -> float | None:
+    """A small positive figure to 4 significant digits (a step of the command spans
+    decades); None when not finite."""
+    if not math.isfinite(x):
+        return None
+    return float(f"{x:.4g}")
 
 
 def _number(x: float | None) -> float | None:
@@ -241,6 +257,9 @@ def telemetry_json(snap: Snapshot) -> dict[str, object]:
         "target_mm": _point(snap.target_mm),
         "err_3d_mm": {"true": _number(snap.err_true_mm), "vms": _number(snap.err_vms_mm)},
         "cycle_ms": round(snap.cycle_ms, 3),
+        "dq_rad_s": None if snap.dq_rad_s is None else _round(snap.dq_rad_s),
+        "dq_clip_rad_s": None if snap.dq_clip_rad_s is None else _round(snap.dq_clip_rad_s),
+        "accel_limited": snap.accel_limited,
         "preplan": {
             "running": pre.running,
             "progress": round(pre.progress, 4),

@@ -975,6 +975,9 @@ class Runtime(LoopHost):
             fault=self.fault,
             stop_reason=self.stop_reason,
             plan=plan,
+            dq_rad_s=self.supervisor.step_rad_s,
+            dq_clip_rad_s=self.supervisor.step_limit_rad_s,
+            accel_limited=self.supervisor.accel_limited,
         )
         self.cycle_ms.append(snap.cycle_ms)
         self.loop_ms.append(1e3 * (time.perf_counter() - self._clock.woke_at))

@@ -407,6 +407,10 @@ def test_the_streams_show_the_intercept_plan_of_the_approach(client: TestClient)
         else:
             raise AssertionError("no telemetry of the approach carried the plan")
         plan = msg["plan"]
+        # the step of the sent command, under the safety filter's per-cycle limit
+        assert msg["dq_clip_rad_s"] == pytest.approx(30.0 * 0.048)
+        assert 0.0 <= msg["dq_rad_s"] <= msg["dq_clip_rad_s"] + 1e-6
+        assert isinstance(msg["accel_limited"], bool)
         assert plan["eta_s"] > 0.0 and abs(plan["eta_s"] - (plan["t_meet"] - msg["t"])) < 2e-3
         assert 0.0 < plan["weight"] <= 1.0
         assert msg["cameras"][0]["plan_uv"] is not None
