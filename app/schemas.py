@@ -206,8 +206,64 @@ class LoopStatus(BaseModel):
     )
 
 
+class MarkerNoiseStatus(BaseModel):
+    """One camera's identified noise of one marker (``controller.noise.MarkerNoise``)."""
+
+    sigma_px: float = Field(description="the centroid's noise, 1σ per image axis, px")
+    area_px: float = Field(description="the marker's median apparent area over the poses, px²")
+    size_exponent: float | None = Field(
+        description="β of σ ∝ area^β over the poses (null: too few poses or sizes to fit it)"
+    )
+    poses: int = Field(description="how many held poses it comes from")
+
+
+class CameraNoiseStatus(BaseModel):
+    camera: int
+    id: str
+    disc: MarkerNoiseStatus = Field(description="the end-effector disc")
+    ring: MarkerNoiseStatus | None = Field(
+        description="the target ring; null: it was not in view (and still) during the holds"
+    )
+
+
+class NoiseStatus(BaseModel):
+    """The markers' noise the pre-plan identified from the frames it held still."""
+
+    identified: bool
+    note: str = Field(description="why it is not identified ('' when it is)")
+    frames: int | None = Field(description="frames held still per pose")
+    cameras: list[CameraNoiseStatus]
+
+
+class TargetFilterStatus(BaseModel):
+    """The CSM controller's target filter: its measurement and process noise."""
+
+    noise_source: Literal["identified", "configured"] = Field(
+        description="identified: the ring's noise the pre-plan identified; configured: the"
+        " controller configuration's (no identified ring noise in every camera, or the"
+        " controller does not take it: the paper's method)"
+    )
+    noise_note: str = Field(
+        description="why the noise is the configured one ('' when identified), e.g. 'the"
+        " pre-plan saw the ring still in no held frame of camera 0, 1'"
+    )
+    measurement_noise_px: list[float] = Field(
+        description="1σ per image coordinate [u¹ v¹ u² v² …], px"
+    )
+    process_noise: float = Field(
+        description="the smooth motion's process noise now (moved online by the consistency"
+        " test of the innovations where adapt is on), in process_noise_unit"
+    )
+    process_noise_configured: float = Field(description="the configured one it starts from")
+    process_noise_unit: str = Field(description="px²/s⁴ (cv), px²/s⁶ (ca), px²/s⁸ (cj)")
+    model: Literal["cv", "ca", "cj"]
+    adapt: bool = Field(description="the process noise is adapted online")
+    tracking: bool = Field(description="the controller servos now (the filter is in use)")
+
+
 class PreplanStatus(BaseModel):
     loop: LoopStatus | None = Field(None, description="None until a pre-plan is loaded")
+    noise: NoiseStatus | None = Field(None, description="None until a pre-plan is loaded")
     loaded: bool
     running: bool
     progress: float
@@ -314,6 +370,9 @@ class Status(BaseModel):
     preplan: PreplanStatus
     target: TargetInfo
     tracking: dict[str, bool]
+    target_filter: TargetFilterStatus | None = Field(
+        None, description="the CSM controller's target filter (null: no CSM controller)"
+    )
     config: ControlConfig
     trial: TrialInfo | None
     last_trial: dict[str, Any] | None

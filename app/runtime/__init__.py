@@ -12,7 +12,8 @@ Parts, each testable without threads:
 - :mod:`app.runtime.supervisor`: the stop latch, the stop ramp, the stale-frame rule and
   faults (a pure class);
 - :mod:`app.runtime.targets`: the target and its checks (workspace, visibility);
-- :mod:`app.runtime.preplans`: the saved pre-plans of a rig.
+- :mod:`app.runtime.preplans`: the saved pre-plans of a rig;
+- :mod:`app.runtime.noise`: the status's markers' noise and the target filter.
 """
 
 from app.runtime.core import Runtime

@@ -33,6 +33,7 @@ from app.rigs import STAND_MM, RigSetup, WakeClock, build_rig
 from app.runtime.actions import ACTIONS, ActionState, idle_refusal, refusals
 from app.runtime.fitter import PreplanFitError, PreplanFitter
 from app.runtime.host import ConflictError, LoopHost
+from app.runtime.noise import filter_status, noise_status
 from app.runtime.preplans import PreplanStore
 from app.runtime.supervisor import Supervisor
 from app.runtime.targets import TargetStatus, check_in_images, check_workspace
@@ -49,10 +50,12 @@ from app.schemas import (
     ControlConfig,
     ControlInfo,
     LoopStatus,
+    NoiseStatus,
     PreplanStatus,
     RigInfo,
     Status,
     StopReasonInfo,
+    TargetFilterStatus,
     TargetInfo,
     TrialInfo,
     TrialRequest,
@@ -1116,6 +1119,8 @@ class Runtime(LoopHost):
         trials = self._trials  # live, not the last snapshot's: see TrialLife
         run = trials.running.progress() if trials.running is not None else None
         refused = refusals(self._action_state())
+        # the filter the cycle steps: read live (a float and an array, replaced whole)
+        target_filter = filter_status(self.controller, self.tracking, samples)
         return Status(
             role=role,
             control=control
@@ -1150,6 +1155,9 @@ class Runtime(LoopHost):
                 loop=None
                 if samples is None
                 else LoopStatus.model_validate(self._loop_status(samples)),
+                noise=None
+                if samples is None
+                else NoiseStatus.model_validate(noise_status(samples)),
             ),
             target=TargetInfo.model_validate(
                 {
@@ -1160,6 +1168,7 @@ class Runtime(LoopHost):
                 }
             ),
             tracking={"active": self.tracking},
+            target_filter=None if target_filter is None else TargetFilterStatus(**target_filter),
             config=self.control,
             trial=None if run is None else TrialInfo.model_validate(run.to_json()),
             last_trial=None if trials.last is None else vars(trials.last).copy(),

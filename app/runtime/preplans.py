@@ -49,6 +49,14 @@ class PreplanStore:
             )
         except ValueError as exc:  # the file is the input here: a damaged or foreign one
             raise InputError(f"the saved pre-plan {name} cannot be used: {exc}") from None
+        except (AttributeError, KeyError, TypeError) as exc:
+            # a part of the file of the wrong shape that PreplanSamples.load does not
+            # check itself (e.g. a noise model whose markers are not objects): still
+            # the file's fault, not the console's
+            raise InputError(
+                f"the saved pre-plan {name} cannot be used: it is damaged "
+                f"({type(exc).__name__}: {exc})"
+            ) from None
 
     def save(self, samples: PreplanSamples, now: datetime | None = None) -> str:
         """Save ``samples`` as this rig's newest pre-plan; returns its file name."""

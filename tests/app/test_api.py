@@ -16,6 +16,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.main import create_app
+from controller.controllers import improved_config
+from controller.target_filter import NIS_RANGE
 from tests.app.conftest import console_settings, operator_client, wait_for
 
 POINT_MM = np.array([20.0, 30.0, -380.0])
@@ -69,21 +71,126 @@ def test_status_shows_the_identified_loop_and_the_gains(client: TestClient) -> N
     assert 0.8 * 30.0 < loop["planner_max_accel_rad_s2"] < 0.95 * 30.0
 
 
-def test_an_old_preplan_loads_and_says_the_loop_was_not_identified(
-    client: TestClient, data_dir
-) -> None:
+def _saved_variant(client: TestClient, data_dir, suffix: str, edit) -> str:
+    """A copy of the saved pre-plan, its JSON changed by ``edit``; its file name."""
     saved = status(client)["preplan"]["saved"][0]
     path = data_dir / "preplans" / saved
     doc = json.loads(path.read_text())
-    del doc["loop"], doc["loop_note"]
-    old = path.with_name(saved.replace(".json", "-old.json").replace("2026", "2027"))
-    old.write_text(json.dumps(doc))
-    r = client.post("/api/preplan/load", json={"name": old.name})
+    edit(doc)
+    other = path.with_name(saved.replace(".json", f"-{suffix}.json").replace("2026", "2027"))
+    other.write_text(json.dumps(doc))
+    return other.name
+
+
+def test_an_old_preplan_loads_and_says_the_loop_was_not_identified(
+    client: TestClient, data_dir
+) -> None:
+    def old_file(doc: dict) -> None:  # a file from before loop and noise identification
+        del doc["loop"], doc["loop_note"], doc["noise"]
+
+    r = client.post(
+        "/api/preplan/load", json={"name": _saved_variant(client, data_dir, "old", old_file)}
+    )
     assert r.status_code == 200, r.text
-    loop = status(client)["preplan"]["loop"]
+    st = status(client)
+    loop = st["preplan"]["loop"]
     assert not loop["identified"] and "without loop identification" in loop["note"]
     assert loop["joints"] == [] and loop["gain_k"] > 0  # the assumed loop's gains
     assert loop["planner_max_accel_rad_s2"] > 0  # and the limits it assumes
+    noise = st["preplan"]["noise"]
+    assert (
+        noise
+        == {
+            "identified": False,
+            "note": noise["note"],
+            "frames": None,
+            "cameras": [],
+        }
+        and "without noise identification" in noise["note"]
+    )
+    # the filter then takes the configured measurement noise, and says why
+    tf = st["target_filter"]
+    assert tf["noise_source"] == "configured" and len(tf["measurement_noise_px"]) == 4
+    assert tf["noise_note"] == "the pre-plan has no identified noise"
+
+
+def test_a_ring_not_seen_in_one_camera_leaves_the_filter_on_the_configured_noise(
+    client: TestClient, data_dir
+) -> None:
+    def no_ring_in_camera_1(doc: dict) -> None:  # the ring out of view during the holds
+        doc["noise"]["ring"][1] = None
+
+    name = _saved_variant(client, data_dir, "ring", no_ring_in_camera_1)
+    assert client.post("/api/preplan/load", json={"name": name}).status_code == 200
+    st = status(client)
+    cams = st["preplan"]["noise"]["cameras"]
+    assert st["preplan"]["noise"]["identified"]  # the disc's noise is known in both
+    assert cams[0]["ring"] is not None and cams[1]["ring"] is None
+    tf = st["target_filter"]
+    assert tf["noise_source"] == "configured"
+    assert tf["noise_note"] == "the pre-plan saw the ring still in no held frame of camera 1"
+
+
+def test_status_shows_the_identified_noise_and_the_target_filter(client: TestClient) -> None:
+    st = status(client)
+    noise = st["preplan"]["noise"]
+    assert noise["identified"] and noise["note"] == "" and noise["frames"] >= 3
+    assert [c["id"] for c in noise["cameras"]] == [c["id"] for c in st["rig"]["cameras"]]
+    for cam in noise["cameras"]:
+        for marker in ("disc", "ring"):  # the simulated ring is in view on its stand
+            m = cam[marker]
+            assert 0 < m["sigma_px"] < 0.5 and m["area_px"] > 10 and m["poses"] >= 3
+        assert cam["ring"]["area_px"] > cam["disc"]["area_px"]  # the ring is the larger
+    # improved takes the ring's noise as its filter's measurement noise
+    tf = st["target_filter"]
+    ring = [cam["ring"]["sigma_px"] for cam in noise["cameras"]]
+    assert tf["noise_source"] == "identified" and tf["noise_note"] == ""
+    assert tf["measurement_noise_px"] == pytest.approx(np.repeat(ring, 2).tolist())
+    assert tf["model"] == "ca" and tf["adapt"] and tf["process_noise_unit"] == "px²/s⁶"
+    assert tf["process_noise_configured"] == improved_config().target_filter.process_noise
+    assert not tf["tracking"]
+    # its process noise is the filter's own, now (it runs on the ring, tracking or not)
+    assert client.post("/api/target", json={"marker": "ring"}).status_code == 200
+    assert client.post("/api/tracking/start").status_code == 200
+    time.sleep(2.0)
+    tf = status(client)["target_filter"]
+    assert tf["tracking"] and tf["process_noise"] > 0
+    # the consistency test moves it within its bounds about the configured one
+    lo, hi = NIS_RANGE
+    configured = tf["process_noise_configured"]
+    assert lo * configured <= tf["process_noise"] <= hi * configured
+    assert client.post("/api/tracking/stop").status_code == 200
+    wait_for(lambda: status(client)["state"] == "idle", 20.0)
+    # the paper's method does not take the identified noise; kinematic has no filter
+    cfg = client.get("/api/config").json()
+    assert client.put("/api/config", json={**cfg, "controller": "paper"}).status_code == 200
+    tf = status(client)["target_filter"]
+    assert tf["noise_source"] == "configured" and "paper's method" in tf["noise_note"]
+    assert client.put("/api/config", json={**cfg, "controller": "kinematic"}).status_code == 200
+    st = status(client)
+    assert st["target_filter"] is None and st["preplan"]["noise"]["identified"]
+
+
+def test_a_preplan_with_a_damaged_noise_model_is_refused_with_the_reason(
+    client: TestClient, data_dir
+) -> None:
+    before = status(client)["preplan"]["name"]
+    for n, (noise, says) in enumerate(
+        (
+            ({"disc": [{"sigma_px": 0.1}], "ring": [None], "frames": 6}, "unreadable noise model"),
+            ([1, 2], "unreadable noise model"),
+            ({"disc": "nonsense", "ring": [], "frames": 6}, "damaged"),  # not objects
+        )
+    ):
+
+        def damage(doc: dict, noise=noise) -> None:
+            doc["noise"] = noise
+
+        name = _saved_variant(client, data_dir, f"bad{n}", damage)
+        r = client.post("/api/preplan/load", json={"name": name})
+        assert r.status_code == 422 and says in r.json()["detail"], r.text
+        assert name in r.json()["detail"]
+    assert status(client)["preplan"]["name"] == before  # the loaded one stays
 
 
 def test_two_clicks_set_a_target_through_the_epipolar_line(client: TestClient) -> None:
