@@ -18,6 +18,8 @@ export const SERIES_COLORS = {
   ref: "rgba(250,204,21,0.7)",
   true: "#4ade80",
   vms: "#fb923c",
+  step: "#e2e8f0",
+  clip: "#f87171",
 };
 
 /** Fixed-capacity ring buffer of rows of numbers (null allowed). */
@@ -112,21 +114,46 @@ const LOG_AXIS = {
 const FLOOR = 1e-3;
 const pos = (v) => (v === null ? null : Math.max(FLOOR, v));
 
+/** a small positive figure that spans decades, to 2 significant digits */
+function fmtSmall(v) {
+  if (v == null || !Number.isFinite(v)) return "—";
+  return v >= 10 ? v.toFixed(0) : v.toPrecision(2);
+}
+
 function fmt(v, d = 2) {
   if (v == null || !Number.isFinite(v)) return "—";
   return d === 2 && Math.abs(v) < 0.1 ? v.toFixed(3) : v.toFixed(d);
 }
 
+/** The steps shown: their median and largest, the clip threshold, the clipped cycles
+ * (null when the window holds no step: a recording made before steps were sent). */
+function stepSummary(dq, clip, clipped, windowS) {
+  const xs = dq.filter((v) => v !== null).sort((a, b) => a - b);
+  if (!xs.length) return null;
+  const lastClip = clip.filter((v) => v !== null).pop();
+  return {
+    median: xs[Math.floor(xs.length / 2)],
+    max: xs[xs.length - 1],
+    clip: lastClip ?? null,
+    clipped: clipped.filter((v) => v !== null).length,
+    n: xs.length,
+    windowS,
+  };
+}
+
 export class LivePlots {
-  constructor({ windowS = 20, capacity = 4096, nCameras = 2 } = {}) {
+  constructor({ windowS = 20, capacity = 4096, nCameras = 2, onSteps = null } = {}) {
     this.windowS = windowS;
+    this.onSteps = onSteps;
     this.nCameras = nCameras;
-    this.ring = new Ring(3 + nCameras, capacity); // t, e per camera, true, vms
+    // t, e per camera, true, vms, the command's step |Δq̇|, the clip threshold, clipped
+    this.ring = new Ring(6 + nCameras, capacity);
     this.dirty = false;
     this.lastT = null;
 
     const epxEl = document.getElementById("plot-epx");
     const emmEl = document.getElementById("plot-emm");
+    const dqEl = document.getElementById("plot-dq");
     const height = 170;
     const xAxis = { ...AXIS, label: "t (s)", labelSize: 16, size: 36 };
     const cursor = { drag: { x: false, y: false }, points: { size: 5 } };
@@ -174,6 +201,41 @@ export class LivePlots {
     );
     autosize(this.emm, emmEl, height);
 
+    // the command's step per cycle: a chattering controller's steps climb towards the
+    // line where the safety filter's acceleration limit clips them (red dots: clipped)
+    this.dq = new uPlot(
+      {
+        ...sizeOf(dqEl, height),
+        cursor,
+        scales: { x: xScale, y: logScale(1e-3, 1) },
+        axes: [xAxis, { ...AXIS, label: "rad/s (log)", labelSize: 16, size: 44, ...LOG_AXIS }],
+        series: [
+          { label: "t", value: (u, v) => fmt(v, 1) },
+          { label: "|Δq̇|", stroke: SERIES_COLORS.step, width: 1.25, spanGaps: false, value: (u, v) => fmtSmall(v) },
+          {
+            label: "limit a_max·T",
+            stroke: SERIES_COLORS.clip,
+            width: 1.25,
+            dash: [6, 4],
+            points: { show: false },
+            value: (u, v) => fmtSmall(v),
+          },
+          {
+            label: "clipped",
+            stroke: SERIES_COLORS.clip,
+            fill: SERIES_COLORS.clip,
+            width: 0,
+            paths: () => null,
+            points: { show: true, size: 6, fill: SERIES_COLORS.clip, stroke: SERIES_COLORS.clip },
+            value: (u, v) => (v == null ? "" : "yes"),
+          },
+        ],
+      },
+      [[], [], [], []],
+      dqEl,
+    );
+    autosize(this.dq, dqEl, height);
+
     setInterval(() => this.flush(), 100);
   }
 
@@ -187,7 +249,11 @@ export class LivePlots {
     const e3 = tel.err_3d_mm || {};
     const num = (v) => (Number.isFinite(v) ? v : null);
     const es = Array.from({ length: this.nCameras }, (_, c) => pos(en(c)));
-    this.ring.push([t, ...es, pos(num(e3.true)), pos(num(e3.vms))]);
+    // the step of the sent command (absent in recordings made before it was sent)
+    const dq = num(tel.dq_rad_s);
+    const clip = num(tel.dq_clip_rad_s);
+    const clipped = tel.accel_limited === true && dq !== null ? pos(dq) : null;
+    this.ring.push([t, ...es, pos(num(e3.true)), pos(num(e3.vms)), dq, clip, clipped]);
     this.dirty = true;
   }
 
@@ -197,7 +263,9 @@ export class LivePlots {
     this.lastT = null;
     this.epx.setData(Array.from({ length: this.nCameras + 2 }, () => []));
     this.emm.setData([[], [], []]);
+    this.dq.setData([[], [], [], []]);
     this.epx.root.parentElement.dataset.points = "0";
+    this.dq.root.parentElement.dataset.points = "0";
   }
 
   flush() {
@@ -208,11 +276,16 @@ export class LivePlots {
     const xMin = last - this.windowS;
     const [t, ...rest] = this.ring.columns(xMin);
     const es = rest.slice(0, this.nCameras);
-    const [tr, vms] = rest.slice(this.nCameras);
+    const [tr, vms, dq, clip, clipped] = rest.slice(this.nCameras);
     const ref = t.map(() => 1);
     this.epx.setData([t, ...es, ref]);
     this.emm.setData([t, tr, vms]);
+    this.dq.setData([t, dq.map(pos), clip, clipped]);
     this.epx.root.parentElement.dataset.points = String(t.length); // samples shown
+    const dqEl = this.dq.root.parentElement;
+    dqEl.dataset.points = String(dq.filter((v) => v !== null).length);
+    dqEl.dataset.clipped = String(clipped.filter((v) => v !== null).length);
+    if (this.onSteps) this.onSteps(stepSummary(dq, clip, clipped, this.windowS));
   }
 }
 

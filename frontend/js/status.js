@@ -143,6 +143,86 @@ function refreshPreplanInfo(pp) {
   info.classList.toggle("warn", !pp.loaded && !pp.running);
 }
 
+/** A small positive figure that spans decades, to 2 significant digits ("—" if none). */
+export function small(v) {
+  if (num(v) === null) return "—";
+  if (v === 0) return "0";
+  return v >= 100 ? v.toFixed(0) : v.toPrecision(2);
+}
+
+const SUPERSCRIPT = { "-": "⁻", 0: "⁰", 1: "¹", 2: "²", 3: "³", 4: "⁴", 5: "⁵", 6: "⁶", 7: "⁷", 8: "⁸", 9: "⁹" };
+
+/** A figure in scientific notation where it needs one: 2.5 × 10⁴. */
+export function sci(v) {
+  if (num(v) === null) return "—";
+  if (v === 0 || (Math.abs(v) >= 0.01 && Math.abs(v) < 1e4)) return v.toPrecision(3);
+  const [m, e] = v.toExponential(1).split("e");
+  return `${m} × 10${String(Number(e)).replace(/./g, (c) => SUPERSCRIPT[c] ?? c)}`;
+}
+
+const esc = (x) =>
+  String(x ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
+
+/** The markers' noise the pre-plan identified, per camera (status.preplan.noise). */
+function refreshNoise(pp) {
+  const el = $("preplan-noise");
+  const noise = pp && pp.loaded && !pp.running ? pp.noise : null;
+  el.hidden = !noise;
+  if (!noise) return;
+  let html;
+  if (!noise.identified) {
+    html = `<div class="noise-head">marker noise not identified <span title="${esc(noise.note)}">(${esc(noise.note || "no held frames")})</span> — the target filter uses the configured noise</div>`;
+  } else {
+    const beta = (m) => (num(m.size_exponent) === null ? "—" : m.size_exponent.toFixed(2).replace("-", "−"));
+    const row = (label, m) =>
+      m
+        ? `<tr><td>${label}</td><td>${small(m.sigma_px)}</td><td>${num(m.area_px) === null ? "—" : m.area_px.toFixed(0)}</td><td title="σ ∝ area^β over the held poses${num(m.size_exponent) === null ? ": too few poses or sizes to fit it" : ""}">${beta(m)}</td><td>${esc(m.poses)}</td></tr>`
+        : `<tr><td>${label}</td><td class="na" colspan="4">not in view during the holds</td></tr>`;
+    const rows = noise.cameras.map(
+      (c) =>
+        row(`<span title="${esc(c.id)}">cam ${esc(c.camera)}</span> disc`, c.disc) +
+        row(`<span title="${esc(c.id)}">cam ${esc(c.camera)}</span> ring`, c.ring),
+    );
+    html =
+      `<div class="noise-head">marker noise, identified from ${esc(noise.frames)} frames held still per pose (σ per image axis)</div>` +
+      `<table><thead><tr><th>marker</th><th>σ px</th><th>area px²</th><th title="σ ∝ area^β">size β</th><th>poses</th></tr></thead>` +
+      `<tbody>${rows.join("")}</tbody></table>`;
+  }
+  if (el.dataset.html !== html) {
+    el.innerHTML = html;
+    el.dataset.html = html;
+  }
+}
+
+/** The CSM controller's target filter (status.target_filter): where its measurement
+ * noise comes from, and its process noise (now, while tracking). */
+function refreshFilter(tf) {
+  const el = $("filter-info");
+  el.hidden = !tf;
+  if (!tf) return;
+  const sig = Array.isArray(tf.measurement_noise_px) ? tf.measurement_noise_px : [];
+  const perCam = [];
+  for (let c = 0; 2 * c + 1 < sig.length; c++) {
+    const [u, v] = [sig[2 * c], sig[2 * c + 1]];
+    perCam.push(Math.abs(u - v) < 1e-12 ? small(u) : `${small(u)}/${small(v)}`);
+  }
+  const same = perCam.every((x) => x === perCam[0]);
+  const sigma = same && perCam.length ? `σ ${perCam[0]} px` : `σ ${perCam.join(" / ")} px per camera`;
+  const source =
+    tf.noise_source === "identified"
+      ? `identified (the ring's, ${sigma})`
+      : `configured (${sigma}${tf.noise_note ? `: ${tf.noise_note}` : ""})`;
+  const unit = tf.process_noise_unit || "";
+  // the filter runs whenever the controller steps (tracking or not): its value now
+  const ratio = num(tf.process_noise_configured) ? tf.process_noise / tf.process_noise_configured : null;
+  const how = tf.adapt
+    ? ` (× ${ratio === null ? "?" : sci(ratio)} of the configured ${sci(tf.process_noise_configured)}, moved by the consistency test of its innovations)`
+    : " (fixed)";
+  const process = `process noise now ${sci(tf.process_noise)} ${unit}${how}`;
+  el.textContent = `Target filter (${tf.model}${tf.tracking ? ", tracking" : ""}): measurement noise ${source} · ${process}`;
+  el.dataset.source = tf.noise_source;
+}
+
 // ---------------------------------------------------------------- viser
 
 function setViser(viser) {
@@ -194,6 +274,23 @@ function refreshBanner() {
     ui.statusOk === false ? "Disconnected from the server — reconnecting…" : `Disconnected (${down.join(", ")}) — reconnecting…`;
 }
 
+// ---------------------------------------------------------------- the command's steps
+
+/** The Motion panel's line on the sent command's steps over the plots' window (from
+ * LivePlots: {median, max, clip, clipped, n}; null without any). */
+function setSteps(sum) {
+  const el = $("dq-info");
+  el.hidden = !sum;
+  if (!sum) return;
+  const clip = num(sum.clip) === null ? "" : ` · limit ${small(sum.clip)} rad/s a cycle (a_max · T)`;
+  const text =
+    `Command step |Δq̇| over ${Math.round(sum.windowS)} s: median ${small(sum.median)}, max ${small(sum.max)} rad/s${clip}` +
+    ` · ${sum.clipped} cycle${sum.clipped === 1 ? "" : "s"} clipped`;
+  if (el.textContent !== text) el.textContent = text;
+  el.classList.toggle("chatter", sum.clipped > 0);
+  el.dataset.clipped = String(sum.clipped);
+}
+
 // ---------------------------------------------------------------- cameras
 
 const sockets = [];
@@ -208,7 +305,7 @@ function ensureCameras(rigCameras) {
     createCameraPanel(container, i, info);
     return new CameraView(i, { onClick: onCameraClick });
   });
-  ui.plots = new LivePlots({ windowS: 20, nCameras: ui.cams.length });
+  ui.plots = new LivePlots({ windowS: 20, nCameras: ui.cams.length, onSteps: setSteps });
   for (const cam of ui.cams) {
     sockets.push(
       new ReconnectingSocket(`/ws/camera/${cam.index}`, {
@@ -273,6 +370,8 @@ function onStatus(st, sentLease) {
     if (ui.trials) ui.trials.setRunning(st.trial);
   }
   refreshPreplanInfo(st.preplan);
+  refreshNoise(st.preplan);
+  refreshFilter(st.target_filter);
   if (st.target && st.target.pending) ui.pendingOptimistic = null;
   refreshTargetOverlays();
   if (!ui.configDirty && st.config) fillConfig(st.config);

@@ -97,6 +97,35 @@ export function paperCell(trial, paper) {
   }
 }
 
+/** A small figure that spans decades (rad/s steps), to 2 significant digits. */
+const sig2 = (v) => (num(v) === null ? "—" : v === 0 ? "0" : v >= 100 ? v.toFixed(0) : v.toPrecision(2));
+
+/** The sent command's smoothness cells of a trial: mean and p99 |Δq̇| and the cycles the
+ * safety filter clipped, each {text, title} ("—" for trials recorded before these). */
+export function smoothCells(trial) {
+  const m = trial.metrics || {};
+  const none = "not recorded for this trial (recorded before the console scored the command's smoothness)";
+  const clipped = num(m.filter_clipped_cycles);
+  const share = num(m.filter_clipped_share);
+  return {
+    mean: {
+      text: sig2(m.dq_mean_rad_s),
+      title: num(m.dq_mean_rad_s) === null ? none : "mean |Δq̇| of the command sent, per cycle, over joints and the scored cycles, rad/s",
+    },
+    p99: {
+      text: sig2(m.dq_p99_rad_s),
+      title: num(m.dq_p99_rad_s) === null ? none : `99th percentile of |Δq̇|, rad/s (largest ${sig2(m.dq_max_rad_s)})`,
+    },
+    clipped: {
+      text: clipped === null ? "—" : String(Math.round(clipped)),
+      title:
+        clipped === null
+          ? none
+          : `scored cycles whose command the safety filter's acceleration limit clipped${share === null ? "" : ` (${(100 * share).toFixed(1)} %)`}`,
+    },
+  };
+}
+
 function paramsText(trial) {
   const p = trial.params || {};
   switch (trial.protocol) {
@@ -130,6 +159,20 @@ function createdText(c) {
   const sameDay = d.toDateString() === today.toDateString();
   const time = d.toLocaleTimeString([], { hour: "2-digit", minute: "2-digit", second: "2-digit" });
   return sameDay ? time : `${d.toLocaleDateString([], { month: "short", day: "numeric" })} ${time}`;
+}
+
+/** The detail line's smoothness part: the command's steps, its implied acceleration, and
+ * the cycles clipped (by the safety filter; over the limit in what was sent). */
+function smoothText(m) {
+  if (num(m.dq_mean_rad_s) === null) return "";
+  const share = num(m.filter_clipped_share);
+  const stop = num(m.stop_step_rad_s) === null ? "" : `, the hand's stop ${sig2(m.stop_step_rad_s)}`;
+  return (
+    `<br>command step |Δq̇| mean <b>${sig2(m.dq_mean_rad_s)}</b> / p99 <b>${sig2(m.dq_p99_rad_s)}</b> / max ${sig2(m.dq_max_rad_s)} rad/s${stop}` +
+    ` · RMS q̈ ${sig2(m.qddot_rms_rad_s2)} rad/s²` +
+    ` · clipped by the safety filter <b>${num(m.filter_clipped_cycles) ?? "—"}</b> cycles${share === null ? "" : ` (${(100 * share).toFixed(1)} %)`}` +
+    ` · sent over the limit ${num(m.sent_over_limit_cycles) ?? "—"} <span class="muted">(scored cycles)</span>`
+  );
 }
 
 export class Trials {
@@ -279,12 +322,13 @@ export class Trials {
 
   render() {
     if (!this.trials.length) {
-      this.tbody.innerHTML = `<tr class="empty"><td colspan="8">No trials yet${isMonitor() ? "." : " — run one with the form above."}</td></tr>`;
+      this.tbody.innerHTML = `<tr class="empty"><td colspan="11">No trials yet${isMonitor() ? "." : " — run one with the form above."}</td></tr>`;
       return;
     }
     const rows = this.trials.map((t) => {
       const ours = ourMetric(t);
       const pub = paperCell(t, this.paper);
+      const sm = smoothCells(t);
       const running = t.status === "running";
       const del =
         hasControl() && !running
@@ -302,7 +346,10 @@ export class Trials {
         <td><span class="pill pill-${esc(t.status)}">${esc(t.status)}</span></td>
         <td class="num" title="${esc(ours.title)}">${esc(ours.text)}</td>
         <td class="num paper" title="${esc(pub.title)}">${esc(pub.text)}</td>
-        <td class="actions nowrap"><a href="/api/trials/${encodeURIComponent(t.id)}.csv" download="trial-${esc(t.id)}.csv" data-action="csv" title="download every recorded cycle as CSV">CSV</a><a href="/api/trials/${encodeURIComponent(t.id)}.json" download="trial-${esc(t.id)}.json" data-action="meta" title="download the CSV's metadata: controller, configuration, protocol, seed, rig, column units">JSON</a>${mcap}${del}</td>
+        <td class="num" data-col="dq-mean" title="${esc(sm.mean.title)}">${esc(sm.mean.text)}</td>
+        <td class="num" data-col="dq-p99" title="${esc(sm.p99.title)}">${esc(sm.p99.text)}</td>
+        <td class="num${num(t.metrics && t.metrics.filter_clipped_cycles) ? " clipped" : ""}" data-col="clipped" title="${esc(sm.clipped.title)}">${esc(sm.clipped.text)}</td>
+        <td class="actions"><a href="/api/trials/${encodeURIComponent(t.id)}.csv" download="trial-${esc(t.id)}.csv" data-action="csv" title="download every recorded cycle as CSV">CSV</a><a href="/api/trials/${encodeURIComponent(t.id)}.json" download="trial-${esc(t.id)}.json" data-action="meta" title="download the CSV's metadata: controller, configuration, protocol, seed, rig, column units">JSON</a>${mcap}${del}</td>
       </tr>`;
     });
     this.tbody.innerHTML = rows.join("");
@@ -366,7 +413,8 @@ export class Trials {
       this.detailMeta.innerHTML =
         `${esc(t.status)} · ${num(t.n_samples) ?? "?"} cycles · ${num(t.duration_s) !== null ? t.duration_s.toFixed(1) : "?"} s` +
         ` · ours <b>${esc(ours.text)}</b> mm <span class="muted">(${esc(ours.title)})</span>` +
-        ` · paper <b>${esc(pub.text)}</b>${pub.text !== "—" ? " mm" : ""} <span class="muted">(${esc(pub.title)})</span>`;
+        ` · paper <b>${esc(pub.text)}</b>${pub.text !== "—" ? " mm" : ""} <span class="muted">(${esc(pub.title)})</span>` +
+        smoothText(t.metrics || {});
       if (t.series && Array.isArray(t.series.t) && t.series.t.length) this.plot.show(t.series);
       else this.plot.clear(t.status === "running" ? "Recording… the series appears when the trial finishes." : "This trial has no recorded series.");
     } catch (err) {

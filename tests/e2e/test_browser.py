@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import socket
 import threading
@@ -156,6 +157,26 @@ def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
         )
         info = page.text_content("#preplan-info") or ""
         assert "planner limits" in info and "rad/s²" in info, info
+        # beside it the markers' noise per camera, and the filter that takes the ring's
+        page.wait_for_function(
+            "() => !document.querySelector('#preplan-noise').hidden", timeout=10_000
+        )
+        noise = page.text_content("#preplan-noise") or ""
+        assert "marker noise, identified from" in noise, noise
+        for label in ("cam 0 disc", "cam 0 ring", "cam 1 disc", "cam 1 ring", "σ px", "size β"):
+            assert label in noise, (label, noise)
+        # the filter takes the ring's noise only where every camera saw it held still (the
+        # console takes the target out of the workspace during its pre-plan)
+        filt = page.text_content("#filter-info") or ""
+        assert "process noise" in filt and "px²/s⁶" in filt, filt
+        noise_model = app.state.runtime.samples.noise
+        assert noise_model is not None and len(noise_model.disc) == 2
+        if any(ring is None for ring in noise_model.ring):
+            assert "not in view during the holds" in noise, noise
+            assert "measurement noise configured" in filt and "no held frame of camera" in filt
+        else:
+            assert "measurement noise identified (the ring's" in filt, filt
+        page.locator("#preplan-noise").screenshot(path=str(shots / "2c-preplan-noise.png"))
         runtime = app.state.runtime
         # (a busy machine makes the real-time loop skip a few poses; the fit needs ≥ 6)
         assert runtime.samples is not None and len(runtime.samples.X) >= 20
@@ -188,6 +209,52 @@ def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
         )
         page.wait_for_timeout(1500)
         page.screenshot(path=str(shots / "4-tracking.png"))
+        # the command's steps: plotted against the clip line, summed up in the Motion panel
+        assert int(page.get_attribute("#plot-dq", "data-points") or "0") > 20
+        steps = page.text_content("#dq-info") or ""
+        assert re.fullmatch(r"Command step \|Δq̇\| over 20 s: .* · \d+ cycles? clipped", steps), (
+            steps
+        )
+        filt = page.text_content("#filter-info") or ""
+        assert "process noise now" in filt, filt  # the filter's own, while it tracks
+
+        # a short trial on the current target: its row gives the command's smoothness
+        page.click("#track-stop")
+        page.wait_for_function(
+            "() => document.querySelector('#state').dataset.state === 'idle'", timeout=20_000
+        )
+        page.select_option("#trial-form select[name=protocol]", "current")
+        page.fill("#trial-form input[name=duration_s]", "2")
+        page.click("#trial-run")
+        row = "#trial-table tbody tr[data-id]"
+        page.wait_for_function(
+            f"() => document.querySelector('{row} .pill')?.textContent === 'complete'",
+            timeout=30_000,
+        )
+        heads = {
+            col: page.text_content(f"#trial-table thead th[data-col={col}]") or ""
+            for col in ("dq-mean", "dq-p99", "clipped")
+        }
+        assert heads == {
+            "dq-mean": "|Δq̇| meanrad/s",
+            "dq-p99": "p99rad/s",
+            "clipped": "clippedcycles",
+        }
+        cells = {
+            col: page.text_content(f"{row} td[data-col={col}]") or ""
+            for col in ("dq-mean", "dq-p99", "clipped")
+        }
+        assert float(cells["dq-mean"]) <= float(cells["dq-p99"]), cells
+        assert cells["clipped"].isdigit(), cells
+        trial = app.state.runtime.store.list_trials()[0]
+        assert int(cells["clipped"]) == trial["metrics"]["filter_clipped_cycles"]
+        page.click(row)
+        page.wait_for_function(
+            "() => document.querySelector('#trial-detail-meta').textContent"
+            ".includes('clipped by the safety filter')",
+            timeout=10_000,
+        )
+        page.screenshot(path=str(shots / "4b-trial-row.png"))
 
         # stop: decelerate, then disabled
         page.click("#stop-btn")

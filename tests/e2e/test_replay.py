@@ -93,6 +93,9 @@ def test_a_replay_is_scrubbed_in_the_browser(replay_url: str, shots: Path) -> No
         # the plots hold the recording up to the cursor: ≈ two thirds of its cycles
         plot = page.locator("#plot-epx")
         _wait(lambda: int(plot.get_attribute("data-points") or 0) >= n // 2, "the plots")
+        # the command's steps are in the recorded telemetry too
+        steps = page.locator("#plot-dq")
+        _wait(lambda: int(steps.get_attribute("data-points") or 0) >= n // 2, "the steps' plot")
         page.screenshot(path=str(shots / "replay-2-scrubbed.png"))
 
         # back to the start: an earlier frame, fewer samples in the plots
