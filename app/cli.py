@@ -99,7 +99,8 @@ def _draw_rigs(args: argparse.Namespace) -> int:
                 f"{full[0]:g}–{full[1]:g}; got {text!r}"
             )
             continue
-        ranges = dataclasses.replace(ranges, **{field_name: (lo, hi)})
+        changes: dict[str, Any] = {field_name: (lo, hi)}
+        ranges = dataclasses.replace(ranges, **changes)
     if problem is None and args.count < 1:
         problem = f"--count must be at least 1; got {args.count}"
     elif problem is None and out.exists() and not out.is_dir():

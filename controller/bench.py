@@ -342,9 +342,12 @@ def _smoothness(results: Sequence[TrialResult]) -> dict[str, dict[str, float]]:
         s = r.spec
         if s.gain_key not in own[s.protocol] or not s.kalman:
             continue
-        name = {"static": "static", "conveyor": f"conveyor {s.speed:g}"}.get(
-            s.protocol, f"freehand {s.path}"
-        )
+        if s.protocol == "static":
+            name = "static"
+        elif s.protocol == "conveyor":
+            name = f"conveyor {s.speed:g}"
+        else:
+            name = f"freehand {s.path}"
         cells[name].append(r)
     out: dict[str, dict[str, float]] = {}
     for name, trials in sorted(cells.items()):

@@ -325,6 +325,7 @@ class CSMController:
         )
         self._planner = InterceptPlanner(landing) if config.planner else None
         self._engaged = False  # the planner had a share of the last command
+        self._last_gap: FloatArray | None = None  # last cycle's v − x_servo, mm/s
         self._encoders: deque[tuple[float, FloatArray]] = deque(maxlen=8)
         self._schedule: deque[tuple[float, FloatArray]] = deque(maxlen=8)
         self._omega = np.zeros(3)  # the servo model's joint speeds at _t_model
@@ -625,7 +626,17 @@ class CSMController:
         once the predicted error has closed."""
         lo, hi = self.config.blend_mm
         v_ee = np.linalg.solve(inverse_jacobian(theta_c, p_c, self.geom), omega_c)
-        mismatch = float(np.linalg.norm(v_ee - x_servo)) * (self.loop.tau_s + 1.0 / self.k)
+        gap = v_ee - x_servo
+        # the mismatch that persists from the last cycle (its component along the last
+        # one): an approach's deceleration keeps its direction, a plan's own chatter
+        # reverses it every cycle and keeps no plan engaged
+        last_gap, self._last_gap = self._last_gap, gap
+        persistent = (
+            gap
+            if last_gap is None
+            else last_gap * max(0.0, float(gap @ last_gap) / max(float(last_gap @ last_gap), 1e-12))
+        )
+        mismatch = float(np.linalg.norm(persistent)) * (self.loop.tau_s + 1.0 / self.k)
         distance = float(np.linalg.norm(x_err))
         if self._engaged or distance > lo:
             distance = max(distance, mismatch)

@@ -169,7 +169,7 @@ def _noise_from(doc: object, path: str | Path) -> NoiseModel | None:
     try:
         assert isinstance(doc, dict)
         return NoiseModel.from_dict(doc)
-    except (AssertionError, KeyError, TypeError, ValueError):
+    except (AssertionError, AttributeError, KeyError, TypeError, ValueError):
         raise ValueError(f"pre-plan {path} has an unreadable noise model") from None
 
 

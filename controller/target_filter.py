@@ -655,6 +655,10 @@ class TargetVelocityFilter:
             if lags:
                 verdict = 1
             self._restart_windows()
+        if verdict < 0 and self.config.motion_test and self._moving < 0.5:
+            # a still target: its velocity is not fed forward, and a band narrowed on
+            # it would be slow to open when it starts to move
+            verdict = 0
         if verdict == 0:
             return
         self._restart_windows()

@@ -378,7 +378,8 @@ class Runtime(LoopHost):
             period_s=self.period_s,
             max_joint_speed=self.setup.safety.max_joint_speed,
         )
-        self._show_target(False)  # the target is taken out of the workspace
+        # the target stays on its stand, still and in view (the world is idle): the
+        # pre-plan's held frames identify its noise (controller.noise)
         return len(grid)
 
     def cancel_preplan(self) -> None:
