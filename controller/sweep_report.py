@@ -254,6 +254,8 @@ def _tables(rows: Sequence[dict[str, Any]], cells: Sequence[CellStats]) -> list[
             ]
         lines.append("")
     lines += _matrix_table(cells)
+    lines += _smoothness_table(cells)
+    lines += _ablation_table(cells)
     lines += _variant_check(cells)
     lines += _ratio_tables(cells)
     lines += _gain_tables(cells)
@@ -384,6 +386,101 @@ def _variant_check(cells: Sequence[CellStats]) -> list[str]:
                 ),
                 "",
             ]
+    return lines
+
+
+def _smoothness_table(cells: Sequence[CellStats]) -> list[str]:
+    """Per protocol, each controller variant's worst cell of mean |Δq̇| and how many of
+    its cells miss the protocol's target (SMOOTHNESS_TARGET)."""
+    have = [c for c in cells if math.isfinite(c.smoothness_worst)]
+    if not have:
+        return []
+    variants = list(dict.fromkeys(c.variant for c in have))
+    lines = [
+        "## The command's smoothness — worst seed's mean |Δq̇| per cycle, rad/s",
+        "",
+        "Per protocol and controller variant: the worst cell (its rig and cell) and how "
+        "many cells miss the protocol's target (conveyor 0.03, freehand and static 0.05 "
+        "rad/s per 48 ms cycle; docs/bench.md).",
+        "",
+        "| protocol | " + " | ".join(variants) + " |",
+        "|---|" + "---|" * len(variants),
+    ]
+    for protocol in ("static", "conveyor", "freehand"):
+        row = []
+        for v in variants:
+            mine = [c for c in have if c.variant == v and c.protocol == protocol]
+            if not mine:
+                row.append("—")
+                continue
+            worst = max(mine, key=lambda c: c.smoothness_worst)
+            target = SMOOTHNESS_TARGET[protocol]
+            missed = sum(c.smoothness_worst > target for c in mine)
+            row.append(
+                f"{worst.smoothness_worst:.3f} ({worst.rig}, {worst.cell}); "
+                f"{missed}/{len(mine)} over"
+            )
+        lines.append(f"| {protocol} | " + " | ".join(row) + " |")
+    lines.append("")
+    return lines
+
+
+def _ablation_table(cells: Sequence[CellStats]) -> list[str]:
+    """improved with one part switched off (a variant of base "improved" other than the
+    main one) against improved, cell by cell on each rig: the geometric mean of the
+    error's and of the mean |Δq̇|'s ratios, and the cells where switching it off is
+    better or worse by more than 10 % (and 0.02 mm)."""
+    main = _main_variant(cells, "improved")
+    if main is None:
+        return []
+    by = {(c.rig, c.protocol, c.cell, c.variant): c for c in cells}
+    others = list(
+        dict.fromkeys(c.variant for c in cells if c.base == "improved" and c.variant != main)
+    )
+    if not others:
+        return []
+    lines = [
+        f"## Every part's place — {main} with one part switched off, against {main}",
+        "",
+        "Cell by cell on every rig: the geometric mean of the ratio of the errors and of "
+        "the mean |Δq̇| (below 1: better without the part), and the cells where switching "
+        "the part off changes the error by more than 10 % and 0.02 mm (the largest "
+        "improvement named).",
+        "",
+        "| switched off | error × | mean \\|Δq̇\\| × | cells better without | cells worse "
+        "without | largest improvement without |",
+        "|---|---|---|---|---|---|",
+    ]
+    for v in others:
+        pairs = [
+            (c, by[(c.rig, c.protocol, c.cell, main)])
+            for c in cells
+            if c.variant == v and (c.rig, c.protocol, c.cell, main) in by
+        ]
+        pairs = [(o, m) for o, m in pairs if math.isfinite(o.mean) and math.isfinite(m.mean)]
+        if not pairs:
+            continue
+        err = [math.log(max(o.mean, 1e-3) / max(m.mean, 1e-3)) for o, m in pairs]
+        dq = [
+            math.log(max(o.smoothness_worst, 1e-4) / max(m.smoothness_worst, 1e-4))
+            for o, m in pairs
+            if math.isfinite(o.smoothness_worst) and math.isfinite(m.smoothness_worst)
+        ]
+        better = [(o, m) for o, m in pairs if o.mean < 0.9 * m.mean and m.mean - o.mean > 0.02]
+        worse = [(o, m) for o, m in pairs if o.mean > 1.1 * m.mean and o.mean - m.mean > 0.02]
+        top = max(better, key=lambda om: om[1].mean - om[0].mean, default=None)
+        lines.append(
+            f"| {v} | {math.exp(float(np.mean(err))):.2f} | "
+            + (f"{math.exp(float(np.mean(dq))):.2f}" if dq else "—")
+            + f" | {len(better)} | {len(worse)} | "
+            + (
+                f"{top[0].rig}, {top[0].cell}: {top[1].mean:.2f} → {top[0].mean:.2f} mm"
+                if top
+                else "—"
+            )
+            + " |"
+        )
+    lines.append("")
     return lines
 
 

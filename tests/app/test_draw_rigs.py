@@ -48,3 +48,21 @@ def test_a_sweeps_drawn_rigs_are_the_ones_draw_rigs_writes(tmp_path: Path) -> No
     for rig in plan.rigs:
         _, _, overrides = load_rig_file(out / f"{rig.label}.toml").world_overrides()
         assert rig.config == with_overrides(profile_config("paper"), overrides)
+
+
+def test_draw_rigs_narrows_the_read_noise_and_focal_ranges(tmp_path, capsys):
+    import tomllib
+
+    out = tmp_path / "noisy"
+    args = ["draw-rigs", "--seed", "3", "--count", "4", "--out", str(out)]
+    assert main([*args, "--read-noise", "3,5", "--focal-px", "1200,1400"]) == 0
+    for path in sorted(out.glob("drawn-*.toml")):
+        sim = tomllib.loads(path.read_text())["sim"]
+        assert 3.0 <= sim["render"]["read_noise"] <= 5.0
+        assert 1200.0 <= sim["focal_px"] <= 1400.0
+        assert "--read-noise 3,5 --focal-px 1200,1400" in path.read_text().splitlines()[0]
+    capsys.readouterr()
+    for bad in (["--read-noise", "0.5,3"], ["--focal-px", "1400,1300"], ["--read-noise", "x"]):
+        assert main([*args[:-1], str(tmp_path / "bad"), *bad]) == 2
+        assert "--" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()  # bad input writes nothing
