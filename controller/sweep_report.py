@@ -658,7 +658,14 @@ def _robustness(cells: Sequence[CellStats], out: Path) -> list[Path]:
     """The matrix's two heatmaps, variant (rig × controller variant) × cell: the worst
     error over the seeds relative to the best variant in that cell (robustness.png),
     and the worst seed's mean |Δq̇| per cycle against the protocol's smoothness target
-    (smoothness.png)."""
+    (smoothness.png). With several variants of a controller (an ablation), the maps
+    show each controller's main one (:func:`_main_variant`): one row per rig and
+    controller stays readable, the ablation's table has the rest."""
+    mains = {b: _main_variant(cells, b) for b in {c.base for c in cells}}
+    if any(len({c.variant for c in cells if c.base == b}) > 1 for b in mains) and all(
+        mains.values()
+    ):
+        cells = [c for c in cells if c.variant == mains[c.base]]
     paths = []
     error = _matrix_figure(
         cells,
