@@ -358,6 +358,7 @@ class CSMController:
         self._active = True
         self.state = LoopState.APPROACHING
         self._z = np.zeros(3)
+        self._engaged, self._last_gap = False, None
 
     def stop(self) -> None:
         self._active = False
@@ -621,9 +622,14 @@ class CSMController:
         servo alone would have to take out at once, through the drives' lag and
         acceleration limit — an overshoot. The mismatch goes on for about the servo lag
         τ before the joints answer, then decays with the servo's own time constant 1/k:
-        an overshoot of |v − x_servo|·(τ + 1/k). The blend's distance is the larger of
-        that and |x_err|, so the planner keeps the deceleration of a fast approach even
-        once the predicted error has closed."""
+        an overshoot of |v − x_servo|·(τ + 1/k). While a plan has a share of the
+        command, the blend's distance is the larger of that and |x_err|, so the planner
+        keeps the deceleration of a fast approach even once the predicted error has
+        closed; from pure servoing only an error beyond the blend's lower bound starts a
+        plan (a noisy feed-forward's mismatch started them on its own). Only the part of
+        the mismatch that persists from the last cycle counts: a plan's own chatter
+        reverses it every cycle (ruckig and the landing traded 1.3 rad/s steps on
+        oblique-cameras, and the mismatch they made kept them engaged)."""
         lo, hi = self.config.blend_mm
         v_ee = np.linalg.solve(inverse_jacobian(theta_c, p_c, self.geom), omega_c)
         gap = v_ee - x_servo
