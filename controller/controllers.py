@@ -1,14 +1,15 @@
-"""The controllers the loop runs: the velocity CSM controller (paper §4) in the paper's
-and our configurations, and the robot's original kinematic control (the baseline).
+"""The velocity CSM controller the loop runs (paper §4), in the paper's and our
+configurations; the robot's original kinematic control, the baseline, is
+:mod:`controller.kinematic`.
 
-Both take one :class:`controller.hardware.Observation` per cycle and return a
+Both take one :class:`controller.rig.Observation` per cycle and return a
 :class:`controller.cycle.CycleResult`; the marker tracking they share lives in
 :mod:`controller.tracking`, the law in :mod:`controller.control_law`, the loop model and
 gains in :mod:`controller.identification` and :mod:`controller.gains`.
 
-Length: about 610 lines, the two controllers of one cycle interface, each one state
-machine over its tracking, law and plan; what they share already lives in the modules
-above.
+Length: about 680 lines, one state machine over its tracking, law, predictor and plan;
+its configuration's switches are documented where they are defined, and what it shares
+with the baseline already lives in the modules above.
 """
 
 from __future__ import annotations
@@ -22,10 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.camera_space import (
     ViewParameterEstimator,
-    csm_jacobian,
-    pinv_solve,
     project_views,
-    triangulate,
 )
 from controller.control_law import ControlLawConfig, compute_joint_velocity, saturate
 from controller.cycle import CyclePlan, CycleResult, LoopState
@@ -42,7 +40,6 @@ from controller.kinematics import (
     DeltaGeometry,
     forward_kinematics,
     inverse_jacobian,
-    inverse_kinematics,
 )
 from controller.prediction import advance_joints, command_at
 from controller.preplan import PreplanSamples
@@ -55,7 +52,6 @@ from controller.vision import DetectorConfig, FrameDetections
 __all__ = [
     "CSMController",
     "ControllerConfig",
-    "KinematicController",
     "improved_config",
     "paper_config",
 ]
@@ -682,108 +678,4 @@ class CSMController:
             meeting_mm=plan.meeting_mm,
             landing=plan.landing,
             weight=weight,
-        )
-
-
-class KinematicController:
-    """The robot's original control (the paper's baseline): triangulate the target with
-    the globally fitted view parameters (docs/math.md §6), take the nominal IK and servo the
-    encoders onto it — no visual feedback on the end-effector.
-
-    Args:
-        joint_gain: joint-space proportional gain, 1/s.
-        max_joint_speed: the rig's drive speed limit (:class:`DriveLimits`), rad/s.
-    """
-
-    def __init__(
-        self,
-        geom: DeltaGeometry,
-        preplan: PreplanSamples,
-        *,
-        max_joint_speed: float,
-        joint_gain: float = 4.0,
-        target_filter: TargetFilterConfig | None = None,
-        detector: DetectorConfig | None = None,
-    ) -> None:
-        self.geom = geom
-        self.n_cams = preplan.n_cameras
-        self.estimators = [
-            ViewParameterEstimator(preplan.X, preplan.uv[c]) for c in range(self.n_cams)
-        ]
-        # the baseline servos onto the filter's estimate of the target, with the same
-        # coasting and motion rules as the CSM controllers
-        rules = ControllerConfig()
-        self.tracker = MarkerTracker(
-            self.n_cams,
-            detector or DetectorConfig(),
-            target_filter or TargetFilterConfig(),
-            coast_s=rules.target_coast_s,
-            filtered_target=True,
-        )
-        self.moving_threshold_px_s = rules.moving_threshold_px_s
-        self.joint_gain = joint_gain
-        self.max_joint_speed = max_joint_speed
-        self.state = LoopState.IDLE
-        self._active = False
-
-    def start(self) -> None:
-        self._active = True
-
-    def stop(self) -> None:
-        self._active = False
-
-    def track_marker(self) -> None:
-        self.tracker.track_marker()
-
-    def set_target_pixels(self, s_star: ArrayLike) -> None:
-        """Move to the point triangulated from fixed image points s* (shape (2N,), px)."""
-        self.tracker.set_target_pixels(s_star)
-
-    def step(self, obs: Observation) -> CycleResult:
-        t_start, cpu_start = time.perf_counter(), time.thread_time()
-        theta = np.asarray(obs.encoders, dtype=np.float64)
-        t_frame = float(np.mean(obs.frame_times))
-        # the disc is only watched (for the vision measuring system), never servoed on
-        detect_start = time.thread_time()
-        dets = self.tracker.detect(obs.frames, t_frame)
-        detect_cpu = time.thread_time() - detect_start
-        tracked = self.tracker.target(dets, t_frame)
-        target = None if tracked is None else (tracked.position, tracked.velocity)
-        q_dot, state, message = np.zeros(3), LoopState.LOST, "target not visible"
-        s_star = s_star_dot = None
-        Ps = None
-        if not self._active:
-            state, message = LoopState.IDLE, "not started"
-        elif target is not None:
-            s_star, s_star_dot = target
-            # one global calibration of the cameras (no local weighting): the kinematic
-            # baseline trusts the nominal model, not the camera-space neighbourhood
-            Ps = tuple(e.global_P for e in self.estimators)
-            try:
-                x_star = triangulate(Ps, s_star.reshape(self.n_cams, 2))
-                x_star_dot = pinv_solve(csm_jacobian(Ps, x_star, "exact"), s_star_dot)
-                theta_goal = inverse_kinematics(x_star, self.geom)
-                ff = inverse_jacobian(theta_goal, x_star, self.geom) @ x_star_dot
-                q_dot, _ = saturate(
-                    self.joint_gain * (theta_goal - theta) + ff, self.max_joint_speed
-                )
-                moving = float(np.abs(s_star_dot).max()) > self.moving_threshold_px_s
-                state = LoopState.TRACKING if moving else LoopState.APPROACHING
-                message = "moving to the triangulated target"
-            except ValueError as exc:
-                q_dot, state, message = np.zeros(3), LoopState.FAULT, str(exc)
-        self.state = state
-        return CycleResult(
-            t=obs.t,
-            state=state,
-            q_dot=q_dot,
-            theta=theta,
-            detections=dets,
-            compute_s=time.perf_counter() - t_start,
-            cpu_s=time.thread_time() - cpu_start,
-            detect_cpu_s=detect_cpu,
-            message=message,
-            s_star=s_star,
-            s_star_dot=s_star_dot,
-            Ps=Ps,
         )

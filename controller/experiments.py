@@ -20,9 +20,9 @@ from controller.clocks import VirtualClock
 from controller.controllers import (
     ControllerConfig,
     CSMController,
-    KinematicController,
 )
 from controller.cycle import CycleResult, LoopState
+from controller.kinematic import KinematicController
 from controller.kinematics import DeltaGeometry, as_point
 from controller.limits import DriveLimits
 from controller.loop import run_loop

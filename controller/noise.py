@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.stats import chi2
 
 __all__ = ["MarkerNoise", "NoiseModel", "identify_noise", "pooled_noise"]
 
@@ -54,8 +55,6 @@ def pooled_noise(uv: ArrayLike) -> tuple[float, FloatArray]:
         return math.nan, per_pose
     # the median is robust to a pose where the other marker crossed this one; a median
     # of χ²_k/k variances sits below their mean by the χ²'s median-to-mean ratio (W2)
-    from scipy.stats import chi2
-
     k = float(np.median(dof[ok]))
     median_ratio = float(chi2.median(k)) / k
     sigma = math.sqrt(float(np.median(per_pose[ok] ** 2)) / median_ratio)

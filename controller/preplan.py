@@ -346,14 +346,13 @@ class PreplanRunner:
             self._move_left -= 1
             q_dot = self._move
         elif self._hold or (near and still):
-            if self._hold or self._sample(theta, dets):
+            if not self._hold and not (self._sample(theta, dets) and self._holding_here()):
+                self._next_pose()  # sampled (or skipped, not seen): no hold here
+            else:
                 self._hold.append(_held(dets))
-            if len(self._hold) >= self.noise_frames or not self._holding_here():
                 if len(self._hold) >= self.noise_frames:
                     self._holds.append(np.stack(self._hold))
-                self._hold = []
-                self.index += 1
-                self._cycles_here = 0
+                    self._next_pose()
         elif self._cycles_here > self.max_cycles_per_pose:
             self.skipped += 1
             self.index += 1
@@ -378,6 +377,11 @@ class PreplanRunner:
             return True
         self.skipped += 1
         return False
+
+    def _next_pose(self) -> None:
+        self._hold = []
+        self.index += 1
+        self._cycles_here = 0
 
     def _holding_here(self) -> bool:
         """This pose is one where the robot holds still for the noise's frames."""

@@ -17,19 +17,41 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Literal
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import expm
-from scipy.special import fdtrc
-from scipy.stats import chi2
 
+from controller.track_tests import (
+    NIS_FAST,
+    NIS_RANGE,
+    NIS_STEP,
+    NIS_WINDOW,
+    STILL_MIN_FRAMES,
+    STILL_WINDOW,
+    lag_test,
+    motion_weight,
+    nis_test,
+)
+from controller.tremor import (
+    TREMOR_EVERY,
+    TREMOR_PEAK_RATIO,
+    TREMOR_WINDOW,
+    tremor_amplitude,
+    tremor_frequency,
+    tremor_model,
+)
 from controller.validation import require_numbers
 
+# the filter's own names, and its tests and tremor model (controller.track_tests,
+# controller.tremor), which it is read with
 __all__ = [
+    "NIS_FAST",
+    "NIS_RANGE",
+    "NIS_WINDOW",
+    "STILL_MIN_FRAMES",
+    "TREMOR_PEAK_RATIO",
     "TargetEstimate",
     "TargetFilterConfig",
     "TargetVelocityFilter",
@@ -198,211 +220,6 @@ def _transition(dim_x: int, dt: float) -> FloatArray:
     return np.array(
         [[1.0, dt, h2, h3], [0.0, 1.0, dt, h2], [0.0, 0.0, 1.0, dt], [0.0, 0.0, 0.0, 1.0]]
     )
-
-
-def tremor_model(
-    hz: float, zeta: float, amplitude_px: float, dt: float
-) -> tuple[FloatArray, FloatArray]:
-    """F and Q (each 2 × 2) of the tremor oscillator c̈ = −ω²c − 2ζωċ + w over dt (s):
-    ω = 2π·hz, w white with spectral density q = amplitude_px²/2 · 4ζω³ (px²/s³), which
-    gives c a steady-state variance of amplitude_px²/2 (px²). Exact discretisation
-    (Van Loan): F = e^{A·dt}, Q = ∫₀^dt e^{A·s} G e^{Aᵀ·s} ds."""
-    w = 2.0 * math.pi * hz
-    A = np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]])
-    G = np.diag([0.0, 0.5 * amplitude_px**2 * 4.0 * zeta * w**3])
-    M = np.zeros((4, 4))
-    M[:2, :2], M[:2, 2:], M[2:, 2:] = -A, G, A.T
-    E = expm(M * dt)
-    F = E[2:, 2:].T
-    Q = F @ E[:2, 2:]
-    return F, 0.5 * (Q + Q.T)
-
-
-STILL_WINDOW = 16  # frames the motion test looks at (0.77 s at 20.8 Hz)
-STILL_MIN_FRAMES = 8  # … and the fewest it decides on
-STILL_QUANTILES = (0.95, 0.999)  # the test's statistic: still below the first, moving above
-
-
-@lru_cache(maxsize=8)
-def _chi2_quantiles(dof: int) -> tuple[float, float]:
-    lo, hi = STILL_QUANTILES
-    return float(chi2.ppf(lo, dof)), float(chi2.ppf(hi, dof))
-
-
-def motion_weight(t: ArrayLike, z: ArrayLike) -> float:
-    """The evidence that a track moves: 0 when its frames are what a still target's
-    noise gives, 1 when they show motion, a smooth step between.
-
-    Each coordinate is fitted by a quadratic in time, z_j ≈ a_j + b_j·τ + c_j·τ²
-    (τ = t − t̄, least squares; the quadratic also sees a reversal within the window),
-    and its motion terms β_j = (b_j, c_j) are tested against zero with the fit's own
-    residual variance s_j² = Σ r² / (m − 3), whatever the noise's level (eq. M1):
-
-        F_j = β_jᵀ (XᵀX) β_j / (2 s_j²)  ~  F(2, m − 3) for a still target,
-
-    X = [τ, τ²] centred. The coordinates' p-values p_j are combined by Fisher's method,
-    D = −2 Σ ln p_j ~ χ² with 2n degrees of freedom (eq. M2), and the weight rises from
-    0 at that χ²'s 95 % quantile to 1 at its 99.9 % quantile (smoothstep, eq. M3).
-
-    Args:
-        t: frame times, shape (m,), s, increasing, m ≥ 4.
-        z: the measured positions, shape (m, n), px.
-    Returns:
-        The weight in [0, 1].
-    Raises:
-        ValueError: fewer than 4 frames, or times that do not increase.
-    """
-    tt = np.asarray(t, dtype=np.float64)
-    zz = np.asarray(z, dtype=np.float64).reshape(len(tt), -1)
-    m, n = zz.shape
-    if m < 4 or not (tt[1:] > tt[:-1]).all():
-        raise ValueError(f"motion_weight needs ≥ 4 frames at increasing times; got {m}")
-    X = np.empty((m, 2))
-    X[:, 0] = tt - tt.sum() / m
-    X[:, 1] = X[:, 0] * X[:, 0]
-    X[:, 1] -= X[:, 1].sum() / m  # the intercept is fitted apart: centred regressors
-    zc = zz - zz.sum(axis=0) / m
-    XtZ = X.T @ zc  # (2, n)
-    (sxx, sxy), (_, syy) = (X.T @ X).tolist()
-    det = sxx * syy - sxy * sxy  # > 0: m ≥ 4 distinct times
-    beta = np.array([syy * XtZ[0] - sxy * XtZ[1], sxx * XtZ[1] - sxy * XtZ[0]]) / det
-    explained = (beta * XtZ).sum(axis=0)  # β_jᵀ (XᵀX) β_j
-    s2 = np.maximum(np.sum(zc * zc, axis=0) - explained, 1e-24) / (m - 3)
-    f_stat = explained / (2.0 * s2)  # (M1)
-    p = np.maximum(fdtrc(2, m - 3, f_stat), 1e-300)
-    d = float(-2.0 * np.sum(np.log(p)))  # (M2)
-    lo, hi = _chi2_quantiles(2 * n)
-    u = min(1.0, max(0.0, (d - lo) / (hi - lo)))
-    return u * u * (3.0 - 2.0 * u)  # (M3)
-
-
-NIS_WINDOW = 16  # fully measured frames per consistency test (0.77 s at 20.8 Hz)
-NIS_FAST = 4  # … and per test for innovations too large only (a turn, a start)
-NIS_QUANTILES = (0.005, 0.995)  # the band a consistent filter's mean NIS stays in
-NIS_STEP = 4.0  # the process noise's factor per inconsistent window
-NIS_RANGE = (1e-4, 1e2)  # … and its bounds, as multiples of the configured process noise
-
-
-@lru_cache(maxsize=64)
-def _nis_band(count: int) -> tuple[float, float]:
-    lo, hi = NIS_QUANTILES
-    return float(chi2.ppf(lo, count)) / count, float(chi2.ppf(hi, count)) / count
-
-
-def nis_test(nis_sum: float, count: int) -> int:
-    """The consistency test of a Kalman filter's innovations: -1 when they are smaller
-    than its covariance says, +1 when larger, 0 when consistent.
-
-    For a consistent filter each normalised innovation squared ν²/S (ν = z − Hx⁻,
-    S = HP⁻Hᵀ + r, per coordinate and frame) is χ²(1), so their sum over ``count``
-    of them is χ²(count) (eq. N1); the test compares the mean with that distribution's
-    :data:`NIS_QUANTILES` (eq. N2).
-
-    Args:
-        nis_sum: Σ ν²/S over the window.
-        count: how many terms, ≥ 1.
-    """
-    if count < 1:
-        raise ValueError(f"nis_test needs at least one innovation; got {count}")
-    lo, hi = _nis_band(count)  # (N1)
-    mean = nis_sum / count
-    return 1 if mean > hi else -1 if mean < lo else 0  # (N2)
-
-
-def tremor_amplitude(t: ArrayLike, z: ArrayLike, hz: float) -> float:
-    """The RMS over the coordinates of a track's oscillation amplitude at ``hz``, px.
-
-    The first differences (which leave a hand's smooth motion near a constant) are
-    fitted by c_j + a_j cos ωτ + b_j sin ωτ at the differences' mid-times τ, least
-    squares (eq. T1); a sinusoid of amplitude A differenced over Δt has amplitude
-    2A·sin(ωΔt/2) (T2), Δt the mean frame interval.
-
-    Args:
-        t: frame times, shape (m,), s, increasing, m ≥ 8.
-        z: positions, shape (m, n), px.
-        hz: the oscillation's frequency, Hz, > 0.
-    """
-    tt = np.asarray(t, dtype=np.float64)
-    zz = np.asarray(z, dtype=np.float64).reshape(len(tt), -1)
-    if len(tt) < 8 or not hz > 0:
-        raise ValueError(f"tremor_amplitude needs ≥ 8 frames and hz > 0; got {len(tt)}, {hz}")
-    w = 2.0 * math.pi * hz
-    mid = 0.5 * (tt[1:] + tt[:-1])
-    basis = np.column_stack([np.ones_like(mid), np.cos(w * mid), np.sin(w * mid)])
-    coef, *_ = np.linalg.lstsq(basis, np.diff(zz, axis=0), rcond=None)  # (T1)
-    diff_amplitude = np.hypot(coef[1], coef[2])  # (n,)
-    dt = float(np.mean(np.diff(tt)))
-    gain = 2.0 * abs(math.sin(0.5 * w * dt))  # (T2)
-    return float(np.sqrt(np.mean(diff_amplitude**2)) / max(gain, 1e-9))
-
-
-LAG_Z = 2.576  # the whiteness test's one-sided 0.5 % point of N(0, 1)
-
-
-def lag_test(lag_sum: float, count: int) -> bool:
-    """The whiteness test of a Kalman filter's normalised innovations ν̃ = ν/√S: True
-    when successive ones are positively correlated beyond chance — the filter lags.
-
-    For a consistent filter the ν̃ are white N(0, 1), so Σ ν̃_k ν̃_{k−1} over ``count``
-    pairs has mean 0 and variance ``count`` (eq. N3); the test is that sum over
-    √count against :data:`LAG_Z` (N4). A filter whose band is too narrow for the
-    motion leaves innovations of one sign for several frames (a hand's corner), which
-    the NIS test misses when a tremor's variance is in S.
-
-    Args:
-        lag_sum: Σ ν̃_k ν̃_{k−1}.
-        count: how many pairs (0: no evidence, False).
-    """
-    if count < 1:
-        return False
-    return lag_sum / math.sqrt(count) > LAG_Z  # (N3, N4)
-
-
-# the tremor's frequency: a peak this many times the band's median power is clear
-TREMOR_PEAK_RATIO = 15.0
-TREMOR_WINDOW = 64  # frames of history it is estimated from (3 s at 20.8 Hz)
-TREMOR_EVERY = 8  # … re-estimated every this many frames
-
-
-def tremor_frequency(
-    t: ArrayLike, z: ArrayLike, band_hz: tuple[float, float], step_hz: float = 0.1
-) -> tuple[float, float]:
-    """The strongest oscillation of a track within ``band_hz``: (frequency, Hz; its
-    power over the band's median power, summed over the coordinates).
-
-    The track's first differences (which leave the hand's smooth motion near zero
-    frequency) are Fourier-transformed at each trial frequency on their own time stamps,
-    and whitened back to the position's spectrum by |1 − e^{−iωΔt}|² (Δt the mean frame
-    interval). Frequencies above 0.45 of the frame rate are not looked at.
-
-    Args:
-        t: frame times, shape (m,), s, increasing, m ≥ 16.
-        z: positions, shape (m, n), px.
-        band_hz: (low, high), Hz.
-    Returns:
-        (nan, 0.0) when the track is too short or the band lies above the frame rate's
-        reach; a ratio of 0 when the power peaks at an edge of the band (the leakage of
-        slower motion, or of faster, rather than an oscillation within it).
-    """
-    tt = np.asarray(t, dtype=np.float64)
-    zz = np.asarray(z, dtype=np.float64).reshape(len(tt), -1)
-    if len(tt) < 16:
-        return math.nan, 0.0
-    dt = float(np.mean(np.diff(tt)))
-    hi = min(band_hz[1], 0.45 / dt)
-    freqs = np.arange(band_hz[0], hi + 1e-9, step_hz)
-    if len(freqs) < 3:
-        return math.nan, 0.0
-    dz = np.diff(zz, axis=0)  # (m − 1, n)
-    dz = dz - dz.mean(axis=0)
-    mid = 0.5 * (tt[1:] + tt[:-1])
-    w = 2.0 * math.pi * freqs
-    basis = np.exp(-1j * np.outer(w, mid))  # (nf, m − 1)
-    power = np.sum(np.abs(basis @ dz) ** 2, axis=1) / np.abs(1.0 - np.exp(-1j * w * dt)) ** 2
-    k = int(np.argmax(power))
-    if k in (0, len(freqs) - 1):  # rising into an edge: leakage of slower motion, no peak
-        return float(freqs[k]), 0.0
-    return float(freqs[k]), float(power[k] / max(float(np.median(power)), 1e-300))
 
 
 class TargetVelocityFilter:

@@ -21,11 +21,11 @@ from controller.camera_space import triangulate
 from controller.controllers import (
     ControllerConfig,
     CSMController,
-    KinematicController,
     improved_config,
     paper_config,
 )
 from controller.cycle import CycleResult
+from controller.kinematic import KinematicController
 from controller.kinematics import DeltaGeometry
 from controller.limits import DriveLimits
 from controller.overrides import apply_overrides
@@ -36,6 +36,7 @@ from controller.vision import DetectorConfig
 __all__ = [
     "CONTROLLERS",
     "OWN",
+    "SMOOTHNESS_TARGET",
     "STATIC_DURATION_S",
     "STATIC_HOLD_CYCLES",
     "STATIC_REACHED_MM",
@@ -61,6 +62,8 @@ STATIC_HOLD_CYCLES = 50  # a static trial ends this many cycles after reaching t
 STATIC_REACHED_MM = 2.0  # reached: ground-truth error below this, mm
 STATIC_REACHED_PX = 1.0  # reached, where no ground truth exists: max |e| below this, px
 APPROACH_S = 0.5  # a static trial's smoothness is scored from this time on, s
+# the command's smoothness targets: mean |Δq̇| per 48 ms cycle, rad/s (docs/bench.md)
+SMOOTHNESS_TARGET = {"static": 0.05, "conveyor": 0.03, "freehand": 0.05}
 
 
 @dataclass(frozen=True)

@@ -74,11 +74,11 @@ from controller.camera_space import (
 from controller.clocks import VirtualClock
 from controller.controllers import (
     CSMController,
-    KinematicController,
 )
 from controller.cycle import CyclePlan, CycleResult, LoopState
 from controller.experiments import static_targets
 from controller.joint_move import JointMove, JointMoveConfig
+from controller.kinematic import KinematicController
 from controller.kinematics import (
     DeltaGeometry,
     as_point,

@@ -33,7 +33,7 @@ _PACKAGES = (
 
 
 # tools that read or time sweeps but do not change a trial's row
-_NOT_IN_CODE_VERSION = ("sweep_report.py",)
+_NOT_IN_CODE_VERSION = ("sweep_report.py", "sweep_figures.py")
 
 
 @cache
