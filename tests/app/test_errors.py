@@ -69,7 +69,10 @@ def test_a_bug_in_an_action_is_a_500_and_halts_the_robot(
     # a latched fault: the robot ramps to rest and stays there until Reset
     st = status(client)
     assert st["fault"] and "internal error" in st["fault"]
-    assert not st["tracking"]["active"]
+    # the cycle after the fault ends the tracking (Runtime._halt_on_bug): under load the
+    # status can come before it
+    wait_for(lambda: not status(client)["tracking"]["active"], 5.0)
+    assert not status(client)["tracking"]["active"]
     wait_for(lambda: not np.any(runtime.snapshot.q_dot), 5.0)
     for _ in range(5):
         snap = runtime.wait_snapshot(runtime.snapshot.seq, 1.0)
