@@ -21,15 +21,26 @@ Safety, on the servos themselves and in the driver:
   only :meth:`~DynamixelRobot.reset` (the operator's Reset) reboots a faulted servo;
 * :meth:`~DynamixelRobot.stop` sends zero and turns the torque off.
 
+A dropped link comes back by itself, as the serial driver's does: when the port fails
+(a ``socket://`` peer that died, a pty whose other side closed, an unplugged adapter:
+:attr:`UrlPortHandler.error`) or the servos stay silent for ``reopen_after_s``, the bus
+thread closes the port and reopens it with a backoff (``reconnect_interval_s`` doubling
+up to ``reconnect_max_s``), pings and configures the servos again — torque off — and
+resumes its cycles. It never turns the torque on by itself: after a link loss only the
+operator's Reset and start do. Meanwhile :meth:`~DynamixelRobot.enable` and
+:meth:`~DynamixelRobot.reset` raise :class:`LinkDownError`, :meth:`~DynamixelRobot.stop`
+sends nothing (the servos' Bus Watchdog has stopped them) and
+:meth:`~DynamixelRobot.close` neither hangs nor raises.
+
 The SDK's port on pyserial URLs is :mod:`controller.hardware.dynamixel_port`
 (:class:`UrlPortHandler`, re-exported here); the registers, units and the servos'
 configuration are :mod:`controller.hardware.dynamixel_table`. See
 docs/hardware-dynamixel.md.
 
-Length: about 650 lines, nearly all of them :class:`DynamixelRobot`, whose
-configuration, bus thread, enable/stop/reset and safety rules share one bus lock, one
-state lock and its counters; split apart they would have to expose that state to each
-other.
+Length: about 800 lines, nearly all of them :class:`DynamixelRobot`, whose
+configuration, bus thread, reconnection, enable/stop/reset and safety rules share one
+bus lock, one state lock and its counters; split apart they would have to expose that
+state to each other.
 """
 
 from __future__ import annotations
@@ -69,7 +80,7 @@ from controller.hardware.dynamixel_table import (
 )
 from controller.validation import require_numbers
 
-__all__ = ["DriveFaultError", "DxlSample", "DynamixelRobot", "UrlPortHandler"]
+__all__ = ["DriveFaultError", "DxlSample", "DynamixelRobot", "LinkDownError", "UrlPortHandler"]
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +92,10 @@ _ERRBIT_ALERT = 0x80
 class DriveFaultError(RuntimeError):
     """A servo reports a hardware error (or a tripped bus watchdog): the message names
     the joint and the error. Cleared only by the operator's Reset."""
+
+
+class LinkDownError(ConnectionError):
+    """The bus's port failed, or is closed while the bus thread reopens it."""
 
 
 @dataclass(frozen=True)
@@ -120,6 +135,11 @@ class DynamixelRobot:
         return_delay_s: Return Delay Time written to the servos, s (0…508 µs).
         retries: extra attempts of a request whose status packet is missing or corrupt
             (a sync read: within the same cycle).
+        reopen_after_s: no successful read for this long = reopen the port and
+            configure the servos again, s (a half-open TCP link, servos that lost power).
+        reconnect_interval_s: first wait between two attempts to reopen the port, s
+            (doubled after each failed attempt).
+        reconnect_max_s: longest wait between two attempts, s.
         port_factory: builds the port handler from ``url`` (tests); default
             :class:`UrlPortHandler`.
     """
@@ -136,7 +156,10 @@ class DynamixelRobot:
         link_timeout_s: float = 0.1,
         return_delay_s: float = 0.0,
         retries: int = 2,
-        port_factory: Callable[[str], Any] | None = None,
+        reopen_after_s: float = 1.0,
+        reconnect_interval_s: float = 0.1,
+        reconnect_max_s: float = 2.0,
+        port_factory: Callable[[str], UrlPortHandler] | None = None,
     ) -> None:
         if len(joints) != 3 or len({j.id for j in joints}) != 3:
             raise ValueError(f"a Delta robot needs three servos with distinct IDs; got {joints}")
@@ -149,9 +172,20 @@ class DynamixelRobot:
         self.link_timeout_s = link_timeout_s
         self.return_delay_s = return_delay_s
         self.retries = retries
+        self.reopen_after_s = reopen_after_s
+        self.reconnect_interval_s = reconnect_interval_s
+        self.reconnect_max_s = reconnect_max_s
         require_numbers(
             self,
-            positive=("bus_period_s", "bus_watchdog_s", "command_timeout_s", "link_timeout_s"),
+            positive=(
+                "bus_period_s",
+                "bus_watchdog_s",
+                "command_timeout_s",
+                "link_timeout_s",
+                "reopen_after_s",
+                "reconnect_interval_s",
+                "reconnect_max_s",
+            ),
             non_negative=("return_delay_s", "retries"),
         )
         self._watchdog_units = round(bus_watchdog_s / BUS_WATCHDOG_UNIT_S)
@@ -165,7 +199,7 @@ class DynamixelRobot:
         if return_delay_s > 508e-6:
             raise ValueError(f"return_delay_s must be at most 508 µs; got {return_delay_s}")
         self._port_factory = port_factory or UrlPortHandler
-        self._port: Any = None
+        self._port: UrlPortHandler | None = None  # None while the link is down
         self._ph: Any = None
         self._sync_write: Any = None
         self._sync_read: Any = None
@@ -201,6 +235,12 @@ class DynamixelRobot:
         self._last_cycle_t: float | None = None
         self.max_cycle_gap_s = 0.0
         self._last_error: str | None = None
+        self._link_error: str | None = None  # why the link is down (None: up)
+        self._backoff_s = reconnect_interval_s
+        self._next_attempt = -math.inf  # monotonic time of the next reopen, s
+        self._opened_at = -math.inf  # monotonic time the port was last (re)opened, s
+        self.link_losses = 0
+        self.reconnects = 0
 
     # -- lifecycle ----------------------------------------------------------------------
 
@@ -215,8 +255,19 @@ class DynamixelRobot:
         """
         if self._thread is not None:
             raise RuntimeError("DynamixelRobot.connect() called twice")
+        with self._bus:
+            self._open_bus()
+        self._halt.clear()
+        self._thread = threading.Thread(target=self._run, name="dynamixel-bus", daemon=True)
+        self._thread.start()
+
+    def _open_bus(self) -> None:
+        """Open the port, ping and configure the servos (torque off), build the sync
+        groups and run one bus cycle (``_bus`` held). On failure the port is closed
+        again and the error raised."""
         port = self._port_factory(self.url)
-        if not port.openPort() or not port.setBaudRate(self.baudrate):
+        port.baudrate = self.baudrate
+        if not port.openPort():
             raise ConnectionError(f"cannot open {self.url!r} at {self.baudrate} bit/s")
         self._port, self._ph = port, PacketHandler(2.0)
         try:
@@ -237,13 +288,11 @@ class DynamixelRobot:
             for j in self.joints:
                 self._sync_read.addParam(j.id)
             self._cycle()
+            self._opened_at = time.monotonic()
         except Exception:
             port.closePort()
             self._port = None
             raise
-        self._halt.clear()
-        self._thread = threading.Thread(target=self._run, name="dynamixel-bus", daemon=True)
-        self._thread.start()
 
     def _configure(self, k: int, j: JointConfig) -> None:
         """Torque off, then the EEPROM settings, the read block and the watchdog
@@ -260,6 +309,7 @@ class DynamixelRobot:
         value."""
         for attempt in range(1 + self.retries):
             out = call(*args)
+            self._check_port()
             result = out[-2]  # (…, result, error) for every request
             if result not in (COMM_RX_TIMEOUT, COMM_RX_CORRUPT):
                 return out
@@ -271,6 +321,15 @@ class DynamixelRobot:
                 if attempt < self.retries:
                     self.retries_used += 1
         return out
+
+    def _check_port(self) -> None:
+        """Raise :class:`LinkDownError` if the port is closed or has failed (``_bus``
+        held): no request on it can succeed any more."""
+        port = self._port
+        if port is None:
+            raise LinkDownError(f"the link to {self.url!r} is down ({self._link_error})")
+        if port.error is not None:
+            raise LinkDownError(f"the port {self.url!r} failed: {port.error}")
 
     def _read(self, k: int, j: JointConfig, name: str, addr: int, size: int) -> list[int]:
         data, result, error = self._retry(self._ph.readTxRx, self._port, j.id, addr, size)
@@ -294,20 +353,23 @@ class DynamixelRobot:
             )
 
     def close(self) -> None:
-        """Stop the bus thread, send zero, turn the torque off and close the port."""
+        """Stop the bus thread, send zero, turn the torque off and close the port. With
+        the link down there is nothing to send (the servos' Bus Watchdog has stopped
+        them): it neither waits for the link nor raises."""
         self._halt.set()
         self._wake.set()
         thread, self._thread = self._thread, None
         if thread is not None:
             thread.join(timeout=2.0)
-        if self._port is not None:
+        with self._bus:
+            if self._port is None:
+                return
             try:
                 self._torque_all(False)
             except (ConnectionError, RuntimeError) as exc:
                 log.warning("dynamixel %s: torque off at close failed: %s", self.url, exc)
-            with self._bus:
-                self._port.closePort()
-                self._port = None
+            self._port.closePort()
+            self._port = None
 
     def __enter__(self) -> DynamixelRobot:
         self.connect()
@@ -340,7 +402,8 @@ class DynamixelRobot:
 
         Raises:
             DriveFaultError: a servo has a hardware error (press Reset first).
-            ConnectionError: a servo does not answer.
+            ConnectionError: a servo does not answer (:class:`LinkDownError`: the link is
+                down, the bus thread is reopening it).
         """
         fault = self.fault()
         if fault is not None and "watchdog" not in fault:
@@ -351,6 +414,7 @@ class DynamixelRobot:
         # few packets, and no status packets to wait for but the verifying read: the bus
         # thread waits meanwhile
         with self._bus:
+            self._check_port()
             sample = self.latest_telemetry()
             for k, j in enumerate(self.joints):
                 if sample is None or sample.blocks[k].bus_watchdog != self._watchdog_units:
@@ -384,17 +448,26 @@ class DynamixelRobot:
         for j, d in zip(self.joints, data, strict=True):
             group.addParam(j.id, d)
         result = group.txPacket()
+        self._check_port()
         if result != COMM_SUCCESS:
             with self._lock:
                 self.tx_failures += 1
             raise ConnectionError(f"sync write of {name} failed: {self._ph.getTxRxResult(result)}")
 
     def stop(self) -> None:
-        """Zero velocity, then torque off (the end of a category-1 stop's ramp)."""
+        """Zero velocity, then torque off (the end of a category-1 stop's ramp). With
+        the link down nothing is sent: the servos' Bus Watchdog has stopped them, and
+        the reconnection configures them with the torque off.
+
+        Raises:
+            ConnectionError: the link failed during the stop.
+        """
         with self._lock:
             self._enabled = False
             self._command = np.zeros(3)
         with self._bus:
+            if self._port is None:
+                return
             self._cycle()
             self._torque_all(False)
             self._cycle()
@@ -412,8 +485,11 @@ class DynamixelRobot:
         off until :meth:`enable`.
 
         Raises:
-            ConnectionError: a rebooted servo did not come back within 2 s.
+            ConnectionError: a rebooted servo did not come back within 2 s
+                (:class:`LinkDownError`: the link is down; Reset waits for it).
         """
+        with self._bus:
+            self._check_port()
         sample = self.latest_telemetry()
         with self._lock:
             self._enabled = False
@@ -440,6 +516,7 @@ class DynamixelRobot:
         while True:
             time.sleep(0.02)
             _, result, _ = self._ph.ping(self._port, j.id)
+            self._check_port()
             if result == COMM_SUCCESS:
                 break
             if time.monotonic() > deadline:
@@ -523,6 +600,9 @@ class DynamixelRobot:
                 "url": self.url,
                 "baudrate": self.baudrate,
                 "connected": now - self._last_ok <= self.link_timeout_s,
+                "link_error": self._link_error,
+                "link_losses": self.link_losses,
+                "reconnects": self.reconnects,
                 "enabled": self._enabled,
                 "fault": fault,
                 "joints": joints,
@@ -561,13 +641,64 @@ class DynamixelRobot:
             self._wake.clear()
             if self._halt.is_set():
                 break
+            if self._port is None:
+                self._reconnect_when_due()
+                continue
             try:
                 with self._bus:
                     self._cycle()
+            except (LinkDownError, OSError) as exc:
+                self._link_lost(str(exc))
+                continue
             except Exception as exc:  # the bus thread must survive a bad cycle
                 log.exception("dynamixel bus cycle failed")
                 with self._lock:
                     self._last_error = f"{type(exc).__name__}: {exc}"
+            silent_s = time.monotonic() - max(self._last_ok, self._opened_at)
+            if silent_s > self.reopen_after_s:
+                self._link_lost(f"no answer from the servos for {silent_s:.2f} s")
+
+    # -- a dropped link ------------------------------------------------------------------
+
+    def _link_lost(self, reason: str) -> None:
+        """Close the port and disable (the bus thread reopens it, see
+        :meth:`_reconnect_when_due`); the torque stays off until the operator's start."""
+        with self._bus:
+            port, self._port = self._port, None
+            if port is not None:
+                port.closePort()
+            with self._lock:
+                self._enabled = False
+                self._command = np.zeros(3)
+                self._link_error = reason
+                self._last_error = reason
+                self.link_losses += 1
+                self._backoff_s = self.reconnect_interval_s
+                self._next_attempt = time.monotonic()  # at once, then with the backoff
+            self._carry = np.zeros(3)
+            self._sent_t = 0.0
+        log.warning("dynamixel %s: link lost (%s); reconnecting", self.url, reason)
+
+    def _reconnect_when_due(self) -> None:
+        """One attempt to reopen the port and configure the servos, if its time has come;
+        a failed attempt doubles the wait before the next (up to ``reconnect_max_s``)."""
+        now = time.monotonic()
+        if now < self._next_attempt:
+            return
+        try:
+            with self._bus:
+                self._open_bus()
+        except (OSError, ConnectionError, RuntimeError) as exc:  # SerialException too
+            with self._lock:
+                self._next_attempt = time.monotonic() + self._backoff_s
+                self._backoff_s = min(2 * self._backoff_s, self.reconnect_max_s)
+                self._last_error = f"reconnecting: {exc}"
+            log.debug("dynamixel %s: reconnecting failed: %s", self.url, exc)
+            return
+        with self._lock:
+            self._link_error = None
+            self.reconnects += 1
+        log.info("dynamixel %s: link back, servos configured (torque off)", self.url)
 
     def _goal_units(self) -> list[int]:
         """Goal Velocity of each servo: the fresh command, zero for a joint that would
@@ -625,6 +756,7 @@ class DynamixelRobot:
         for j, u in zip(self.joints, self._goal_units(), strict=True):
             sw.addParam(j.id, le_bytes(u, 4))
         result = sw.txPacket()
+        self._check_port()
         with self._lock:
             if result == COMM_SUCCESS:
                 self.writes += 1
@@ -635,6 +767,7 @@ class DynamixelRobot:
         for attempt in range(1 + self.retries):
             sent = time.monotonic()  # the sample's time if this attempt succeeds
             result = self._sync_read.txRxPacket()
+            self._check_port()
             if result == COMM_SUCCESS:
                 break
             with self._lock:

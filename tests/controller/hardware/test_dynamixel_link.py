@@ -1,0 +1,139 @@
+"""The Dynamixel driver (official SDK) after a dropped link: ``csm-console
+emulate-dynamixel --tcp`` in its own process, killed with SIGKILL under a ``socket://``
+link while the robot moves, then started again on the same port."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from controller.hardware.dynamixel_robot import DynamixelRobot, LinkDownError
+from controller.sim.dynamixel_bus import DEFAULT_JOINTS
+from tests.controller.hardware.conftest import wait_for
+
+
+class Emulator:
+    """``emulate-dynamixel --tcp PORT`` as a child process (PORT 0: a free one)."""
+
+    def __init__(self, port: int = 0, *extra: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "emulate-dynamixel", "--tcp", str(port), *extra],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert self.proc.stdout is not None
+        self.url = self.proc.stdout.readline().strip()
+        assert self.url.startswith("socket://"), self.proc.stderr.read()  # type: ignore[union-attr]
+        self.port = int(self.url.rsplit(":", 1)[1])
+
+    def kill(self) -> None:
+        os.kill(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(timeout=5)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            self.proc.wait(timeout=5)
+
+
+@pytest.fixture
+def emulators() -> Iterator[list[Emulator]]:
+    """The emulators a test starts, stopped at its end."""
+    started: list[Emulator] = []
+    yield started
+    for emu in started:
+        emu.close()
+
+
+def move(robot: DynamixelRobot, q: float, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        robot.command([q, q, q])
+        time.sleep(0.01)
+
+
+def test_the_driver_reconnects_after_the_emulator_is_killed_and_restarted(
+    emulators: list[Emulator], caplog: pytest.LogCaptureFixture
+) -> None:
+    emulators.append(first := Emulator())
+    robot = DynamixelRobot(first.url, DEFAULT_JOINTS, bus_period_s=0.025)
+    robot.connect()
+    try:
+        robot.enable()
+        move(robot, 0.3, 0.3)
+        assert robot.latest_telemetry().velocities[0] > 0.2  # type: ignore[union-attr]
+
+        first.kill()  # mid-motion: the SDK is in the middle of a transfer
+        move(robot, 0.3, 0.1)
+        assert wait_for(lambda: robot.status()["link_error"] is not None, 2.0) is not None
+        assert not robot.connected and not robot.enabled
+        with pytest.raises(LinkDownError, match="down"):
+            robot.reset()  # the operator's Reset waits for the link
+        with pytest.raises(LinkDownError):
+            robot.enable()
+        robot.stop()  # nothing to send: the servos' watchdog stopped them
+
+        emulators.append(second := Emulator(first.port))
+        took = wait_for(lambda: robot.connected, 10.0)
+        assert took is not None, robot.status()
+        status = robot.status()
+        assert status["reconnects"] == 1 and status["link_losses"] == 1, status
+        assert status["link_error"] is None
+        # configured again with the torque off: nothing moves until Reset and a start
+        assert not robot.enabled
+        assert not any(j["torque"] for j in status["joints"])
+        assert all(j["bus_watchdog"] == 5 for j in status["joints"])
+        robot.reset()
+        robot.enable()
+        move(robot, -0.3, 0.3)
+        sample = robot.latest_telemetry()
+        assert sample is not None
+        np.testing.assert_allclose(sample.velocities, -0.3, atol=0.05)
+        print(f"\nlink back {took:.2f} s after the emulator was started again")
+
+        second.kill()  # and at shutdown the link is down again
+        assert wait_for(lambda: robot.status()["link_error"] is not None, 2.0) is not None
+    finally:
+        t0 = time.monotonic()
+        with caplog.at_level(logging.WARNING, logger="controller.hardware.dynamixel_robot"):
+            caplog.clear()
+            robot.close()  # neither hangs nor raises, nor fails a torque-off
+        closed_s = time.monotonic() - t0
+    assert closed_s < 1.0
+    assert not [r for r in caplog.records if "torque off" in r.getMessage()]
+
+
+def next_wait(robot: DynamixelRobot) -> float:
+    """The wait before the reconnection attempt after the next failed one, s."""
+    due = robot._next_attempt
+    assert wait_for(lambda: robot._next_attempt != due, 2.0) is not None
+    return robot._next_attempt - time.monotonic()
+
+
+def test_reconnect_attempts_back_off_while_the_link_stays_down(
+    emulators: list[Emulator],
+) -> None:
+    emulators.append(emu := Emulator())
+    robot = DynamixelRobot(emu.url, DEFAULT_JOINTS, reconnect_interval_s=0.05, reconnect_max_s=0.4)
+    robot.connect()
+    try:
+        emu.kill()
+        assert wait_for(lambda: robot.status()["link_error"] is not None, 2.0) is not None
+        waits = []
+        for _ in range(5):  # the waits between attempts: 0.05, 0.1, 0.2, 0.4, 0.4 s
+            waits.append(next_wait(robot))
+        assert robot.reconnects == 0
+        assert "reconnecting" in (robot.status()["last_error"] or "")
+    finally:
+        robot.close()
+    assert waits[-1] == pytest.approx(0.4, abs=0.1), waits
+    assert waits[0] < 0.2, waits
