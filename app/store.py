@@ -4,6 +4,15 @@ The control loop never waits on the disk: it hands rows to :meth:`TrialStore.app
 which queues them; the writer thread commits at least every ``commit_interval_s``, so a
 killed process loses at most that much. Trials still marked "running" when the store is
 opened again were cut short by a crash and become "incomplete" (their samples are kept).
+
+A write that fails (a full disk, a read-only file) is never silent: the transaction is
+rolled back, every trial it touched is marked failed with the reason
+(:meth:`TrialStore.failure`, which the runtime reads each cycle to end the trial), the
+store's :meth:`health` carries the error until a later write succeeds, and a trial's
+final status that could not be written is shown by the readers and written again after
+the next successful commit. The writer thread survives the failure; should it ever end,
+the next write starts a new one. :meth:`TrialStore.check` writes a probe row and waits
+for its commit: the console calls it before it accepts a trial.
 """
 
 from __future__ import annotations
@@ -11,6 +20,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import logging
 import math
 import queue
 import sqlite3
@@ -26,6 +36,8 @@ from typing import Any
 __all__ = [
     "Column",
     "SampleRow",
+    "StoreHealth",
+    "StoreUnavailableError",
     "TrialStatus",
     "TrialStore",
     "iso_utc",
@@ -34,6 +46,8 @@ __all__ = [
     "table_parquet",
     "trial_row",
 ]
+
+log = logging.getLogger(__name__)
 
 TrialStatus = str  # running | complete | cancelled | incomplete | failed
 
@@ -66,6 +80,10 @@ CREATE TABLE IF NOT EXISTS samples (
     captured_at REAL,                      -- Unix s (wall clock) when the frames were taken
     PRIMARY KEY (trial_id, k)
 ) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS probe (            -- one row, rewritten by TrialStore.check
+    id          INTEGER PRIMARY KEY CHECK (id = 1),
+    at          TEXT NOT NULL
+);
 """
 # columns added after the first release: a database made before gets them, NULL
 _ADDED = (
@@ -162,6 +180,39 @@ def _finite_json(obj: Any) -> str:
 _Op = Callable[[sqlite3.Connection], object]
 
 
+class StoreUnavailableError(RuntimeError):
+    """The trial store cannot take writes now (its reason is the message)."""
+
+
+@dataclass(frozen=True)
+class StoreHealth:
+    """The store's writes, as ``GET /api/status`` shows them (``storage``).
+
+    Attributes:
+        ok: the last write was committed (or nothing failed since the store opened).
+        error: why the last write failed, while no later one has succeeded.
+        last_error: the last failure since the store opened, and ``last_error_at`` when
+            (UTC, ISO 8601), even once writes succeed again.
+        failed_writes: transactions that failed since the store opened.
+        writer_restarts: times the writer thread had to be started again.
+    """
+
+    ok: bool
+    error: str | None
+    last_error: str | None
+    last_error_at: str | None
+    failed_writes: int
+    writer_restarts: int
+
+
+@dataclass
+class _Txn:
+    """What the writer's open transaction holds: the trials it touched."""
+
+    trials: set[int]
+    since: float | None = None  # monotonic s of its first write (None: nothing to commit)
+
+
 class TrialStore:
     """The trial database at ``path`` (created with its folder if missing)."""
 
@@ -184,9 +235,18 @@ class TrialStore:
         con.close()
         self._next_id = int(row[0]) + 1
         self._id_lock = threading.Lock()
-        self._ops: queue.SimpleQueue[tuple[_Op, Future[object]] | None] = queue.SimpleQueue()
-        self._writer = threading.Thread(target=self._write_loop, name="trial-store", daemon=True)
-        self._writer.start()
+        self._ops: queue.SimpleQueue[tuple[_Op, Future[object], int | None] | None] = (
+            queue.SimpleQueue()
+        )
+        self._failed: dict[int, str] = {}  # trial id → why its data could not be written
+        self._unwritten: dict[int, tuple[object, ...]] = {}  # trial id → its finish's values
+        self._error: str | None = None
+        self._last_error: tuple[str, str] | None = None
+        self._failed_writes = 0
+        self._restarts = 0
+        self._closed = False
+        self._writer_lock = threading.Lock()
+        self._writer = self._start_writer()
 
     def _connect(self) -> sqlite3.Connection:
         con = sqlite3.connect(self.path, timeout=10.0, check_same_thread=False)
@@ -197,15 +257,24 @@ class TrialStore:
         return con
 
     # --- the writer -------------------------------------------------------------------
+    def _start_writer(self) -> threading.Thread:
+        thread = threading.Thread(target=self._write_loop, name="trial-store", daemon=True)
+        thread.start()
+        return thread
+
     def _write_loop(self) -> None:
-        con = self._connect()
-        dirty_since: float | None = None
+        try:
+            con = self._connect()
+        except sqlite3.Error as exc:  # the next write tries again (a new writer)
+            self._fail(_Txn(set()), exc)
+            return
+        txn = _Txn(set())
         try:
             while True:
                 timeout = (
                     None
-                    if dirty_since is None
-                    else max(0.0, dirty_since + self.commit_interval_s - time.monotonic())
+                    if txn.since is None
+                    else max(0.0, txn.since + self.commit_interval_s - time.monotonic())
                 )
                 try:
                     item = self._ops.get(timeout=timeout)
@@ -214,25 +283,83 @@ class TrialStore:
                 else:
                     if item is None:
                         break
-                    op, fut = item
-                    try:
-                        fut.set_result(op(con))
-                    except Exception as exc:  # reported to whoever waits on the future
-                        fut.set_exception(exc)
-                    if dirty_since is None:
-                        dirty_since = time.monotonic()
-                if dirty_since is not None and (
-                    time.monotonic() - dirty_since >= self.commit_interval_s
-                ):
-                    con.commit()
-                    dirty_since = None
+                    self._apply(con, txn, *item)
+                if txn.since is not None and time.monotonic() - txn.since >= self.commit_interval_s:
+                    self._commit(con, txn)
         finally:
-            con.commit()
+            self._commit(con, txn)
             con.close()
 
-    def _submit(self, op: _Op) -> Future[object]:
+    def _apply(
+        self, con: sqlite3.Connection, txn: _Txn, op: _Op, fut: Future[object], trial: int | None
+    ) -> None:
+        """Run one queued write in the open transaction; a storage error rolls it back."""
+        if trial is not None:
+            txn.trials.add(trial)
+        try:
+            result = op(con)
+        except sqlite3.Error as exc:  # the disk or the file refused: the whole batch is lost
+            self._fail(txn, exc)
+            _rollback(con)
+            fut.set_exception(exc)
+            return
+        except Exception as exc:  # a refusal of the operation itself (reported, no rollback)
+            fut.set_exception(exc)
+            return
+        if con.in_transaction:
+            txn.since = txn.since if txn.since is not None else time.monotonic()
+        else:  # the op committed itself
+            self._committed(con, txn)
+        fut.set_result(result)
+
+    def _commit(self, con: sqlite3.Connection, txn: _Txn) -> None:
+        if txn.since is None and not con.in_transaction:
+            return
+        try:
+            con.commit()
+        except sqlite3.Error as exc:
+            self._fail(txn, exc)
+            _rollback(con)
+            return
+        self._committed(con, txn)
+
+    def _committed(self, con: sqlite3.Connection, txn: _Txn) -> None:
+        """A commit went through: the error is over; write the finishes that failed."""
+        txn.trials.clear()
+        txn.since = None
+        self._error = None
+        for trial_id, values in list(self._unwritten.items()):
+            try:
+                with con:
+                    con.execute(_FINISH, values)
+            except sqlite3.Error:
+                _rollback(con)
+                return
+            del self._unwritten[trial_id]
+
+    def _fail(self, txn: _Txn, exc: BaseException) -> None:
+        """A write failed: the trials of its transaction lost data; say so everywhere."""
+        why = f"{type(exc).__name__}: {exc}"
+        log.error("trial store: a write failed (%s); trials %s lose data", why, sorted(txn.trials))
+        self._error = why
+        self._last_error = (why, datetime.now(UTC).isoformat(timespec="seconds"))
+        self._failed_writes += 1
+        for trial in txn.trials:
+            self._failed.setdefault(trial, why)
+        txn.trials.clear()
+        txn.since = None
+
+    def _submit(self, op: _Op, trial: int | None = None) -> Future[object]:
+        """Queue ``op`` for the writer (started again if it ever ended); ``trial``: the
+        trial whose data it writes (marked failed if it cannot be written)."""
+        if not self._closed and not self._writer.is_alive():
+            with self._writer_lock:
+                if not self._writer.is_alive():
+                    self._restarts += 1
+                    log.warning("trial store: the writer had ended; starting a new one")
+                    self._writer = self._start_writer()
         fut: Future[object] = Future()
-        self._ops.put((op, fut))
+        self._ops.put((op, fut, trial))
         return fut
 
     def flush(self, timeout: float = 10.0) -> None:
@@ -241,9 +368,47 @@ class TrialStore:
 
     def close(self) -> None:
         """Commit what is queued and stop the writer."""
+        self._closed = True
         if self._writer.is_alive():
             self._ops.put(None)
             self._writer.join(timeout=30.0)
+
+    # --- health (any thread) ------------------------------------------------------------
+    def failure(self, trial_id: int) -> str | None:
+        """Why some of the trial's data could not be written, or None."""
+        return self._failed.get(trial_id)
+
+    def health(self) -> StoreHealth:
+        last = self._last_error
+        return StoreHealth(
+            ok=self._error is None,
+            error=self._error,
+            last_error=None if last is None else last[0],
+            last_error_at=None if last is None else last[1],
+            failed_writes=self._failed_writes,
+            writer_restarts=self._restarts,
+        )
+
+    def check(self, timeout: float = 3.0) -> None:
+        """Write a probe row and wait for its commit: the store takes writes now.
+
+        Raises:
+            StoreUnavailableError: the write failed, or did not commit within ``timeout`` s.
+        """
+        stamp = datetime.now(UTC).isoformat(timespec="seconds")
+
+        def op(con: sqlite3.Connection) -> None:
+            con.execute("INSERT OR REPLACE INTO probe (id, at) VALUES (1, ?)", (stamp,))
+            con.commit()
+
+        try:
+            self._submit(op).result(timeout)
+        except TimeoutError:
+            raise StoreUnavailableError(
+                f"the trial store did not answer within {timeout:g} s"
+            ) from None
+        except sqlite3.Error as exc:
+            raise StoreUnavailableError(f"the trial store cannot write: {exc}") from None
 
     # --- writes (from any thread; none of them waits on the disk) ---------------------------
     def create_trial(
@@ -277,7 +442,7 @@ class TrialStore:
             )
             con.commit()  # readers see the trial at once
 
-        self._submit(op)
+        self._submit(op, trial_id)
         return trial_id
 
     def append(self, trial_id: int, row: SampleRow) -> None:
@@ -299,7 +464,8 @@ class TrialStore:
             lambda con: con.execute(
                 f"INSERT INTO samples ({_SAMPLE_COLUMNS}) VALUES ({', '.join('?' * 12)})",
                 values,
-            )
+            ),
+            trial_id,
         )
 
     def finish(
@@ -310,33 +476,50 @@ class TrialStore:
         duration_s: float,
         message: str = "",
     ) -> None:
+        """The trial's end. Should it fail to be written, readers show it all the same
+        and it is written again after the next successful commit (never lost while the
+        console runs)."""
         values = (status, _finite_json(metrics), duration_s, message, trial_id)
+        self._unwritten[trial_id] = values
 
         def op(con: sqlite3.Connection) -> None:
-            con.execute(
-                "UPDATE trials SET status = ?, metrics = ?, duration_s = ?, message = ? "
-                "WHERE id = ?",
-                values,
-            )
+            con.execute(_FINISH, values)
             con.commit()
+            self._unwritten.pop(trial_id, None)
 
-        self._submit(op)
+        self._submit(op)  # (not marked failed if it fails: it is written again)
 
-    def delete(self, trial_id: int, timeout: float = 10.0) -> bool:
-        """Delete a trial that is not running. Returns False if there is none."""
+    def delete(self, trial_id: int, timeout: float = 3.0) -> bool:
+        """Delete a trial that is not running. Returns False if there is none.
+
+        Raises:
+            RuntimeError: the trial is running.
+            StoreUnavailableError: the store could not delete it (within ``timeout`` s).
+        """
 
         def op(con: sqlite3.Connection) -> bool:
             row = con.execute("SELECT status FROM trials WHERE id = ?", (trial_id,)).fetchone()
             if row is None:
                 return False
-            if row["status"] == "running":
+            if row["status"] == "running" and trial_id not in self._unwritten:
                 raise RuntimeError(f"trial {trial_id} is running; cancel it first")
             con.execute("DELETE FROM samples WHERE trial_id = ?", (trial_id,))
             con.execute("DELETE FROM trials WHERE id = ?", (trial_id,))
             con.commit()
+            self._failed.pop(trial_id, None)
+            self._unwritten.pop(trial_id, None)
             return True
 
-        return bool(self._submit(op).result(timeout))
+        try:
+            return bool(self._submit(op).result(timeout))
+        except TimeoutError:
+            raise StoreUnavailableError(
+                f"the trial store did not answer within {timeout:g} s"
+            ) from None
+        except sqlite3.Error as exc:
+            raise StoreUnavailableError(
+                f"the trial store could not delete trial {trial_id}: {exc}"
+            ) from None
 
     # --- reads (a connection per call: WAL readers never block the writer) --------------------
     def _read(self) -> sqlite3.Connection:
@@ -344,8 +527,29 @@ class TrialStore:
         con.row_factory = sqlite3.Row
         return con
 
+    def _trial_dict(self, row: sqlite3.Row, n_samples: int) -> dict[str, Any]:
+        """A trial's row, with what the database does not hold yet: a final status that
+        could not be written, data that was lost."""
+        trial = self._row_dict(row, n_samples)
+        unwritten = self._unwritten.get(trial["id"])
+        if unwritten is not None and trial["status"] == "running":
+            status, metrics, duration_s, message, _ = unwritten
+            trial.update(
+                status=status,
+                metrics=json.loads(str(metrics)),
+                duration_s=duration_s,
+                message=message,
+            )
+        lost = self._failed.get(trial["id"])
+        if lost is not None:
+            trial["status"] = "failed"
+            note = f"not all of it could be stored ({lost})"
+            if note not in trial["message"]:
+                trial["message"] = f"{trial['message']}; {note}" if trial["message"] else note
+        return trial
+
     @staticmethod
-    def _trial_dict(row: sqlite3.Row, n_samples: int) -> dict[str, Any]:
+    def _row_dict(row: sqlite3.Row, n_samples: int) -> dict[str, Any]:
         return {
             "id": row["id"],
             "created": row["created"],
@@ -459,6 +663,16 @@ class TrialStore:
     def trial_table(self) -> list[dict[str, Any]]:
         """One flat row per trial, oldest first: :func:`trial_row`."""
         return [trial_row(t) for t in reversed(self.list_trials())]
+
+
+_FINISH = "UPDATE trials SET status = ?, metrics = ?, duration_s = ?, message = ? WHERE id = ?"
+
+
+def _rollback(con: sqlite3.Connection) -> None:
+    try:
+        con.rollback()
+    except sqlite3.Error:  # nothing to roll back, or the file is gone: the next write says
+        pass
 
 
 def trial_row(trial: dict[str, Any]) -> dict[str, Any]:

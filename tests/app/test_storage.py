@@ -1,0 +1,190 @@
+"""Storage that fails loudly: the trial store and the disk monitor on a real 2 MB tmpfs
+(the disk filling), and a read-only file system (mounted where root can, else chmod)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from app.storage import DiskMonitor
+from app.store import SampleRow, StoreUnavailableError, TrialStore
+from tests.app.conftest import wait_for
+
+
+def _mount(folder: Path, options: str) -> None:
+    """Mount a tmpfs with ``options`` on ``folder`` (skip the test if that cannot be done)."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root (the test runs as an ordinary user)")
+    folder.mkdir(parents=True, exist_ok=True)
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)],
+        capture_output=True,
+        text=True,
+    )
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+
+
+def _umount(folder: Path) -> None:
+    subprocess.run(["umount", "-l", str(folder)], check=False)
+
+
+@pytest.fixture
+def tiny_disk(tmp_path: Path) -> Iterator[Path]:
+    """A real 2 MB file system (tmpfs), the size the disk-full repro used."""
+    folder = tmp_path / "tiny"
+    _mount(folder, "size=2m")
+    try:
+        yield folder
+    finally:
+        _umount(folder)
+
+
+@pytest.fixture
+def read_only_folder(tmp_path: Path) -> Iterator[Path]:
+    """An empty folder nothing can be written into: a read-only tmpfs where root can
+    mount one, else a folder chmod'ed read-only (ineffective for root: skipped)."""
+    folder = tmp_path / "ro"
+    if os.geteuid() == 0:
+        _mount(folder, "ro,size=1m")
+        try:
+            yield folder
+        finally:
+            _umount(folder)
+        return
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        yield folder
+    finally:
+        folder.chmod(0o755)
+
+
+def sample(k: int) -> SampleRow:
+    return SampleRow(
+        k=k,
+        t=0.048 * k,
+        state="tracking",
+        s=[100.0 + k, 200.0, 300.0, 400.0],
+        s_star=[101.0, 201.0, 301.0, 401.0],
+        e=[1.0, 1.0, 1.0, 1.0],
+        q=[0.1, 0.2, 0.3],
+        q_dot=[0.01, 0.02, 0.03],
+        err_true_mm=0.5,
+        err_vms_mm=0.6,
+        captured_at=1_765_800_000.0 + 0.048 * k,
+    )
+
+
+def fill(folder: Path, leave_bytes: int) -> Path:
+    """A ballast file that leaves about ``leave_bytes`` free on ``folder``'s disk."""
+    ballast = folder / "ballast"
+    free = os.statvfs(folder).f_bavail * os.statvfs(folder).f_frsize
+    with ballast.open("wb") as fh:
+        fh.write(b"\0" * max(0, free - leave_bytes))
+    return ballast
+
+
+def test_a_full_disk_fails_the_trial_loudly_and_the_store_recovers(tiny_disk: Path) -> None:
+    """The repro of the issue on a real 2 MB disk: the writer died on "database or disk
+    is full", the trial stayed "running", a later trial was never written and DELETE
+    waited 10 s. Now the trial is marked failed (its row and the store's health say
+    why), the writer survives, a trial is refused while the disk is full, and once
+    space is freed the store takes writes again and the failed trial's end is written."""
+    store = TrialStore(tiny_disk / "trials.sqlite3", commit_interval_s=0.05)
+    try:
+        tid = store.create_trial("static", {"seed": 1}, {"controller": "improved"}, "rig")
+        store.flush()
+        ballast = fill(tiny_disk, 64 * 1024)
+        for k in range(3000):  # about 1.5 MB of rows: more than the disk holds
+            store.append(tid, sample(k))
+            if store.failure(tid):
+                break
+            if k % 50 == 0:
+                time.sleep(0.06)  # a commit in between, as the loop's cycles give
+        why = wait_for(lambda: store.failure(tid), 5.0)
+        assert "full" in why
+        health = store.health()
+        assert not health.ok and "full" in (health.error or "")
+        assert health.failed_writes >= 1
+        assert store._writer.is_alive()  # the writer survived the failed commit
+        trial = store.get_trial(tid)
+        assert trial is not None and trial["status"] == "failed"
+        assert "could be stored" in trial["message"] and "full" in trial["message"]
+        store.finish(tid, "failed", {"final_mm": 1.0}, 2.0, "storage failed")
+        # a probe row may still fit after the rollback: the free space is what refuses
+        # the next trial (the console checks both before its 202)
+        disk = DiskMonitor(tiny_disk, warn_free_mb=1.0, refuse_free_mb=0.25, recordings_cap_mb=1)
+        assert disk.level == "refuse" and "free some space" in (disk.refusal() or "")
+        t0 = time.monotonic()
+        other = store.create_trial("static", {"seed": 3}, {"controller": "improved"}, "rig")
+        store.finish(other, "cancelled", {}, 0.0)
+        try:
+            store.delete(other)  # an answer either way, never a 10 s wait on a dead writer
+        except StoreUnavailableError as exc:
+            assert "full" in str(exc)
+        assert time.monotonic() - t0 < 3.5
+
+        ballast.unlink()
+        store.check()  # space again: the store takes writes
+        assert store.health().ok
+        store.flush()
+        fresh = TrialStore(tiny_disk / "trials.sqlite3")  # what a restart would read
+        try:
+            row = fresh.get_trial(tid)
+            assert row is not None and row["status"] == "failed"  # written after the recovery
+            assert row["message"] == "storage failed"
+        finally:
+            fresh.close()
+        second = store.create_trial("static", {"seed": 2}, {"controller": "improved"}, "rig")
+        for k in range(20):
+            store.append(second, sample(k))
+        store.finish(second, "complete", {"final_mm": 0.1}, 1.0)
+        store.flush()
+        got = store.get_trial(second)
+        assert got is not None and got["status"] == "complete" and got["n_samples"] == 20
+        assert store.failure(second) is None
+        assert store.delete(tid) is True
+    finally:
+        store.close()
+
+
+def test_the_writer_is_started_again_if_it_ends(tmp_path: Path) -> None:
+    store = TrialStore(tmp_path / "t.sqlite3")
+    try:
+        store._ops.put(None)  # the writer ends, as it would after a crash of its own
+        store._writer.join(5.0)
+        assert not store._writer.is_alive()
+        tid = store.create_trial("static", {}, {}, "rig")
+        store.flush()
+        assert store.get_trial(tid) is not None
+        assert store.health().writer_restarts == 1
+    finally:
+        store.close()
+
+
+def test_the_disk_monitor_levels_and_growth(tiny_disk: Path) -> None:
+    monitor = DiskMonitor(tiny_disk, warn_free_mb=1.5, refuse_free_mb=0.5, recordings_cap_mb=1.0)
+    assert monitor.level == "ok" and monitor.refusal() is None
+    assert monitor.status()["growth_mb_per_min"] is None  # one sample: no rate yet
+    (tiny_disk / "recordings").mkdir()
+    (tiny_disk / "recordings" / "a.mcap").write_bytes(b"\0" * 800_000)
+    monitor.sample()
+    assert monitor.level == "warning" and monitor.refusal() is None
+    monitor._samples[0] = type(monitor.last)(monitor.last.t - 30.0, 2_000_000, 0, 0)
+    (tiny_disk / "recordings" / "b.mcap").write_bytes(b"\0" * 800_000)
+    monitor.sample()
+    assert monitor.level == "refuse"
+    why = monitor.refusal()
+    assert why is not None and "refusal threshold of 0.5 MB" in why
+    st = monitor.status()
+    assert st["level"] == "refuse" and st["recordings_mb"] == pytest.approx(1.6, abs=0.01)
+    assert st["growth_mb_per_min"] == pytest.approx(3.2, rel=0.05)  # 1.6 MB in 30 s
+    assert st["minutes_to_refusal"] == 0.0 and st["minutes_to_recordings_cap"] == 0.0
+    with pytest.raises(ValueError):
+        DiskMonitor(tiny_disk, warn_free_mb=1.0, refuse_free_mb=2.0, recordings_cap_mb=1.0)
