@@ -12,6 +12,7 @@ telemetry stamped with ``time.monotonic()`` are converted with the clock's origi
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
@@ -24,6 +25,8 @@ from controller.hardware.camera import Camera
 from controller.rig import DriveLimits, Observation
 
 __all__ = ["FaultingDrive", "HardwareRig", "JointDrive"]
+
+log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
@@ -137,10 +140,30 @@ class _SerialRobotRig:
         """The end of a stop: the drives hold nothing (:class:`controller.rig.Drives`)."""
         self.stop()
 
+    def _stop_at_close(self) -> None:
+        """:meth:`stop` at shutdown: a link that fails meanwhile is no reason to keep
+        the rest (the drives' own watchdog stops them without the host)."""
+        try:
+            self.stop()
+        except (ConnectionError, TimeoutError, RuntimeError) as exc:
+            log.warning("stopping the drives at close failed: %s", exc)
+
     def drive_fault(self) -> str | None:
         return self.robot.fault() if isinstance(self.robot, FaultingDrive) else None
 
     def reset_drives(self) -> None:
+        """The operator's Reset on the drives (reboots a faulted Dynamixel servo).
+
+        Raises:
+            ConnectionError: the link to the drives is down: a Reset now would clear a
+                fault that returns within a cycle (the encoders are NaN), so it waits
+                for the link, which the driver reopens by itself.
+        """
+        if not self.robot.connected:
+            raise ConnectionError(
+                "the link to the robot's drives is down (see the rig status); Reset is "
+                "refused until the driver has reconnected"
+            )
         if isinstance(self.robot, FaultingDrive):
             self.robot.reset()
 
@@ -213,7 +236,7 @@ class HardwareRig(_SerialRobotRig):
         }
 
     def close(self) -> None:
-        self.stop()
+        self._stop_at_close()
         for cam in self.cameras:
             cam.close()
         self.robot.close()

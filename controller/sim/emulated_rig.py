@@ -120,6 +120,6 @@ class EmulatedRig(_SerialRobotRig):
         return {**super().status(), "emulator": self.emulator.status()}
 
     def close(self) -> None:
-        self.stop()
+        self._stop_at_close()
         self.robot.close()
         self.emulator.close()
