@@ -11,10 +11,13 @@ moves the robot or changes what it will do (:func:`require_control`). A lease wh
 heartbeats stop for ``lease_timeout_s`` is released and the robot is halted (category-1
 stop, latched) by :class:`LeaseMonitor`. Any operator may stop, lease or not.
 
-Transport checks (:class:`AccessGuard`, an ASGI middleware): the ``Host`` header must
-name an allowed host (DNS rebinding), a WebSocket's ``Origin`` must be absent or
-allowed (cross-site WebSocket hijacking), and control requests are rate limited per
-client address (:class:`RateLimiter`).
+Transport checks (:class:`AccessGuard`, an ASGI middleware; docs/security.md): the
+``Host`` header must name an allowed host (DNS rebinding), a WebSocket's ``Origin`` must
+be absent or allowed (cross-site WebSocket hijacking), a request that changes anything
+(POST, PUT, PATCH, DELETE; STOP included) must not come from another site
+(:func:`cross_site`: CSRF), and control requests are rate limited (:class:`RateLimiter`):
+the live lease's requests in a bucket of their own, every other client's by its address,
+the lease's heartbeats and STOP never.
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ __all__ = [
     "Role",
     "TokenHeader",
     "client_role",
+    "cross_site",
     "given_token",
     "origin_allowed",
     "require_control",
@@ -71,6 +75,10 @@ NO_LEASE = "you do not hold the control lease: acquire it (or take over)"
 MUTATING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 # never rate limited: a stop must always get through
 UNLIMITED_PATHS = frozenset({"/api/stop"})
+# nor, with the live lease's token, its heartbeat: the lease must not expire for it
+HOLDER_UNLIMITED_PATHS = frozenset({"/api/session/heartbeat"})
+# Sec-Fetch-Site values of a request a page of this console made, or a person typed
+SAME_SITE_FETCH = frozenset({"same-origin", "none"})
 
 
 # --- roles ---------------------------------------------------------------------------------
@@ -491,16 +499,50 @@ def origin_allowed(origin: str | None, settings: Settings, server_port: int | No
     return port in ports
 
 
+def cross_site(headers: Headers, settings: Settings, server_port: int | None) -> str | None:
+    """Why a request that changes something comes from another site (None: it does not).
+
+    A browser names the site that made a request in ``Sec-Fetch-Site`` (refused unless
+    ``same-origin`` or ``none``: another port of this host is ``same-site``, and refused
+    too) and its origin in ``Origin`` (refused unless :func:`origin_allowed`; ``null``,
+    a sandboxed page's, is refused). A client that sends neither is no browser (curl, a
+    script, the tests): CSRF needs a browser, so it is allowed.
+    """
+    site = headers.get("sec-fetch-site")
+    if site is not None and site.strip().lower() not in SAME_SITE_FETCH:
+        return f"Sec-Fetch-Site: {site}"
+    origin = headers.get("origin")
+    if not origin_allowed(origin, settings, server_port):
+        return f"Origin {origin!r}"
+    return None
+
+
 class AccessGuard:
     """ASGI middleware: the ``Host`` check (HTTP 400, WebSocket closed with 1008), the
     WebSocket ``Origin`` check (closed with 1008 before accepting: the handshake gets
-    403) and the rate limit of control requests under ``/api`` (429)."""
+    403), the cross-site check of every request that changes something (:func:`cross_site`,
+    403) and the rate limit of control requests under ``/api`` (429), per lease or client
+    (see the module's docstring)."""
 
-    def __init__(self, app: ASGIApp, settings: Settings, limiter: RateLimiter) -> None:
+    def __init__(
+        self, app: ASGIApp, settings: Settings, limiter: RateLimiter, lease: ControlLease
+    ) -> None:
         self.app = app
         self.settings = settings
         self.limiter = limiter
+        self.lease = lease
         self.hosts = settings.trusted_hosts
+
+    def _bucket(self, scope: Scope, headers: Headers) -> str | None:
+        """The rate bucket of a control request; None: it is not limited."""
+        path = scope["path"]
+        if path in UNLIMITED_PATHS:
+            return None
+        token = headers.get(LEASE_HEADER.lower())
+        if token and self.lease.holds(token[:128]):
+            return None if path in HOLDER_UNLIMITED_PATHS else f"lease {token[:128]}"
+        client = scope.get("client")
+        return f"client {client[0]}" if client else "client unknown"
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         kind = scope["type"]
@@ -516,21 +558,28 @@ class AccessGuard:
             )
             await self._refuse(scope, receive, send, 400, why)
             return
+        server = scope.get("server")
+        port = server[1] if server and len(server) > 1 else None
         if kind == "websocket":
-            server = scope.get("server")
-            port = server[1] if server and len(server) > 1 else None
             origin = headers.get("origin")
             if not origin_allowed(origin, self.settings, port):
                 log.warning("refused a WebSocket to %s from Origin %r", scope["path"], origin)
                 await self._refuse(scope, receive, send, 403, f"Origin {origin!r} is not allowed")
                 return
-        elif (
-            scope["method"] in MUTATING
-            and scope["path"].startswith("/api/")
-            and scope["path"] not in UNLIMITED_PATHS
-        ):
-            client = scope.get("client")
-            if not self.limiter.allow(client[0] if client else "unknown"):
+        elif scope["method"] in MUTATING:
+            foreign = cross_site(headers, self.settings, port)
+            if foreign is not None:
+                log.warning(
+                    "refused a cross-site %s %s (%s)", scope["method"], scope["path"], foreign
+                )
+                detail = (
+                    f"cross-site request refused ({foreign}): only the console's own pages "
+                    "(or a client that is no browser) may change anything"
+                )
+                await self._refuse(scope, receive, send, 403, detail)
+                return
+            bucket = self._bucket(scope, headers) if scope["path"].startswith("/api/") else None
+            if bucket is not None and not self.limiter.allow(bucket):
                 response = JSONResponse(
                     {
                         "detail": (

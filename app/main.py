@@ -8,7 +8,6 @@ import dataclasses
 import gc
 import json
 import logging
-import math
 import sys
 import threading
 from collections.abc import AsyncIterator, Callable
@@ -19,15 +18,14 @@ from pathlib import Path
 
 import numpy as np
 from fastapi import FastAPI, Request
-from fastapi.encoders import jsonable_encoder
-from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from numpy.typing import NDArray
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.access import AccessGuard, ControlLease, LeaseMonitor, RateLimiter
+from app.access import ControlLease, LeaseMonitor
+from app.edge import protect
 from app.recorder import Recorder
 from app.replay import ReplayServers
 from app.routes import control, mjpeg, preplan, recording, session, status, trials, ws
@@ -36,6 +34,7 @@ from app.scene import SceneView
 from app.settings import Settings
 from app.snapshot import StopReason
 from app.streams import Publisher
+from app.viser_guard import viser_host_check
 from controller.camera_space import (
     CameraPose,
     camera_pose_from_view_parameters,
@@ -113,9 +112,10 @@ def _start_scene(app: FastAPI, settings: Settings, runtime: Runtime) -> None:
 
     # viser has no notion of roles: its gizmo only *proposes* a target, which the
     # operator holding the control lease applies from the console
-    scene = SceneView(
-        runtime.geom, host=settings.host, port=settings.viser_port, on_target_mm=on_target_mm
-    )
+    with viser_host_check(settings):  # viser's port checks Host and Origin as ours do
+        scene = SceneView(
+            runtime.geom, host=settings.host, port=settings.viser_port, on_target_mm=on_target_mm
+        )
     if runtime.setup.true_cameras is not None:
         scene.set_cameras(
             [
@@ -170,18 +170,8 @@ def _recorder(runtime: Runtime, settings: Settings) -> Recorder | None:
         max_total_bytes=int(settings.recordings_max_mb * 1e6),
         queue_size=settings.recording_queue,
         jpeg_quality=settings.jpeg_quality,
+        space_refusal=runtime.disk.refusal_now,
     )
-
-
-def _json_safe(value: object) -> object:
-    """``value`` with every non-finite float replaced by its name ("NaN", "Infinity")."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value).replace("inf", "Infinity").replace("nan", "NaN")
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    return value
 
 
 class ServerErrors:
@@ -306,12 +296,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.lease = lease
-    # Host (DNS rebinding), WebSocket Origin (cross-site hijacking), rate limit
-    app.add_middleware(
-        AccessGuard,
-        settings=settings,
-        limiter=RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst),
-    )
+    # body limits, Host (DNS rebinding), Origin and cross-site (CSRF), rate limits, streams
+    protect(app, settings, lease)
     app.add_middleware(ServerErrors)  # outermost (added last): the guard's own bugs too
     for module in (status, session, preplan, control, trials, recording, ws, mjpeg):
         app.include_router(module.router)
@@ -325,12 +311,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.exception_handler(InputError)
     async def invalid(request: Request, exc: InputError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=422)
-
-    @app.exception_handler(RequestValidationError)
-    async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
-        # FastAPI's own handler echoes the input, which JSON cannot carry if it is NaN
-        detail = _json_safe(jsonable_encoder(exc.errors()))
-        return JSONResponse({"detail": detail}, status_code=422)
 
     @app.exception_handler(TimeoutError)
     async def timeout(request: Request, exc: TimeoutError) -> JSONResponse:

@@ -33,15 +33,17 @@ from fastapi.staticfiles import StaticFiles
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.reader import make_reader
 from numpy.typing import NDArray
-from pydantic import BaseModel, Field
 
-from app.access import AccessGuard, ControlLease, RateLimiter
+from app.access import ControlLease
+from app.edge import protect
 from app.recorder import TELEMETRY_TOPIC
 from app.routes import ws
 from app.scene import SceneView
+from app.schemas import ReplayControl
 from app.settings import Settings
 from app.snapshot import CameraView, PreplanProgress, Snapshot
 from app.streams import Streams, camera_message
+from app.viser_guard import viser_host_check
 from controller.cycle import CyclePlan
 from controller.kinematics import DeltaGeometry
 
@@ -236,12 +238,6 @@ class Player(Streams):
             self._wake.clear()
 
 
-class ReplayControl(BaseModel):
-    index: int | None = Field(None, ge=0, description="go to this cycle")
-    playing: bool | None = None
-    speed: float | None = Field(None, gt=0, le=16, allow_inf_nan=False)
-
-
 def _geometry(rec: Recording) -> DeltaGeometry:
     """The nominal geometry recorded with the file (the defaults if it has none)."""
     fields = {k: json.loads(v) for k, v in rec.metadata.get("geometry", {}).items()}
@@ -391,7 +387,10 @@ def create_replay_app(path: Path, settings: Settings | None = None) -> FastAPI:
         scene = None
         closing = threading.Event()
         if settings.viser:
-            scene = SceneView(_geometry(recording), host=settings.host, port=settings.viser_port)
+            with viser_host_check(settings):
+                scene = SceneView(
+                    _geometry(recording), host=settings.host, port=settings.viser_port
+                )
             thread = threading.Thread(
                 target=_drive_scene, args=(player, scene, closing), name="viser-view", daemon=True
             )
@@ -409,11 +408,7 @@ def create_replay_app(path: Path, settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="csm-console replay", version="0.1.0", lifespan=lifespan)
     app.state.settings = settings
     app.state.lease = ControlLease(settings.lease_timeout_s)  # heartbeats have no effect
-    app.add_middleware(
-        AccessGuard,
-        settings=settings,
-        limiter=RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst),
-    )
+    protect(app, settings, app.state.lease)  # the console's edge (docs/security.md)
     app.include_router(ws.router)
 
     def player_of(request: Request) -> Player:

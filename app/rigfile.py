@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from app.settings import ControllerName
+from app.settings import GAIN_MIN_PER_S, ControllerName
 from controller.limits import DriveLimits
 
 __all__ = ["RigFile", "load_rig_file"]
@@ -145,7 +145,7 @@ class MarkersSection(_Section):
 
 class ControlSection(_Section):
     controller: ControllerName | None = None
-    gain: float | None = Field(None, gt=0, le=20, allow_inf_nan=False)
+    gain: float | None = Field(None, ge=GAIN_MIN_PER_S, le=20, allow_inf_nan=False)
     kalman: bool | None = None
 
 

@@ -1,16 +1,20 @@
 """Request and response models of the REST API (docs/api.md).
 
-Every request model forbids unknown fields and rejects NaN and Inf (pydantic accepts
-them by default); every number is bounded.
+Every request model is strict (docs/security.md): unknown fields, NaN and Inf refused
+(pydantic accepts them by default), no coercion (``"camera": "0"``, ``"gain": "4"``,
+``"kalman": "yes"`` and ``"camera": true`` are 422s, as a JSON number where a whole
+number is meant, ``2.0``, is), every number bounded on both sides and every name
+printable (no control or format characters such as U+202E).
 """
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Discriminator, Field, Tag
+from pydantic import Strict as StrictType
 
-from app.settings import ControllerName
+from app.settings import GAIN_MIN_PER_S, ControllerName
 
 __all__ = [
     "ActionResult",
@@ -23,7 +27,10 @@ __all__ = [
     "PointTarget",
     "PreplanLoad",
     "PreplanStart",
+    "RecordRequest",
+    "ReplayControl",
     "Status",
+    "StorageInfo",
     "TargetInfo",
     "TargetRequest",
     "Trial",
@@ -35,13 +42,36 @@ FREEHAND_PATHS = Literal[
     "circle", "square", "figure_eight", "lemniscate", "zig_zag", "decreasing_spiral"
 ]
 Pixel = Annotated[float, Field(ge=-1e4, le=1e4, allow_inf_nan=False)]
-Millimetre = Annotated[float, Field(ge=-5000, le=5000, allow_inf_nan=False)]
+# strict inside a lax tuple: JSON has no tuples, so a point's array is taken as one
+# (Strict(False)), and each coordinate must be a JSON number
+Millimetre = Annotated[float, StrictType(), Field(ge=-5000, le=5000, allow_inf_nan=False)]
+Point_mm = Annotated[tuple[Millimetre, Millimetre, Millimetre], StrictType(False)]
+
+
+def printable(text: str) -> str:
+    """``text`` unless it holds a character that is not printable (``str.isprintable``:
+    control and format characters such as U+202E, line and paragraph separators) or is
+    blank.
+
+    Raises:
+        ValueError: it does (pydantic makes it a 422).
+    """
+    if not text.strip():
+        raise ValueError("must not be blank")
+    bad = next((c for c in text if not c.isprintable()), None)
+    if bad is not None:
+        raise ValueError(f"must be printable: U+{ord(bad):04X} is not")
+    return text
+
+
+PrintableName = Annotated[str, AfterValidator(printable)]
 
 
 class Strict(BaseModel):
-    """Request models: unknown fields, NaN and Inf refused; immutable once validated."""
+    """Request models: strict types (no coercion), unknown fields, NaN and Inf refused;
+    immutable once validated."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True, strict=True)
 
 
 class PreplanStart(Strict):
@@ -61,11 +91,11 @@ class PreplanLoad(Strict):
 class LeaseRequest(Strict):
     """``POST /api/session/lease``."""
 
-    name: str = Field(
+    name: PrintableName = Field(
         min_length=1,
         max_length=40,
-        pattern=r"^[^\x00-\x1f\x7f]+$",
-        description="who asks, for the log and the other consoles (e.g. 'browser 3f2a')",
+        description="who asks, for the log and the other consoles (e.g. 'browser 3f2a'); "
+        "printable characters only",
     )
     takeover: bool = Field(False, description="revoke another operator's live lease")
 
@@ -83,17 +113,34 @@ class MarkerTarget(Strict):
 
 
 class PointTarget(Strict):
-    point_mm: tuple[Millimetre, Millimetre, Millimetre]
+    point_mm: Point_mm
 
 
-TargetRequest = ClickTarget | MarkerTarget | PointTarget
+def _target_kind(body: Any) -> str | None:
+    """Which target a request names, by its key (a 422 then lists that kind's errors
+    only, not every kind's)."""
+    if isinstance(body, dict):
+        return next((k for k in ("camera", "marker", "point_mm") if k in body), None)
+    return None
+
+
+TargetRequest = Annotated[
+    Annotated[ClickTarget, Tag("camera")]
+    | Annotated[MarkerTarget, Tag("marker")]
+    | Annotated[PointTarget, Tag("point_mm")],
+    Discriminator(
+        _target_kind,
+        custom_error_type="target_kind",
+        custom_error_message="a target is a click (camera, u, v), a marker or a point_mm",
+    ),
+]
 
 
 class ControlConfig(Strict):
     """The controller variant and its switches (``GET/PUT /api/config``)."""
 
     controller: ControllerName = "improved"
-    gain: float = Field(4.0, gt=0, le=20, description="k of eq (26)")
+    gain: float = Field(4.0, ge=GAIN_MIN_PER_S, le=20, description="k of eq (26), 1/s")
     kalman: bool = Field(True, description="Kalman feed-forward of the target velocity")
     exact_jacobian: bool = Field(True, description="improved: exact J_csm (false: eq 21)")
     stop_rule: bool = Field(False, description="improved: stop commanding within 1 px")
@@ -124,12 +171,28 @@ class ControlConfig(Strict):
 
 class TrialRequest(Strict):
     protocol: Literal["static", "conveyor", "freehand", "current"]
-    target_mm: tuple[Millimetre, Millimetre, Millimetre] | None = None
-    speed_mm_s: float | None = Field(None, gt=0, le=200)
+    target_mm: Point_mm | None = None
+    speed_mm_s: float | None = Field(None, ge=1, le=200, description="conveyor, mm/s")
     path: FREEHAND_PATHS | None = None
-    duration_s: float | None = Field(None, gt=0, le=120)
+    duration_s: float | None = Field(None, ge=0.5, le=120, description="s")
     seed: int | None = Field(
         None, ge=0, lt=2**31, description="the trial seed (the bench's); default: drawn"
+    )
+
+
+class RecordRequest(Strict):
+    """``POST /api/recording``."""
+
+    on: bool = Field(description="record the cycles outside trials (free tracking) too")
+
+
+class ReplayControl(Strict):
+    """``POST /api/replay`` of a replay server (``csm-console replay``)."""
+
+    index: int | None = Field(None, ge=0, lt=2**53, description="go to this cycle")
+    playing: bool | None = None
+    speed: float | None = Field(
+        None, ge=1 / 16, le=16, allow_inf_nan=False, description="× real time"
     )
 
 
@@ -355,6 +418,42 @@ class StopReasonInfo(BaseModel):
     timeout_s: float | None = Field(description="lease_expired: the lease timeout, s")
 
 
+class StorageInfo(BaseModel):
+    """The data directory's disk and the trial store (app.storage, app.store)."""
+
+    level: Literal["ok", "warning", "refuse"] = Field(
+        description="free space against the thresholds: refuse = no trial starts, a running "
+        "one ends (failed) and recordings stop"
+    )
+    free_mb: float = Field(description="free space on the data directory's disk, MB")
+    warn_free_mb: float = Field(description="the warning threshold (storage_warn_free_mb), MB")
+    refuse_free_mb: float = Field(description="the refusal threshold, MB")
+    data_dir_mb: float = Field(description="the data directory's size, MB")
+    recordings_mb: float = Field(description="the recordings' size, MB")
+    recordings_cap_mb: float = Field(description="their cap (recordings_max_mb), MB")
+    growth_mb_per_min: float | None = Field(
+        description="the data directory's growth over the last minute, MB/min (null: not "
+        "measured yet)"
+    )
+    minutes_to_refusal: float | None = Field(
+        description="at that growth, minutes until the free space reaches the refusal "
+        "threshold (null: not growing)"
+    )
+    minutes_to_recordings_cap: float | None = Field(
+        description="at the recordings' growth, minutes until they reach their cap, after "
+        "which the oldest are deleted (null: not growing)"
+    )
+    store_ok: bool = Field(description="the trial store's last write was committed")
+    store_error: str | None = Field(
+        description="why the trial store's last write failed (until one succeeds)"
+    )
+    store_last_error: str | None = Field(
+        description="the last failure since the console started, even once writes succeed"
+    )
+    store_last_error_at: str | None = Field(description="when, UTC ISO 8601")
+    store_failed_writes: int = Field(description="failed transactions since the start")
+
+
 class Status(BaseModel):
     role: Literal["operator", "monitor"]
     control: ControlInfo
@@ -387,6 +486,9 @@ class Status(BaseModel):
     recording: dict[str, Any] | None = Field(
         None, description="the MCAP recorder (GET /api/recording), or null"
     )
+    storage: StorageInfo | None = Field(
+        None, description="free space, growth and the trial store's health (null: unknown)"
+    )
 
 
 class Trial(BaseModel):
@@ -402,5 +504,13 @@ class Trial(BaseModel):
     metrics: dict[str, float | None]
     duration_s: float | None
     n_samples: int
-    recording: bool = Field(False, description="an MCAP recording can be downloaded")
+    recording: bool = Field(
+        False, description="an MCAP recording can be downloaded and replayed (it reads)"
+    )
+    recording_state: Literal["complete", "recovered", "truncated", "unreadable"] | None = Field(
+        None,
+        description="how the recording reads: complete; recovered (cut short by a crash, "
+        "repaired at start: the last second or so is missing); truncated (cut short, read "
+        "up to where it was cut); unreadable (not offered); null: no recording",
+    )
     series: dict[str, list[float | None]] | None = None

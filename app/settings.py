@@ -12,7 +12,7 @@ import os
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -20,9 +20,12 @@ from pydantic_settings import (
     TomlConfigSettingsSource,
 )
 
-__all__ = ["ControllerName", "Settings", "load_settings"]
+__all__ = ["GAIN_MIN_PER_S", "ControllerName", "Settings", "load_settings"]
 
 ControllerName = Literal["paper", "improved", "kinematic"]
+# the lowest gain k of eq (26) the console takes, 1/s (a 20 s time constant; lower is no
+# servoing: 5e-324 was accepted)
+GAIN_MIN_PER_S = 0.05
 
 
 class Settings(BaseSettings):
@@ -37,6 +40,20 @@ class Settings(BaseSettings):
     viser: bool = Field(True, description="serve the viser 3D view")
     viser_port: int = Field(8080, ge=0, le=65535, description="viser's port (moves if taken)")
     data_dir: Path = Field(Path("data"), description="trial database and saved pre-plans")
+    # the data directory's free space (app/storage.py, docs/console.md §5)
+    storage_warn_free_mb: float = Field(
+        1000.0,
+        ge=0,
+        allow_inf_nan=False,
+        description="free space on the data directory's disk below which the console warns, MB",
+    )
+    storage_refuse_free_mb: float = Field(
+        200.0,
+        ge=0,
+        allow_inf_nan=False,
+        description="free space below which no trial starts, a running one ends (failed) "
+        "and recordings stop, MB (at most storage_warn_free_mb)",
+    )
     profile: Literal["paper", "fast"] = Field(
         "paper", description="simulated rig profile (a rig file's [sim] profile wins)"
     )
@@ -49,7 +66,7 @@ class Settings(BaseSettings):
     autoload_preplan: bool = Field(True, description="load the newest saved pre-plan at start")
     jpeg_quality: int = Field(80, ge=10, le=100)
     controller: ControllerName = "improved"
-    gain: float = Field(4.0, gt=0, le=20, allow_inf_nan=False)
+    gain: float = Field(4.0, ge=GAIN_MIN_PER_S, le=20, allow_inf_nan=False)
     kalman: bool = True
     stop_decel_rad_s2: float = Field(
         30.0,
@@ -98,6 +115,44 @@ class Settings(BaseSettings):
         256, ge=8, le=10_000, description="cycles waiting for the MCAP writer (more are dropped)"
     )
     rate_limit_burst: int = Field(40, ge=1, le=100_000, description="token bucket size")
+    # the edge's limits (docs/security.md): app/edge.py, app/server.py
+    max_body_bytes: int = Field(
+        1_000_000, ge=1024, le=1_000_000_000, description="a request body's size cap (413)"
+    )
+    body_timeout_s: float = Field(
+        5.0,
+        gt=0,
+        le=600,
+        allow_inf_nan=False,
+        description="a request body arrives within this after its head, s (408)",
+    )
+    header_timeout_s: float = Field(
+        5.0,
+        gt=0,
+        le=600,
+        allow_inf_nan=False,
+        description="a request's head arrives within this of the connection or of the "
+        "previous response, s (else the connection is closed)",
+    )
+    keep_alive_s: int = Field(5, ge=1, le=600, description="an idle connection is closed, s")
+    max_connections: int = Field(
+        1000, ge=16, le=100_000, description="connections open at once (more are closed)"
+    )
+    max_streams: int = Field(
+        64, ge=4, le=10_000, description="WebSockets and MJPEG streams open at once"
+    )
+    max_ws_message_bytes: int = Field(
+        65_536, ge=1024, le=16_777_216, description="a WebSocket message's size cap"
+    )
+
+    @model_validator(mode="after")
+    def _storage_thresholds(self) -> Settings:
+        if self.storage_refuse_free_mb > self.storage_warn_free_mb:
+            raise ValueError(
+                "storage_refuse_free_mb must not exceed storage_warn_free_mb "
+                f"({self.storage_refuse_free_mb} > {self.storage_warn_free_mb})"
+            )
+        return self
 
     @field_validator("host")
     @classmethod

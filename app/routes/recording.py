@@ -3,16 +3,12 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Depends, HTTPException, status
-from pydantic import BaseModel, Field
 
 from app.access import require_control
 from app.deps import RecorderDep
+from app.schemas import RecordRequest
 
 router = APIRouter(prefix="/api/recording", tags=["recording"])
-
-
-class RecordRequest(BaseModel):
-    on: bool = Field(description="record the cycles outside trials (free tracking) too")
 
 
 @router.get("")

@@ -3,16 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
+import socket
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import httpx
 import pytest
+import uvicorn
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from app.main import create_app
+from app.server import server_config
 from app.settings import Settings
 
 RIG_ID = "sim-paper-seed0"  # the console's rig id for the paper profile, robot seed 0
@@ -82,3 +87,30 @@ def wait_for(predicate, timeout: float, interval: float = 0.05):
             return value
         time.sleep(interval)
     raise AssertionError(f"condition not met within {timeout} s")
+
+
+def free_port() -> int:
+    """A TCP port free on loopback now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def live_console(data_dir: Path, **overrides: object) -> Iterator[str]:
+    """The console served by uvicorn in a thread on a free loopback port, with the
+    server's own limits (app.server.server_config), once its control loop runs: its base
+    URL. ``overrides``: settings (console_settings)."""
+    settings = console_settings(data_dir, port=free_port(), **overrides)
+    srv = uvicorn.Server(server_config(create_app(settings), settings))
+    thread = threading.Thread(target=srv.run, name="uvicorn", daemon=True)
+    thread.start()
+    base = f"http://127.0.0.1:{settings.port}"
+    try:
+        wait_for(lambda: srv.started, 30.0)
+        with httpx.Client(base_url=base, timeout=10) as c:
+            wait_for(lambda: c.get("/api/status").json()["state"] != "starting", 30.0)
+        yield base
+    finally:
+        srv.should_exit = True
+        thread.join(timeout=15)

@@ -292,15 +292,22 @@ def test_origin_rules() -> None:
 def test_control_requests_are_rate_limited(data_dir: Path) -> None:
     settings = console_settings(data_dir, rate_limit_per_s=0.5, rate_limit_burst=5)
     with operator_client(create_app(settings), lease=False) as client:
-        acquire_lease(client)  # 1
-        codes = [client.post("/api/session/heartbeat").status_code for _ in range(6)]
-        assert codes[:4] == [200] * 4 and codes[4:] == [429, 429]
+        acquire_lease(client)  # 1 of the client's bucket; the lease's own bucket next
+        codes = [client.delete("/api/target").status_code for _ in range(7)]
+        assert codes[:5] == [200] * 5 and codes[5:] == [429, 429]
         r = client.delete("/api/target")
         assert r.status_code == 429 and "too many control requests" in r.json()["detail"]
         assert r.headers["Retry-After"] == "1"
-        for _ in range(10):  # reads are not limited, nor is a stop
+        for _ in range(10):  # reads are not limited, nor the lease's heartbeats, nor a stop
             assert client.get("/api/status").status_code == 200
+            assert client.post("/api/session/heartbeat").status_code == 200
         assert client.post("/api/stop").status_code == 200
+        # another client's bucket is its address's: without the lease, 4 more tokens
+        codes = [
+            client.post("/api/tracking/stop", headers={"X-CSM-Lease": "x"}).status_code
+            for _ in range(5)
+        ]
+        assert codes[-1] == 429 and 429 not in codes[:4]
 
 
 def test_token_bucket() -> None:
