@@ -170,6 +170,7 @@ def _recorder(runtime: Runtime, settings: Settings) -> Recorder | None:
         max_total_bytes=int(settings.recordings_max_mb * 1e6),
         queue_size=settings.recording_queue,
         jpeg_quality=settings.jpeg_quality,
+        space_refusal=runtime.disk.refusal_now,
     )
 
 

@@ -21,6 +21,16 @@ Channels (one message per recorded cycle on each):
 
 Metadata records: ``controller`` (the configuration), ``rig`` (the effective rig) and
 ``recording`` (trial id, protocol, cameras).
+
+A crash costs at most the last second: the file is chunked (chunks of at most
+:data:`CHUNK_BYTES`) and each chunk is flushed to the operating system at least every
+:data:`FLUSH_INTERVAL_S`, so a killed console leaves a file whose data section reads up
+to the last flush. At start the recorder repairs such files (:mod:`app.mcap_files`:
+rewritten from what a stream reader gets, marked with a ``recovery`` record) and keeps
+each file's state, so a trial's recording is offered only if it reads. A file that
+cannot be opened or written (a read-only folder, a full disk), or a disk whose free
+space falls below the refusal threshold, stops the recording of that file and is
+reported in :attr:`RecordingStats.error`; the control loop and the trial go on.
 """
 
 from __future__ import annotations
@@ -33,6 +43,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Any
 
@@ -46,6 +57,7 @@ from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor import Descriptor, FileDescriptor
 from mcap.writer import CompressionType, Writer
 
+from app.mcap_files import FileState, inspect, repair
 from app.snapshot import Snapshot, telemetry_json
 
 __all__ = ["Recorder", "RecordingStats", "file_descriptor_set", "recording_path"]
@@ -53,6 +65,8 @@ __all__ = ["Recorder", "RecordingStats", "file_descriptor_set", "recording_path"
 log = logging.getLogger(__name__)
 
 TELEMETRY_TOPIC = "/console/telemetry"
+CHUNK_BYTES = 512 * 1024  # a chunk is written out once it holds this much, bytes
+FLUSH_INTERVAL_S = 1.0  # …or once it is this old, s: what a crash can lose at most
 _JSON_OBJECT = json.dumps({"type": "object"}).encode()
 
 
@@ -128,8 +142,9 @@ class _File:
         self.path = path
         self.cycles = 0
         self.started = time.time()
+        self._flushed = time.monotonic()
         self._fh: IO[bytes] = path.open("wb")
-        w = self.writer = Writer(self._fh, compression=CompressionType.NONE)
+        w = self.writer = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.NONE)
         w.start(profile="", library="csm-console")
         proto = {
             cls: w.register_schema(
@@ -220,11 +235,33 @@ class _File:
         put(self.tf, tf.SerializeToString())
         put(self.telemetry, encoded.telemetry)
         self.cycles += 1
+        if time.monotonic() - self._flushed >= FLUSH_INTERVAL_S:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the chunk in progress out to the operating system (a crash after this
+        loses nothing before it)."""
+        self.writer.flush()  # type: ignore[no-untyped-call]
+        self._flushed = time.monotonic()
+
+    @property
+    def size(self) -> int:
+        """Bytes written out so far."""
+        return self._fh.tell()
 
     def close(self) -> int:
+        """Finish the file (its summary and footer); its size, bytes."""
         self.writer.finish()  # type: ignore[no-untyped-call]
         self._fh.close()
         return self.path.stat().st_size
+
+    def abandon(self) -> None:
+        """Close the file without finishing it (it could not be written): what was
+        flushed stays readable, as after a crash."""
+        try:
+            self._fh.close()
+        except OSError:
+            pass
 
 
 @dataclass
@@ -236,8 +273,13 @@ class RecordingStats:
     dropped: int = 0  # snapshots the full queue refused (the loop never waits)
     encoded_here: int = 0  # frames the publisher skipped, encoded once by the recorder
     deleted: int = 0  # old recordings removed to respect the size cap
-    bytes_written: int = 0
+    bytes_written: int = 0  # finished files' bytes, and the open file's so far
     seconds_recorded: float = 0.0
+    error: str | None = None  # why the last recording failed (until one succeeds)
+    error_at: str | None = None  # when, UTC ISO 8601
+    failed_files: int = 0  # recordings that could not be opened or written
+    repaired: int = 0  # files cut short by a crash, repaired at start
+    unreadable: int = 0  # files found at start with no readable cycle
 
     @property
     def mb_per_min(self) -> float | None:
@@ -261,6 +303,9 @@ class Recorder:
         max_total_bytes: the recordings' total size cap; the oldest files go first.
         queue_size: snapshots waiting for the writer at most (more are dropped).
         jpeg_quality: for frames the publisher did not encode.
+        space_refusal: why the disk has no room for recordings now (its free space is
+            below the refusal threshold), or None; read before a file opens and before
+            each cycle is written (:meth:`app.storage.DiskMonitor.refusal_now`).
     """
 
     def __init__(
@@ -271,12 +316,14 @@ class Recorder:
         max_total_bytes: int,
         queue_size: int = 256,
         jpeg_quality: int = 80,
+        space_refusal: Callable[[], str | None] = lambda: None,
     ) -> None:
         self.folder = folder
         self.camera_ids = camera_ids
         self.metadata = metadata
         self.max_total_bytes = max_total_bytes
         self.jpeg_quality = jpeg_quality
+        self.space_refusal = space_refusal
         self.free = False  # record free tracking (the Record button)
         self.stats = RecordingStats()
         self._queue: queue.Queue[Snapshot | None] = queue.Queue(maxsize=queue_size)
@@ -286,6 +333,10 @@ class Recorder:
         self._file: _File | None = None
         self._key: object = None  # trial id, "free", or None: what the open file records
         self._offered: object = None  # the key of the last snapshot queued (loop thread)
+        self._states: dict[str, FileState] = {}  # file name → how it reads
+        self._doomed: set[Path] = set()  # deleted while still open: unlinked at close
+        self._done_bytes = 0  # the finished files' bytes, and their seconds
+        self._done_s = 0.0
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
 
     # --- the loop thread and the publisher thread: never block -------------------------
@@ -318,7 +369,12 @@ class Recorder:
 
     # --- lifecycle ---------------------------------------------------------------------
     def start(self) -> None:
-        self.folder.mkdir(parents=True, exist_ok=True)
+        """Repair the files a crash cut short (before serving), then start writing."""
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            self._scan()
+        except OSError as exc:  # a read-only data folder: trials are still stored
+            self._failed(f"the recordings folder {self.folder} is not usable: {exc}")
         self._thread.start()
 
     def close(self) -> None:
@@ -332,12 +388,73 @@ class Recorder:
     def files(self) -> list[Path]:
         return sorted(self.folder.glob("*.mcap"), key=lambda p: p.stat().st_mtime)
 
-    def trial_file(self, trial_id: int) -> Path | None:
-        """The finished recording of a trial, or None."""
+    def trial_state(self, trial_id: int) -> FileState | None:
+        """How a trial's finished recording reads (:func:`app.mcap_files.inspect`):
+        None if it has none (not recorded, still being written, deleted)."""
         path = recording_path(self.folder, trial_id, 0.0)
         if not path.is_file() or (self._file is not None and self._file.path == path):
             return None
-        return path
+        state = self._states.get(path.name)
+        if state is None:  # written before this console started and not scanned
+            state = self._states[path.name] = inspect(path)
+        return state
+
+    def trial_file(self, trial_id: int) -> Path | None:
+        """The finished recording of a trial, if it reads (a replay opens it), or None."""
+        state = self.trial_state(trial_id)
+        if state is None or state == "unreadable":
+            return None
+        return recording_path(self.folder, trial_id, 0.0)
+
+    def delete_trial(self, trial_id: int) -> bool:
+        """Delete a trial's recording (one still open goes when it closes); True if there
+        was one.
+
+        Raises:
+            OSError: the file could not be deleted (a read-only folder).
+        """
+        path = recording_path(self.folder, trial_id, 0.0)
+        if self._file is not None and self._file.path == path:
+            self._doomed.add(path)
+            return True
+        self._states.pop(path.name, None)
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            return False
+        return True
+
+    # --- failures and crash leftovers -----------------------------------------------------
+    def _failed(self, why: str) -> None:
+        """A recording failed: said in the status until a later one succeeds."""
+        log.error("recording: %s", why)
+        self.stats.error = why
+        self.stats.error_at = datetime.now(UTC).isoformat(timespec="seconds")
+        self.stats.failed_files += 1
+
+    def _scan(self) -> None:
+        """Classify every recording at start; repair the ones a crash cut short."""
+        for path in self.folder.glob("*.mcap"):
+            state = inspect(path)
+            if state == "truncated":
+                try:
+                    result = repair(path)
+                except OSError as exc:  # no room for the copy: replay reads it as it is
+                    log.warning("recording %s cut short; not repaired: %s", path.name, exc)
+                else:
+                    state = result.state
+                    self.stats.repaired += 1
+                    log.warning(
+                        "recording %s was cut short (the console stopped while writing it): "
+                        "repaired, %d messages kept (%s)",
+                        path.name,
+                        result.messages,
+                        result.error or "read to its end",
+                    )
+            elif state == "unreadable":
+                self.stats.unreadable += 1
+                log.warning("recording %s holds no readable cycle: not offered", path.name)
+            self._states[path.name] = state
 
     # --- the recorder's thread ---------------------------------------------------------
     def _jpegs_for(self, snap: Snapshot) -> _Encoded:
@@ -370,25 +487,90 @@ class Recorder:
                 if key != self._key:
                     self._switch(key, snap.trial.id if snap.trial is not None else None)
                 if self._file is not None:
-                    self._file.write(snap, self._jpegs_for(snap), self.camera_ids)
-                    self.stats.written_cycles += 1
-            except Exception:  # a bad frame or a full disk must not end the recorder
+                    self._write(snap)
+            except Exception:  # a bad frame must not end the recorder
                 log.exception("recording snapshot %d failed", snap.seq)
+
+    def _write(self, snap: Snapshot) -> None:
+        """Write one cycle to the open file; stop that file if the disk has no room."""
+        f = self._file
+        assert f is not None
+        why = self.space_refusal()
+        if why is not None:
+            self._stop_file(f"{f.path.name} was stopped: {why}", finish=True)
+            return
+        try:
+            f.write(snap, self._jpegs_for(snap), self.camera_ids)
+        except OSError as exc:  # a full disk, a folder gone read-only
+            self._stop_file(f"{f.path.name} could not be written: {exc}", finish=False)
+            return
+        self.stats.written_cycles += 1
+        self.stats.bytes_written = self._done_bytes + f.size
+        self.stats.seconds_recorded = self._done_s + (time.time() - f.started)
+
+    def _stop_file(self, why: str, finish: bool) -> None:
+        """End the open file early (the rest of its trial is not recorded): finished if
+        the disk still takes the summary, else left as a crash would leave it."""
+        f, self._file = self._file, None
+        assert f is not None
+        self._failed(why)
+        self.stats.recording = None
+        state: FileState = "truncated"
+        if finish:
+            try:
+                f.close()
+                state = "complete"
+            except OSError:
+                f.abandon()
+        else:
+            f.abandon()
+        if state == "truncated" and f.path.exists() and inspect(f.path) == "unreadable":
+            state = "unreadable"
+        self._closed(f, state)
+
+    def _closed(self, f: _File, state: FileState) -> None:
+        """Book a file that is no longer written: its state, bytes and seconds."""
+        self._states[f.path.name] = state
+        size = f.path.stat().st_size if f.path.exists() else 0
+        self._done_bytes += size
+        self._done_s += time.time() - f.started
+        self.stats.bytes_written = self._done_bytes
+        self.stats.seconds_recorded = self._done_s
+        if f.path in self._doomed:
+            self._doomed.discard(f.path)
+            self._states.pop(f.path.name, None)
+            f.path.unlink(missing_ok=True)
 
     def _switch(self, key: object, trial_id: int | None = None) -> None:
         if self._file is not None:
             f, self._file = self._file, None
-            size = f.close()
-            self.stats.bytes_written += size
-            self.stats.seconds_recorded += time.time() - f.started
             self.stats.recording = None
-            log.info("recorded %s: %d cycles, %.1f MB", f.path.name, f.cycles, size / 1e6)
-            self._enforce_cap()
+            try:
+                size = f.close()
+            except OSError as exc:
+                f.abandon()
+                self._failed(f"{f.path.name} could not be finished: {exc}")
+                self._closed(f, "truncated")
+            else:
+                log.info("recorded %s: %d cycles, %.1f MB", f.path.name, f.cycles, size / 1e6)
+                self.stats.error = None  # a recording succeeded: the last failure is over
+                self._closed(f, "complete")
+                self._enforce_cap()
         self._key = key
         if key is not None:
-            path = recording_path(self.folder, trial_id, time.time())
+            self._open(recording_path(self.folder, trial_id, time.time()), trial_id)
+
+    def _open(self, path: Path, trial_id: int | None) -> None:
+        why = self.space_refusal()
+        if why is not None:
+            self._failed(f"{path.name} was not recorded: {why}")
+            return
+        try:
             self._file = _File(path, self.camera_ids, self.metadata(trial_id))
-            self.stats.recording = path.name
+        except OSError as exc:  # a read-only folder, a full disk
+            self._failed(f"{path.name} was not recorded: {exc}")
+            return
+        self.stats.recording = path.name
 
     def _enforce_cap(self) -> None:
         """Delete the oldest recordings until the total fits (never the newest)."""
@@ -398,6 +580,7 @@ class Recorder:
             oldest = files.pop(0)
             size = oldest.stat().st_size
             oldest.unlink()
+            self._states.pop(oldest.name, None)
             total -= size
             self.stats.deleted += 1
             log.warning(

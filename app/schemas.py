@@ -30,6 +30,7 @@ __all__ = [
     "RecordRequest",
     "ReplayControl",
     "Status",
+    "StorageInfo",
     "TargetInfo",
     "TargetRequest",
     "Trial",
@@ -417,6 +418,42 @@ class StopReasonInfo(BaseModel):
     timeout_s: float | None = Field(description="lease_expired: the lease timeout, s")
 
 
+class StorageInfo(BaseModel):
+    """The data directory's disk and the trial store (app.storage, app.store)."""
+
+    level: Literal["ok", "warning", "refuse"] = Field(
+        description="free space against the thresholds: refuse = no trial starts, a running "
+        "one ends (failed) and recordings stop"
+    )
+    free_mb: float = Field(description="free space on the data directory's disk, MB")
+    warn_free_mb: float = Field(description="the warning threshold (storage_warn_free_mb), MB")
+    refuse_free_mb: float = Field(description="the refusal threshold, MB")
+    data_dir_mb: float = Field(description="the data directory's size, MB")
+    recordings_mb: float = Field(description="the recordings' size, MB")
+    recordings_cap_mb: float = Field(description="their cap (recordings_max_mb), MB")
+    growth_mb_per_min: float | None = Field(
+        description="the data directory's growth over the last minute, MB/min (null: not "
+        "measured yet)"
+    )
+    minutes_to_refusal: float | None = Field(
+        description="at that growth, minutes until the free space reaches the refusal "
+        "threshold (null: not growing)"
+    )
+    minutes_to_recordings_cap: float | None = Field(
+        description="at the recordings' growth, minutes until they reach their cap, after "
+        "which the oldest are deleted (null: not growing)"
+    )
+    store_ok: bool = Field(description="the trial store's last write was committed")
+    store_error: str | None = Field(
+        description="why the trial store's last write failed (until one succeeds)"
+    )
+    store_last_error: str | None = Field(
+        description="the last failure since the console started, even once writes succeed"
+    )
+    store_last_error_at: str | None = Field(description="when, UTC ISO 8601")
+    store_failed_writes: int = Field(description="failed transactions since the start")
+
+
 class Status(BaseModel):
     role: Literal["operator", "monitor"]
     control: ControlInfo
@@ -448,6 +485,9 @@ class Status(BaseModel):
     )
     recording: dict[str, Any] | None = Field(
         None, description="the MCAP recorder (GET /api/recording), or null"
+    )
+    storage: StorageInfo | None = Field(
+        None, description="free space, growth and the trial store's health (null: unknown)"
     )
 
 

@@ -12,7 +12,7 @@ import os
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -40,6 +40,20 @@ class Settings(BaseSettings):
     viser: bool = Field(True, description="serve the viser 3D view")
     viser_port: int = Field(8080, ge=0, le=65535, description="viser's port (moves if taken)")
     data_dir: Path = Field(Path("data"), description="trial database and saved pre-plans")
+    # the data directory's free space (app/storage.py, docs/console.md §5)
+    storage_warn_free_mb: float = Field(
+        1000.0,
+        ge=0,
+        allow_inf_nan=False,
+        description="free space on the data directory's disk below which the console warns, MB",
+    )
+    storage_refuse_free_mb: float = Field(
+        200.0,
+        ge=0,
+        allow_inf_nan=False,
+        description="free space below which no trial starts, a running one ends (failed) "
+        "and recordings stop, MB (at most storage_warn_free_mb)",
+    )
     profile: Literal["paper", "fast"] = Field(
         "paper", description="simulated rig profile (a rig file's [sim] profile wins)"
     )
@@ -130,6 +144,15 @@ class Settings(BaseSettings):
     max_ws_message_bytes: int = Field(
         65_536, ge=1024, le=16_777_216, description="a WebSocket message's size cap"
     )
+
+    @model_validator(mode="after")
+    def _storage_thresholds(self) -> Settings:
+        if self.storage_refuse_free_mb > self.storage_warn_free_mb:
+            raise ValueError(
+                "storage_refuse_free_mb must not exceed storage_warn_free_mb "
+                f"({self.storage_refuse_free_mb} > {self.storage_warn_free_mb})"
+            )
+        return self
 
     @field_validator("host")
     @classmethod

@@ -21,7 +21,7 @@ import shutil
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -108,16 +108,18 @@ class DiskMonitor:
         self.last = self.sample()
 
     # --- measuring ---------------------------------------------------------------------
+    def _free_bytes(self) -> int:
+        try:
+            return shutil.disk_usage(self.data_dir).free
+        except OSError:  # the folder is gone: nothing can be stored
+            return 0
+
     def sample(self) -> DiskSample:
         """Measure now (the monitor's thread does every ``interval_s``; a request before
         a trial does too, for a fresh answer)."""
-        try:
-            free = shutil.disk_usage(self.data_dir).free
-        except OSError:  # the folder is gone: nothing can be stored
-            free = 0
         s = DiskSample(
             time.monotonic(),
-            free,
+            self._free_bytes(),
             tree_bytes(self.data_dir),
             tree_bytes(self.recordings_dir),
         )
@@ -159,6 +161,15 @@ class DiskMonitor:
         if free < self.refuse_free_mb:
             return "refuse"
         return "warning" if free < self.warn_free_mb else "ok"
+
+    def refusal_now(self) -> str | None:
+        """:meth:`refusal` on the free space measured now (one ``statvfs``, no walk of
+        the directory): the recorder's check before each cycle it writes, which a disk
+        filling at a recording's rate could outrun between two samples."""
+        free = self._free_bytes()
+        with self._lock:
+            self.last = replace(self.last, free_bytes=free)
+        return self.refusal()
 
     def refusal(self) -> str | None:
         """Why nothing more may be written now (free space below the refusal

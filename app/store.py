@@ -480,11 +480,14 @@ class TrialStore:
         and it is written again after the next successful commit (never lost while the
         console runs)."""
         values = (status, _finite_json(metrics), duration_s, message, trial_id)
-        self._unwritten[trial_id] = values
 
-        def op(con: sqlite3.Connection) -> None:
-            con.execute(_FINISH, values)
-            con.commit()
+        def op(con: sqlite3.Connection) -> None:  # (_unwritten: the writer's thread only)
+            try:
+                con.execute(_FINISH, values)
+                con.commit()
+            except sqlite3.Error:
+                self._unwritten[trial_id] = values
+                raise
             self._unwritten.pop(trial_id, None)
 
         self._submit(op)  # (not marked failed if it fails: it is written again)

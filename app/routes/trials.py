@@ -10,9 +10,10 @@ from fastapi.responses import FileResponse, JSONResponse, Response, StreamingRes
 
 from app.access import require_control
 from app.deps import RecorderDep, RuntimeDep
+from app.recorder import Recorder
 from app.replay import ReplayServers
 from app.schemas import ActionResult, Trial, TrialCreated, TrialRequest
-from app.store import table_csv, table_parquet
+from app.store import StoreUnavailableError, table_csv, table_parquet
 
 router = APIRouter(prefix="/api/trials", tags=["trials"])
 operator = [Depends(require_control)]  # the operator role and the control lease
@@ -24,7 +25,10 @@ TrialId = Annotated[int, Path(ge=1, le=2**53, description="a trial's id")]
     "", status_code=status.HTTP_202_ACCEPTED, response_model=TrialCreated, dependencies=operator
 )
 def start_trial(body: TrialRequest, runtime: RuntimeDep) -> TrialCreated:
-    """Run a protocol trial (static, conveyor, freehand, or the current target)."""
+    """Run a protocol trial (static, conveyor, freehand, or the current target). 409 if
+    it could not be stored: the disk's free space below ``storage_refuse_free_mb``, or
+    the trial store not committing a write (checked here, before the 202)."""
+    runtime.check_storage()
     return TrialCreated(id=runtime.call(lambda: runtime.start_trial(body)))
 
 
@@ -36,10 +40,14 @@ def cancel_trial(runtime: RuntimeDep) -> ActionResult:
 
 @router.get("", response_model=list[Trial])
 def list_trials(runtime: RuntimeDep, recorder: RecorderDep) -> list[dict[str, Any]]:
-    trials = runtime.store.list_trials()
-    for t in trials:
-        t["recording"] = recorder is not None and recorder.trial_file(t["id"]) is not None
-    return trials
+    return [{**t, **_recording(recorder, t["id"])} for t in runtime.store.list_trials()]
+
+
+def _recording(recorder: Recorder | None, trial_id: int) -> dict[str, Any]:
+    """A trial's ``recording`` (it reads: download and replay offered) and
+    ``recording_state`` (app.mcap_files.inspect; None without a recording)."""
+    state = recorder.trial_state(trial_id) if recorder is not None else None
+    return {"recording": state not in (None, "unreadable"), "recording_state": state}
 
 
 PARQUET = "application/vnd.apache.parquet"
@@ -146,16 +154,27 @@ def replay_trial(
 @router.get("/{trial_id}", response_model=Trial)
 def get_trial(trial_id: TrialId, runtime: RuntimeDep, recorder: RecorderDep) -> dict[str, Any]:
     trial = _trial_or_404(runtime, trial_id)
-    recorded = recorder is not None and recorder.trial_file(trial_id) is not None
-    return {**trial, "recording": recorded, "series": runtime.store.series(trial_id)}
+    return {**trial, **_recording(recorder, trial_id), "series": runtime.store.series(trial_id)}
 
 
 @router.delete("/{trial_id}", dependencies=operator)
-def delete_trial(trial_id: TrialId, runtime: RuntimeDep) -> ActionResult:
+def delete_trial(trial_id: TrialId, runtime: RuntimeDep, recorder: RecorderDep) -> ActionResult:
+    """Delete a trial that is not running: its record, samples and recording. 503 if the
+    store could not delete it (its error; within 3 s)."""
     try:
         found = runtime.store.delete(trial_id)
+    except StoreUnavailableError as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from None
     except RuntimeError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
     if not found:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no trial {trial_id}")
-    return ActionResult(detail=f"trial {trial_id} deleted")
+    if recorder is None:
+        return ActionResult(detail=f"trial {trial_id} deleted")
+    try:
+        recorded = recorder.delete_trial(trial_id)
+    except OSError as exc:
+        return ActionResult(detail=f"trial {trial_id} deleted, but not its recording: {exc}")
+    return ActionResult(
+        detail=f"trial {trial_id} deleted{' with its recording' if recorded else ''}"
+    )

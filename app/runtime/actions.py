@@ -52,6 +52,8 @@ class ActionState:
         modelled: a pre-plan is loaded (the cameras are modelled; a controller exists).
         has_target: a target is set.
         saved_preplans: how many saved pre-plans of this rig exist.
+        storage_refusal: why a trial could not be stored now (the disk's free space, the
+            trial store's last write), or None.
     """
 
     fault: str | None = None
@@ -63,6 +65,7 @@ class ActionState:
     modelled: bool = False
     has_target: bool = False
     saved_preplans: int = 0
+    storage_refusal: str | None = None
 
 
 def idle_refusal(state: ActionState, verb: str) -> str | None:
@@ -90,6 +93,8 @@ def refusals(state: ActionState) -> dict[str, str]:
             out[action] = why
     if "preplan_load" not in out and state.saved_preplans == 0:
         out["preplan_load"] = "no saved pre-plan for this rig: run one first"
+    if "trial_start" not in out and state.storage_refusal is not None:
+        out["trial_start"] = f"cannot start a trial: {state.storage_refusal}"
     for action in ("track_start", "trial_start"):
         if action not in out and not state.modelled:
             out[action] = "no pre-plan yet: run or load one first"

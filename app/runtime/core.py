@@ -55,6 +55,7 @@ from app.schemas import (
     RigInfo,
     Status,
     StopReasonInfo,
+    StorageInfo,
     TargetFilterStatus,
     TargetInfo,
     TrialInfo,
@@ -63,7 +64,8 @@ from app.schemas import (
 )
 from app.settings import Settings
 from app.snapshot import CameraView, PreplanProgress, Snapshot, StopReason
-from app.store import SampleRow, TrialStore
+from app.storage import DiskMonitor
+from app.store import SampleRow, StoreUnavailableError, TrialStore
 from controller.camera_space import (
     epipolar_line,
     fundamental_matrix,
@@ -183,6 +185,13 @@ class Runtime(LoopHost):
         self.preplan_dir = self.data_dir / "preplans"
         self.preplans = PreplanStore(self.preplan_dir, self.rig_id, self.camera_ids)
         self.store = TrialStore(self.data_dir / "trials.sqlite3")
+        # the data directory's free space and growth (a trial needs room: see check_storage)
+        self.disk = DiskMonitor(
+            self.data_dir,
+            settings.storage_warn_free_mb,
+            settings.storage_refuse_free_mb,
+            settings.recordings_max_mb,
+        )
 
         rig_control = self.setup.control  # the rig file's choice wins over the settings'
         self.control = ControlConfig(
@@ -262,6 +271,7 @@ class Runtime(LoopHost):
             raise RuntimeError("the runtime is already running")
         self._thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
         self._thread.start()
+        self.disk.start()
 
     def close(self) -> None:
         """Stop the loop (the robot is commanded to rest) and flush the trial records."""
@@ -272,6 +282,7 @@ class Runtime(LoopHost):
             self._finish_trial("incomplete", "the console was shut down during the trial")
         self._fitter.close()
         self.store.close()
+        self.disk.close()
         self.setup.close()
 
     def _run(self) -> None:
@@ -352,6 +363,7 @@ class Runtime(LoopHost):
             modelled=self.controller is not None,
             has_target=self.target.mode != "none",
             saved_preplans=len(self.saved_preplans()),
+            storage_refusal=self._storage_refusal(),
         )
 
     def _require_idle(self, action: str) -> None:
@@ -676,12 +688,49 @@ class Runtime(LoopHost):
         self._ramp = True
 
     # trials
+    def _storage_refusal(self) -> str | None:
+        """Why a trial could not be stored now (the disk's free space below the refusal
+        threshold, or the trial store's last write failed), or None; from the last
+        measurements, without touching the disk (any thread)."""
+        why = self.disk.refusal()
+        if why is None and (error := self.store.health().error) is not None:
+            why = f"the trial store's last write failed ({error})"
+        return why
+
+    def check_storage(self) -> None:
+        """Before a trial is accepted (on a request's thread: this waits on the disk):
+        the free space measured now, and a write committed by the trial store.
+
+        Raises:
+            ConflictError: a trial could not be stored; why.
+        """
+        self.disk.sample()
+        why = self.disk.refusal()
+        if why is None:
+            try:
+                self.store.check()
+            except StoreUnavailableError as exc:
+                why = str(exc)
+        if why is not None:
+            raise ConflictError(f"cannot start a trial: {why}")
+
+    def _storage_failure(self, run: TrialRun) -> str | None:
+        """Why the running trial can no longer be stored whole (its data could not be
+        written, or the disk fell below the refusal threshold), or None."""
+        lost = self.store.failure(run.id)
+        if lost is not None:
+            return f"storage: trial {run.id}'s data could not be written ({lost})"
+        why = self.disk.refusal()
+        return None if why is None else f"storage: {why}"
+
     def start_trial(self, params: TrialRequest) -> int:
         """Start a trial of a protocol (controller.trials): first a planned joint move to
         the start pose (the rig's home, where the bench's trials start), then the
         protocol's scene and controller, ended and scored by the trial model's rules. A
         "current" trial runs on the current target from where the robot is."""
         self._require_idle("start a trial")
+        if (why := self._storage_refusal()) is not None:
+            raise ConflictError(f"cannot start a trial: {why}")
         if self.controller is None or self.samples is None:
             raise ConflictError("no pre-plan yet: run or load one first")
         seed = params.seed if params.seed is not None else int(time.time() * 1e3) % 2**31
@@ -786,7 +835,7 @@ class Runtime(LoopHost):
         if run is None:
             return
         # one step from running to ended, as every reader sees it
-        self._trials = TrialLife(running=None, last=TrialEnd(run.id, status))
+        self._trials = TrialLife(running=None, last=TrialEnd(run.id, status, message))
         t = run.monitor.t
         metrics = trial_metrics(run, self.setup.safety.max_joint_accel) if t else {}
         self.store.finish(run.id, status, metrics, t[-1] if t else 0.0, message)
@@ -857,7 +906,18 @@ class Runtime(LoopHost):
         # predicts from, the commands the drives were sent: the safety filter's
         if isinstance(stepper, PreplanRunner | CSMController):
             stepper.sent(q_dot)
+        self._end_unstorable_trial()
         return replace(result, q_dot=q_dot)
+
+    def _end_unstorable_trial(self) -> None:
+        """A trial that can no longer be stored whole ends now, failed, with why (its
+        row, ``last_trial``, the page's banner); the robot comes to rest."""
+        run = self._trial
+        if run is None or (why := self._storage_failure(run)) is None:
+            return
+        log.error("trial %d ended: %s", run.id, why)
+        self._finish_trial("failed", why)
+        self._end_motion()
 
     def _camera_health(self) -> tuple[bool, ...]:
         if isinstance(self.rig, CameraHealth):
@@ -1175,4 +1235,18 @@ class Runtime(LoopHost):
             last_trial=None if trials.last is None else vars(trials.last).copy(),
             allowed=[a for a in ACTIONS if a not in refused],
             refused=refused,
+            storage=self._storage_status(),
+        )
+
+    def _storage_status(self) -> StorageInfo:
+        health = self.store.health()
+        return StorageInfo.model_validate(
+            {
+                **self.disk.status(),
+                "store_ok": health.ok,
+                "store_error": health.error,
+                "store_last_error": health.last_error,
+                "store_last_error_at": health.last_error_at,
+                "store_failed_writes": health.failed_writes,
+            }
         )

@@ -83,6 +83,7 @@ class TrialRun:
 class TrialEnd:
     id: int
     status: str  # complete | cancelled | failed | incomplete
+    message: str = ""  # why it ended so (a failed trial: the fault, the storage error)
 
 
 @dataclass(frozen=True)

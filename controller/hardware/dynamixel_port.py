@@ -18,12 +18,23 @@ reopens the port.
 from __future__ import annotations
 
 import select
+import socket
 import time
 
 import serial
 from dynamixel_sdk import PortHandler
+from serial.urlhandler import protocol_socket
 
 __all__ = ["UrlPortHandler"]
+
+
+def _no_delay(port: serial.SerialBase) -> None:
+    """Send each packet at once on a ``socket://`` port (TCP_NODELAY). Without it, an
+    instruction written while the previous one is unacknowledged waits for its ACK
+    (Nagle), which the peer delays up to 40 ms when the previous packet needs no status
+    packet (a SYNC WRITE) — longer than the SDK waits for the answer."""
+    if isinstance(port, protocol_socket.Serial) and port._socket is not None:
+        port._socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
 class UrlPortHandler(PortHandler):  # type: ignore[misc]  # the SDK has no type hints
@@ -56,6 +67,7 @@ class UrlPortHandler(PortHandler):  # type: ignore[misc]  # the SDK has no type 
             self._fd: int | None = self.ser.fileno()
         except (AttributeError, OSError, ValueError):  # socket:// and loop:// ports
             self._fd = None
+        _no_delay(self.ser)
         return True
 
     def closePort(self) -> None:

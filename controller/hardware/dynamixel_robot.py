@@ -423,8 +423,7 @@ class DynamixelRobot:
             self._sync_write_all("Torque Enable", ADDR.TORQUE_ENABLE, [[1]] * 3)
             with self._lock:
                 self._enabled = True
-            self._cycle()
-            sample = self.latest_telemetry()
+            sample = self._read_back()
             off = [
                 f"joint {k + 1} (ID {j.id})"
                 for k, j in enumerate(self.joints)
@@ -435,6 +434,17 @@ class DynamixelRobot:
                     self._enabled = False
                 self._torque_all(False)
                 raise ConnectionError(f"{', '.join(off)}: the torque did not turn on")
+
+    def _read_back(self) -> DxlSample | None:
+        """Bus cycles until one's sync read succeeds (at most ``1 + retries``, ``_bus``
+        held): the sample it read, or None. What verifies a write: a failed read would
+        leave the sample from before it."""
+        before = self.reads
+        for _ in range(1 + self.retries):
+            self._cycle()
+            if self.reads > before:
+                return self.latest_telemetry()
+        return None
 
     def _arm_watchdog(self, k: int, j: JointConfig) -> None:
         """Clear servo k's Bus Watchdog (a tripped one reads −1) and set it again

@@ -134,10 +134,10 @@ def test_the_oldest_recordings_go_beyond_the_cap(data_dir: Path, caplog) -> None
 
     app = create_app(console_settings(data_dir, recordings_max_mb=0.001))
     with operator_client(app) as c:
-        first = _run_trial(c, 0.3)
+        first = _run_trial(c, 0.5)
         # the newest recording stays, even alone over the cap
         wait_for(lambda: c.get(f"/api/trials/{first}.mcap").status_code == 200, 10)
-        second = _run_trial(c, 0.3)
+        second = _run_trial(c, 0.5)
         wait_for(lambda: c.get("/api/recording").json()["deleted"] >= 1, 10)
         assert c.get(f"/api/trials/{first}.mcap").status_code == 404
         assert c.get(f"/api/trials/{second}.mcap").status_code == 200

@@ -188,3 +188,97 @@ def test_the_disk_monitor_levels_and_growth(tiny_disk: Path) -> None:
     assert st["minutes_to_refusal"] == 0.0 and st["minutes_to_recordings_cap"] == 0.0
     with pytest.raises(ValueError):
         DiskMonitor(tiny_disk, warn_free_mb=1.0, refuse_free_mb=2.0, recordings_cap_mb=1.0)
+
+
+# --- the console on a full disk ---------------------------------------------------------
+POINT_MM = [20.0, 30.0, -380.0]
+
+
+def _start_current_trial(c, duration_s: float):
+    assert c.post("/api/target", json={"point_mm": POINT_MM}).status_code == 200
+    return c.post("/api/trials", json={"protocol": "current", "duration_s": duration_s})
+
+
+def _ended(c, trial_id: int) -> dict:
+    st = c.get("/api/status").json()
+    last = st["last_trial"]
+    return st if st["trial"] is None and last and last["id"] == trial_id else {}
+
+
+def test_recordings_filling_the_disk_end_the_trial_failed_and_refuse_the_next(
+    tiny_disk: Path, sim_rig_and_preplan
+) -> None:
+    """A trial recorded onto a 2 MB disk: below the refusal threshold the recording is
+    closed (it stays readable), the trial ends failed with why (status, its row), the
+    next trial is refused with a 409 instead of a 202, and deleting the trial frees its
+    recording, after which trials are accepted again."""
+    from app.main import create_app
+    from tests.app.conftest import RIG_ID, console_settings, operator_client, save_preplan
+
+    save_preplan(tiny_disk, sim_rig_and_preplan[2], RIG_ID)
+    settings = console_settings(
+        tiny_disk, storage_warn_free_mb=1.2, storage_refuse_free_mb=0.6, recordings_max_mb=100
+    )
+    with operator_client(create_app(settings)) as c:
+        assert c.get("/api/status").json()["storage"]["level"] == "ok"
+        r = _start_current_trial(c, 30.0)
+        assert r.status_code == 202, r.text
+        tid = r.json()["id"]
+        st = wait_for(lambda: _ended(c, tid), 30.0)
+        assert st["last_trial"]["status"] == "failed"
+        assert "refusal threshold of 0.6 MB" in st["last_trial"]["message"]
+        storage = st["storage"]
+        assert storage["level"] == "refuse" and storage["free_mb"] < 0.6
+        assert "trial_start" in st["refused"] and "free some space" in st["refused"]["trial_start"]
+        trial = wait_for(lambda: (t := c.get(f"/api/trials/{tid}").json())["recording"] and t, 10)
+        assert trial["status"] == "failed" and trial["n_samples"] > 0
+        assert trial["recording_state"] == "complete"  # closed in time: it reads whole
+        rec = c.get("/api/recording").json()
+        assert "was stopped" in rec["error"] and rec["bytes_written"] > 0
+        refused = _start_current_trial(c, 1.0)
+        assert refused.status_code == 409 and "free some space" in refused.json()["detail"]
+
+        r = c.delete(f"/api/trials/{tid}")
+        assert r.status_code == 200 and "with its recording" in r.json()["detail"]
+        assert not (tiny_disk / "recordings" / f"trial-{tid}.mcap").exists()
+        assert c.get(f"/api/trials/{tid}.mcap").status_code == 404
+        wait_for(lambda: c.get("/api/status").json()["storage"]["level"] != "refuse", 5.0)
+        r = _start_current_trial(c, 0.5)
+        assert r.status_code == 202, r.text
+        again = r.json()["id"]
+        wait_for(lambda: _ended(c, again), 20.0)
+        assert c.get(f"/api/trials/{again}").json()["status"] == "complete"
+
+
+def test_a_store_that_cannot_write_fails_the_trial_visibly(
+    tiny_disk: Path, sim_rig_and_preplan
+) -> None:
+    """The trial store's own writes failing ("database or disk is full") with no
+    threshold to catch it first: the running trial ends failed, the status carries the
+    store's error, and no trial is accepted until a write commits again."""
+    from app.main import create_app
+    from tests.app.conftest import RIG_ID, console_settings, operator_client, save_preplan
+
+    save_preplan(tiny_disk, sim_rig_and_preplan[2], RIG_ID)
+    settings = console_settings(
+        tiny_disk, record_trials=False, storage_warn_free_mb=0.0, storage_refuse_free_mb=0.0
+    )
+    with operator_client(create_app(settings)) as c:
+        r = _start_current_trial(c, 60.0)
+        assert r.status_code == 202, r.text
+        tid = r.json()["id"]
+        wait_for(lambda: c.get(f"/api/trials/{tid}").json()["n_samples"] > 5, 10.0)
+        ballast = fill(tiny_disk, 16 * 1024)
+        st = wait_for(lambda: _ended(c, tid), 60.0)
+        assert st["last_trial"]["status"] == "failed"
+        assert "could not be written" in st["last_trial"]["message"]
+        assert "full" in st["last_trial"]["message"]
+        assert st["storage"]["store_failed_writes"] >= 1
+        assert "full" in (st["storage"]["store_last_error"] or "")
+        trial = c.get(f"/api/trials/{tid}").json()
+        assert trial["status"] == "failed" and "full" in trial["message"]
+        ballast.unlink()
+        r = _start_current_trial(c, 0.5)  # the probe commits: the store takes writes again
+        assert r.status_code == 202, r.text
+        wait_for(lambda: _ended(c, r.json()["id"]), 20.0)
+        assert c.get(f"/api/trials/{r.json()['id']}").json()["status"] == "complete"

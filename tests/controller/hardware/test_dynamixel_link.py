@@ -5,53 +5,19 @@ link while the robot moves, then started again on the same port."""
 from __future__ import annotations
 
 import logging
-import os
-import signal
-import subprocess
-import sys
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
 from controller.hardware.dynamixel_robot import DynamixelRobot, LinkDownError
 from controller.sim.dynamixel_bus import DEFAULT_JOINTS
-from tests.controller.hardware.conftest import wait_for
+from tests.controller.hardware.conftest import EmulatorProcess, wait_for
 
 
-class Emulator:
-    """``emulate-dynamixel --tcp PORT`` as a child process (PORT 0: a free one)."""
-
-    def __init__(self, port: int = 0, *extra: str) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "emulate-dynamixel", "--tcp", str(port), *extra],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        assert self.proc.stdout is not None
-        self.url = self.proc.stdout.readline().strip()
-        assert self.url.startswith("socket://"), self.proc.stderr.read()  # type: ignore[union-attr]
-        self.port = int(self.url.rsplit(":", 1)[1])
-
-    def kill(self) -> None:
-        os.kill(self.proc.pid, signal.SIGKILL)
-        self.proc.wait(timeout=5)
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            self.proc.wait(timeout=5)
-
-
-@pytest.fixture
-def emulators() -> Iterator[list[Emulator]]:
-    """The emulators a test starts, stopped at its end."""
-    started: list[Emulator] = []
-    yield started
-    for emu in started:
-        emu.close()
+def emulator(port: int = 0) -> EmulatorProcess:
+    """``emulate-dynamixel --tcp PORT`` (0: a free port)."""
+    return EmulatorProcess("emulate-dynamixel", "--tcp", str(port))
 
 
 def move(robot: DynamixelRobot, q: float, seconds: float) -> None:
@@ -62,9 +28,9 @@ def move(robot: DynamixelRobot, q: float, seconds: float) -> None:
 
 
 def test_the_driver_reconnects_after_the_emulator_is_killed_and_restarted(
-    emulators: list[Emulator], caplog: pytest.LogCaptureFixture
+    emulators: list[EmulatorProcess], caplog: pytest.LogCaptureFixture
 ) -> None:
-    emulators.append(first := Emulator())
+    emulators.append(first := emulator())
     robot = DynamixelRobot(first.url, DEFAULT_JOINTS, bus_period_s=0.025)
     robot.connect()
     try:
@@ -82,7 +48,7 @@ def test_the_driver_reconnects_after_the_emulator_is_killed_and_restarted(
             robot.enable()
         robot.stop()  # nothing to send: the servos' watchdog stopped them
 
-        emulators.append(second := Emulator(first.port))
+        emulators.append(second := emulator(first.port))
         took = wait_for(lambda: robot.connected, 10.0)
         assert took is not None, robot.status()
         status = robot.status()
@@ -120,9 +86,9 @@ def next_wait(robot: DynamixelRobot) -> float:
 
 
 def test_reconnect_attempts_back_off_while_the_link_stays_down(
-    emulators: list[Emulator],
+    emulators: list[EmulatorProcess],
 ) -> None:
-    emulators.append(emu := Emulator())
+    emulators.append(emu := emulator())
     robot = DynamixelRobot(emu.url, DEFAULT_JOINTS, reconnect_interval_s=0.05, reconnect_max_s=0.4)
     robot.connect()
     try:
