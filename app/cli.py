@@ -413,7 +413,6 @@ def _serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from app.main import create_app
-    from app.server import server_config
     from app.settings import load_settings
 
     overrides = {
@@ -451,7 +450,14 @@ def _serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     rig = settings.rig_file or "the simulated rig"
     print(f"csm-console: http://{settings.host}:{settings.port} on {rig}", flush=True)
-    uvicorn.Server(server_config(create_app(settings), settings)).run()
+    # streams (MJPEG, WebSockets) never end by themselves: give them 3 s at shutdown
+    uvicorn.run(
+        create_app(settings),
+        host=settings.host,
+        port=settings.port,
+        log_level="warning",
+        timeout_graceful_shutdown=3,
+    )
     return 0
 
 
@@ -459,7 +465,6 @@ def _replay(args: argparse.Namespace) -> int:
     import uvicorn
 
     from app.replay import create_replay_app
-    from app.server import server_config
     from app.settings import Settings
 
     path = Path(args.file)
@@ -479,7 +484,13 @@ def _replay(args: argparse.Namespace) -> int:
         print(f"csm-console replay: {exc}", file=sys.stderr)
         return 2
     print(f"csm-console replay: http://{settings.host}:{settings.port} playing {path}", flush=True)
-    uvicorn.Server(server_config(app, settings)).run()
+    uvicorn.run(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level="warning",
+        timeout_graceful_shutdown=3,
+    )
     return 0
 
 
@@ -501,19 +512,68 @@ def _bench_console(args: argparse.Namespace) -> int:
 
 
 class _Server(Protocol):
+    """An emulator's server (:mod:`controller.sim.servers`)."""
+
     @property
     def url(self) -> str: ...
+
+    @property
+    def device(self) -> Any: ...
+
+    def drop_link(self, down_s: float) -> str: ...
 
     def close(self) -> None: ...
 
 
-def _serve_until_stopped(server: _Server, what: str) -> int:
-    """Print the URL of an emulator's server on stdout, serve until SIGTERM or Ctrl-C,
-    then close it. Returns the exit status (0)."""
+def _fault_option(
+    parser: argparse.ArgumentParser, kinds: Any, examples: str, servo_ids: Sequence[int] = ()
+) -> None:
+    """``--fault KIND[:ARG]@TIME[+DURATION]`` (repeatable) and ``--link PATH`` of an
+    emulator, its fault kinds listed in its ``--help``
+    (:mod:`controller.sim.device_faults`)."""
+    from controller.sim.device_faults import describe_faults, parse_fault
+
+    def fault(text: str) -> Any:
+        try:
+            return parse_fault(text, kinds, servo_ids)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parser.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        type=fault,
+        metavar="KIND[:ARG]@TIME[+DURATION]",
+        help="inject a fault TIME after the start (repeatable; the kinds are listed below)",
+    )
+    parser.add_argument(
+        "--link",
+        metavar="PATH",
+        help="with --pty: a symbolic link naming the pty, made again with it (drop-link), "
+        "so that a host keeps one path to reopen",
+    )
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = (
+        describe_faults(kinds)
+        + f"\n\nfor example: {examples}"
+        + "\nrehearsing each fault: docs/hardware-dynamixel.md, docs/serial-protocol.md"
+    )
+
+
+def _serve_until_stopped(server: _Server, what: str, faults: Any = (), kinds: Any = None) -> int:
+    """Print the URL of an emulator's server on stdout, apply its scheduled ``faults``
+    (logged on stderr), serve until SIGTERM or Ctrl-C, then close it. Returns the exit
+    status (0)."""
+    import logging
     import signal
     import threading
 
+    from controller.sim.device_faults import FaultSchedule
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     print(server.url, flush=True)
+    schedule = FaultSchedule(server, faults, kinds or {}).start()
     done = threading.Event()
 
     def _quit(signum: int, frame: object) -> None:
@@ -527,14 +587,17 @@ def _serve_until_stopped(server: _Server, what: str) -> int:
         pass
     finally:
         signal.signal(signal.SIGTERM, previous)
+        schedule.close()
         server.close()
     print(f"{what} stopped", file=sys.stderr)
     return 0
 
 
 def emulate_firmware(argv: Sequence[str] | None = None) -> int:
-    """``csm-console emulate-firmware (--pty | --tcp PORT) [--seed N]``: serve the default
-    simulated robot until interrupted. Prints the URL to open on stdout."""
+    """``csm-console emulate-firmware (--pty [--link PATH] | --tcp PORT) [--seed N]
+    [--fault F]…``: serve the default simulated robot until interrupted. Prints the URL
+    to open on stdout."""
+    from controller.sim.device_faults import FIRMWARE_FAULTS
     from controller.sim.firmware import FirmwareConfig, FirmwareEmulator, default_emulator
     from controller.sim.firmware_servers import PtyServer, TcpServer, serve_pty, serve_tcp
 
@@ -549,7 +612,10 @@ def emulate_firmware(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="draws the simulated robot")
     parser.add_argument("--telemetry-hz", type=float, default=250.0)
     parser.add_argument("--watchdog-ms", type=float, default=100.0)
+    _fault_option(parser, FIRMWARE_FAULTS, "--fault restart@6s+0.5s --fault drop-link@10s+2s")
     args = parser.parse_args(None if argv is None else list(argv))
+    if args.link and not args.pty:
+        parser.error("--link names a pty: use it with --pty")
     config = FirmwareConfig(
         telemetry_hz=args.telemetry_hz,
         watchdog_s=args.watchdog_ms / 1000.0,
@@ -561,10 +627,10 @@ def emulate_firmware(argv: Sequence[str] | None = None) -> int:
 
     server: PtyServer | TcpServer
     if args.pty:
-        server = serve_pty(factory)
+        server = serve_pty(factory, args.link)
     else:
         server = serve_tcp(args.tcp, factory, args.host)
-    return _serve_until_stopped(server, "firmware emulator")
+    return _serve_until_stopped(server, "firmware emulator", args.fault, FIRMWARE_FAULTS)
 
 
 def _emulate_firmware(args: argparse.Namespace) -> int:
@@ -572,10 +638,11 @@ def _emulate_firmware(args: argparse.Namespace) -> int:
 
 
 def emulate_dynamixel(argv: Sequence[str] | None = None) -> int:
-    """``csm-console emulate-dynamixel (--pty | --tcp PORT) [--baud B] [--seed N]``:
-    three emulated servos (IDs 1, 2, 3) on the default simulated robot, until
-    interrupted. Prints the port to open on stdout."""
-    from controller.sim.dynamixel_bus import BusConfig, default_bus
+    """``csm-console emulate-dynamixel (--pty [--link PATH] | --tcp PORT) [--baud B]
+    [--seed N] [--fault F]…``: three emulated servos (IDs 1, 2, 3) on the default
+    simulated robot, until interrupted. Prints the port to open on stdout."""
+    from controller.sim.device_faults import DYNAMIXEL_FAULTS
+    from controller.sim.dynamixel_bus import DEFAULT_JOINTS, BusConfig, default_bus
     from controller.sim.dynamixel_servers import PtyBus, TcpBus, serve_pty, serve_tcp
 
     parser = argparse.ArgumentParser(
@@ -588,14 +655,22 @@ def emulate_dynamixel(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--host", default="127.0.0.1", help="TCP bind address")
     parser.add_argument("--baud", type=int, default=1_000_000, help="emulated line rate")
     parser.add_argument("--seed", type=int, default=0, help="draws the simulated robot")
+    _fault_option(
+        parser,
+        DYNAMIXEL_FAULTS,
+        "--fault overload:3@5s --fault silent@2s+1s --fault corrupt-status@4s",
+        [j.id for j in DEFAULT_JOINTS],
+    )
     args = parser.parse_args(None if argv is None else list(argv))
+    if args.link and not args.pty:
+        parser.error("--link names a pty: use it with --pty")
     bus = default_bus(args.seed, config=BusConfig(baudrate=args.baud))
     server: PtyBus | TcpBus
     if args.pty:
-        server = serve_pty(bus)
+        server = serve_pty(bus, args.link)
     else:
         server = serve_tcp(bus, args.tcp, args.host)
-    return _serve_until_stopped(server, "dynamixel bus emulator")
+    return _serve_until_stopped(server, "dynamixel bus emulator", args.fault, DYNAMIXEL_FAULTS)
 
 
 def _emulate_dynamixel(args: argparse.Namespace) -> int:

@@ -19,9 +19,10 @@ class PtyBus(servers.PtyServer[DynamixelBus]):
         return self.device
 
 
-def serve_pty(bus: DynamixelBus) -> PtyBus:
-    """Attach ``bus`` to a fresh raw pty and start it."""
-    return PtyBus.serve(bus)
+def serve_pty(bus: DynamixelBus, link: str | None = None) -> PtyBus:
+    """Attach ``bus`` to a fresh raw pty and start it (``link``: a symbolic link that
+    names the pty, see :class:`controller.sim.servers.PtyServer`)."""
+    return PtyBus.serve(bus, link)
 
 
 class TcpBus(servers.TcpServer[DynamixelBus]):

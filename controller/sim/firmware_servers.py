@@ -20,9 +20,12 @@ class PtyServer(servers.PtyServer[FirmwareEmulator]):
         return self.device
 
 
-def serve_pty(emulator_factory: Callable[[], FirmwareEmulator]) -> PtyServer:
-    """Start ``emulator_factory()`` on a fresh pty; the host opens ``.slave_path``."""
-    return PtyServer.serve(emulator_factory())
+def serve_pty(
+    emulator_factory: Callable[[], FirmwareEmulator], link: str | None = None
+) -> PtyServer:
+    """Start ``emulator_factory()`` on a fresh pty; the host opens ``.url`` (``link``, a
+    symbolic link that names the pty, if given)."""
+    return PtyServer.serve(emulator_factory(), link)
 
 
 class TcpServer(servers.TcpServer[FirmwareEmulator]):

@@ -5,14 +5,20 @@ The firmware emulator (:mod:`controller.sim.firmware`) and the Dynamixel bus emu
 over one byte link at a time. :meth:`PtyServer.serve` attaches one to a fresh raw pty (the
 host opens ``slave_path``); :class:`TcpServer` accepts one TCP client at a time
 (``socket://host:port``), the device outliving its connections as hardware outlives a
-pulled cable. :mod:`controller.sim.firmware_servers` and
-:mod:`controller.sim.dynamixel_servers` name these for each device.
+pulled cable. Both can cut the host's link on purpose (``drop_link``: the ``drop-link``
+fault of :mod:`controller.sim.device_faults`). A pty may be named by a fixed symbolic
+link (``link``), which follows the pty when it is made again — the path a host keeps
+reopening, as a USB adapter keeps its ``/dev/serial/by-id`` name.
+:mod:`controller.sim.firmware_servers` and :mod:`controller.sim.dynamixel_servers` name
+these for each device.
 """
 
 from __future__ import annotations
 
+import os
 import socket
 import threading
+import time
 from dataclasses import dataclass
 from typing import Generic, Protocol, Self, TypeVar
 
@@ -38,31 +44,68 @@ class Device(Protocol):
 D = TypeVar("D", bound=Device)
 
 
+def _point_link(link: str, target: str) -> None:
+    """Make the symbolic link ``link`` name ``target`` (replacing what it named, at once:
+    a host reopening ``link`` never finds it missing half-way)."""
+    tmp = f"{link}.{os.getpid()}.tmp"
+    if os.path.lexists(tmp):
+        os.unlink(tmp)
+    os.symlink(target, tmp)
+    os.replace(tmp, link)
+
+
 @dataclass
 class PtyServer(Generic[D]):
-    """A device on a pty (see :func:`serve_pty`)."""
+    """A device on a pty (see :meth:`serve`).
+
+    Attributes:
+        link: a symbolic link naming the pty's slave, kept pointing at the current pty
+            (None: the host opens ``slave_path``, which changes when the pty is made
+            again).
+    """
 
     device: D
     master_fd: int
     slave_path: str
+    link: str | None = None
 
     @property
     def url(self) -> str:
-        """What to pass to ``serial.serial_for_url``."""
-        return self.slave_path
+        """What to pass to ``serial.serial_for_url``: the link if there is one."""
+        return self.link or self.slave_path
 
     @classmethod
-    def serve(cls, device: D) -> Self:
-        """Attach ``device`` to a fresh raw pty and start it; the host opens
-        ``.slave_path``."""
+    def serve(cls, device: D, link: str | None = None) -> Self:
+        """Attach ``device`` to a fresh raw pty and start it; the host opens ``.url``
+        (``link``, a symbolic link made or replaced here, if given)."""
         master, path = open_pty()
+        if link is not None:
+            _point_link(link, path)
         device.attach(master)
         device.start()
-        return cls(device, master, path)
+        return cls(device, master, path, link)
+
+    def drop_link(self, down_s: float) -> str:
+        """Close the pty (the host's reads fail), and after ``down_s`` s make a new one,
+        at the same ``link``. Returns what it did."""
+        self.device.detach()
+        if down_s > 0:
+            time.sleep(down_s)
+        master, path = open_pty()
+        if self.link is not None:
+            _point_link(self.link, path)
+        self.device.attach(master)
+        self.master_fd, self.slave_path = master, path
+        where = f"{self.link} → {path}" if self.link else f"{path} (a new path: --link keeps one)"
+        return f"pty closed, a new one after {down_s:.2f} s at {where}"
 
     def close(self) -> None:
-        """Stop the device and close the master: the slave path disappears."""
+        """Stop the device and close the master: the slave path disappears (and the
+        link, if it still names this pty)."""
         self.device.close()
+        if self.link is not None and os.path.islink(self.link):
+            if os.readlink(self.link) == self.slave_path:
+                os.unlink(self.link)
 
 
 class TcpServer(Generic[D]):
@@ -85,6 +128,7 @@ class TcpServer(Generic[D]):
         self.host = host
         self.port: int = self._sock.getsockname()[1]
         self.clients = 0
+        self._refuse_until = 0.0  # monotonic, s: connections closed at once until then
         self._halt = threading.Event()
         self._thread = threading.Thread(target=self._serve, name=self.thread_name, daemon=True)
 
@@ -107,6 +151,9 @@ class TcpServer(Generic[D]):
                 continue
             except OSError:
                 return
+            if time.monotonic() < self._refuse_until:  # the link is cut (drop_link)
+                conn.close()
+                continue
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.clients += 1
             self.device.attach(conn)
@@ -116,6 +163,13 @@ class TcpServer(Generic[D]):
     def drop_client(self) -> None:
         """Close the current connection (a pulled cable); the next client is accepted."""
         self.device.detach()
+
+    def drop_link(self, down_s: float) -> str:
+        """Close the current connection, and close new ones at once for ``down_s`` s (a
+        cable pulled for that long). Returns what it did."""
+        self._refuse_until = time.monotonic() + down_s
+        self.device.detach()
+        return f"TCP connection closed, new ones refused for {down_s:.2f} s"
 
     def close(self) -> None:
         """Stop accepting, close the client and stop the device."""
