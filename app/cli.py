@@ -413,6 +413,7 @@ def _serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from app.main import create_app
+    from app.server import server_config
     from app.settings import load_settings
 
     overrides = {
@@ -450,14 +451,7 @@ def _serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     rig = settings.rig_file or "the simulated rig"
     print(f"csm-console: http://{settings.host}:{settings.port} on {rig}", flush=True)
-    # streams (MJPEG, WebSockets) never end by themselves: give them 3 s at shutdown
-    uvicorn.run(
-        create_app(settings),
-        host=settings.host,
-        port=settings.port,
-        log_level="warning",
-        timeout_graceful_shutdown=3,
-    )
+    uvicorn.Server(server_config(create_app(settings), settings)).run()
     return 0
 
 
@@ -465,6 +459,7 @@ def _replay(args: argparse.Namespace) -> int:
     import uvicorn
 
     from app.replay import create_replay_app
+    from app.server import server_config
     from app.settings import Settings
 
     path = Path(args.file)
@@ -484,13 +479,7 @@ def _replay(args: argparse.Namespace) -> int:
         print(f"csm-console replay: {exc}", file=sys.stderr)
         return 2
     print(f"csm-console replay: http://{settings.host}:{settings.port} playing {path}", flush=True)
-    uvicorn.run(
-        app,
-        host=settings.host,
-        port=settings.port,
-        log_level="warning",
-        timeout_graceful_shutdown=3,
-    )
+    uvicorn.Server(server_config(app, settings)).run()
     return 0
 
 
