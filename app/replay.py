@@ -13,9 +13,12 @@ import asyncio
 import json
 import logging
 import math
+import os
+import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import urllib.request
@@ -23,7 +26,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import cv2
 import numpy as np
@@ -31,11 +34,12 @@ from fastapi import FastAPI, HTTPException, Query, Request, status
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata
 from numpy.typing import NDArray
 
 from app.access import ControlLease
 from app.edge import protect
+from app.mcap_files import read_records
 from app.recorder import TELEMETRY_TOPIC
 from app.routes import ws
 from app.scene import SceneView
@@ -46,12 +50,14 @@ from app.streams import Streams, camera_message
 from app.viser_guard import viser_host_check
 from controller.cycle import CyclePlan
 from controller.kinematics import DeltaGeometry
+from controller.validation import InputError
 
 __all__ = ["Player", "Recording", "ReplayServers", "create_replay_app"]
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 SPEEDS = (0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+MIN_SPEED, MAX_SPEED = 1 / 16, 16.0  # × real time (the request model's bounds)
 READ_ONLY = "replay mode: the console is read-only (no rig is open; nothing can move a robot)"
 
 
@@ -73,29 +79,34 @@ class Recording:
     jpegs: list[list[bytes]]
     camera_ids: tuple[str, ...]
     metadata: dict[str, dict[str, str]]
+    truncated: str | None = None  # why the file's reading stopped before its end
 
     @classmethod
     def load(cls, path: Path) -> Recording:
-        """Read a recording written by :mod:`app.recorder`.
+        """Read a recording written by :mod:`app.recorder`, front to back: a file a crash
+        cut short (no summary) plays up to its last complete chunk
+        (:func:`app.mcap_files.read_records`).
 
         Raises:
-            ValueError: the file has no console telemetry or no cycles.
+            ValueError: the file is not MCAP, or holds no complete console cycle.
         """
+        metadata: dict[str, dict[str, str]] = {}
+        topics: dict[int, str] = {}  # channel id → topic
+        by_seq: dict[int, dict[str, Any]] = {}
+        found: list[str] = []  # the cameras, in the order their channels came
         with path.open("rb") as fh:
-            reader = make_reader(fh)
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            by_seq: dict[int, dict[str, Any]] = {}
-            cameras: list[str] = json.loads(metadata.get("recording", {}).get("camera_ids", "[]"))
-            for _schema, channel, message in reader.iter_messages(log_time_order=True):
-                topic = channel.topic
-                cycle = by_seq.setdefault(message.sequence, {"t": message.log_time / 1e9})
-                if topic == TELEMETRY_TOPIC:
-                    cycle["telemetry"] = json.loads(message.data)
-                elif topic.startswith("/camera/") and topic.endswith("/image"):
-                    cid = topic[len("/camera/") : -len("/image")]
-                    if cid not in cameras:
-                        cameras.append(cid)
-                    cycle[cid] = CompressedImage.FromString(message.data).data
+            stream = read_records(fh)
+            for rec in stream.records():
+                if isinstance(rec, Metadata):
+                    metadata[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Channel):
+                    topics[rec.id] = rec.topic
+                elif isinstance(rec, Message):
+                    _add_message(by_seq, found, topics.get(rec.channel_id, ""), rec)
+        if not stream.complete and not stream.messages:
+            raise ValueError(f"{path} is not a readable MCAP file ({stream.error})")
+        cameras: list[str] = json.loads(metadata.get("recording", {}).get("camera_ids", "[]"))
+        cameras += [cid for cid in found if cid not in cameras]
         cycles = [c for _, c in sorted(by_seq.items()) if "telemetry" in c]
         cycles = [c for c in cycles if all(cid in c for cid in cameras)]
         if not cycles:
@@ -107,6 +118,7 @@ class Recording:
             jpegs=[[c[cid] for cid in cameras] for c in cycles],
             camera_ids=tuple(cameras),
             metadata=metadata,
+            truncated=None if stream.complete else stream.error,
         )
 
     @property
@@ -142,6 +154,21 @@ class Recording:
             jpeg=self.jpegs[i][camera],
             plan_uv=view.get("plan_uv"),  # (absent from recordings made before it)
         )
+
+
+def _add_message(
+    by_seq: dict[int, dict[str, Any]], cameras: list[str], topic: str, message: Message
+) -> None:
+    """File one message under its cycle (its ``sequence``): telemetry or a camera's JPEG."""
+    if topic == TELEMETRY_TOPIC:
+        cycle = by_seq.setdefault(message.sequence, {"t": message.log_time / 1e9})
+        cycle["telemetry"] = json.loads(message.data)
+    elif topic.startswith("/camera/") and topic.endswith("/image"):
+        cid = topic[len("/camera/") : -len("/image")]
+        if cid not in cameras:
+            cameras.append(cid)
+        cycle = by_seq.setdefault(message.sequence, {"t": message.log_time / 1e9})
+        cycle[cid] = CompressedImage.FromString(message.data).data
 
 
 class Player(Streams):
@@ -183,11 +210,27 @@ class Player(Streams):
             "playing": self.playing,
             "speed": self.speed,
             "speeds": list(SPEEDS),
+            # a file a crash cut short plays up to where it was cut: why it stops there
+            "truncated": rec.truncated,
         }
 
     def control(
         self, index: int | None = None, playing: bool | None = None, speed: float | None = None
     ) -> None:
+        """Seek to cycle ``index`` (clamped to the recording), play or pause, set the
+        speed (× real time, finite, within ``SPEEDS``' range).
+
+        Raises:
+            InputError: a speed that is not finite or out of range.
+        """
+        if speed is not None and not (
+            isinstance(speed, int | float)
+            and math.isfinite(speed)
+            and MIN_SPEED <= speed <= MAX_SPEED
+        ):
+            raise InputError(f"speed must be a finite {MIN_SPEED:g}…{MAX_SPEED:g}; got {speed!r}")
+        if index is not None:
+            index = int(index)
         with self._lock:
             if index is not None:
                 self.index = max(0, min(self.count - 1, index))
@@ -378,6 +421,7 @@ def create_replay_app(path: Path, settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        exit_with_parent()  # started by a console's Replay button: end with it
         player = Player(recording)
         player.bind(asyncio.get_running_loop())
         app.state.publisher = player
@@ -428,7 +472,10 @@ def create_replay_app(path: Path, settings: Settings | None = None) -> FastAPI:
     def control_replay(body: ReplayControl, request: Request) -> dict[str, Any]:
         """Seek, play, pause, change the speed (moves the cursor, never a robot)."""
         player = player_of(request)
-        player.control(body.index, body.playing, body.speed)
+        try:
+            player.control(body.index, body.playing, body.speed)
+        except InputError as exc:
+            raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, str(exc)) from None
         return player.state()
 
     @app.get("/api/replay/telemetry", tags=["replay"])
@@ -467,17 +514,29 @@ def create_replay_app(path: Path, settings: Settings | None = None) -> FastAPI:
 class ReplayServers:
     """The live console's Replay button: one ``csm-console replay`` process at a time,
     on a free port, serving a finished trial's recording (a separate process: it opens
-    no rig and shares nothing with the control loop)."""
+    no rig and shares nothing with the control loop).
+
+    Each child holds the read end of a pipe whose write end only this process holds
+    (:data:`LIFELINE_ENV`): when this process ends, however it ends (kill -9 included),
+    the child reads end-of-file and shuts down (:func:`exit_with_parent`), so no replay
+    server outlives the console and keeps its port."""
 
     def __init__(self, host: str) -> None:
         self.host = host
         self._proc: subprocess.Popen[bytes] | None = None
+        self._lifeline: int | None = None  # the pipe's write end (this process only)
         self._lock = threading.Lock()
+
+    @property
+    def pid(self) -> int | None:
+        """The running replay server's process id, or None."""
+        return None if self._proc is None else self._proc.pid
 
     def open(self, path: Path, timeout_s: float = 20.0) -> int:
         """Serve ``path``; its port (the previous replay, if any, is closed).
 
         Raises:
+            ValueError: the replay server refused the file (its message).
             TimeoutError: the replay server did not answer within ``timeout_s``.
         """
         with self._lock:
@@ -487,28 +546,86 @@ class ReplayServers:
                 port = int(s.getsockname()[1])
             cmd = [sys.executable, "-m", "app.cli", "replay", str(path)]
             cmd += ["--host", self.host, "--port", str(port)]
-            self._proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
-            deadline = time.monotonic() + timeout_s
-            url = f"http://{'127.0.0.1' if self.host in ('0.0.0.0', '::') else self.host}:{port}"
-            while True:
-                try:
-                    with urllib.request.urlopen(f"{url}/api/replay", timeout=1):
-                        return port
-                except OSError:
-                    if self._proc.poll() is not None or time.monotonic() > deadline:
-                        self._stop()
-                        raise TimeoutError("the replay server did not start") from None
-                    time.sleep(0.1)
+            errors = tempfile.TemporaryFile()  # what a child that fails to start says
+            read_end, self._lifeline = os.pipe()
+            try:
+                self._proc = subprocess.Popen(
+                    cmd,
+                    stdout=subprocess.DEVNULL,
+                    stderr=errors,
+                    env={**os.environ, LIFELINE_ENV: str(read_end)},
+                    pass_fds=(read_end,),
+                )
+            finally:
+                os.close(read_end)
+            try:
+                self._wait_up(port, timeout_s, errors)
+            finally:
+                errors.close()
+            return port
+
+    def _wait_up(self, port: int, timeout_s: float, errors: IO[bytes]) -> None:
+        assert self._proc is not None
+        deadline = time.monotonic() + timeout_s
+        url = f"http://{'127.0.0.1' if self.host in ('0.0.0.0', '::') else self.host}:{port}"
+        while True:
+            try:
+                with urllib.request.urlopen(f"{url}/api/replay", timeout=1):
+                    return
+            except OSError:
+                if self._proc.poll() is not None:  # it gave up: say why
+                    errors.seek(0)
+                    lines = errors.read().decode(errors="replace").strip().splitlines()
+                    self._stop()
+                    why = lines[-1] if lines else "it exited"
+                    raise ValueError(f"the replay server did not start: {why}") from None
+                if time.monotonic() > deadline:
+                    self._stop()
+                    raise TimeoutError("the replay server did not start") from None
+                time.sleep(0.1)
 
     def _stop(self) -> None:
+        if self._lifeline is not None:
+            os.close(self._lifeline)
+            self._lifeline = None
         if self._proc is not None:
             self._proc.terminate()
             try:
                 self._proc.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 self._proc.kill()
+                self._proc.wait(timeout=5)
             self._proc = None
 
     def close(self) -> None:
         with self._lock:
             self._stop()
+
+
+LIFELINE_ENV = "CSM_REPLAY_LIFELINE_FD"  # a replay child's end of its parent's pipe
+
+
+def exit_with_parent(grace_s: float = 5.0) -> threading.Thread | None:
+    """In a replay server started by :class:`ReplayServers`: end this process when the
+    parent does (its pipe, named by :data:`LIFELINE_ENV`, reads end-of-file): SIGTERM
+    to itself (uvicorn shuts down gracefully), then ``os._exit`` after ``grace_s`` s.
+    None when this process has no such parent (``csm-console replay`` run by hand)."""
+    fd_text = os.environ.pop(LIFELINE_ENV, None)
+    if fd_text is None:
+        return None
+    fd = int(fd_text)
+
+    def watch() -> None:
+        try:
+            while os.read(fd, 1):  # the parent never writes: this returns at its end
+                pass
+        except OSError:
+            pass
+        log.warning("replay: the console that started this replay has ended; exiting")
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(grace_s)
+        os._exit(0)
+
+    thread = threading.Thread(target=watch, name="replay-lifeline", daemon=True)
+    thread.start()
+    return thread

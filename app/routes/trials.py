@@ -144,6 +144,8 @@ def replay_trial(
     servers: ReplayServers = request.app.state.replays
     try:
         port = servers.open(path)
+    except ValueError as exc:  # the file does not play (app.replay.Recording.load)
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, str(exc)) from None
     except TimeoutError as exc:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from None
     host = request.url.hostname or "127.0.0.1"

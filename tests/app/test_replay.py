@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import struct
 from pathlib import Path
 
@@ -81,6 +82,32 @@ def test_replay_is_read_only_and_seeks(
         end = wait_for(lambda: (s := c.get("/api/replay").json())["index"] == n - 1 and s, 10)
         assert not end["playing"]  # it stops at the end
         assert c.post("/api/replay", json={"speed": 100}).status_code == 422
+        # non-finite numbers are a 422, never a 500 (JSON's Infinity, NaN; 1e400 parses
+        # as infinity)
+        for body in (
+            '{"speed": Infinity}',
+            '{"speed": NaN}',
+            '{"speed": 1e400}',
+            '{"index": 1e400}',
+        ):
+            r = c.post("/api/replay", content=body, headers={"content-type": "application/json"})
+            assert r.status_code == 422, (body, r.status_code, r.text)
+        assert c.get("/api/replay").json()["speed"] == 8
+
+
+def test_the_player_refuses_non_finite_speeds() -> None:
+    """The player itself, whatever its caller validated: a speed that is not a finite
+    number within range is refused, a far index is clamped."""
+    from app.replay import Player, Recording
+    from controller.validation import InputError
+
+    rec = Recording(Path("x.mcap"), [0.0, 0.05], [{}, {}], [[b""], [b""]], ("c0",), {})
+    player = Player(rec)
+    for speed in (math.inf, -math.inf, math.nan, 0.0, -1.0, 1e400, 100.0):
+        with pytest.raises(InputError):
+            player.control(speed=speed)
+    player.control(index=10**30, speed=2.0)
+    assert player.index == 1 and player.speed == 2.0
 
 
 def test_the_3d_view_draws_the_replayed_cycles(recording: Path) -> None:

@@ -7,6 +7,7 @@ import os
 import subprocess
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -45,11 +46,10 @@ def tiny_disk(tmp_path: Path) -> Iterator[Path]:
         _umount(folder)
 
 
-@pytest.fixture
-def read_only_folder(tmp_path: Path) -> Iterator[Path]:
-    """An empty folder nothing can be written into: a read-only tmpfs where root can
-    mount one, else a folder chmod'ed read-only (ineffective for root: skipped)."""
-    folder = tmp_path / "ro"
+@contextmanager
+def read_only(folder: Path) -> Iterator[Path]:
+    """``folder``, empty, made so that nothing can be written into it: a read-only tmpfs
+    mounted on it where root can, else chmod 555 (for an ordinary user)."""
     if os.geteuid() == 0:
         _mount(folder, "ro,size=1m")
         try:
@@ -57,7 +57,7 @@ def read_only_folder(tmp_path: Path) -> Iterator[Path]:
         finally:
             _umount(folder)
         return
-    folder.mkdir()
+    folder.mkdir(parents=True, exist_ok=True)
     folder.chmod(0o555)
     try:
         yield folder
@@ -282,3 +282,31 @@ def test_a_store_that_cannot_write_fails_the_trial_visibly(
         assert r.status_code == 202, r.text
         wait_for(lambda: _ended(c, r.json()["id"]), 20.0)
         assert c.get(f"/api/trials/{r.json()['id']}").json()["status"] == "complete"
+
+
+def test_a_read_only_recordings_folder_is_a_visible_warning(
+    data_dir: Path,
+) -> None:
+    """Only ``recordings/`` read-only: the trial is stored and completes, it offers no
+    recording, and the status carries the recorder's error for the page's warning (it
+    was only in the log)."""
+    from app.main import create_app
+    from tests.app.conftest import console_settings, operator_client
+
+    with (
+        read_only(data_dir / "recordings"),
+        operator_client(create_app(console_settings(data_dir))) as c,
+    ):
+        r = _start_current_trial(c, 0.5)
+        assert r.status_code == 202, r.text
+        tid = r.json()["id"]
+        wait_for(lambda: _ended(c, tid), 20.0)
+        trial = wait_for(
+            lambda: (t := c.get(f"/api/trials/{tid}").json())["status"] != "running" and t, 5
+        )
+        assert trial["status"] == "complete" and trial["n_samples"] > 0
+        assert trial["recording"] is False and trial["recording_state"] is None
+        rec = c.get("/api/status").json()["recording"]
+        assert f"trial-{tid}.mcap was not recorded" in rec["error"]
+        assert "Read-only file system" in rec["error"] or "Permission denied" in rec["error"]
+        assert rec["failed_files"] == 1 and rec["error_at"]
