@@ -175,8 +175,9 @@ function isTyping(target) {
   return target.tagName === "INPUT" && ["text", "search", "email", "password", "url", "tel"].includes(target.type);
 }
 
-/** The Record button and its line: the MCAP recorder's state from GET /api/status. */
-export function setRecording(rec) {
+/** The Record button and its line: the MCAP recorder's state from GET /api/status, and
+ * the data directory's free space and growth (status.storage). */
+export function setRecording(rec, storage = null) {
   const btn = $("record-btn");
   const info = $("record-info");
   if (!rec || !rec.enabled) {
@@ -191,6 +192,14 @@ export function setRecording(rec) {
   if (rec.recording) parts.push(`recording ${rec.recording}`);
   if (Number.isFinite(rec.mb_per_min)) parts.push(`${rec.mb_per_min.toFixed(1)} MB/min`);
   if (rec.dropped) parts.push(`${rec.dropped} cycles dropped`);
+  if (storage && Number.isFinite(storage.free_mb)) {
+    let disk = `${storage.free_mb.toFixed(0)} MB free`;
+    if (Number.isFinite(storage.growth_mb_per_min) && storage.growth_mb_per_min > 0)
+      disk += `, data +${storage.growth_mb_per_min.toFixed(1)} MB/min`;
+    if (Number.isFinite(storage.minutes_to_recordings_cap))
+      disk += `, the recordings' cap in ${Math.round(storage.minutes_to_recordings_cap)} min`;
+    parts.push(disk);
+  }
   info.textContent = parts.join(" · ") || "trials are recorded (MCAP)";
 }
 

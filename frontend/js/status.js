@@ -254,6 +254,48 @@ function setViser(viser) {
   }
 }
 
+// ---------------------------------------------------------------- storage banner
+
+const fmtMB = (x) => (x < 10 ? x.toFixed(1) : x.toFixed(0));
+
+/** The disk and the recorder in one banner: warn below the warning threshold, alert
+ * below the refusal one or when a write failed (status.storage, status.recording). */
+export function setStorage(storage, rec, lastTrial) {
+  const el = $("storage-banner");
+  const lines = [];
+  let danger = false;
+  if (storage) {
+    const free = num(storage.free_mb);
+    const growth = num(storage.growth_mb_per_min);
+    const left = num(storage.minutes_to_refusal);
+    const rate = growth !== null && growth > 0 ? ` The data directory grows ${growth.toFixed(1)} MB/min` : "";
+    const eta = rate && left !== null ? `: the refusal threshold in about ${Math.round(left)} min.` : rate ? "." : "";
+    if (storage.level === "refuse") {
+      danger = true;
+      lines.push(
+        `DISK FULL — ${fmtMB(free ?? 0)} MB free, below the refusal threshold of ${storage.refuse_free_mb} MB: no trial starts, a running one ends (failed) and recording stops. Free space in the data directory.`,
+      );
+    } else if (storage.level === "warning") {
+      lines.push(`Disk space low — ${fmtMB(free ?? 0)} MB free (warning below ${storage.warn_free_mb} MB; trials are refused below ${storage.refuse_free_mb} MB).${rate}${eta}`);
+    }
+    if (storage.store_error) {
+      danger = true;
+      lines.push(`Trial storage failed: ${storage.store_error}. A trial that cannot be stored ends, marked failed.`);
+    }
+    const storageTrouble = storage.level === "refuse" || num(storage.store_failed_writes);
+    if (lastTrial && lastTrial.status === "failed" && storageTrouble && lastTrial.message) {
+      danger = true;
+      lines.push(`Trial #${lastTrial.id} ended, failed: ${lastTrial.message}`);
+    }
+  }
+  if (rec && rec.enabled && rec.error) lines.push(`Recording: ${rec.error} (the trials are still stored).`);
+  el.hidden = !lines.length;
+  el.textContent = lines.join(" ");
+  el.classList.toggle("banner-danger", danger);
+  el.classList.toggle("banner-warn", !danger);
+  el.setAttribute("role", danger ? "alert" : "status");
+}
+
 // ---------------------------------------------------------------- connection banner
 
 function refreshBanner() {
@@ -376,7 +418,8 @@ function onStatus(st, sentLease) {
   refreshTargetOverlays();
   if (!ui.configDirty && st.config) fillConfig(st.config);
   setViser(st.viser);
-  setRecording(st.recording);
+  setRecording(st.recording, st.storage);
+  setStorage(st.storage, st.recording, st.last_trial);
   refreshControls();
   applyRoleDisabled();
 }

@@ -334,8 +334,10 @@ export class Trials {
         hasControl() && !running
           ? `<button class="btn-icon btn-del" type="button" data-action="delete" data-id="${esc(t.id)}" title="delete trial #${esc(t.id)}">Delete</button>`
           : "";
+      const cut = t.recording_state === "recovered" || t.recording_state === "truncated";
+      const cutNote = cut ? " — cut short when the console stopped: it ends about a second before the trial did" : "";
       const mcap = t.recording
-        ? `<a href="/api/trials/${encodeURIComponent(t.id)}.mcap" download="trial-${esc(t.id)}.mcap" data-action="mcap" data-testid="trial-mcap" title="download the recording (camera frames, detections, joints, errors) as MCAP, for Foxglove">MCAP</a>` +
+        ? `<a href="/api/trials/${encodeURIComponent(t.id)}.mcap" download="trial-${esc(t.id)}.mcap" data-action="mcap" data-testid="trial-mcap" class="${cut ? "cut" : ""}" title="download the recording (camera frames, detections, joints, errors) as MCAP, for Foxglove${cutNote}">MCAP${cut ? "*" : ""}</a>` +
           (isMonitor() ? "" : `<button class="btn-icon btn-replay" type="button" data-action="replay" data-id="${esc(t.id)}" data-testid="trial-replay" title="replay trial #${esc(t.id)} read-only in a new tab">Replay</button>`)
         : "";
       return `<tr data-id="${esc(t.id)}" class="${this.selected === t.id ? "selected" : ""}" tabindex="0">
@@ -343,7 +345,7 @@ export class Trials {
         <td class="nowrap">${createdText(t.created)}</td>
         <td>${esc(paramsText(t))}</td>
         <td class="nowrap">${esc(controllerText(t.config))}</td>
-        <td><span class="pill pill-${esc(t.status)}">${esc(t.status)}</span></td>
+        <td><span class="pill pill-${esc(t.status)}" title="${esc(t.message || "")}">${esc(t.status)}</span></td>
         <td class="num" title="${esc(ours.title)}">${esc(ours.text)}</td>
         <td class="num paper" title="${esc(pub.title)}">${esc(pub.text)}</td>
         <td class="num" data-col="dq-mean" title="${esc(sm.mean.title)}">${esc(sm.mean.text)}</td>

@@ -418,3 +418,28 @@ def test_the_fps_badge_counts_captures_not_arrivals(server) -> None:
     # (capture times are Unix seconds: doubles resolve them to about a microsecond)
     assert abs(window_2s - 20.8) < 1e-3 and abs(skipped - 20.8) < 1e-3
     assert abs(restart - 20.8) < 1e-3 and one is None and abs(window_half - 20.8) < 1e-3
+
+
+# a disk that is always "full": the refusal threshold above any disk's free space
+@pytest.mark.parametrize(
+    "server", [{"storage_warn_free_mb": 1e9, "storage_refuse_free_mb": 1e9}], indirect=True
+)
+def test_a_full_disk_is_a_banner_and_refuses_trials(server, shots: Path) -> None:
+    """Below the refusal threshold the page says so at the top (an alert, with the free
+    space and the threshold from status.storage), and the trial's start is refused
+    with the same reason."""
+    url, app = server
+    with playwright_sync.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        page = browser.new_page()
+        page.goto(url)
+        banner = page.locator("#storage-banner")
+        banner.wait_for(state="visible", timeout=20_000)
+        text = banner.text_content() or ""
+        assert "DISK FULL" in text and "below the refusal threshold of 1000000000 MB" in text, text
+        assert banner.get_attribute("role") == "alert"
+        assert "banner-danger" in (banner.get_attribute("class") or "")
+        refused = app.state.runtime.status().refused
+        assert "free some space" in refused["trial_start"]
+        page.screenshot(path=str(shots / "disk-full.png"))
+        browser.close()
