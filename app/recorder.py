@@ -386,7 +386,14 @@ class Recorder:
         return {"enabled": True, "free": self.free, **self.stats.to_json()}
 
     def files(self) -> list[Path]:
-        return sorted(self.folder.glob("*.mcap"), key=lambda p: p.stat().st_mtime)
+        """The recordings, oldest first (by modification time)."""
+        stamped = []
+        for p in self.folder.glob("*.mcap"):
+            try:
+                stamped.append((p.stat().st_mtime, p))
+            except FileNotFoundError:  # deleted meanwhile
+                continue
+        return [p for _, p in sorted(stamped)]
 
     def trial_state(self, trial_id: int) -> FileState | None:
         """How a trial's finished recording reads (:func:`app.mcap_files.inspect`):
@@ -426,8 +433,11 @@ class Recorder:
 
     # --- failures and crash leftovers -----------------------------------------------------
     def _failed(self, why: str) -> None:
-        """A recording failed: said in the status until a later one succeeds."""
+        """A recording failed: said in the status until a later one succeeds. Free
+        tracking's Record state goes off (it would say it records when it does not)."""
         log.error("recording: %s", why)
+        if self._key == "free":
+            self.free = False
         self.stats.error = why
         self.stats.error_at = datetime.now(UTC).isoformat(timespec="seconds")
         self.stats.failed_files += 1
@@ -575,11 +585,11 @@ class Recorder:
     def _enforce_cap(self) -> None:
         """Delete the oldest recordings until the total fits (never the newest)."""
         files = self.files()
-        total = sum(p.stat().st_size for p in files)
+        total = sum(_size(p) for p in files)
         while len(files) > 1 and total > self.max_total_bytes:
             oldest = files.pop(0)
-            size = oldest.stat().st_size
-            oldest.unlink()
+            size = _size(oldest)
+            oldest.unlink(missing_ok=True)  # (a trial's DELETE may have been first)
             self._states.pop(oldest.name, None)
             total -= size
             self.stats.deleted += 1
@@ -589,3 +599,11 @@ class Recorder:
                 oldest.name,
                 size / 1e6,
             )
+
+
+def _size(path: Path) -> int:
+    """``path``'s size, bytes (0 once deleted)."""
+    try:
+        return path.stat().st_size
+    except FileNotFoundError:
+        return 0

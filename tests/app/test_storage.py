@@ -310,3 +310,20 @@ def test_a_read_only_recordings_folder_is_a_visible_warning(
         assert f"trial-{tid}.mcap was not recorded" in rec["error"]
         assert "Read-only file system" in rec["error"] or "Permission denied" in rec["error"]
         assert rec["failed_files"] == 1 and rec["error_at"]
+
+
+def test_free_tracking_is_not_recorded_on_a_full_disk(data_dir: Path) -> None:
+    """The Record button on a disk below the refusal threshold: no file, the recorder's
+    error says why, and the Record state goes back off (it said "recording")."""
+    from app.main import create_app
+    from tests.app.conftest import console_settings, operator_client
+
+    settings = console_settings(data_dir, storage_warn_free_mb=1e9, storage_refuse_free_mb=1e9)
+    with operator_client(create_app(settings)) as c:
+        assert c.post("/api/recording", json={"on": True}).status_code == 200
+        rec = wait_for(lambda: (r := c.get("/api/recording").json())["error"] and r, 10.0)
+        assert "was not recorded" in rec["error"] and "refusal threshold" in rec["error"]
+        assert rec["free"] is False and rec["recording"] is None
+        assert not list((data_dir / "recordings").glob("*.mcap"))
+        refused = c.post("/api/trials", json={"protocol": "current", "duration_s": 1.0})
+        assert refused.status_code == 409 and "free some space" in refused.json()["detail"]
