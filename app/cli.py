@@ -500,6 +500,19 @@ def _bench_console(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_faults(args: argparse.Namespace) -> int:
+    from app.bench_faults import format_report, run, to_json
+
+    results = run(seconds=args.seconds)
+    table = format_report(results)
+    print(table)
+    if args.json:
+        Path(args.json).write_text(to_json(results))
+    if args.md:
+        Path(args.md).write_text(table + "\n")
+    return 0 if all(r.met for r in results) else 1
+
+
 class _Server(Protocol):
     """An emulator's server (:mod:`controller.sim.servers`)."""
 
@@ -765,6 +778,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     fan.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     fan.set_defaults(func=_bench_console)
+    faults = sub.add_parser(
+        "bench-faults",
+        help="the operator's heartbeats and the robot's tracking under hostile clients",
+    )
+    faults.add_argument("--seconds", type=float, default=10.0, help="length of each case")
+    faults.add_argument("--json", metavar="PATH", help="write the figures as JSON")
+    faults.add_argument("--md", metavar="PATH", help="write the table as Markdown")
+    faults.set_defaults(func=_bench_faults)
     emu = sub.add_parser(
         "emulate-firmware",
         help="emulate the robot's firmware on a pty or TCP port (--pty | --tcp PORT)",

@@ -174,7 +174,7 @@ class TrialRequest(Strict):
     target_mm: Point_mm | None = None
     speed_mm_s: float | None = Field(None, ge=1, le=200, description="conveyor, mm/s")
     path: FREEHAND_PATHS | None = None
-    duration_s: float | None = Field(None, ge=0.5, le=120, description="s")
+    duration_s: float | None = Field(None, ge=0.1, le=120, description="s")
     seed: int | None = Field(
         None, ge=0, lt=2**31, description="the trial seed (the bench's); default: drawn"
     )

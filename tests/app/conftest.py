@@ -97,20 +97,26 @@ def free_port() -> int:
 
 
 @contextmanager
-def live_console(data_dir: Path, **overrides: object) -> Iterator[str]:
-    """The console served by uvicorn in a thread on a free loopback port, with the
-    server's own limits (app.server.server_config), once its control loop runs: its base
-    URL. ``overrides``: settings (console_settings)."""
-    settings = console_settings(data_dir, port=free_port(), **overrides)
-    srv = uvicorn.Server(server_config(create_app(settings), settings))
+def serve_live(app: FastAPI, settings: Settings) -> Iterator[str]:
+    """``app`` served by uvicorn in a thread on ``settings.port`` of loopback, with the
+    server's own limits (app.server.server_config), once it answers: its base URL."""
+    srv = uvicorn.Server(server_config(app, settings))
     thread = threading.Thread(target=srv.run, name="uvicorn", daemon=True)
     thread.start()
-    base = f"http://127.0.0.1:{settings.port}"
     try:
         wait_for(lambda: srv.started, 30.0)
-        with httpx.Client(base_url=base, timeout=10) as c:
-            wait_for(lambda: c.get("/api/status").json()["state"] != "starting", 30.0)
-        yield base
+        yield f"http://127.0.0.1:{settings.port}"
     finally:
         srv.should_exit = True
         thread.join(timeout=15)
+
+
+@contextmanager
+def live_console(data_dir: Path, **overrides: object) -> Iterator[str]:
+    """The console on a free loopback port (:func:`serve_live`), once its control loop
+    runs: its base URL. ``overrides``: settings (console_settings)."""
+    settings = console_settings(data_dir, port=free_port(), **overrides)
+    with serve_live(create_app(settings), settings) as base:
+        with httpx.Client(base_url=base, timeout=10) as c:
+            wait_for(lambda: c.get("/api/status").json()["state"] != "starting", 30.0)
+        yield base
