@@ -46,7 +46,9 @@ def test_trials_back_to_back_following_the_status(
             assert "trial_start" not in st["allowed"], st["refused"]
         # a client that waits for "trial": null may start the next one at once
         st = wait_for(lambda: (s := status(client))["trial"] is None and s, 10.0, 0.005)
-        assert st["last_trial"] == {"id": trial_id, "status": "complete"}, st["last_trial"]
+        assert st["last_trial"] == {"id": trial_id, "status": "complete", "message": ""}, st[
+            "last_trial"
+        ]
         # the allowed actions follow the same rules: the next trial may start
         assert "trial_start" in st["allowed"] and "trial_cancel" not in st["allowed"], st
         ids.append(trial_id)
@@ -72,7 +74,11 @@ def test_stop_tracking_during_a_trial_ends_it(client: TestClient, protocol: str)
     r = client.post("/api/tracking/stop")
     assert r.status_code == 200, r.text
     st = wait_for(lambda: (s := status(client))["trial"] is None and s, 5.0)
-    assert st["last_trial"] == {"id": trial_id, "status": "cancelled"}
+    assert {k: st["last_trial"][k] for k in ("id", "status")} == {
+        "id": trial_id,
+        "status": "cancelled",
+    }
+    assert st["last_trial"]["message"] == "tracking stopped by the operator"
     trial = client.get(f"/api/trials/{trial_id}").json()
     assert trial["status"] == "cancelled" and "tracking stopped" in trial["message"]
     st = wait_for(lambda: (s := status(client))["state"] == "idle" and s, 10.0)
