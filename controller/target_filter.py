@@ -30,6 +30,7 @@ from controller.track_tests import (
     NIS_WINDOW,
     STILL_MIN_FRAMES,
     STILL_WINDOW,
+    TREMOR_NIS_RANGE,
     lag_test,
     motion_weight,
     nis_test,
@@ -51,6 +52,7 @@ __all__ = [
     "NIS_RANGE",
     "NIS_WINDOW",
     "STILL_MIN_FRAMES",
+    "TREMOR_NIS_RANGE",
     "TREMOR_PEAK_RATIO",
     "TargetEstimate",
     "TargetFilterConfig",
@@ -114,7 +116,11 @@ class TargetFilterConfig:
             normalised innovation squared outside its 99 % band multiplies the process
             noise by :data:`NIS_STEP` (too large innovations) or divides it (too small),
             within :data:`NIS_RANGE` of ``process_noise``. A belt's smooth motion narrows
-            the band, a hand that turns widens it.
+            the band, a hand that turns widens it. Once a tremor is found, its band
+            (``tremor_damping``) takes part too, within :data:`TREMOR_NIS_RANGE` of
+            it: small innovations narrow both bands, large white ones widen the
+            tremor's (the oscillation lost its coherence), large ones that a fast
+            window or the whiteness test sees widen the smooth band (a turn).
     """
 
     model: MotionModel = "cv"
@@ -249,6 +255,7 @@ class TargetVelocityFilter:
             self._H[self.config.dim_smooth] = 1.0
         self._r = np.full(n_coords, self.config.measurement_noise_px**2)  # px², per coordinate
         self._q_scale = 1.0  # the consistency test's multiple of the smooth motion's q
+        self._zeta_scale = 1.0  # … and of the tremor's damping (its band)
         # Σ ν²/S and its count over the current long and fast windows, and the fully
         # measured frames in each
         self._nis = np.zeros(2)
@@ -286,7 +293,7 @@ class TargetVelocityFilter:
             F[:ds, :ds] = _transition(ds, key)
             if cfg.tremor_hz > 0:
                 F[ds:, ds:], Q_tremor[ds:, ds:] = tremor_model(
-                    self.tremor_hz, cfg.tremor_damping, self.tremor_px, key
+                    self.tremor_hz, self.tremor_damping, self.tremor_px, key
                 )
             self._model_cache = (key, F, Q_discrete_white_noise(ds, dt=key, var=1.0), Q_tremor)
             self._q_cache = None
@@ -309,6 +316,12 @@ class TargetVelocityFilter:
         if cfg.moving_process_noise is None or not searching or self.tremor_found:
             return q
         return q + self._moving * (cfg.moving_process_noise - cfg.process_noise)
+
+    @property
+    def tremor_damping(self) -> float:
+        """The tremor oscillator's damping ratio now: the configured one times the
+        consistency test's factor (``adapt``, once a tremor is found)."""
+        return self.config.tremor_damping * self._zeta_scale
 
     @property
     def measurement_noise_px(self) -> FloatArray:
@@ -346,6 +359,7 @@ class TargetVelocityFilter:
         self.tremor_found = False
         self._model_cache = None
         self._q_scale = 1.0
+        self._zeta_scale = 1.0
         self._restart_windows()
 
     def _restart_windows(self) -> None:
@@ -458,19 +472,27 @@ class TargetVelocityFilter:
     def _adapt(self) -> None:
         """The consistency tests: every NIS_FAST fully measured frames for innovations
         too large (the motion changed: widen at once), every NIS_WINDOW frames both
-        ways (narrow only on a whole window's evidence). A step restarts both windows."""
+        ways (narrow only on a whole window's evidence). A step restarts both windows.
+
+        Which band moves (docs/math.md §5): a turn — a fast window's large innovations,
+        or innovations that keep their sign — widens the smooth band; small innovations
+        narrow it, and the tremor's band with it once a tremor is found (a tremor's
+        oscillator that is wider than the tremor makes S large whatever the smooth
+        band: narrowing the smooth band alone would not end the verdict, and would
+        run to its bound); large white innovations widen a narrowed tremor band first.
+        """
         self._nis_frames += 1
-        verdict = 0
+        verdict, turn = 0, False
         if self._nis_frames % NIS_FAST == 0:
             verdict = max(0, nis_test(float(self._nis_fast[0]), int(self._nis_fast[1])))
+            turn = verdict > 0
             self._nis_fast = np.zeros(2)
         if verdict == 0 and self._nis_frames >= NIS_WINDOW:
             verdict = nis_test(float(self._nis[0]), int(self._nis[1]))
-            lags = lag_test(float(self._lag[0]), int(self._lag[1]))
             # innovations that keep their sign from frame to frame: the filter lags the
             # motion, whatever their size says — widen, and never narrow then
-            if lags:
-                verdict = 1
+            if lag_test(float(self._lag[0]), int(self._lag[1])):
+                verdict, turn = 1, True
             self._restart_windows()
         if verdict < 0 and self.config.motion_test and self._moving < 0.5:
             # a still target: its velocity is not fed forward, and a band narrowed on
@@ -479,6 +501,14 @@ class TargetVelocityFilter:
         if verdict == 0:
             return
         self._restart_windows()
+        if self.tremor_found and (verdict < 0 or not turn):
+            lo, hi = TREMOR_NIS_RANGE
+            zeta = min(hi, max(lo, self._zeta_scale * NIS_STEP**verdict))
+            if zeta != self._zeta_scale:
+                self._zeta_scale = zeta
+                self._model_cache = None  # the oscillator's F and Q change with it
+                if verdict > 0:
+                    return
         lo, hi = NIS_RANGE
         scale = min(hi, max(lo, self._q_scale * NIS_STEP**verdict))
         if scale != self._q_scale:
@@ -512,6 +542,7 @@ class TargetVelocityFilter:
         if moved or abs(math.log(amplitude / self.tremor_px)) > math.log(1.25):
             self.tremor_hz, self.tremor_px = hz, amplitude
             self.tremor_found = True
+            self._zeta_scale = 1.0  # a new tremor: its band as configured until tested
             self._model_cache = None  # the oscillator's F and Q change with it
             self._restart_windows()  # a new model: new windows
 

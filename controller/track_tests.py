@@ -26,6 +26,7 @@ __all__ = [
     "STILL_MIN_FRAMES",
     "STILL_QUANTILES",
     "STILL_WINDOW",
+    "TREMOR_NIS_RANGE",
     "lag_test",
     "motion_weight",
     "nis_test",
@@ -95,6 +96,10 @@ NIS_FAST = 4  # … and per test for innovations too large only (a turn, a start
 NIS_QUANTILES = (0.005, 0.995)  # the band a consistent filter's mean NIS stays in
 NIS_STEP = 4.0  # the process noise's factor per inconsistent window
 NIS_RANGE = (1e-4, 1e2)  # … and its bounds, as multiples of the configured process noise
+# … and the tremor band's (its damping's), as multiples of the configured one: two steps
+# narrower at most, since a hand's tremor drifts in phase and an oscillator much narrower
+# than the tremor would hand its drift to the smooth motion
+TREMOR_NIS_RANGE = (NIS_STEP**-2, 1.0)
 
 
 @lru_cache(maxsize=64)

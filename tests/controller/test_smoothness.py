@@ -11,6 +11,7 @@ from controller.noise import identify_noise, pooled_noise
 from controller.target_filter import (
     NIS_FAST,
     NIS_WINDOW,
+    TREMOR_NIS_RANGE,
     TargetFilterConfig,
     TargetVelocityFilter,
     nis_test,
@@ -96,6 +97,52 @@ def test_the_consistency_test_narrows_on_a_smooth_track_and_widens_on_a_turn():
     _track(still, straight)
     assert still.process_noise == 1e4
     assert NIS_FAST < NIS_WINDOW
+
+
+def test_a_coherent_tremor_narrows_its_own_band_and_a_turn_is_followed():
+    """A hand on a straight line with a steady 4.5 Hz tremor, measured at 0.01 px, then
+    a rounded corner: the oscillator's default band makes the innovations far smaller
+    than S. The small NIS narrows the tremor's band (to its bound) with the smooth band,
+    so the tremor's oscillator cannot take the corner for itself: the smooth estimate
+    follows the turn within 1.5 px (2.5 px when the smooth band narrows alone)."""
+    rng = np.random.default_rng(2)
+    cfg = TargetFilterConfig(
+        model="ca",
+        measurement_noise_px=0.01,
+        process_noise=1e4,
+        tremor_hz=6.0,
+        tremor_band_hz=(3.0, 10.0),
+        motion_test=True,
+        adapt=True,
+    )
+    n, dt = 12 * NIS_WINDOW, 0.048
+    t = np.arange(2 * n) * dt
+    # 50 px/s in y, reversed over ~0.3 s (a Gaussian of 0.1 s) at frame n
+    kernel = np.exp(-0.5 * (np.arange(-20, 21) * dt / 0.1) ** 2)
+    vy = np.convolve(np.pad(np.where(t < t[n], 50.0, -50.0), 20, mode="edge"), kernel, "valid")
+    hand = np.stack([100 + 20 * t, 200 + np.cumsum(vy / kernel.sum()) * dt], axis=1)
+    z = hand + np.sin(2 * np.pi * 4.5 * t)[:, None] * [0.6, 0.4]
+    z += 0.01 * rng.standard_normal(z.shape)
+    filt = TargetVelocityFilter(2, cfg)
+    error = []
+    for k, zk in enumerate(z):
+        error.append(np.abs(filt.update(zk, 0.1 + k * dt).position - hand[k]).max())
+        if k == n - 1:
+            assert filt.tremor_found
+            assert filt.tremor_damping == pytest.approx(cfg.tremor_damping * TREMOR_NIS_RANGE[0])
+    assert max(error[n : n + 30]) < 1.5
+    # a new tremor (6.5 Hz): the search moves the oscillator, whose band starts again
+    # as configured
+    for k in range(4 * NIS_WINDOW):
+        tk = t[-1] + (k + 1) * dt
+        zk = hand[-1] + [20 * (k + 1) * dt, -50 * (k + 1) * dt]
+        filt.update(zk + np.sin(2 * np.pi * 6.5 * tk) * np.array([0.6, 0.4]), 0.1 + tk)
+        if abs(filt.tremor_hz - 6.5) < 0.2:
+            break
+    assert filt.tremor_hz == pytest.approx(6.5, abs=0.2)
+    assert filt.tremor_damping == cfg.tremor_damping
+    filt.reset()
+    assert filt.tremor_damping == cfg.tremor_damping
 
 
 def test_identified_measurement_noise_is_used_and_bad_values_change_nothing():
