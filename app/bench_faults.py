@@ -225,7 +225,7 @@ def _big_bodies(base: str, lease: str, until: float) -> dict[str, Any]:
     host, port = _host_port(base)
     chunk = b" " * (1 << 20)
     codes: dict[str, int] = {}
-    sent_mb = 0.0
+    sent_mb = 0.0  # what the client got written before each answer
     answered_ms: list[float] = []
     n = 0
     while time.monotonic() < until:
@@ -258,7 +258,8 @@ def _big_bodies(base: str, lease: str, until: float) -> dict[str, Any]:
             s.settimeout(2)
             code = code or _read_code(s)
             answered_ms.append(1e3 * (time.monotonic() - t0))
-        codes[str(code)] = codes.get(str(code), 0) + 1
+        answer = "no answer" if code is None else str(code)
+        codes[answer] = codes.get(answer, 0) + 1
     return {"bodies": n, "codes": codes, "sent_mb": round(sent_mb, 1),
             "answered_max_ms": round(max(answered_ms, default=0.0), 1)}  # fmt: skip
 
@@ -428,9 +429,10 @@ def _summary(attack: dict[str, Any]) -> str:
     codes = attack.get("codes") or attack.get("handshakes") or {}
     answers = ", ".join(f"{k} × {v}" for k, v in sorted(codes.items()))
     if "bodies" in attack:
+        written = attack["sent_mb"] / max(attack["bodies"], 1)
         return (
-            f"{attack['bodies']} bodies, {attack['sent_mb']:.0f} MB sent: {answers} "
-            f"(slowest answer {attack['answered_max_ms']:.0f} ms)"
+            f"{attack['bodies']} bodies ({written:.1f} MB of each written before the "
+            f"answer): {answers}, slowest answer {attack['answered_max_ms']:.0f} ms"
         )
     if "closed_by_server" in attack:
         return f"{attack['held']} held: {attack['closed_by_server']} closed by the server"
