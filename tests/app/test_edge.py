@@ -13,6 +13,8 @@ from pathlib import Path
 
 import httpx
 import pytest
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
 
 from tests.app.conftest import free_port, live_console
 
@@ -206,6 +208,38 @@ def test_connections_beyond_the_bound_are_closed(data_dir: Path) -> None:
                 s.close()
         with httpx.Client(base_url=base, timeout=5) as c:  # and the console serves again
             assert c.get("/api/status").status_code == 200
+
+
+def test_streams_beyond_the_bound_are_refused(data_dir: Path) -> None:
+    with live_console(data_dir, max_streams=4, max_ws_message_bytes=1024) as base:
+        port = _port(base)
+        upgrade = (
+            "Upgrade: websocket", "Connection: Upgrade", "Sec-WebSocket-Version: 13",
+            "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==",
+        )  # fmt: skip
+        held = []
+        try:
+            for _ in range(4):
+                s = socket.create_connection(("127.0.0.1", port), timeout=5)
+                s.sendall(_head("GET", "/ws/telemetry", port, *upgrade))
+                assert _code(s.recv(4096)) == 101
+                held.append(s)
+            out, _ = _exchange(port, _head("GET", "/ws/telemetry", port, *upgrade))
+            assert _code(out) == 403  # the fifth: refused at the handshake
+            with httpx.Client(base_url=base, timeout=5) as c:
+                r = c.get("/api/cameras/0/mjpeg")
+                assert r.status_code == 503 and "max_streams" in r.json()["detail"]
+        finally:
+            for s in held:
+                s.close()
+        time.sleep(0.5)  # the server sees the four go (its next send fails)
+        with connect(f"ws://127.0.0.1:{port}/ws/telemetry") as ws:  # room again
+            ws.recv(timeout=5)
+            ws.send("x" * 2000)  # over max_ws_message_bytes: closed, 1009
+            with pytest.raises(ConnectionClosed) as closed:
+                for _ in range(100):
+                    ws.recv(timeout=5)
+            assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009
 
 
 # --- item 6: lax input -------------------------------------------------------------------
