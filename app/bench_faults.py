@@ -8,7 +8,8 @@ then applies in turn, each for the same time (issue 30; docs/security.md):
 - ``300 MB bodies``: bodies of 300 MB declared and streamed, one after the other, to
   ``POST /api/session/lease`` (no lease) and ``POST /api/target`` (with the lease);
 - ``flood 100/s``: a second client sends ``POST /api/tracking/stop`` 100 times a
-  second without the lease;
+  second without the lease; ``reads 100/s``: ``GET /api/status`` as often (reads are
+  not rate limited);
 - ``300 idle WebSockets``: 300 telemetry WebSockets opened and never read;
 - ``200 half-open sockets``: 200 TCP connections that send nothing, each reopened as
   soon as the server closes it;
@@ -264,20 +265,28 @@ def _big_bodies(base: str, lease: str, until: float) -> dict[str, Any]:
             "answered_max_ms": round(max(answered_ms, default=0.0), 1)}  # fmt: skip
 
 
-def _flood(base: str, lease: str, until: float) -> dict[str, Any]:
-    """``POST /api/tracking/stop`` at FLOOD_PER_S from a client without the lease."""
+def _flood(
+    base: str, lease: str, until: float, method: str = "POST", path: str = "/api/tracking/stop"
+) -> dict[str, Any]:
+    """``method path`` at FLOOD_PER_S from a client without the lease (by default the
+    control request of issue 30's reproduction)."""
     codes: dict[str, int] = {}
     with httpx.Client(base_url=base, timeout=5) as c:
         next_at = time.monotonic()
         while next_at < until:
             try:
-                code = str(c.post("/api/tracking/stop").status_code)
+                code = str(c.request(method, path).status_code)
             except httpx.HTTPError as exc:
                 code = type(exc).__name__
             codes[code] = codes.get(code, 0) + 1
             next_at += 1.0 / FLOOD_PER_S
             time.sleep(max(0.0, next_at - time.monotonic()))
     return {"requests": sum(codes.values()), "codes": codes}
+
+
+def _read_flood(base: str, lease: str, until: float) -> dict[str, Any]:
+    """``GET /api/status`` at FLOOD_PER_S (reads are not rate limited)."""
+    return _flood(base, lease, until, "GET", "/api/status")
 
 
 def _idle_websockets(base: str, lease: str, until: float) -> dict[str, Any]:
@@ -371,6 +380,7 @@ CASES: tuple[tuple[str, Callable[[str, str, float], dict[str, Any]]], ...] = (
     ("no load", _no_load),
     ("300 MB bodies", _big_bodies),
     ("flood 100/s from a second client", _flood),
+    ("reads 100/s from a second client", _read_flood),
     ("300 idle WebSockets", _idle_websockets),
     ("200 half-open sockets", _half_open),
     ("cross-site STOP", _cross_site_stop),
