@@ -14,6 +14,7 @@ with the baseline already lives in the modules above.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
@@ -120,6 +121,12 @@ class ControllerConfig:
             with (:func:`controller.gains.derive_gains`).
         planner_jerk_factor: the planner's jerk limit in units of a/(τ + T/2)
             (:func:`controller.gains.derive_gains`).
+        still_step_rad_s: the largest change of a joint's command per cycle that the
+            planner plans for a still target, rad/s (its acceleration at most this over
+            the period; inf: the drives' whole acceleration, as for a moving target).
+            A still target does not get away: the approach trades a fraction of a
+            second for a command without a jolt (docs/bench.md, the smoothness target
+            of 0.25 rad/s per 48 ms cycle).
     """
 
     name: str = "improved"
@@ -150,6 +157,7 @@ class ControllerConfig:
     landing_holds: int = 4
     planner_accel_margin: float = PLANNER_ACCEL_MARGIN
     planner_jerk_factor: float = PLANNER_JERK_FACTOR
+    still_step_rad_s: float = math.inf
 
     def __post_init__(self) -> None:
         if self.landing_holds == 1 or self.landing_holds < 0:
@@ -160,6 +168,12 @@ class ControllerConfig:
             raise ValueError(f"ControllerConfig.blend_mm must be (low, high); got {self.blend_mm}")
         if not 0 < self.phase_margin_deg < 90:
             raise ValueError("ControllerConfig.phase_margin_deg must be in (0, 90)")
+        step = self.still_step_rad_s
+        if isinstance(step, bool) or not (isinstance(step, (int, float)) and step > 0):
+            raise ValueError(
+                "ControllerConfig.still_step_rad_s must be positive (inf: the drives' whole "
+                f"acceleration); got {self.still_step_rad_s!r}"
+            )
         if not 0 < self.planner_accel_margin <= 1:
             raise ValueError(
                 "ControllerConfig.planner_accel_margin must be in (0, 1]; got "
@@ -202,7 +216,8 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
     onto the filter's smooth estimate, its velocity fed forward only while the target
     is seen to move), the loop identified by
     the pre-plan, gains derived from it, latency predicted away, integral action and a
-    limit-aware intercept planner. ``k`` and ``feedforward_lead_s`` serve only when
+    limit-aware intercept planner (a still target approached with a gentler acceleration).
+    ``k`` and ``feedforward_lead_s`` serve only when
     ``auto_gain`` is switched off. ``switches`` override any ControllerConfig field
     (e.g. ``planner=False``)."""
     base = ControllerConfig(
@@ -233,6 +248,8 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         predict=True,
         integral=True,
         planner=True,
+        # a still target is approached within the smoothness target (docs/bench.md)
+        still_step_rad_s=0.2,
     )
     return replace(base, **switches)  # type: ignore[arg-type]
 
@@ -312,6 +329,13 @@ class CSMController:
         self.k_i = integral_gain(self.k) if config.integral else 0.0
         self._law = replace(law, k=self.k)
         self._limits = JointLimits(self.gains.max_speed, self.gains.max_accel, self.gains.max_jerk)
+        # a still target's: the same jerk's share of the acceleration (ramps as long)
+        still_accel = min(self.gains.max_accel, config.still_step_rad_s / period_s)
+        self._still_limits = JointLimits(
+            self.gains.max_speed,
+            still_accel,
+            self.gains.max_jerk * still_accel / self.gains.max_accel,
+        )
         # the servo model's acceleration limit (the predictor's; the planner's is a margin below)
         self._servo_accel = self.loop.accel_limit(law.max_joint_accel)
         landing = (
@@ -662,7 +686,7 @@ class CSMController:
                 p_c + x_err,
                 x_ff,
                 self.geom,
-                self._limits,
+                self._limits if moving else self._still_limits,
                 lead,
                 land=moving,
                 last_command=last_command,

@@ -2,6 +2,7 @@
 machine, faults, and the pre-plan's persistence."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -63,6 +64,32 @@ def test_loop_converges_on_a_static_target(sim_rig_and_preplan, controller):
     limit = 1.0 if controller == "improved" else 2.0  # the paper stops within 1 px
     assert result.metrics["error_mm"] < limit
     assert result.states[-1] == "holding"
+
+
+def test_a_still_target_is_approached_without_a_jolt(sim_rig_and_preplan):
+    """improved's approach to a still target plans within its per-cycle step: after the
+    first 0.5 s no joint's command changes by more than the smoothness target (0.25
+    rad/s per cycle) at the 99th percentile; at the drives' whole acceleration the
+    approach's braking step alone is larger."""
+    config, robot, samples = sim_rig_and_preplan
+    metrics = {}
+    for name, overrides in (("gentle", ()), ("full", (("still_step_rad_s", math.inf),))):
+        spec = TrialSpec(
+            "improved",
+            "static",
+            seed=11,
+            gain=0.0,
+            gain_key="own",
+            target=(60.0, -40.0, -400.0),
+            overrides=overrides,
+        )
+        metrics[name] = run_trial(spec, config, robot, samples).metrics
+    print({k: (m["dq_p99_rad_s"], m["dq_max_rad_s"], m["error_mm"]) for k, m in metrics.items()})
+    assert metrics["gentle"]["dq_p99_rad_s"] <= 0.25
+    assert metrics["full"]["dq_max_rad_s"] > metrics["gentle"]["dq_max_rad_s"]
+    assert metrics["gentle"]["error_mm"] < 0.1 and metrics["gentle"]["completed"] == 1.0
+    with pytest.raises(ValueError, match="still_step_rad_s"):
+        improved_config(still_step_rad_s=0.0)
 
 
 def test_improved_tracks_the_conveyor_better_than_paper_on_the_same_seed(sim_rig_and_preplan):
