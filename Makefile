@@ -55,7 +55,7 @@ lock: $(STAMP)
 	$(BIN)/uv pip compile pyproject.toml --universal --python-version 3.11 --quiet \
 	  --annotation-style line -c $(VENV)/tested.txt -o requirements/runtime.lock
 	$(BIN)/uv pip compile pyproject.toml --universal --python-version 3.11 --quiet \
-	  --annotation-style line -c $(VENV)/tested.txt --extra test -o requirements/test.lock
+	  --annotation-style line -c $(VENV)/tested.txt --extra test --extra mujoco -o requirements/test.lock
 	sed -i 's|, -c $(VENV)/tested.txt||; s|  # via -c $(VENV)/tested.txt$$||; s|  # via -c $(VENV)/tested.txt, |  # via |' requirements/*.lock
 
 clean:
