@@ -11,6 +11,9 @@ from controller.validation import InputError
 
 __all__ = ["PreplanStore"]
 
+STAMP = "%Y%m%dT%H%M%S"  # the UTC time a pre-plan was saved, in its file name
+STAMP_NAME = r"-\d{8}T\d{6}\.json"  # what follows the rig id in the name
+
 
 class PreplanStore:
     """Lists, loads and saves one rig's pre-plans.
@@ -27,11 +30,17 @@ class PreplanStore:
         self.camera_ids = camera_ids
 
     def names(self) -> list[str]:
-        """Saved pre-plan files of this rig, newest first."""
+        """Saved pre-plan files of this rig, newest first.
+
+        A file is this rig's when its name is exactly ``<rig id>-<stamp>.json``: the
+        files of a rig whose id begins with this one's (``sim-paper-seed0-3cams`` beside
+        ``sim-paper-seed0``) are not listed, although they share the prefix (and would
+        sort first)."""
         if not self.folder.is_dir():
             return []
-        files = sorted(self.folder.glob(f"{self.rig_id}-*.json"), reverse=True)
-        return [f.name for f in files]
+        own = re.compile(re.escape(self.rig_id) + STAMP_NAME)
+        names = [f.name for f in self.folder.iterdir() if own.fullmatch(f.name)]
+        return sorted(names, reverse=True)
 
     def load(self, name: str) -> PreplanSamples:
         """The saved pre-plan ``name`` (a file name of :meth:`names`).
@@ -60,7 +69,7 @@ class PreplanStore:
 
     def save(self, samples: PreplanSamples, now: datetime | None = None) -> str:
         """Save ``samples`` as this rig's newest pre-plan; returns its file name."""
-        stamp = (now or datetime.now(UTC)).strftime("%Y%m%dT%H%M%S")
+        stamp = (now or datetime.now(UTC)).strftime(STAMP)
         name = f"{self.rig_id}-{stamp}.json"
         self.folder.mkdir(parents=True, exist_ok=True)
         samples.save(self.folder / name)

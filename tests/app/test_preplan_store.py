@@ -29,3 +29,28 @@ def test_save_list_load_and_refusals(tmp_path: Path, sim_rig_and_preplan) -> Non
     (tmp_path / "preplans" / "rig-a-20270101T000000.json").write_text("{not json")
     with pytest.raises(InputError, match="cannot be used"):
         store.load("rig-a-20270101T000000.json")
+
+
+def test_a_rig_whose_id_extends_this_ones_keeps_its_files(
+    data_dir: Path, sim_rig_and_preplan
+) -> None:
+    """The default rig (``sim-paper-seed0``) beside the three-camera one
+    (``sim-paper-seed0-3cams``) in one data folder: the start-up autoload and "Load
+    saved" take this rig's newest pre-plan, never the other rig's newer one (which they
+    took, then refused)."""
+    from app.runtime import Runtime
+    from tests.app.conftest import RIG_ID, console_settings, save_preplan
+
+    folder = data_dir / "preplans"
+    (own,) = [f.name for f in folder.iterdir()]
+    newer = dataclasses.replace(sim_rig_and_preplan[2], rig_id=f"{RIG_ID}-3cams")
+    newer.save(folder / f"{RIG_ID}-3cams-20261225T010000.json")
+    save_preplan(data_dir, sim_rig_and_preplan[2], "sim-paper-seed1")  # another robot
+    assert PreplanStore(folder, RIG_ID, tuple(newer.camera_ids)).names() == [own]
+    rt = Runtime(console_settings(data_dir))
+    try:
+        assert rt.samples is not None and rt.preplan_name == own
+        assert rt.saved_preplans() == [own]
+        assert rt.load_preplan(None) == own
+    finally:
+        rt.close()
