@@ -8,6 +8,7 @@ bench's robot is built at the true home). The tolerances below hold those apart.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -77,3 +78,79 @@ def test_console_trial_scores_like_the_bench(
         else:
             for key_ in ("rms_mm", "vms_rms_mm"):
                 assert math.isclose(console[key_], bench[key_], rel_tol=0.15, abs_tol=0.1), key_
+
+
+# The rigs of more than two cameras: the three-camera rig file, and with a fourth camera
+# above the two in front (one on the robot's left, the mirror of the third, would see
+# the end-effector's disc edge on and lose it: every cycle "lost"). Each camera count
+# has its own rig id (and pre-plan): the console takes the rig file, the bench the same
+# file's world.
+RIG_3CAMS = Path(__file__).resolve().parents[2] / "docs" / "rig-sim-3cams.toml"
+FOURTH_CAMERA = (0.0, -1300.0, 900.0)
+
+
+def replace_cameras(config, n: int):
+    """``config`` with its first ``n`` cameras only."""
+    return dataclasses.replace(config, camera_offsets=config.camera_offsets[:n])
+
+
+def _rig_file(tmp: Path, n_cameras: int) -> Path:
+    if n_cameras == 3:
+        return RIG_3CAMS
+    text = RIG_3CAMS.read_text().replace(
+        "  [1350.0, -300.0, 650.0],\n",
+        "  [1350.0, -300.0, 650.0],\n  [" + ", ".join(map(str, FOURTH_CAMERA)) + "],\n",
+    )
+    path = tmp / "rig-sim-4cams.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("n_cameras", [3, 4])
+def test_console_trial_scores_like_the_bench_with_more_cameras(
+    n_cameras: int, tmp_path: Path
+) -> None:
+    """The console's trial path and the bench's on a rig of three or four cameras: the
+    same pre-plan, the same conveyor trial at 120 mm/s, the same score; and no worse than
+    the bench's with the rig's first two cameras alone (the console's trial is the
+    operator's, the bench's the reference: a console that fused its cameras otherwise
+    than the bench's trial model would part from it here)."""
+    from app.rigfile import load_rig_file
+    from app.rigs import sim_world_config
+    from app.settings import Settings
+    from controller.experiments import run_preplan
+    from controller.sim.rig import SimRig
+    from tests.app.conftest import save_preplan
+
+    rig_file = _rig_file(tmp_path, n_cameras)
+    config, robot_seed, _ = sim_world_config(load_rig_file(rig_file), Settings(viser=False))
+    assert len(config.camera_offsets) == n_cameras
+    rig_id = f"sim-paper-seed{robot_seed}-{n_cameras}cams"
+    robot = SimRig.draw_robot(config, robot_seed)
+    samples, _ = run_preplan(config, robot, robot_seed + 1, rig_id=rig_id)
+    data_dir = tmp_path / "data"
+    save_preplan(data_dir, samples, rig_id)
+    spec = TrialSpec("improved", "conveyor", SEED, 0.0, OWN, speed=120.0)
+    bench = run_trial(spec, config, robot, samples).metrics
+    two = replace_cameras(config, 2)
+    two_samples, _ = run_preplan(two, robot, robot_seed + 1, rig_id="two")
+    bench_two = run_trial(spec, two, robot, two_samples).metrics
+
+    rt = Runtime(console_settings(data_dir, rig_file=rig_file, controller="improved"))
+    try:
+        assert rt.n_cameras == n_cameras and rt.samples is not None
+        trial_id = rt.start_trial(TrialRequest(protocol="conveyor", seed=SEED, speed_mm_s=120.0))
+        rt.run_virtual(lambda: rt._trial is None)
+        rt.store.flush()
+        trial = rt.store.get_trial(trial_id)
+    finally:
+        rt.close()
+    assert trial is not None and trial["status"] == "complete", trial
+    console = trial["metrics"]
+    print(
+        f"\n{n_cameras} cameras: bench {bench['rms_mm']:.3f} mm, console "
+        f"{console['rms_mm']:.3f} mm; the first two alone (bench) {bench_two['rms_mm']:.3f} mm"
+    )
+    for key_ in ("rms_mm", "vms_rms_mm"):
+        assert math.isclose(console[key_], bench[key_], rel_tol=0.15, abs_tol=0.1), key_
+    assert console["rms_mm"] <= 1.2 * bench_two["rms_mm"] + 0.1
