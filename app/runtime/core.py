@@ -406,7 +406,9 @@ class Runtime(LoopHost):
         (which the last snapshot, a cycle old, could show)."""
         pre = self._preplan
         if pre is None:
-            return PreplanProgress()
+            # none runs: the loaded pre-plan's samples, done (0/0 only without one)
+            n = 0 if self.samples is None else len(self.samples.X)
+            return PreplanProgress(False, n, n)
         return PreplanProgress(
             True, pre.index, len(pre.poses), pre.skipped, fitting=self._fitter.pending
         )
@@ -774,7 +776,7 @@ class Runtime(LoopHost):
         trial_id = self.store.create_trial(
             params.protocol,
             trial_params,
-            self.control.model_dump(),
+            self._trial_config(),
             self.rig_id,
             self._rig_record(),
         )
@@ -786,6 +788,21 @@ class Runtime(LoopHost):
         self.tracking = True
         self._ramp = False
         return trial_id
+
+    def _trial_config(self) -> dict[str, Any]:
+        """The controller settings a trial is stored with, and the gain that runs: the
+        settings' ``gain`` is unused where improved takes its gains from its loop model,
+        so ``gain_run`` (k of eq (26), 1/s; the trial's controller is built as the
+        console's is, from the same pre-plan) and ``gain_source`` ("loop model" or
+        "configured") say what ran; both None for the kinematic controller."""
+        ctrl = self.controller
+        csm = isinstance(ctrl, CSMController)
+        own = csm and self.control.controller == "improved" and self.control.auto_gain
+        return {
+            **self.control.model_dump(),
+            "gain_run": ctrl.k if isinstance(ctrl, CSMController) else None,
+            "gain_source": None if not csm else "loop model" if own else "configured",
+        }
 
     def _start_pose(self) -> FloatArray:
         """The protocols' start pose: the rig's home, shape (3,), mm, base frame."""

@@ -50,6 +50,7 @@ export function refreshControls() {
       if (el.id === "control-take") continue;
       el.disabled = true;
       el.title = why;
+      el.dataset.noLease = "1"; // its tooltip comes back when control does
     }
     for (const el of $("config-form").elements) el.disabled = true;
     for (const el of $("trial-form").elements) el.disabled = true;
@@ -60,6 +61,10 @@ export function refreshControls() {
   if (document.body.dataset.controlsOff === "1") {
     // control (re)gained: what the no-lease branch above turned off comes back
     delete document.body.dataset.controlsOff;
+    for (const el of document.querySelectorAll("[data-no-lease]")) {
+      el.title = el.dataset.title || "";
+      delete el.dataset.noLease;
+    }
     for (const el of $("trial-form").elements) el.disabled = false;
     if (ui.trials) ui.trials.updateFormFields();
     $("trial-run").disabled = trialRunning();
@@ -80,11 +85,14 @@ export function refreshControls() {
   const refused = (st && st.refused) || {};
   const may = (action) => allowed.has(action) && !(halted && action !== "reset");
   for (const [id, action] of [["preplan-start", "preplan_start"], ["preplan-cancel", "preplan_cancel"],
-    ["preplan-load", "preplan_load"], ["track-start", "track_start"], ["track-stop", "track_stop"], ["reset-btn", "reset"]]) {
+    ["preplan-load", "preplan_load"], ["track-start", "track_start"], ["track-stop", "track_stop"], ["reset-btn", "reset"],
+    ["target-ring", "target_set"], ["target-proposed", "target_set"], ["target-clear", "target_clear"]]) {
     set(id, !may(action), refused[action] || "not now");
   }
+  // the trial form reads this too (Trials.setRunning): a refusal outlasts a trial's end
+  $("trial-run").dataset.refused = may("trial_start") ? "" : refused.trial_start || "not now";
   $("trial-run").disabled = !may("trial_start");
-  $("trial-run").title = may("trial_start") ? "" : refused.trial_start || "not now";
+  $("trial-run").title = $("trial-run").dataset.refused;
   set("record-btn", false); // recording never moves the robot: allowed in every state
 
   // controller settings: refused while tracking or a trial runs
@@ -96,6 +104,8 @@ export function refreshControls() {
     else if (el.id === "config-apply") el.disabled = Boolean(reason);
     else el.disabled = Boolean(reason);
   }
+  $("config-apply").title = reason || "apply these settings to the controller";
+  $("config-revert").title = ui.configDirty ? "discard the edits: back to the settings that run" : "no edits to revert";
   refreshImprovedOpts();
 }
 
@@ -135,10 +145,19 @@ function refreshImprovedOpts() {
   // improved with its own gains: k and the lead come from its loop model (the identified
   // loop, or the nominal one with identification off)
   const own = improved && el.auto_gain.checked;
-  el.gain.title = own ? "unused: improved takes its gain from its loop model (pre-plan panel)" : "";
+  const loop = ui.status && ui.status.preplan ? ui.status.preplan.loop : null;
+  const k = loop && Number.isFinite(loop.gain_k) ? ` (k = ${loop.gain_k.toFixed(2)} now)` : "";
+  el.gain.title = own
+    ? `set by improved's loop model${k}, from the pre-plan (pre-plan panel): untick "gains and lead from the loop model" to set it here`
+    : "";
   el.feedforward_lead_s.title = el.gain.title;
   el.gain.classList.toggle("inactive", own);
   el.feedforward_lead_s.classList.toggle("inactive", own);
+  // the loop model sets them: disabled (readConfig still reads their values), and
+  // enabled again with the switch off, unless the whole form is locked
+  const locked = isMonitor() || !hasControl() || Boolean($("config-reason").textContent);
+  el.gain.disabled = own || locked;
+  el.feedforward_lead_s.disabled = own || locked;
 }
 
 function setDirty(on) {
@@ -190,7 +209,8 @@ export function setRecording(rec, storage = null) {
   btn.textContent = rec.free ? "■ Stop recording" : "● Record";
   const parts = [];
   if (rec.recording) parts.push(`recording ${rec.recording}`);
-  if (Number.isFinite(rec.mb_per_min)) parts.push(`${rec.mb_per_min.toFixed(1)} MB/min`);
+  // the rate of what is being written: only while a recording runs
+  if (rec.recording && Number.isFinite(rec.mb_per_min)) parts.push(`${rec.mb_per_min.toFixed(1)} MB/min`);
   if (rec.dropped) parts.push(`${rec.dropped} cycles dropped`);
   if (storage && Number.isFinite(storage.free_mb)) {
     let disk = `${storage.free_mb.toFixed(0)} MB free`;

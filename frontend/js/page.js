@@ -5,7 +5,12 @@ import { describeError } from "./api.js";
 
 export const $ = (id) => document.getElementById(id);
 export const num = (v) => (typeof v === "number" && Number.isFinite(v) ? v : null);
-export const clock = (iso) => (iso ? new Date(iso).toLocaleTimeString() : "");
+// one time format on the page and in the server's messages: "12:03:04 UTC"
+export const clock = (iso) => {
+  const d = iso ? new Date(iso) : null;
+  if (!d) return "";
+  return Number.isNaN(d.getTime()) ? String(iso) : `${d.toISOString().slice(11, 19)} UTC`;
+};
 
 /** The page's state: written by the status poll and the telemetry socket (js/status.js). */
 export const ui = {

@@ -403,6 +403,7 @@ function onStatus(st, sentLease) {
   if (st.rig) {
     $("rig-id").textContent = `${st.rig.kind ?? ""} ${st.rig.id ?? ""}`.trim() || "—";
     ensureCameras(st.rig.cameras);
+    if (ui.trials) ui.trials.setRig(st.rig.id);
   }
   if (st.replay && ui.plots) replay.activate(st.replay);
   // when telemetry is down the status poll carries the state

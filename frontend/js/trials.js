@@ -58,6 +58,8 @@ export function ourMetric(trial) {
 export function paperCell(trial, paper) {
   const none = (why) => ({ text: "—", title: why });
   if (!paper) return none("published results not loaded");
+  if (trial.status && trial.status !== "complete")
+    return none(`a ${trial.status} trial is not scored beside the paper's full-trial figure`);
   const cfg = trial.config || {};
   switch (trial.protocol) {
     case "static": {
@@ -67,7 +69,9 @@ export function paperCell(trial, paper) {
     }
     case "conveyor": {
       const speed = num(Number(param(trial, "speed_mm_s")));
-      const gain = num(Number(cfg.gain));
+      // improved on its own gains stands beside the paper's method at the bench's k
+      const own = ownGains(cfg);
+      const gain = own ? OWN_REFERENCE_K : num(Number(cfg.gain_run ?? cfg.gain));
       const row = byNumericKey(paper.conveyor_rms_mm, speed);
       if (row === undefined) return none(`the paper has no conveyor run at ${speed ?? "?"} mm/s (70, 95, 120)`);
       let cell = byNumericKey(row, gain);
@@ -80,7 +84,8 @@ export function paperCell(trial, paper) {
         return none("the paper tabulates conveyor runs with the Kalman feed-forward only");
       }
       if (num(cell) === null) return none("no published number for this cell");
-      return { text: cell.toFixed(2), title: `Table 2: conveyor RMS at ${speed} mm/s, k = ${gain}${cfg.kalman === false ? ", no Kalman" : ", Kalman"}` };
+      const beside = own ? ` (this trial ran its own gains: the bench compares them with the paper's method at k = ${OWN_REFERENCE_K})` : "";
+      return { text: cell.toFixed(2), title: `Table 2: conveyor RMS at ${speed} mm/s, k = ${gain}${cfg.kalman === false ? ", no Kalman" : ", Kalman"}${beside}` };
     }
     case "freehand": {
       const path = param(trial, "path");
@@ -142,10 +147,24 @@ function paramsText(trial) {
   }
 }
 
-function controllerText(cfg) {
+/** The paper's gain the bench sets improved's own gains beside on the conveyor (README). */
+const OWN_REFERENCE_K = 3.1;
+
+/** improved took its gains from its loop model (trials stored before gain_source: from
+ * its auto_gain switch). */
+function ownGains(cfg) {
+  if (cfg.gain_source) return cfg.gain_source === "loop model";
+  return cfg.controller === "improved" && cfg.auto_gain !== false;
+}
+
+/** The controller and the gain that ran: the loop model's k (or "own" where the trial
+ * did not record it), never a configured k that was unused. */
+export function controllerText(cfg) {
   if (!cfg) return "—";
   const parts = [cfg.controller ?? "?"];
-  if (num(cfg.gain) !== null) parts.push(`k=${cfg.gain}`);
+  if (cfg.controller === "kinematic") return parts.join(" ");
+  if (ownGains(cfg)) parts.push(num(cfg.gain_run) !== null ? `k=${cfg.gain_run.toFixed(2)} (loop model)` : "own gains");
+  else if (num(cfg.gain_run ?? cfg.gain) !== null) parts.push(`k=${cfg.gain_run ?? cfg.gain}`);
   if (cfg.kalman === true) parts.push("KF");
   else if (cfg.kalman === false) parts.push("no KF");
   return parts.join(" ");
@@ -155,10 +174,11 @@ function createdText(c) {
   if (c === null || c === undefined || c === "") return "—";
   const d = typeof c === "number" ? new Date(c < 1e12 ? c * 1000 : c) : new Date(c);
   if (Number.isNaN(d.getTime())) return esc(c);
-  const today = new Date();
-  const sameDay = d.toDateString() === today.toDateString();
-  const time = d.toLocaleTimeString([], { hour: "2-digit", minute: "2-digit", second: "2-digit" });
-  return sameDay ? time : `${d.toLocaleDateString([], { month: "short", day: "numeric" })} ${time}`;
+  // UTC, as every time the console writes (page.js clock, the server's messages)
+  const iso = d.toISOString();
+  const sameDay = iso.slice(0, 10) === new Date().toISOString().slice(0, 10);
+  const time = `${iso.slice(11, 19)} UTC`;
+  return sameDay ? time : `${iso.slice(0, 10)} ${time}`;
 }
 
 /** The detail line's smoothness part: the command's steps, its implied acceleration, and
@@ -190,6 +210,7 @@ export class Trials {
     this.progressEl = document.getElementById("trial-progress");
     this.progressText = document.getElementById("trial-progress-text");
     this.trials = [];
+    this.rigId = null; // this console's rig (setRig): other rigs' trials are marked
     this.paper = null;
     this.selected = null;
     this.running = null;
@@ -247,7 +268,7 @@ export class Trials {
     } catch (err) {
       this.onError(err, "Could not start the trial");
     } finally {
-      btn.disabled = this.running !== null || !hasControl();
+      btn.disabled = this.running !== null || !hasControl() || Boolean(btn.dataset.refused);
     }
   }
 
@@ -260,13 +281,22 @@ export class Trials {
     }
   }
 
+  /** This console's rig id (status.rig.id). */
+  setRig(id) {
+    if (id === this.rigId) return;
+    this.rigId = id || null;
+    this.render();
+  }
+
   /** telemetry/status trial field: {id, protocol, elapsed_s, duration_s} or null */
   setRunning(trial) {
     const prev = this.running;
     this.running = trial && typeof trial === "object" ? trial : null;
     const r = this.running;
     this.runningEl.hidden = !r;
-    document.getElementById("trial-run").disabled = r !== null || !hasControl();
+    // a refusal the status gave (no pre-plan, storage: controls.js) outlasts the trial
+    const run = document.getElementById("trial-run");
+    run.disabled = r !== null || !hasControl() || Boolean(run.dataset.refused);
     document.getElementById("trial-form-note").textContent = r
       ? "A trial is running — cancel it or wait for it to finish."
       : "Needs a loaded pre-plan and an idle robot.";
@@ -322,7 +352,7 @@ export class Trials {
 
   render() {
     if (!this.trials.length) {
-      this.tbody.innerHTML = `<tr class="empty"><td colspan="11">No trials yet${isMonitor() ? "." : " — run one with the form above."}</td></tr>`;
+      this.tbody.innerHTML = `<tr class="empty"><td colspan="12">No trials yet${isMonitor() ? "." : " — run one with the form above."}</td></tr>`;
       return;
     }
     const rows = this.trials.map((t) => {
@@ -343,6 +373,7 @@ export class Trials {
       return `<tr data-id="${esc(t.id)}" class="${this.selected === t.id ? "selected" : ""}" tabindex="0">
         <td class="num">${esc(t.id)}</td>
         <td class="nowrap">${createdText(t.created)}</td>
+        <td class="nowrap${this.rigId && t.rig_id !== this.rigId ? " other-rig" : ""}" data-col="rig" title="${esc(this.rigId && t.rig_id !== this.rigId ? `another rig's trial (this console runs ${this.rigId})` : "this console's rig")}">${esc(t.rig_id)}</td>
         <td>${esc(paramsText(t))}</td>
         <td class="nowrap">${esc(controllerText(t.config))}</td>
         <td><span class="pill pill-${esc(t.status)}" title="${esc(t.message || "")}">${esc(t.status)}</span></td>
