@@ -423,6 +423,7 @@ def _serve(args: argparse.Namespace) -> int:
             ("port", args.port),
             ("data_dir", args.data_dir),
             ("rig_file", args.rig),
+            ("viser_port", args.viser_port),
         )
         if v is not None
     }
@@ -452,6 +453,13 @@ def _serve(args: argparse.Namespace) -> int:
     rig = settings.rig_file or "the simulated rig"
     print(f"csm-console: http://{settings.host}:{settings.port} on {rig}", flush=True)
     uvicorn.Server(server_config(create_app(settings), settings)).run()
+    return 0
+
+
+def _settings_reference(args: argparse.Namespace) -> int:
+    from app.settings_reference import reference
+
+    sys.stdout.write(reference())
     return 0
 
 
@@ -686,7 +694,13 @@ def _bench_dynamixel(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="csm-console", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="csm-console",
+        description="The operator console and controller of a Delta robot that tracks targets "
+        "from uncalibrated cameras (camera-space manipulation), on a simulated rig or on "
+        "hardware; its bench, sweeps and tools. Start the console with `csm-console serve`; "
+        "every setting: docs/settings.md.",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="servo a toy rig to random targets and print the result")
     demo.add_argument("--targets", type=int, default=5, help="number of random targets")
@@ -748,15 +762,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     report.add_argument("dataset", metavar="DATASET", help="the sweep's Parquet directory")
     report.add_argument("--out", metavar="DIR", help="where to write (default DATASET/_report)")
     report.set_defaults(func=_sweep_report)
-    serve = sub.add_parser("serve", help="run the operator console (simulated rig by default)")
-    serve.add_argument("--config", metavar="FILE.toml", help="settings file (README)")
+    serve = sub.add_parser(
+        "serve",
+        help="run the operator console (simulated rig by default)",
+        description="Run the operator console. Every setting, its CSM_ environment variable "
+        "and its default: docs/settings.md (csm-console settings-reference prints it).",
+    )
+    serve.add_argument(
+        "--config", metavar="FILE.toml", help="settings file (every setting: docs/settings.md)"
+    )
     serve.add_argument("--host", help="bind address (default 127.0.0.1)")
     serve.add_argument("--port", type=int, help="port (default 8000)")
     serve.add_argument("--data-dir", help="trial database and saved pre-plans (default ./data)")
     serve.add_argument(
         "--rig", metavar="RIG.toml", help="rig file (default: the simulated rig; README)"
     )
+    serve.add_argument(
+        "--viser-port", type=int, help="the 3D view's port (default 8080; moves if taken)"
+    )
     serve.set_defaults(func=_serve)
+    ref = sub.add_parser(
+        "settings-reference", help="print the settings reference (docs/settings.md) as Markdown"
+    )
+    ref.set_defaults(func=_settings_reference)
     replay = sub.add_parser(
         "replay", help="serve the console read-only from an MCAP recording (no rig is opened)"
     )

@@ -61,13 +61,30 @@ class Settings(BaseSettings):
         None, description="rig file (docs/rig-files.md); none: the simulated rig"
     )
     robot_seed: int = Field(0, ge=0, description="draws the simulated robot's errors")
-    preplan_spacing_xy_mm: float = Field(50.0, gt=0, le=250, allow_inf_nan=False)
-    preplan_spacing_z_mm: float = Field(25.0, gt=0, le=225, allow_inf_nan=False)
+    preplan_spacing_xy_mm: float = Field(
+        50.0,
+        gt=0,
+        le=250,
+        allow_inf_nan=False,
+        description="the pre-plan grid's spacing in x and y, mm",
+    )
+    preplan_spacing_z_mm: float = Field(
+        25.0, gt=0, le=225, allow_inf_nan=False, description="the pre-plan grid's spacing in z, mm"
+    )
     autoload_preplan: bool = Field(True, description="load the newest saved pre-plan at start")
-    jpeg_quality: int = Field(80, ge=10, le=100)
-    controller: ControllerName = "improved"
-    gain: float = Field(4.0, ge=GAIN_MIN_PER_S, le=20, allow_inf_nan=False)
-    kalman: bool = True
+    jpeg_quality: int = Field(80, ge=10, le=100, description="the camera streams' JPEG quality")
+    controller: ControllerName = Field(
+        "improved", description="the controller at start (a rig file's [control] wins)"
+    )
+    gain: float = Field(
+        4.0,
+        ge=GAIN_MIN_PER_S,
+        le=20,
+        allow_inf_nan=False,
+        description="k of eq (26), 1/s: the paper's method's; improved takes its own from the "
+        "loop model unless auto_gain is off (a rig file's [control] wins)",
+    )
+    kalman: bool = Field(True, description="Kalman feed-forward of the target's velocity")
     stop_decel_rad_s2: float = Field(
         30.0,
         gt=0,
