@@ -126,7 +126,9 @@ class ControllerConfig:
             the period; inf: the drives' whole acceleration, as for a moving target).
             A still target does not get away: the approach trades a fraction of a
             second for a command without a jolt (docs/bench.md, the smoothness target
-            of 0.25 rad/s per 48 ms cycle).
+            of 0.25 rad/s per 48 ms cycle). Still is what the filter's motion test says
+            (its weight below ½); until it has decided, the target counts as moving —
+            a belt's intercept at the edge of reach cannot spare its first cycles.
     """
 
     name: str = "improved"
@@ -345,6 +347,7 @@ class CSMController:
         )
         self._planner = InterceptPlanner(landing) if config.planner else None
         self._engaged = False  # the planner had a share of the last command
+        self._target_still = False  # the filter's motion test says the target is still
         self._last_gap: FloatArray | None = None  # last cycle's v − x_servo, mm/s
         self._encoders: deque[tuple[float, FloatArray]] = deque(maxlen=8)
         self._schedule: deque[tuple[float, FloatArray]] = deque(maxlen=8)
@@ -378,7 +381,7 @@ class CSMController:
         self._active = True
         self.state = LoopState.APPROACHING
         self._z = np.zeros(3)
-        self._engaged, self._last_gap = False, None
+        self._engaged, self._last_gap, self._target_still = False, None, False
 
     def stop(self) -> None:
         self._active = False
@@ -447,6 +450,8 @@ class CSMController:
             s = self._end_effector(dets, p_nom, s_model, obs.t)
             target = self.tracker.target(dets, t_frame)
             s_star = velocity = accel = None
+            # a still target, by the filter's motion test (not yet known: moving)
+            self._target_still = target is not None and target.moving < 0.5
             if target is not None:
                 # fed forward in proportion to the filter's evidence that the target
                 # moves at all (1 without its motion test)
@@ -686,7 +691,7 @@ class CSMController:
                 p_c + x_err,
                 x_ff,
                 self.geom,
-                self._limits if moving else self._still_limits,
+                self._still_limits if self._target_still else self._limits,
                 lead,
                 land=moving,
                 last_command=last_command,
