@@ -12,7 +12,8 @@ from controller.validation import InputError
 __all__ = ["PreplanStore"]
 
 STAMP = "%Y%m%dT%H%M%S"  # the UTC time a pre-plan was saved, in its file name
-STAMP_NAME = r"-\d{8}T\d{6}\.json"  # what follows the rig id in the name
+# what follows the rig id in the name: the stamp, then any suffix a copy was given
+STAMP_NAME = r"-\d{8}T\d{6}(?:[-_.][\w.-]*)?\.json"
 
 
 class PreplanStore:
@@ -32,7 +33,7 @@ class PreplanStore:
     def names(self) -> list[str]:
         """Saved pre-plan files of this rig, newest first.
 
-        A file is this rig's when its name is exactly ``<rig id>-<stamp>.json``: the
+        A file is this rig's when its name is ``<rig id>-<stamp>[-suffix].json``: the
         files of a rig whose id begins with this one's (``sim-paper-seed0-3cams`` beside
         ``sim-paper-seed0``) are not listed, although they share the prefix (and would
         sort first)."""

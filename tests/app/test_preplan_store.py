@@ -54,3 +54,11 @@ def test_a_rig_whose_id_extends_this_ones_keeps_its_files(
         assert rt.load_preplan(None) == own
     finally:
         rt.close()
+
+
+def test_a_copy_with_a_suffix_is_still_this_rigs(tmp_path: Path, sim_rig_and_preplan) -> None:
+    samples = dataclasses.replace(sim_rig_and_preplan[2], rig_id="rig-a")
+    store = PreplanStore(tmp_path, "rig-a", tuple(samples.camera_ids))
+    samples.save(tmp_path / "rig-a-20260101T000000-old.json")
+    samples.save(tmp_path / "rig-a-x-20260101T000000.json")  # rig "rig-a-x"'s
+    assert store.names() == ["rig-a-20260101T000000-old.json"]
