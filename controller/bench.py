@@ -45,6 +45,7 @@ from controller.experiments import (
 from controller.preplan import preplan_grid
 from controller.sim.rig import RigConfig, SimRig
 from controller.sim.robot import TrueRobot
+from controller.sim.world import engine_name
 
 __all__ = [
     "BenchOptions",
@@ -481,6 +482,8 @@ def run_bench(
         # the --rig file's values as given, and every parameter of the rig they make
         "rig_overrides": options.rig_overrides or {},
         "rig": rig_record(rig_config),
+        # the world the trials ran on: "own" or "mujoco <version>" (docs/mujoco.md)
+        "engine": engine_name(rig_config),
         "wall_s": time.perf_counter() - t0,
         "workers": workers,
         "period_ms": 1e3 * rig_config.period_s,

@@ -28,10 +28,11 @@ from controller.limits import DriveLimits
 from controller.loop import run_loop
 from controller.preplan import PreplanRunner, PreplanSamples, preplan_grid, serpentine
 from controller.reach import best_open_loop_rms, scored_rms_bound
-from controller.rig import Observation
-from controller.sim.rig import RigConfig, SimRig
+from controller.rig import Closeable, Observation
+from controller.sim.rig import RigConfig
 from controller.sim.robot import TrueRobot
 from controller.sim.scenes import FREEHAND_PATHS, Scene, StaticScene
+from controller.sim.world import make_world
 from controller.target_filter import TargetFilterConfig
 from controller.trials import (
     CONTROLLERS,
@@ -279,7 +280,7 @@ def run_preplan(
     geom = rig_config.nominal
     # the target ring stands still in view, where a lab sets it down for the pre-plan:
     # its held frames identify its noise (controller.noise)
-    rig = SimRig(rig_config, true_robot=true_robot, noise_seed=noise_seed, scene=StaticScene())
+    rig = make_world(rig_config, true_robot=true_robot, noise_seed=noise_seed, scene=StaticScene())
     runner = PreplanRunner(
         geom,
         serpentine(preplan_grid(geom) if grid is None else grid),
@@ -295,6 +296,8 @@ def run_preplan(
         rig_config.exposure_s,
         should_stop=lambda t, last: runner.done,
     )
+    if isinstance(rig, Closeable):  # MuJoCo's renderers hold GL contexts
+        rig.close()
     ids = [f"sim-cam{c}" for c in range(len(rig.cameras))]
     return runner.samples(rig_id, ids), cycles
 
@@ -306,7 +309,7 @@ def run_trial(
     controller.trials: its scene, controller, stop and hold rules and score)."""
     geom = rig_config.nominal
     scene, max_s = scene_for(spec)
-    rig = SimRig(rig_config, true_robot=true_robot, noise_seed=spec.seed, scene=scene)
+    rig = make_world(rig_config, true_robot=true_robot, noise_seed=spec.seed, scene=scene)
     controller = make_controller(spec, geom, preplan, rig_config.period_s, rig.drive_limits)
     controller.track_marker()
     controller.start()
@@ -361,6 +364,8 @@ def run_trial(
         should_stop=should_stop,
         on_cycle=on_cycle,
     )
+    if isinstance(rig, Closeable):
+        rig.close()
     result = TrialResult(
         spec=spec,
         t=np.asarray(monitor.t, float),

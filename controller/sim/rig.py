@@ -17,6 +17,7 @@ from controller.kinematics import DeltaGeometry, as_point
 from controller.limits import DriveLimits
 from controller.rig import Observation
 from controller.sim.camera_model import PinholeCamera
+from controller.sim.mujoco_world.params import MujocoParams
 from controller.sim.render import (
     CameraRenderer,
     MarkerPose,
@@ -27,9 +28,11 @@ from controller.sim.render import (
 from controller.sim.robot import JointDynamics, RobotErrors, SimRobot, TrueRobot
 from controller.sim.scenes import Scene, StaticScene
 
-__all__ = ["RigConfig", "SimRig", "Truth"]
+__all__ = ["ENGINES", "RigConfig", "SimRig", "Truth"]
 
 FloatArray = NDArray[np.float64]
+ENGINES = ("own", "mujoco")
+"""The worlds a simulated rig runs on (``RigConfig.engine``)."""
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,12 @@ class RigConfig:
             downstream end of the belt, where a conveyor run leaves the robot (arms
             raised, out of the way of the belt and the operator's hand). The paper is
             silent on it; why this one: docs/math.md §7, measured in docs/honest-rig.md.
+        engine: the world that integrates the robot and renders the frames: "own" (this
+            module's :class:`SimRig`) or "mujoco" (MuJoCo's physics and cameras,
+            :class:`controller.sim.mujoco_world.rig.MujocoRig`, docs/mujoco.md; the
+            optional ``mujoco`` extra). Build either with
+            :func:`controller.sim.world.make_world`.
+        mujoco: the MuJoCo world's masses, drives and solver (used by engine "mujoco").
     """
 
     nominal: DeltaGeometry = field(default_factory=DeltaGeometry)
@@ -77,8 +86,12 @@ class RigConfig:
     ring: MarkerShape = field(default_factory=lambda: MarkerShape("ring", 24.0, 14.0))
     period_s: float = 0.048
     home_mm: tuple[float, float, float] | None = None
+    engine: str = "own"
+    mujoco: MujocoParams = field(default_factory=MujocoParams)
 
     def __post_init__(self) -> None:
+        if self.engine not in ENGINES:
+            raise ValueError(f"RigConfig.engine must be one of {ENGINES}; got {self.engine!r}")
         if not (math.isfinite(self.period_s) and self.period_s > 0):
             raise ValueError(f"RigConfig.period_s must be positive; got {self.period_s}")
         if not (0 <= self.exposure_s < self.period_s):

@@ -24,11 +24,14 @@ with its errors) and the true cameras (:class:`controller.sim.camera_model.Pinho
   cameras; a textured background wall and a table; one light;
 - the robot's structure in geom group 3, which the cameras do not render (phase 1: the
   detector sees the markers on the textured background, as in the project's own
-  renderer); the markers and the scene in group 0.
+  renderer); the scene (wall, table) in group 0, the markers in group 1.
 
-Pixel levels: the materials are emissive (their grey level is set by ``rgba``) plus one
-weak directional light, so that the grey levels of the markers are those the detector
-expects (background ≈ 40, ring ≈ 150, disc saturating).
+Pixel levels: the scene's materials are emissive (their grey level set by ``rgba``) plus
+one weak directional light, so that the background is about the level the detector
+expects (≈ 40). The markers are rendered apart, unlit, in two colour channels (disc blue,
+ring green) so that each channel of MuJoCo's multisampled render is that marker's
+coverage of the pixel; :mod:`controller.sim.mujoco_world.cameras` composites them at
+their grey levels (ring ≈ 150, disc saturating) over the scene's render.
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ from controller.sim.mujoco_world.params import MujocoParams
 from controller.sim.render import MarkerShape, RenderConfig
 from controller.sim.robot import TrueRobot
 
-__all__ = ["RENDER_MARGIN_PX", "SITE_GROUP", "STRUCTURE_GROUP", "build_mjcf"]
+__all__ = ["MARKER_GROUP", "RENDER_MARGIN_PX", "SITE_GROUP", "STRUCTURE_GROUP", "build_mjcf"]
 
 FloatArray = NDArray[np.float64]
 MM = 1e-3  # m per mm
@@ -53,6 +56,8 @@ RENDER_MARGIN_PX = 4
 corners finds rendered pixels (barrel distortion pulls them in from outside)."""
 STRUCTURE_GROUP = 3
 """Geom group of the robot's structure (arms, rods, platform): not rendered by the cameras."""
+MARKER_GROUP = 1
+"""Geom group of the two markers, rendered in a pass of their own (their coverage)."""
 SITE_GROUP = 5
 """Site group (the chains' studs, ``ee``, ``target``): not rendered by the cameras."""
 _LIGHT_DIFFUSE = 0.15
@@ -197,7 +202,7 @@ def build_mjcf(
             f'<body name="arm{i}" pos="{_v(R * u_r)}">'
             f'<joint name="hinge{i}" type="hinge" axis="{_v(u_t)}" range="{lo:.9g} {hi:.9g}" '
             f'armature="{p.armature:.9g}" damping="{p.joint_damping:.9g}" '
-            f'frictionloss="{p.joint_frictionloss:.9g}" '
+            f'frictionloss="{p.joint_frictionloss:.9g}" solreffriction="{p.solref_s:.9g} 1" '
             f'actuatorfrcrange="{-p.joint_peak_torque:.9g} {p.joint_peak_torque:.9g}"/>'
             f'<inertial pos="{_v(com_arm * u_r)}" mass="{m_arm:.9g}" '
             f'fullinertia="{_v(_rod_inertia(u_r, I_arm))}"/>'
@@ -242,8 +247,8 @@ def build_mjcf(
              markrgb="{_grey(bg + 8)[:-2]}"/>
     <material name="wall" texture="wall" texrepeat="40 40" emission="1" specular="0" shininess="0"/>
     <material name="table" rgba="{_grey(bg + 4)}" emission="1" specular="0" shininess="0"/>
-    <material name="disc" rgba="{_grey(render.disc_level)}" emission="1" specular="0"/>
-    <material name="ring" rgba="{_grey(render.ring_level)}" emission="1" specular="0"/>
+    <material name="disc" rgba="0 0 1 1" emission="1" specular="0" shininess="0"/>
+    <material name="ring" rgba="0 1 0 1" emission="1" specular="0" shininess="0"/>
     <mesh name="ring" vertex="{verts}" face="{faces}"/>
   </asset>
   <default>
@@ -258,7 +263,7 @@ def build_mjcf(
     <light name="key" directional="true" pos="{_v(cam_mean)}" dir="{_v(light_dir)}"
            diffuse="{_LIGHT_DIFFUSE} {_LIGHT_DIFFUSE} {_LIGHT_DIFFUSE}" specular="0 0 0"
            castshadow="false"/>
-    <geom name="wall" type="plane" size="2 2 0.01" pos="0 0.4 {centre[2]:.9g}"
+    <geom name="wall" type="plane" size="2 2 1" pos="0 0.4 {centre[2]:.9g}"
           zaxis="0 -1 0" material="wall"/>
     <geom name="table" type="box" size="0.8 0.6 0.02" pos="0 0 -0.5" material="table"/>
     {"".join(cam_xml)}
@@ -270,12 +275,13 @@ def build_mjcf(
       <geom class="structure" type="cylinder" size="{rp:.9g} 0.003"/>
       <site name="ee" pos="0 0 0"/>
       {"".join(studs)}
-      <geom name="disc" type="cylinder" size="{disc.outer_radius_mm * MM:.9g} 0.00025"
-            quat="{_v(q_marker)}" material="disc"/>
+      <geom name="disc" group="{MARKER_GROUP}" type="cylinder"
+            size="{disc.outer_radius_mm * MM:.9g} 0.00025" quat="{_v(q_marker)}" material="disc"/>
     </body>
     <body name="target" mocap="true" pos="{_v(centre)}">
       <site name="target" pos="0 0 0"/>
-      <geom name="ring" type="mesh" mesh="ring" quat="{_v(q_marker)}" material="ring"/>
+      <geom name="ring" group="{MARKER_GROUP}" type="mesh" mesh="ring" quat="{_v(q_marker)}"
+            material="ring"/>
     </body>
   </worldbody>
   <equality>

@@ -110,7 +110,12 @@ class MujocoRig:
         )
         rng = np.random.default_rng(noise_seed)
         self.imager = MujocoCameras(
-            self.model, self.cameras, read_noise=config.render.read_noise, rng=rng
+            self.model,
+            self.cameras,
+            read_noise=config.render.read_noise,
+            rng=rng,
+            disc_level=config.render.disc_level,
+            ring_level=config.render.ring_level,
         )
 
     @property

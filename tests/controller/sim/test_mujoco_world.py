@@ -172,12 +172,11 @@ def test_command_is_held_for_the_control_period() -> None:
 
 @pytest.mark.timeout(300)
 def test_rendered_disc_centroid_is_unbiased() -> None:
-    """The centroid of the disc's rendered image (the render with it less the render
-    without it, through the lens) against the true projection of MuJoCo's site ``ee``:
-    MuJoCo's 4× multisampling as the anti-aliasing."""
+    """The centroid of the disc's rendered coverage (MuJoCo's render of the marker pass,
+    through the lens) against the true projection of MuJoCo's site ``ee``: MuJoCo's 4×
+    multisampling as the anti-aliasing."""
     rig = _rig()
-    robot, m, imager = rig.robot, rig.model, rig.imager
-    free = m.jnt_qposadr[m.joint("platform").id]
+    robot, imager = rig.robot, rig.imager
     rng = np.random.default_rng(3)
     lo, hi = CFG.nominal.workspace_bounds()
     errs = []
@@ -185,12 +184,9 @@ def test_rendered_disc_centroid_is_unbiased() -> None:
         robot.set_pose(inverse_kinematics(rng.uniform(lo, hi), robot.true_robot.geometry))
         q = robot.data.qpos.copy()
         ee = robot.position()
-        away = q.copy()
-        away[free : free + 3] = (0.0, 0.0, 5.0)
-        with_disc = imager.pinhole_renders([q], [None])
-        without = imager.pinhole_renders([away], [None])
+        cover = imager.coverages([q], [None])
         for k, cam in enumerate(rig.cameras):
-            diff = imager.undistorted(with_disc[k] - without[k], k).astype(np.float64)
+            diff = imager.undistorted(cover[k][0], k).astype(np.float64)
             uv = cam.project(ee)
             u0, v0 = (int(np.rint(c)) for c in uv)
             vv, uu = np.mgrid[v0 - 15 : v0 + 16, u0 - 15 : u0 + 16]
