@@ -15,7 +15,7 @@ from app.rigfile import (
     load_rig_file,
 )
 from app.settings import Settings
-from controller.clocks import RealClock
+from controller.clocks import PacedClock
 from controller.experiments import profile_config, with_overrides
 from controller.hardware.basler_camera import BaslerCamera, BaslerSettings
 from controller.hardware.dynamixel_table import JointConfig
@@ -122,9 +122,10 @@ class RigSetup:
             self.rig.reset_drives()
 
 
-class WakeClock(RealClock):
+class WakeClock(PacedClock):
     """The loop's real clock, remembering when the loop last woke (to time its busy
-    part and to stamp captures)."""
+    part and to stamp captures); a simulated rig's pre-plan paces it faster than real
+    time (``PacedClock.pace``)."""
 
     def __init__(self) -> None:
         super().__init__()

@@ -72,6 +72,15 @@ class Settings(BaseSettings):
         25.0, gt=0, le=225, allow_inf_nan=False, description="the pre-plan grid's spacing in z, mm"
     )
     autoload_preplan: bool = Field(True, description="load the newest saved pre-plan at start")
+    preplan_speedup_sim: float = Field(
+        4.0,
+        ge=1,
+        le=50,
+        allow_inf_nan=False,
+        description="the simulated rig's pre-plan runs up to this many times faster than "
+        "real time, its cycles on time as in the bench (never on hardware or an emulator); "
+        "1: real time",
+    )
     jpeg_quality: int = Field(80, ge=10, le=100, description="the camera streams' JPEG quality")
     controller: ControllerName = Field(
         "improved", description="the controller at start (a rig file's [control] wins)"

@@ -105,9 +105,18 @@ __all__ = [
     "ConflictError",
     "Runtime",
     "TargetStatus",
+    "preplan_rate",
 ]
 
 log = logging.getLogger(__name__)
+
+
+def preplan_rate(kind: str, speedup_sim: float) -> float:
+    """How many times faster than real time a pre-plan runs: ``speedup_sim`` on the
+    simulated rig (its world's time is the loop's), 1 on an emulator or hardware."""
+    return speedup_sim if kind == "sim" else 1.0
+
+
 FloatArray = NDArray[np.float64]
 T = TypeVar("T")
 
@@ -392,7 +401,14 @@ class Runtime(LoopHost):
         )
         # the target stays on its stand, still and in view (the world is idle): the
         # pre-plan's held frames identify its noise (controller.noise)
+        self._pace(preplan_rate(self.setup.kind, self.settings.preplan_speedup_sim))
         return len(grid)
+
+    def _pace(self, rate: float) -> None:
+        """The loop's real clock at ``rate`` times real time (a virtual one is as fast
+        as it can be already)."""
+        if isinstance(self._clock, WakeClock) and self._clock.rate != rate:
+            self._clock.pace(rate)
 
     def cancel_preplan(self) -> None:
         if self._preplan is None:
@@ -420,6 +436,7 @@ class Runtime(LoopHost):
         self._fitter.discard()
         self._show_target(True)
         self._ramp = True
+        self._pace(1.0)
 
     def saved_preplans(self) -> list[str]:
         """Saved pre-plan files of this rig, newest first."""
@@ -994,6 +1011,9 @@ class Runtime(LoopHost):
             message = f"{message}{where}: decelerating to rest until it is seen again"
         if self.supervisor.limited and active:
             message = f"{message} (limited: {', '.join(self.supervisor.limited)})"
+        if self._preplan is not None and isinstance(self._clock, WakeClock):
+            if (rate := self._clock.rate) > 1.0:
+                message = f"{message} — at {rate:g}× real time: the simulated rig"
         return state, message
 
     def _on_cycle(self, obs: Observation, result: CycleResult) -> None:
