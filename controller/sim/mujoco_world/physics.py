@@ -95,6 +95,7 @@ class MujocoRobot:
         self.data.qvel[:] = 0.0
         self.t = float(t0)
         self.t_start = float(t0)
+        self._steps = 0  # steps since t0: the clock is t0 + steps·h (no summed rounding)
         self.data.time = 0.0
         self._pending: list[tuple[float, FloatArray]] = []
         self._hist_t: list[float] = [self.t]
@@ -190,13 +191,16 @@ class MujocoRobot:
         m, d = self.model, self.data
         h = m.opt.timestep
         gear = self.params.gear
-        while self.t < t - 0.5 * h:
+        # the first step count whose time is at or after t (to a nanosecond)
+        target = max(self._steps, math.ceil((t - self.t_start) / h - 1e-6))
+        while self._steps < target:
             while self._pending and self._pending[0][0] <= self.t + 1e-9:
                 cmd = gear * self._pending.pop(0)[1]
                 d.ctrl[0:6:2] = cmd  # the loop's proportional part
                 d.ctrl[1:6:2] = cmd  # and its integral part
             mujoco.mj_step(m, d)
-            self.t += h
+            self._steps += 1
+            self.t = self.t_start + self._steps * h
             self._hist_t.append(self.t)
             self._hist_q.append(d.qpos.copy())
         self._trim()
