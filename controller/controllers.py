@@ -448,7 +448,7 @@ class CSMController:
             dets = self.tracker.detect(obs.frames, t_frame, prediction)
             detect_cpu = time.thread_time() - detect_start
             s = self._end_effector(dets, p_nom, s_model, obs.t)
-            target = self.tracker.target(dets, t_frame)
+            target = self.tracker.target(dets, t_frame, self._Ps)
             s_star = velocity = accel = None
             # a still target, by the filter's motion test (not yet known: moving)
             self._target_still = target is not None and target.moving < 0.5

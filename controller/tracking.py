@@ -15,10 +15,11 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from controller.camera_space import project, triangulate
 from controller.target_filter import TargetFilterConfig, TargetVelocityFilter
 from controller.vision import DetectorConfig, FrameDetections, MarkerDetector
 
-__all__ = ["MarkerTracker", "TargetMode", "TrackedTarget", "image_points"]
+__all__ = ["MarkerTracker", "TargetMode", "TrackedTarget", "image_points", "transfer_hidden"]
 
 FloatArray = NDArray[np.float64]
 TargetMode = Literal["marker", "pixels"]
@@ -30,6 +31,34 @@ def image_points(s_star: ArrayLike, n_cams: int) -> FloatArray:
     if s.shape != (2 * n_cams,) or not np.all(np.isfinite(s)):
         raise ValueError(f"s_star must be {2 * n_cams} finite pixel coordinates")
     return s
+
+
+def transfer_hidden(
+    Ps: Sequence[FloatArray], uv: FloatArray, seen: NDArray[np.bool_]
+) -> FloatArray | None:
+    """A point's image in the cameras that do not see it, from the ones that do: the
+    seen images triangulated through the view parameters (eq 27) and the point
+    projected into the others (eq 9), as a click's s* in a camera not clicked.
+
+    Args:
+        Ps: N view parameter matrices, each shape (3, 4).
+        uv: the point per camera, shape (N, 2), px (any value where not seen).
+        seen: per camera, shape (N,), bool.
+    Returns:
+        ``uv`` with every camera filled, shape (N, 2), px; None with fewer than two
+        cameras seeing it or rays that give no point.
+    """
+    if int(np.count_nonzero(seen)) < 2:
+        return None
+    idx = np.flatnonzero(seen)
+    try:
+        X = triangulate([Ps[int(c)] for c in idx], uv[idx])
+        out = np.array(uv, dtype=np.float64)
+        for c in np.flatnonzero(~seen):
+            out[c] = project(Ps[int(c)], X)
+    except ValueError:  # parallel rays, a point on a principal plane
+        return None
+    return out
 
 
 @dataclass(frozen=True)
@@ -128,18 +157,32 @@ class MarkerTracker:
             return np.concatenate([d.disc.uv for d in dets if d.disc.uv is not None])
         return None
 
-    def target(self, dets: Sequence[FrameDetections], t_frame: float) -> TrackedTarget | None:
+    def target(
+        self,
+        dets: Sequence[FrameDetections],
+        t_frame: float,
+        Ps: Sequence[FloatArray] | None = None,
+    ) -> TrackedTarget | None:
         """The fixed target, or the measured ring fused into its filter at ``t_frame``
         (s); None when the ring has been hidden from a camera longer than the coasting
-        limit. A camera that does not see the ring leaves the others measured."""
+        limit. A camera that does not see the ring leaves the others measured; with the
+        view parameters ``Ps`` (N of shape (3, 4)) and three or more cameras, a camera
+        that does not see it while two others do gets the ring's image through them
+        (:func:`transfer_hidden`): a camera more never stops the servo that the others
+        could run (the ring hidden behind the disc in one camera, from the start pose,
+        kept it lost for a whole trial). With two cameras nothing changes."""
         if self.mode == "pixels":
             assert self.fixed_s_star is not None
             zero = np.zeros_like(self.fixed_s_star)
             return TrackedTarget(self.fixed_s_star, zero, zero, moving=0.0)
-        seen = np.repeat([d.ring.uv is not None for d in dets], 2)
-        ring = np.concatenate(
-            [d.ring.uv if d.ring.uv is not None else np.full(2, np.nan) for d in dets]
-        )
+        cams = np.array([d.ring.uv is not None for d in dets])
+        uv = np.stack([d.ring.uv if d.ring.uv is not None else np.full(2, np.nan) for d in dets])
+        if Ps is not None and self.n_cams > 2 and not cams.all():
+            filled = transfer_hidden(Ps, uv, cams)
+            if filled is not None:
+                uv, cams = filled, np.ones_like(cams)
+        seen = np.repeat(cams, 2)
+        ring = uv.reshape(-1)
         if self.filter.t is not None and t_frame <= self.filter.t:
             est = self.filter.estimate()  # a repeated (stale) frame: nothing new to fuse
         else:
