@@ -87,6 +87,7 @@ def test_console_trial_scores_like_the_bench(
 # file's world.
 RIG_3CAMS = Path(__file__).resolve().parents[2] / "docs" / "rig-sim-3cams.toml"
 FOURTH_CAMERA = (0.0, -1300.0, 900.0)
+SEEDS_N = (7, 8, 9)  # the trial seeds of the N-camera comparison
 
 
 def replace_cameras(config, n: int):
@@ -130,27 +131,30 @@ def test_console_trial_scores_like_the_bench_with_more_cameras(
     samples, _ = run_preplan(config, robot, robot_seed + 1, rig_id=rig_id)
     data_dir = tmp_path / "data"
     save_preplan(data_dir, samples, rig_id)
-    spec = TrialSpec("improved", "conveyor", SEED, 0.0, OWN, speed=120.0)
-    bench = run_trial(spec, config, robot, samples).metrics
     two = replace_cameras(config, 2)
     two_samples, _ = run_preplan(two, robot, robot_seed + 1, rig_id="two")
-    bench_two = run_trial(spec, two, robot, two_samples).metrics
-
-    rt = Runtime(console_settings(data_dir, rig_file=rig_file, controller="improved"))
-    try:
-        assert rt.n_cameras == n_cameras and rt.samples is not None
-        trial_id = rt.start_trial(TrialRequest(protocol="conveyor", seed=SEED, speed_mm_s=120.0))
-        rt.run_virtual(lambda: rt._trial is None)
-        rt.store.flush()
-        trial = rt.store.get_trial(trial_id)
-    finally:
-        rt.close()
-    assert trial is not None and trial["status"] == "complete", trial
-    console = trial["metrics"]
-    print(
-        f"\n{n_cameras} cameras: bench {bench['rms_mm']:.3f} mm, console "
-        f"{console['rms_mm']:.3f} mm; the first two alone (bench) {bench_two['rms_mm']:.3f} mm"
-    )
-    for key_ in ("rms_mm", "vms_rms_mm"):
-        assert math.isclose(console[key_], bench[key_], rel_tol=0.15, abs_tol=0.1), key_
-    assert console["rms_mm"] <= 1.2 * bench_two["rms_mm"] + 0.1
+    scores: dict[str, list[float]] = {"bench": [], "console": [], "two": [], "vms": []}
+    for seed in SEEDS_N:
+        spec = TrialSpec("improved", "conveyor", seed, 0.0, OWN, speed=120.0)
+        scores["bench"].append(run_trial(spec, config, robot, samples).metrics["rms_mm"])
+        scores["two"].append(run_trial(spec, two, robot, two_samples).metrics["rms_mm"])
+        rt = Runtime(console_settings(data_dir, rig_file=rig_file, controller="improved"))
+        try:
+            assert rt.n_cameras == n_cameras and rt.samples is not None
+            request = TrialRequest(protocol="conveyor", seed=seed, speed_mm_s=120.0)
+            trial_id = rt.start_trial(request)
+            rt.run_virtual(lambda rt=rt: rt._trial is None)
+            rt.store.flush()
+            trial = rt.store.get_trial(trial_id)
+        finally:
+            rt.close()
+        assert trial is not None and trial["status"] == "complete", trial
+        scores["console"].append(trial["metrics"]["rms_mm"])
+        scores["vms"].append(trial["metrics"]["vms_rms_mm"])
+    mean = {k: sum(v) / len(v) for k, v in scores.items()}
+    print(f"\n{n_cameras} cameras, seeds {SEEDS_N}: {scores}")
+    # one trial's score moves with its image noise (the console's is its own stream):
+    # the mean over the seeds is compared
+    assert math.isclose(mean["console"], mean["bench"], rel_tol=0.15, abs_tol=0.1), mean
+    assert math.isclose(mean["vms"], mean["console"], rel_tol=0.05, abs_tol=0.05), mean
+    assert mean["console"] <= 1.2 * mean["two"] + 0.1, mean
