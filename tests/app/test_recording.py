@@ -148,7 +148,7 @@ def test_the_approach_records_its_intercept_plan(client: TestClient) -> None:
     """The approach from rest is shaped by the intercept planner: each cycle it does so,
     the telemetry carries its plan (a still target: met where it stands, ever sooner) and
     every camera's view of the meeting point, which that cycle's annotations draw too."""
-    reader = make_reader(io.BytesIO(record_trial(client, duration_s=1.0)))
+    reader = make_reader(io.BytesIO(record_trial(client, duration_s=2.0)))
     plans: dict[int, dict | None] = {}
     plan_uv: dict[int, list] = {}
     pixels: list = []
