@@ -46,7 +46,7 @@ from controller.prediction import advance_joints, command_at
 from controller.preplan import PreplanSamples
 from controller.rig import Observation
 from controller.target_filter import TargetFilterConfig
-from controller.tracking import MarkerTracker
+from controller.tracking import MarkerTracker, TrackedTarget
 from controller.validation import require_numbers
 from controller.vision import DetectorConfig, FrameDetections
 
@@ -58,6 +58,11 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+# frames in a row the motion test must say "moving" before a target the planner treats
+# as still counts as moving again (4 frames, 0.19 s at 20.8 Hz: the consistency test's
+# fast window)
+STILL_RELEASE_FRAMES = 4
 
 
 @dataclass(frozen=True)
@@ -129,6 +134,8 @@ class ControllerConfig:
             of 0.25 rad/s per 48 ms cycle). Still is what the filter's motion test says
             (its weight below ½); until it has decided, the target counts as moving —
             a belt's intercept at the edge of reach cannot spare its first cycles.
+            Measured, not adopted (docs/bench.md): the test decides 0.4 s into an
+            approach, and limits that come late cannot stop in time.
     """
 
     name: str = "improved"
@@ -218,8 +225,7 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
     onto the filter's smooth estimate, its velocity fed forward only while the target
     is seen to move), the loop identified by
     the pre-plan, gains derived from it, latency predicted away, integral action and a
-    limit-aware intercept planner (a still target approached with a gentler acceleration).
-    ``k`` and ``feedforward_lead_s`` serve only when
+    limit-aware intercept planner. ``k`` and ``feedforward_lead_s`` serve only when
     ``auto_gain`` is switched off. ``switches`` override any ControllerConfig field
     (e.g. ``planner=False``)."""
     base = ControllerConfig(
@@ -250,8 +256,6 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         predict=True,
         integral=True,
         planner=True,
-        # a still target is approached within the smoothness target (docs/bench.md)
-        still_step_rad_s=0.2,
     )
     return replace(base, **switches)  # type: ignore[arg-type]
 
@@ -347,7 +351,8 @@ class CSMController:
         )
         self._planner = InterceptPlanner(landing) if config.planner else None
         self._engaged = False  # the planner had a share of the last command
-        self._target_still = False  # the filter's motion test says the target is still
+        self._target_still = False  # the planner treats the target as still
+        self._moving_frames = 0  # … and the frames in a row its motion test said moving
         self._last_gap: FloatArray | None = None  # last cycle's v − x_servo, mm/s
         self._encoders: deque[tuple[float, FloatArray]] = deque(maxlen=8)
         self._schedule: deque[tuple[float, FloatArray]] = deque(maxlen=8)
@@ -381,7 +386,8 @@ class CSMController:
         self._active = True
         self.state = LoopState.APPROACHING
         self._z = np.zeros(3)
-        self._engaged, self._last_gap, self._target_still = False, None, False
+        self._engaged, self._last_gap = False, None
+        self._target_still, self._moving_frames = False, 0
 
     def stop(self) -> None:
         self._active = False
@@ -450,8 +456,7 @@ class CSMController:
             s = self._end_effector(dets, p_nom, s_model, obs.t)
             target = self.tracker.target(dets, t_frame, self._Ps)
             s_star = velocity = accel = None
-            # a still target, by the filter's motion test (not yet known: moving)
-            self._target_still = target is not None and target.moving < 0.5
+            self._follow_stillness(target)
             if target is not None:
                 # fed forward in proportion to the filter's evidence that the target
                 # moves at all (1 without its motion test)
@@ -492,6 +497,21 @@ class CSMController:
             Ps=self._Ps,
             plan=plan,
         )
+
+    def _follow_stillness(self, target: TrackedTarget | None) -> None:
+        """Whether the planner treats the target as still (its gentler limits): once
+        the filter's motion test says still (weight below ½), until it says moving for
+        STILL_RELEASE_FRAMES frames in a row. Not yet known: moving. A moment's motion
+        (the disc crossing the ring's edge close in) would otherwise swap the plan's
+        limits for a cycle or two, and every swap is a step of the command."""
+        if target is None:
+            return
+        if target.moving < 0.5:
+            self._target_still, self._moving_frames = True, 0
+        elif self._target_still:
+            self._moving_frames += 1
+            if self._moving_frames >= STILL_RELEASE_FRAMES:
+                self._target_still = False
 
     def _trusted(self, accel: FloatArray, accel_std: FloatArray | None) -> FloatArray:
         """The target's acceleration as fed forward: with ``shrink_acceleration``, each

@@ -201,7 +201,6 @@ ABLATIONS: dict[str, Callable[[ControllerConfig], ControllerConfig]] = {
     "no integral action": lambda c: replace(c, integral=False),
     "no landing (ruckig to the end)": lambda c: replace(c, landing_holds=0),
     "no intercept planner": lambda c: replace(c, planner=False),
-    "still target at full acceleration": lambda c: replace(c, still_step_rad_s=math.inf),
 }
 
 

@@ -66,14 +66,15 @@ def test_loop_converges_on_a_static_target(sim_rig_and_preplan, controller):
     assert result.states[-1] == "holding"
 
 
-def test_a_still_target_is_approached_without_a_jolt(sim_rig_and_preplan):
-    """improved's approach to a still target plans within its per-cycle step: after the
-    first 0.5 s no joint's command changes by more than the smoothness target (0.25
-    rad/s per cycle) at the 99th percentile; at the drives' whole acceleration the
-    approach's braking step alone is larger."""
+def test_a_still_target_can_be_approached_without_a_jolt(sim_rig_and_preplan):
+    """With ``still_step_rad_s`` the planner plans for a target its filter says is still
+    within that step per cycle: after the first 0.5 s no joint's command changes by more
+    than the smoothness target (0.25 rad/s per cycle) at the 99th percentile; at the
+    drives' whole acceleration (improved's own setting) the braking step alone is
+    larger."""
     config, robot, samples = sim_rig_and_preplan
     metrics = {}
-    for name, overrides in (("gentle", ()), ("full", (("still_step_rad_s", math.inf),))):
+    for name, overrides in (("gentle", (("still_step_rad_s", 0.2),)), ("full", ())):
         spec = TrialSpec(
             "improved",
             "static",
@@ -88,6 +89,7 @@ def test_a_still_target_is_approached_without_a_jolt(sim_rig_and_preplan):
     assert metrics["gentle"]["dq_p99_rad_s"] <= 0.25
     assert metrics["full"]["dq_max_rad_s"] > metrics["gentle"]["dq_max_rad_s"]
     assert metrics["gentle"]["error_mm"] < 0.1 and metrics["gentle"]["completed"] == 1.0
+    assert improved_config().still_step_rad_s == math.inf
     with pytest.raises(ValueError, match="still_step_rad_s"):
         improved_config(still_step_rad_s=0.0)
 
