@@ -434,9 +434,12 @@ def _serve(args: argparse.Namespace) -> int:
         return 2
     if settings.rig_file is not None:
         from app.rigfile import load_rig_file
+        from app.rigs import require_console_engine, sim_world_config
 
         try:
-            load_rig_file(settings.rig_file)
+            rigfile = load_rig_file(settings.rig_file)
+            if rigfile.rig.kind != "hardware":
+                require_console_engine(sim_world_config(rigfile, settings)[0])
         except ValueError as exc:
             print(f"csm-console serve: {exc}", file=sys.stderr)
             return 2

@@ -41,7 +41,14 @@ from controller.sim.rig import RigConfig, SimRig
 from controller.sim.scenes import StaticScene
 from controller.vision import DetectorConfig
 
-__all__ = ["STAND_MM", "RigSetup", "WakeClock", "build_rig", "sim_world_config"]
+__all__ = [
+    "STAND_MM",
+    "RigSetup",
+    "WakeClock",
+    "build_rig",
+    "require_console_engine",
+    "sim_world_config",
+]
 
 if TYPE_CHECKING:  # the driver imports pyserial (termios, fcntl): only when one is built
     from controller.hardware.dynamixel_robot import DynamixelRobot
@@ -167,6 +174,23 @@ def sim_world_config(rigfile: RigFile, settings: Settings) -> tuple[RigConfig, i
     return with_overrides(profile_config(profile), overrides), seed, profile
 
 
+def require_console_engine(config: RigConfig) -> None:
+    """Refuse a simulated world the console cannot run: the MuJoCo world is the bench's
+    and the sweep's for now (its frames take about 130 ms of rendering per 48 ms cycle,
+    docs/mujoco.md), and a console that ran the project's own world in its place would
+    show something else than the rig file says.
+
+    Raises:
+        ValueError: ``config.engine`` is not the project's own world.
+    """
+    if config.engine != "own":
+        raise ValueError(
+            f"[sim] engine = {config.engine!r} runs in `csm-console bench` and `sweep` only; "
+            "the console runs the project's own simulated world (remove the key to use it; "
+            "docs/mujoco.md)"
+        )
+
+
 def build_rig(settings: Settings) -> RigSetup:
     """The rig of the settings' rig file; the simulated rig when there is none.
 
@@ -181,6 +205,7 @@ def build_rig(settings: Settings) -> RigSetup:
     if kind == "hardware":
         return _hardware(rigfile, clock, detector)
     config, seed, profile = sim_world_config(rigfile, settings)
+    require_console_engine(config)
     world = SimRig(
         config,
         true_robot=SimRig.draw_robot(config, seed),

@@ -92,3 +92,17 @@ def test_console_and_bench_read_one_world(tmp_path: Path) -> None:
     fast = profile_config("fast")
     assert bench.nominal.L1 == fast.nominal.L1 and bench.ring == fast.ring
     assert tomllib.loads(path.read_text())["sim"]["robot_seed"] == 4
+
+
+def test_the_console_refuses_a_world_it_cannot_run(capsys: pytest.CaptureFixture[str]) -> None:
+    """docs/rig-mujoco.toml selects the MuJoCo world, which the bench runs and the console
+    does not: `serve` says so and exits 2 (it ran the project's own world in its place),
+    and build_rig refuses it too, whoever calls it."""
+    from app.cli import main
+    from app.rigs import build_rig
+
+    rig = Path(__file__).parents[2] / "docs" / "rig-mujoco.toml"
+    assert main(["serve", "--rig", str(rig), "--port", "8765"]) == 2
+    assert "engine = 'mujoco'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="bench"):
+        build_rig(Settings(rig_file=rig, _env_file=None))  # type: ignore[call-arg]
