@@ -1171,8 +1171,9 @@ class Runtime(LoopHost):
         run.record_command(result.q_dot, self.supervisor.accel_limited)
         run.k += 1
         if run.monitor.done(t + self.period_s):
-            self._finish_trial("complete")
+            # the motion ends first: no reader sees the trial over while still tracking
             self._end_motion()
+            self._finish_trial("complete")
 
     def _preplan_finished(self) -> None:
         """The pre-plan's moves are done. Its samples are fitted in the worker process
