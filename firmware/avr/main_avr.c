@@ -1,0 +1,46 @@
+/* The firmware on the ATmega2560: start-up, then a main loop that feeds received bytes
+ * to the core, runs what is due (fw_poll) and sleeps until the next interrupt (the step
+ * timer wakes it every 50 µs). The AVR watchdog resets the chip if the loop hangs for
+ * 60 ms; after such a reset the core latches fault RESET. */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/sleep.h>
+#include <avr/wdt.h>
+
+#include "../core/fw.h"
+#include "hal_avr.h"
+
+static fw_t fw;
+
+/* MCUSR says why the chip started; power-on and brown-out count as a power-on (no
+ * fault), anything else (reset pin, watchdog, JTAG) latches RESET. A bootloader that
+ * clears MCUSR leaves 0: taken as a power-on. */
+static bool started_from_power_on(void)
+{
+    uint8_t cause = MCUSR;
+    MCUSR = 0;
+    return cause == 0 || (cause & (_BV(PORF) | _BV(BORF)));
+}
+
+int main(void)
+{
+    bool power_on = started_from_power_on();
+    wdt_disable();
+    hal_avr_init();
+    sei();
+    fw_init(&fw, power_on);
+    wdt_enable(WDTO_60MS);
+    set_sleep_mode(SLEEP_MODE_IDLE);
+    for (;;) {
+        uint8_t byte;
+        while (hal_uart_read(&byte))
+            fw_rx_byte(&fw, byte);
+        fw_poll(&fw);
+        wdt_reset();
+        cli();
+        sleep_enable();
+        sei(); /* the instruction after sei runs before any interrupt: no lost wake-up */
+        sleep_cpu();
+        sleep_disable();
+    }
+}
