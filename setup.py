@@ -1,9 +1,9 @@
 """The build step pyproject.toml cannot declare: the wheel carries the browser UI.
 
 ``frontend/`` (at the top of the checkout) stays the source of the UI; building a wheel
-copies it into the ``app`` package as ``app/_frontend``, which :func:`app.main.frontend_dir`
-finds with ``importlib.resources``. An editable install copies nothing and serves the
-live ``frontend/`` of the checkout.
+copies it into the ``csm_console.app`` package as ``csm_console/app/_frontend``, which
+:func:`csm_console.app.main.frontend_dir` finds with ``importlib.resources``. An editable install
+copies nothing and serves the live ``frontend/`` of the checkout.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ class BuildPyWithFrontend(build_py):
         source = ROOT / "frontend"
         if not (source / "index.html").is_file():
             raise RuntimeError(f"cannot build the wheel: no UI at {source}")
-        target = Path(self.build_lib) / "app" / "_frontend"
+        target = Path(self.build_lib) / "csm_console" / "app" / "_frontend"
         shutil.rmtree(target, ignore_errors=True)
         shutil.copytree(source, target, ignore=SKIP)
 

@@ -23,8 +23,8 @@ import pytest  # noqa: E402
 def sim_rig_and_preplan():
     """The default rig, the robot drawn with seed 0 and its pre-plan, executed once per
     test session on the simulated robot (about 10 s)."""
-    from controller.experiments import profile_config, run_preplan
-    from controller.sim.rig import SimRig
+    from csm_console.controller.sim.rig import SimRig
+    from csm_console.controller.study.experiments import profile_config, run_preplan
 
     config = profile_config("paper")
     robot = SimRig.draw_robot(config, 0)

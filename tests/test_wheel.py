@@ -77,9 +77,9 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     (wheel,) = dist.glob("csm_console-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     print(f"{wheel.name}: {len(names)} files")
-    assert "app/_frontend/index.html" in names
-    assert "app/_frontend/vendor/uPlot.iife.min.js" in names
-    assert "controller/data/paper_results.json" in names
+    assert "csm_console/app/_frontend/index.html" in names
+    assert "csm_console/app/_frontend/vendor/uPlot.iife.min.js" in names
+    assert "csm_console/controller/study/data/paper_results.json" in names
     assert not any("node_modules" in n or n.endswith("package-lock.json") for n in names)
 
     venv = tmp / "venv"
@@ -157,7 +157,9 @@ def test_installed_wheel_serves_the_ui_and_the_docs(installed: tuple[Path, Path]
 
 def test_installed_wheel_bench_finds_the_published_tables(installed: tuple[Path, Path]) -> None:
     venv, work = installed
-    paper = json.loads((ROOT / "controller" / "data" / "paper_results.json").read_text())
+    paper = json.loads(
+        (ROOT / "csm_console" / "controller" / "study" / "data" / "paper_results.json").read_text()
+    )
     run = subprocess.run(
         [str(_bin(venv, "csm-console")), "bench", "--quick", "--controllers", "paper"],
         cwd=work,

@@ -16,9 +16,9 @@ import uvicorn
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from app.main import create_app
-from app.server import server_config
-from app.settings import Settings
+from csm_console.app.main import create_app
+from csm_console.app.server import server_config
+from csm_console.app.settings import Settings
 
 RIG_ID = "sim-paper-seed0"  # the console's rig id for the paper profile, robot seed 0
 
@@ -99,7 +99,7 @@ def free_port() -> int:
 @contextmanager
 def serve_live(app: FastAPI, settings: Settings) -> Iterator[str]:
     """``app`` served by uvicorn in a thread on ``settings.port`` of loopback, with the
-    server's own limits (app.server.server_config), once it answers: its base URL."""
+    server's own limits (csm_console.app.server.server_config), once it answers: its base URL."""
     srv = uvicorn.Server(server_config(app, settings))
     thread = threading.Thread(target=srv.run, name="uvicorn", daemon=True)
     thread.start()

@@ -11,9 +11,9 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
-from app.access import ControlLease, RateLimiter, origin_allowed, split_host
-from app.main import create_app
-from app.settings import Settings
+from csm_console.app.access import ControlLease, RateLimiter, origin_allowed, split_host
+from csm_console.app.main import create_app
+from csm_console.app.settings import Settings
 from tests.app.conftest import acquire_lease, console_settings, operator_client, wait_for
 
 POINT_MM = [20.0, 30.0, -380.0]
@@ -54,7 +54,7 @@ def test_a_second_operator_gets_409_until_it_takes_over(client: TestClient, capl
     assert "'pytest' has control" in r.json()["detail"] and "takeover" in r.json()["detail"]
     assert _control(client)["holder"] == "pytest"
 
-    with caplog.at_level(logging.WARNING, logger="app.access"):
+    with caplog.at_level(logging.WARNING, logger="csm_console.app.access"):
         second = acquire_lease(client, "second desk", takeover=True)
     assert second != first
     assert any(

@@ -15,9 +15,9 @@ import pyarrow.parquet as pq
 import pytest
 from fastapi.testclient import TestClient
 
-from app.main import create_app
-from controller.controllers import improved_config
-from controller.target_filter import NIS_RANGE
+from csm_console.app.main import create_app
+from csm_console.controller.control.controllers import improved_config
+from csm_console.controller.math.target_filter import NIS_RANGE
 from tests.app.conftest import console_settings, operator_client, wait_for
 
 POINT_MM = np.array([20.0, 30.0, -380.0])
@@ -388,7 +388,7 @@ def test_a_preplan_whose_samples_cannot_be_fitted_faults_and_keeps_the_old_ones(
 ) -> None:
     """The worker's fit fails (here: no pose was sampled): the console faults with the
     reason, saves nothing, and the samples loaded before stay loaded."""
-    from controller.preplan import PreplanLog, PreplanRunner
+    from csm_console.controller.control.preplan import PreplanLog, PreplanRunner
 
     def empty_log(self: PreplanRunner) -> PreplanLog:
         return PreplanLog(self.geom, self.period_s, np.zeros((0, 3)), np.zeros((2, 0, 2)), None)

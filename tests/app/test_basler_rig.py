@@ -15,9 +15,9 @@ import cv2
 import numpy as np
 import pytest
 
-from app.main import create_app
-from controller.sim.dynamixel_bus import default_bus
-from controller.sim.dynamixel_servers import serve_pty
+from csm_console.app.main import create_app
+from csm_console.controller.sim.dynamixel_bus import default_bus
+from csm_console.controller.sim.dynamixel_servers import serve_pty
 from tests.app.conftest import console_settings, operator_client, wait_for
 from tests.controller.hardware.test_basler_camera import render_scene_frames
 

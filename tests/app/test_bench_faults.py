@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from app.bench_faults import CASES, CaseResult, format_report, to_json
+from csm_console.tools.bench_faults import CASES, CaseResult, format_report, to_json
 
 
 def _result(**kw: object) -> CaseResult:

@@ -8,8 +8,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from app.cli import main
-from controller.bench import report_json
+from csm_console.controller.study.bench import report_json
+from csm_console.tools.cli import main
 
 PATHS = {"circle", "square"}
 # the first test includes the module's quick bench of three controllers (≈ 1 min alone

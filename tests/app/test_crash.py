@@ -22,9 +22,9 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from app.mcap_files import inspect
-from app.replay import Recording
-from app.store import TrialStore
+from csm_console.app.mcap_files import inspect
+from csm_console.app.store import TrialStore
+from csm_console.tools.replay import Recording
 from tests.app.conftest import console_settings, operator_client, save_preplan, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -87,7 +87,16 @@ def crash(tmp_path_factory: pytest.TempPathFactory, sim_rig_and_preplan) -> Cras
     save_preplan(data, sim_rig_and_preplan[2], "sim-paper-seed0")
     port = _free_port()
     env = {**os.environ, "CSM_VISER": "false"}
-    cmd = [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--data-dir", str(data)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "csm_console.tools.cli",
+        "serve",
+        "--port",
+        str(port),
+        "--data-dir",
+        str(data),
+    ]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{port}"
     try:
@@ -155,7 +164,7 @@ def test_replay_plays_the_cut_recording(crash: Crash) -> None:
     """``csm-console replay`` of the file as the crash left it serves it (it crashed
     with a traceback)."""
     port = _free_port()
-    cmd = [sys.executable, "-m", "app.cli", "replay", str(crash.recording)]
+    cmd = [sys.executable, "-m", "csm_console.tools.cli", "replay", str(crash.recording)]
     cmd += ["--port", str(port), "--no-viser"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
@@ -174,7 +183,7 @@ def test_the_console_repairs_it_at_start_and_replays_it(crash: Crash) -> None:
     reader got, a ``recovery`` record), the trial row says so, and the Replay button
     serves it (it answered 503 and the row still said ``recording: true``). Then the
     replay server dies with the console that started it (kill -9 of the console)."""
-    from app.main import create_app
+    from csm_console.app.main import create_app
 
     with operator_client(create_app(console_settings(crash.data))) as c:
         trial = c.get(f"/api/trials/{crash.trial_id}").json()
@@ -195,14 +204,14 @@ def test_the_console_repairs_it_at_start_and_replays_it(crash: Crash) -> None:
 
 
 def test_a_replay_server_dies_with_the_console_that_started_it(crash: Crash) -> None:
-    """A process holding :class:`app.replay.ReplayServers` (as the console does) starts
-    a replay, then is killed with SIGKILL: the replay server ends within seconds and
+    """A process holding :class:`csm_console.app.replay_servers.ReplayServers` (as the console does)
+    starts a replay, then is killed with SIGKILL: the replay server ends within seconds and
     its port closes (it outlived the console, serving its port)."""
     script = textwrap.dedent(
         f"""
         import sys, time
         from pathlib import Path
-        from app.replay import ReplayServers
+        from csm_console.app.replay_servers import ReplayServers
         servers = ReplayServers("127.0.0.1")
         port = servers.open(Path({str(crash.recording)!r}))
         print(servers.pid, port, flush=True)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from app.cli import main
-from app.rigfile import load_rig_file
+from csm_console.app.rigfile import load_rig_file
+from csm_console.tools.cli import main
 
 
 def test_draw_rigs_writes_loadable_files_and_never_overwrites(tmp_path: Path, capsys) -> None:
@@ -33,8 +33,8 @@ def test_draw_rigs_writes_loadable_files_and_never_overwrites(tmp_path: Path, ca
 def test_a_sweeps_drawn_rigs_are_the_ones_draw_rigs_writes(tmp_path: Path) -> None:
     """``[rig] drawn = {seed, count}`` in a sweep spec draws the same rigs as
     ``csm-console draw-rigs`` with that seed writes, labelled drawn-1 … drawn-N."""
-    from app.sweep_spec import load_sweep_spec
-    from controller.experiments import profile_config, with_overrides
+    from csm_console.controller.study.experiments import profile_config, with_overrides
+    from csm_console.tools.sweep.spec import load_sweep_spec
 
     spec = tmp_path / "drawn.toml"
     spec.write_text(

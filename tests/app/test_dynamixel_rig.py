@@ -13,10 +13,10 @@ import pytest
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
 from fastapi.testclient import TestClient
 
-from app.main import create_app
-from app.rigfile import load_rig_file
-from controller.hardware.dynamixel_robot import UrlPortHandler
-from controller.hardware.dynamixel_table import HardwareError
+from csm_console.app.main import create_app
+from csm_console.app.rigfile import load_rig_file
+from csm_console.controller.hardware.dynamixel_robot import UrlPortHandler
+from csm_console.controller.hardware.dynamixel_table import HardwareError
 from tests.app.conftest import console_settings, operator_client, save_preplan
 
 RIG_FILE = Path(__file__).resolve().parents[2] / "docs" / "rig-dynamixel-emulator.toml"
@@ -195,7 +195,7 @@ def test_bad_dynamixel_rig_files(tmp_path: Path, text: str, message: str) -> Non
 @pytest.mark.parametrize("where", ["--pty", "--tcp"])
 def test_emulate_dynamixel_serves_the_sdk(where: str) -> None:
     """``csm-console emulate-dynamixel`` in its own process answers the official SDK."""
-    args = [sys.executable, "-m", "app.cli", "emulate-dynamixel", where]
+    args = [sys.executable, "-m", "csm_console.tools.cli", "emulate-dynamixel", where]
     if where == "--tcp":
         args.append("0")
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

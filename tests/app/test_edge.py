@@ -1,7 +1,7 @@
 """The HTTP edge against a real server on loopback (issue 30's reproductions, items 2–6):
 big bodies, a flood from another client, cross-site requests, slow and idle clients,
 lax input. Each test runs the console under uvicorn with the server's own limits
-(app.server.server_config) and talks to it over real sockets."""
+(csm_console.app.server.server_config) and talks to it over real sockets."""
 
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from app.main import create_app
+from csm_console.app.main import create_app
 from tests.app.conftest import console_settings, operator_client, save_preplan, wait_for
 
 RIG_FILE = Path(__file__).resolve().parents[2] / "docs" / "rig-emulator.toml"

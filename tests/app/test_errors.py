@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from controller.validation import InputError
+from csm_console.controller.math.validation import InputError
 from tests.app.conftest import wait_for
 
 POINT_MM = [20.0, 30.0, -380.0]
@@ -40,11 +40,11 @@ def test_a_bug_in_a_read_is_a_500_not_a_client_error(
         raise ValueError("a bug deep inside")  # a ValueError that is no input error
 
     monkeypatch.setattr(client.app.state.runtime.store, "list_trials", broken)
-    with caplog.at_level(logging.ERROR, logger="app.main"):
+    with caplog.at_level(logging.ERROR, logger="csm_console.app.main"):
         r = client.get("/api/trials")
     assert r.status_code == 500, r.text
     assert "internal error" in r.json()["detail"] and "log" in r.json()["detail"]
-    logged = [rec for rec in caplog.records if rec.name == "app.main"]
+    logged = [rec for rec in caplog.records if rec.name == "csm_console.app.main"]
     assert logged and logged[-1].exc_info is not None  # with its traceback
     assert "a bug deep inside" in caplog.text
 

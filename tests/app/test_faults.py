@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.rigs import build_rig
-from app.runtime import Runtime
-from app.schemas import TrialRequest
-from app.snapshot import Snapshot
-from controller.sim.faults import FaultyRig
+from csm_console.app.rigs import build_rig
+from csm_console.app.runtime import Runtime
+from csm_console.app.schemas import TrialRequest
+from csm_console.app.snapshot import Snapshot
+from csm_console.controller.sim.faults import FaultyRig
 from tests.app.conftest import console_settings, save_preplan, wait_for
 
 POINT_MM = np.array([20.0, 30.0, -380.0])
@@ -227,7 +227,7 @@ def test_status_never_shows_a_fault_beside_a_preplan_still_running(data_dir: Pat
     so a status with the fault never says the pre-plan is still running."""
     from dataclasses import replace
 
-    from app.snapshot import PreplanProgress
+    from csm_console.app.snapshot import PreplanProgress
 
     settings = console_settings(data_dir)
     runtime = Runtime(settings, build_rig(settings))

@@ -32,7 +32,7 @@ import pytest
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, reject, settings
 
-from app.main import create_app
+from csm_console.app.main import create_app
 from tests.app.conftest import acquire_lease, console_settings, operator_client, wait_for
 
 schemathesis = pytest.importorskip("schemathesis")

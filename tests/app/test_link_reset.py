@@ -9,7 +9,7 @@ from pathlib import Path
 
 from fastapi.testclient import TestClient
 
-from app.main import create_app
+from csm_console.app.main import create_app
 from tests.app.conftest import console_settings, operator_client, save_preplan, wait_for
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"

@@ -1,4 +1,4 @@
-"""The loop host (app.runtime.host) without a thread: queued calls run where the loop
+"""The loop host (csm_console.app.runtime.host) without a thread: queued calls run where the loop
 would run them, snapshots are published whole."""
 
 from __future__ import annotations
@@ -7,8 +7,8 @@ from typing import Any
 
 import pytest
 
-from app.runtime.host import ConflictError, LoopHost
-from controller.validation import InputError
+from csm_console.app.runtime.host import ConflictError, LoopHost
+from csm_console.controller.math.validation import InputError
 
 
 class Host(LoopHost):

@@ -13,7 +13,7 @@ import httpx
 import pytest
 import uvicorn
 
-from app.main import create_app
+from csm_console.app.main import create_app
 from tests.app.conftest import console_settings
 
 

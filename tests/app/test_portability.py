@@ -21,10 +21,10 @@ SCRIPT = textwrap.dedent(
         sys.modules[name] = None  # `import termios` now raises ImportError
     from fastapi.testclient import TestClient
 
-    import app.cli
-    import controller.bench
-    from app.main import create_app
-    from app.settings import Settings
+    import csm_console.tools.cli
+    import csm_console.controller.study.bench
+    from csm_console.app.main import create_app
+    from csm_console.app.settings import Settings
 
     settings = Settings(
         data_dir=sys.argv[1], viser=False, autoload_preplan=False, allowed_hosts=("testserver",)
@@ -53,7 +53,7 @@ SPAWNED_BENCH = textwrap.dedent(
     """
     import multiprocessing, sys
     multiprocessing.set_start_method("spawn")  # Windows' and macOS's default
-    from app.cli import main
+    from csm_console.tools.cli import main
     sys.exit(main(["bench", "--quick", "--controllers", "paper", "--workers", "2",
                    "--json", sys.argv[1]]))
     """

@@ -1,4 +1,5 @@
-"""The pre-plan fit in its worker process (app.runtime.fitter): a real spawned process."""
+"""The pre-plan fit in its worker process (csm_console.app.runtime.fitter): a real spawned
+process."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from app.runtime.fitter import PreplanFitError, PreplanFitter
-from controller.preplan import PreplanLog, PreplanSamples, fit_preplan
+from csm_console.app.runtime.fitter import PreplanFitError, PreplanFitter
+from csm_console.controller.control.preplan import PreplanLog, PreplanSamples, fit_preplan
 
 
 def _wait(fitter: PreplanFitter, timeout_s: float = 60.0) -> PreplanSamples:

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from app.runtime import Runtime
-from app.runtime.core import preplan_rate
-from controller.clocks import PacedClock
+from csm_console.app.runtime import Runtime
+from csm_console.app.runtime.core import preplan_rate
+from csm_console.controller.control.clocks import PacedClock
 from tests.app.conftest import console_settings, wait_for
 
 

@@ -1,4 +1,4 @@
-"""The saved pre-plans of a rig (app.runtime.preplans), without a runtime."""
+"""The saved pre-plans of a rig (csm_console.app.runtime.preplans), without a runtime."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from app.runtime.preplans import PreplanStore
-from controller.validation import InputError
+from csm_console.app.runtime.preplans import PreplanStore
+from csm_console.controller.math.validation import InputError
 
 
 def test_save_list_load_and_refusals(tmp_path: Path, sim_rig_and_preplan) -> None:
@@ -38,7 +38,7 @@ def test_a_rig_whose_id_extends_this_ones_keeps_its_files(
     (``sim-paper-seed0-3cams``) in one data folder: the start-up autoload and "Load
     saved" take this rig's newest pre-plan, never the other rig's newer one (which they
     took, then refused)."""
-    from app.runtime import Runtime
+    from csm_console.app.runtime import Runtime
     from tests.app.conftest import RIG_ID, console_settings, save_preplan
 
     folder = data_dir / "preplans"

@@ -129,7 +129,7 @@ def test_free_tracking_is_recorded_on_request(client: TestClient, data_dir: Path
 
 
 def test_the_oldest_recordings_go_beyond_the_cap(data_dir: Path, caplog) -> None:
-    from app.main import create_app
+    from csm_console.app.main import create_app
     from tests.app.conftest import console_settings, operator_client
 
     app = create_app(console_settings(data_dir, recordings_max_mb=0.001))

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-import app.rigs
-from app.replay import create_replay_app
+from csm_console.app import rigs
+from csm_console.tools.replay import create_replay_app
 from tests.app.conftest import console_settings, wait_for
 from tests.app.test_recording import record_trial
 
@@ -33,7 +33,7 @@ def test_replay_is_read_only_and_seeks(
     def no_rig(*args: object, **kwargs: object) -> None:
         raise AssertionError("replay opened a rig")
 
-    monkeypatch.setattr(app.rigs, "build_rig", no_rig)
+    monkeypatch.setattr(rigs, "build_rig", no_rig)
     settings = console_settings(tmp_path / "replay-data")
     with TestClient(create_replay_app(recording, settings)) as c:
         st = c.get("/api/status").json()
@@ -98,8 +98,8 @@ def test_replay_is_read_only_and_seeks(
 def test_the_player_refuses_non_finite_speeds() -> None:
     """The player itself, whatever its caller validated: a speed that is not a finite
     number within range is refused, a far index is clamped."""
-    from app.replay import Player, Recording
-    from controller.validation import InputError
+    from csm_console.controller.math.validation import InputError
+    from csm_console.tools.replay import Player, Recording
 
     rec = Recording(Path("x.mcap"), [0.0, 0.05], [{}, {}], [[b""], [b""]], ("c0",), {})
     player = Player(rec)
@@ -111,8 +111,8 @@ def test_the_player_refuses_non_finite_speeds() -> None:
 
 
 def test_the_3d_view_draws_the_replayed_cycles(recording: Path) -> None:
-    from app.replay import Recording, _geometry, snapshot_of
-    from app.scene import SceneView
+    from csm_console.app.scene import SceneView
+    from csm_console.tools.replay import Recording, _geometry, snapshot_of
 
     rec = Recording.load(recording)
     scene = SceneView(_geometry(rec), port=0)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import httpx
 
-from app.replay import create_replay_app
+from csm_console.tools.replay import create_replay_app
 from tests.app.conftest import console_settings, free_port, serve_live
 from tests.app.test_replay import recording  # noqa: F401 (a fixture)
 

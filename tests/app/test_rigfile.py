@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from app.rigfile import load_rig_file
-from app.rigs import sim_world_config
-from app.settings import Settings
-from controller.experiments import profile_config, with_overrides
+from csm_console.app.rigfile import load_rig_file
+from csm_console.app.rigs import sim_world_config
+from csm_console.app.settings import Settings
+from csm_console.controller.study.experiments import profile_config, with_overrides
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 
@@ -98,8 +98,8 @@ def test_the_console_refuses_a_world_it_cannot_run(capsys: pytest.CaptureFixture
     """docs/rig-mujoco.toml selects the MuJoCo world, which the bench runs and the console
     does not: `serve` says so and exits 2 (it ran the project's own world in its place),
     and build_rig refuses it too, whoever calls it."""
-    from app.cli import main
-    from app.rigs import build_rig
+    from csm_console.app.rigs import build_rig
+    from csm_console.tools.cli import main
 
     rig = Path(__file__).parents[2] / "docs" / "rig-mujoco.toml"
     assert main(["serve", "--rig", str(rig), "--port", "8765"]) == 2

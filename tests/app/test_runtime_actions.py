@@ -1,8 +1,8 @@
-"""The rules of the allowed actions (app.runtime.actions), without a runtime."""
+"""The rules of the allowed actions (csm_console.app.runtime.actions), without a runtime."""
 
 from __future__ import annotations
 
-from app.runtime.actions import ACTIONS, ActionState, allowed, idle_refusal, refusals
+from csm_console.app.runtime.actions import ACTIONS, ActionState, allowed, idle_refusal, refusals
 
 READY = ActionState(modelled=True, has_target=True, saved_preplans=1)
 
@@ -55,9 +55,9 @@ def test_target_checks() -> None:
     import numpy as np
     import pytest
 
-    from app.runtime.targets import check_in_images, check_workspace
-    from controller.kinematics import DeltaGeometry
-    from controller.validation import InputError
+    from csm_console.app.runtime.targets import check_in_images, check_workspace
+    from csm_console.controller.math.kinematics import DeltaGeometry
+    from csm_console.controller.math.validation import InputError
 
     geom = DeltaGeometry()
     lo, hi = geom.workspace_bounds()

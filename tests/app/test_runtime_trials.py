@@ -1,4 +1,4 @@
-"""Console trials on the shared trial model (app.runtime.trials), without a runtime."""
+"""Console trials on the shared trial model (csm_console.app.runtime.trials), without a runtime."""
 
 from __future__ import annotations
 
@@ -8,11 +8,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.runtime.trials import TrialRun, console_config, control_spec, smoothness_metrics
-from app.schemas import ControlConfig, TrialRequest
-from controller.controllers import improved_config, paper_config
-from controller.experiments import ABLATIONS, PAPER_FILTER
-from controller.trials import OWN, TrialMonitor, controller_config
+from csm_console.app.runtime.trials import (
+    TrialRun,
+    console_config,
+    control_spec,
+    smoothness_metrics,
+)
+from csm_console.app.schemas import ControlConfig, TrialRequest
+from csm_console.controller.control.controllers import improved_config, paper_config
+from csm_console.controller.study.experiments import ABLATIONS, PAPER_FILTER
+from csm_console.controller.study.trials import OWN, TrialMonitor, controller_config
 
 
 def test_the_console_defaults_are_the_benchs_own_improved_configuration() -> None:

@@ -1,6 +1,6 @@
 """The viser view: the frustum's orientation, a real server that a real websocket client
 hears from, and the target button's error path (its geometry is tested with
-controller.kinematics and controller.camera_space)."""
+csm_console.controller.math.kinematics and csm_console.controller.math.camera_space)."""
 
 from __future__ import annotations
 
@@ -12,10 +12,14 @@ import numpy as np
 import pytest
 import viser.transforms as vtf
 
-from app.scene import SceneView, frustum_wxyz
-from app.snapshot import CameraView, PreplanProgress, Snapshot
-from controller.kinematics import DeltaGeometry, forward_kinematics, inverse_kinematics
-from controller.sim.camera_model import camera_pose_from_pinhole, default_camera_pair
+from csm_console.app.scene import SceneView, frustum_wxyz
+from csm_console.app.snapshot import CameraView, PreplanProgress, Snapshot
+from csm_console.controller.math.kinematics import (
+    DeltaGeometry,
+    forward_kinematics,
+    inverse_kinematics,
+)
+from csm_console.controller.sim.camera_model import camera_pose_from_pinhole, default_camera_pair
 
 GEOM = DeltaGeometry()
 LO, HI = GEOM.workspace_bounds()

@@ -10,9 +10,9 @@ from pydantic import ValidationError
 from starlette.requests import Request
 from starlette.websockets import WebSocket
 
-from app.access import client_role
-from app.cli import main as cli_main
-from app.settings import Settings, load_settings
+from csm_console.app.access import client_role
+from csm_console.app.settings import Settings, load_settings
+from csm_console.tools.cli import main as cli_main
 
 
 def test_toml_then_environment_then_arguments(tmp_path: Path, monkeypatch) -> None:

@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from app import cli
-from app.settings import Settings
-from app.settings_reference import reference
+from csm_console.app import main
+from csm_console.app.settings import Settings
+from csm_console.tools import cli
+from csm_console.tools.settings_reference import reference
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "settings.md"
 
@@ -45,14 +46,12 @@ def test_serve_viser_port(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> No
     CSM_VISER_PORT, as every option is over its variable)."""
     import uvicorn
 
-    import app.main
-
     seen: list[Settings] = []
     monkeypatch.setenv("CSM_VISER_PORT", "8090")
-    monkeypatch.setattr(app.main, "create_app", lambda s: seen.append(s) or object())
+    monkeypatch.setattr(main, "create_app", lambda s: seen.append(s) or object())
     monkeypatch.setattr(uvicorn.Server, "run", lambda self: None)
     monkeypatch.setattr(uvicorn.Server, "__init__", lambda self, config: None)
-    monkeypatch.setattr("app.server.server_config", lambda app_, settings: None)
+    monkeypatch.setattr("csm_console.app.server.server_config", lambda app_, settings: None)
     data = str(tmp_path / "data")
     assert cli.main(["serve", "--viser-port", "8123", "--data-dir", data]) == 0
     assert cli.main(["serve", "--data-dir", data]) == 0

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from fastapi.testclient import TestClient
 
-from app.main import create_app
+from csm_console.app.main import create_app
 from tests.app.conftest import acquire_lease, console_settings, operator_client, wait_for
 
 POINT_MM = [20.0, 30.0, -380.0]

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from app.storage import DiskMonitor
-from app.store import SampleRow, StoreUnavailableError, TrialStore
+from csm_console.app.storage import DiskMonitor
+from csm_console.app.store import SampleRow, StoreUnavailableError, TrialStore
 from tests.app.conftest import wait_for
 
 
@@ -212,7 +212,7 @@ def test_recordings_filling_the_disk_end_the_trial_failed_and_refuse_the_next(
     closed (it stays readable), the trial ends failed with why (status, its row), the
     next trial is refused with a 409 instead of a 202, and deleting the trial frees its
     recording, after which trials are accepted again."""
-    from app.main import create_app
+    from csm_console.app.main import create_app
     from tests.app.conftest import RIG_ID, console_settings, operator_client, save_preplan
 
     save_preplan(tiny_disk, sim_rig_and_preplan[2], RIG_ID)
@@ -256,7 +256,7 @@ def test_a_store_that_cannot_write_fails_the_trial_visibly(
     """The trial store's own writes failing ("database or disk is full") with no
     threshold to catch it first: the running trial ends failed, the status carries the
     store's error, and no trial is accepted until a write commits again."""
-    from app.main import create_app
+    from csm_console.app.main import create_app
     from tests.app.conftest import RIG_ID, console_settings, operator_client, save_preplan
 
     save_preplan(tiny_disk, sim_rig_and_preplan[2], RIG_ID)
@@ -290,7 +290,7 @@ def test_a_read_only_recordings_folder_is_a_visible_warning(
     """Only ``recordings/`` read-only: the trial is stored and completes, it offers no
     recording, and the status carries the recorder's error for the page's warning (it
     was only in the log)."""
-    from app.main import create_app
+    from csm_console.app.main import create_app
     from tests.app.conftest import console_settings, operator_client
 
     with (
@@ -315,7 +315,7 @@ def test_a_read_only_recordings_folder_is_a_visible_warning(
 def test_free_tracking_is_not_recorded_on_a_full_disk(data_dir: Path) -> None:
     """The Record button on a disk below the refusal threshold: no file, the recorder's
     error says why, and the Record state goes back off (it said "recording")."""
-    from app.main import create_app
+    from csm_console.app.main import create_app
     from tests.app.conftest import console_settings, operator_client
 
     settings = console_settings(data_dir, storage_warn_free_mb=1e9, storage_refuse_free_mb=1e9)

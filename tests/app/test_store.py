@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from app.store import SampleRow, TrialStore, table_csv, table_parquet
+from csm_console.app.store import SampleRow, TrialStore, table_csv, table_parquet
 
 
 def _row(k: int) -> SampleRow:
@@ -171,7 +171,7 @@ WRITER = textwrap.dedent(
     """
     import sys, time
     from pathlib import Path
-    from app.store import SampleRow, TrialStore
+    from csm_console.app.store import SampleRow, TrialStore
     store = TrialStore(Path(sys.argv[1]))
     tid = store.create_trial("conveyor", {"speed_mm_s": 95}, {}, "rig")
     k = 0

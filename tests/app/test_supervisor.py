@@ -1,14 +1,18 @@
-"""The supervisor (app.runtime.supervisor) as a pure class: no runtime, no thread."""
+"""The supervisor (csm_console.app.runtime.supervisor) as a pure class: no runtime, no thread."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from app.runtime.supervisor import Supervisor
-from app.snapshot import StopReason
-from controller.kinematics import DeltaGeometry, forward_kinematics, inverse_kinematics
-from controller.rig import Observation
-from controller.safety import SafetyLimits
+from csm_console.app.runtime.supervisor import Supervisor
+from csm_console.app.snapshot import StopReason
+from csm_console.controller.control.rig import Observation
+from csm_console.controller.control.safety import SafetyLimits
+from csm_console.controller.math.kinematics import (
+    DeltaGeometry,
+    forward_kinematics,
+    inverse_kinematics,
+)
 
 PERIOD = 0.048
 GEOM = DeltaGeometry()

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from app.cli import main
-from app.sweep_spec import load_sweep_spec
+from csm_console.tools.cli import main
+from csm_console.tools.sweep.spec import load_sweep_spec
 
 GOOD = """
 name = "ok"

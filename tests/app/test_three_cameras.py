@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from app.main import create_app
-from app.rigfile import load_rig_file
-from app.settings import Settings
+from csm_console.app.main import create_app
+from csm_console.app.rigfile import load_rig_file
+from csm_console.app.settings import Settings
 from tests.app.conftest import console_settings, operator_client
 
 RIG_FILE = Path(__file__).resolve().parents[2] / "docs" / "rig-sim-3cams.toml"
@@ -26,10 +26,10 @@ POINT_MM = np.array([-20.0, 25.0, -370.0])
 @pytest.fixture(scope="module")
 def three_camera_preplan():
     """A coarse pre-plan of the three-camera rig, taken in virtual time."""
-    from app.rigs import sim_world_config
-    from controller.experiments import run_preplan
-    from controller.preplan import preplan_grid
-    from controller.sim.rig import SimRig
+    from csm_console.app.rigs import sim_world_config
+    from csm_console.controller.control.preplan import preplan_grid
+    from csm_console.controller.sim.rig import SimRig
+    from csm_console.controller.study.experiments import run_preplan
 
     config, seed, _ = sim_world_config(load_rig_file(RIG_FILE), Settings(viser=False))
     assert len(config.camera_offsets) == 3

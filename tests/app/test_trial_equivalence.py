@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.runtime import Runtime
-from app.schemas import TrialRequest
-from controller.experiments import OWN, TrialSpec, run_trial, static_targets
-from controller.kinematics import forward_kinematics
+from csm_console.app.runtime import Runtime
+from csm_console.app.schemas import TrialRequest
+from csm_console.controller.math.kinematics import forward_kinematics
+from csm_console.controller.study.experiments import OWN, TrialSpec, run_trial, static_targets
 from tests.app.conftest import console_settings
 
 SEED = 7
@@ -116,11 +116,11 @@ def test_console_trial_scores_like_the_bench_with_more_cameras(
     the bench's with the rig's first two cameras alone (the console's trial is the
     operator's, the bench's the reference: a console that fused its cameras otherwise
     than the bench's trial model would part from it here)."""
-    from app.rigfile import load_rig_file
-    from app.rigs import sim_world_config
-    from app.settings import Settings
-    from controller.experiments import run_preplan
-    from controller.sim.rig import SimRig
+    from csm_console.app.rigfile import load_rig_file
+    from csm_console.app.rigs import sim_world_config
+    from csm_console.app.settings import Settings
+    from csm_console.controller.sim.rig import SimRig
+    from csm_console.controller.study.experiments import run_preplan
     from tests.app.conftest import save_preplan
 
     rig_file = _rig_file(tmp_path, n_cameras)

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.runtime import Runtime
-from app.schemas import TrialRequest
-from controller.controllers import CSMController
+from csm_console.app.runtime import Runtime
+from csm_console.app.schemas import TrialRequest
+from csm_console.controller.control.controllers import CSMController
 from tests.app.conftest import console_settings
 
 

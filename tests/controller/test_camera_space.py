@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from controller.camera_space import (
+from csm_console.controller.control.preplan import preplan_grid
+from csm_console.controller.math.camera_space import (
     CameraPose,
     DegenerateSamplesError,
     ViewParameterEstimator,
@@ -20,9 +21,8 @@ from controller.camera_space import (
     sample_weights,
     triangulate,
 )
-from controller.kinematics import DeltaGeometry
-from controller.preplan import preplan_grid
-from controller.sim.camera_model import (
+from csm_console.controller.math.kinematics import DeltaGeometry
+from csm_console.controller.sim.camera_model import (
     PinholeCamera,
     camera_pose_from_pinhole,
     default_camera_pair,
@@ -201,8 +201,8 @@ def test_parallel_rays_make_triangulation_refuse():
 
 
 def test_epipolar_lines_pass_through_the_corresponding_points() -> None:
-    from controller.camera_space import epipolar_line, fundamental_matrix
-    from controller.sim.camera_model import default_camera_pair
+    from csm_console.controller.math.camera_space import epipolar_line, fundamental_matrix
+    from csm_console.controller.sim.camera_model import default_camera_pair
 
     cams = default_camera_pair()
     P0, P1 = (cam.projection_matrix() for cam in cams)

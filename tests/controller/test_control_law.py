@@ -3,23 +3,23 @@
 import numpy as np
 import pytest
 
-from controller.camera_space import ViewParameterEstimator, csm_jacobian
-from controller.control_law import (
+from csm_console.controller.control.preplan import preplan_grid
+from csm_console.controller.math.camera_space import ViewParameterEstimator, csm_jacobian
+from csm_console.controller.math.control_law import (
     ControlLawConfig,
     compute_joint_velocity,
     is_converged,
     saturate,
 )
-from controller.demo import toy_servo
-from controller.kinematics import (
+from csm_console.controller.math.kinematics import (
     DeltaGeometry,
     SingularConfigurationError,
     inverse_jacobian,
     inverse_kinematics,
 )
-from controller.limits import DriveLimits
-from controller.preplan import preplan_grid
-from controller.sim.camera_model import default_camera_pair
+from csm_console.controller.math.limits import DriveLimits
+from csm_console.controller.sim.camera_model import default_camera_pair
+from csm_console.controller.study.demo import toy_servo
 
 GEOM = DeltaGeometry()
 CAMS = default_camera_pair(GEOM.workspace_center)

@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from controller.experiments import profile_config, protocol_trials, with_overrides
-from controller.kinematics import DeltaGeometry
+from csm_console.controller.math.kinematics import DeltaGeometry
+from csm_console.controller.study.experiments import profile_config, protocol_trials, with_overrides
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 

@@ -9,24 +9,30 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller.experiments import TrialSpec, profile_config, run_preplan, run_trial, with_overrides
-from controller.gains import (
+from csm_console.controller.control.preplan import PreplanSamples
+from csm_console.controller.math.gains import (
     PLANNER_ACCEL_MARGIN,
     PLANNER_JERK_FACTOR,
     derive_gains,
     phase_margin,
 )
-from controller.identification import (
+from csm_console.controller.math.identification import (
     JointModel,
     LoopModel,
     assumed_loop,
     fit_joint,
     identification_moves,
 )
-from controller.kinematics import DeltaGeometry
-from controller.preplan import PreplanSamples
-from controller.sim.rig import SimRig
-from controller.sim.robot import JointDynamics, RobotErrors, SimRobot, TrueRobot
+from csm_console.controller.math.kinematics import DeltaGeometry
+from csm_console.controller.sim.rig import SimRig
+from csm_console.controller.sim.robot import JointDynamics, RobotErrors, SimRobot, TrueRobot
+from csm_console.controller.study.experiments import (
+    TrialSpec,
+    profile_config,
+    run_preplan,
+    run_trial,
+    with_overrides,
+)
 
 PERIOD = 0.048
 # the laggy rig's pre-plan (a module fixture) takes 15-90 s depending on the machine's load
@@ -238,7 +244,7 @@ def test_an_acceleration_limit_the_steps_never_reached_is_the_rated_one() -> Non
 
 
 def test_controller_config_refuses_planner_margins_out_of_range() -> None:
-    from controller.controllers import improved_config
+    from csm_console.controller.control.controllers import improved_config
 
     for bad in ({"planner_accel_margin": 0.0}, {"planner_accel_margin": 1.5}):
         with pytest.raises(ValueError, match="planner_accel_margin"):
@@ -275,10 +281,10 @@ def test_step_approach_has_no_overshoot_off_the_speed_limit(
 
 def _belt_offset(config: object, robot: object, samples: PreplanSamples, ablation: str) -> float:
     """Mean along-belt offset (mm) over the last 2 s of a 10 s belt without ripple."""
-    from controller.clocks import VirtualClock
-    from controller.experiments import make_controller
-    from controller.loop import run_loop
-    from controller.sim.scenes import ConveyorScene
+    from csm_console.controller.control.clocks import VirtualClock
+    from csm_console.controller.control.loop import run_loop
+    from csm_console.controller.sim.scenes import ConveyorScene
+    from csm_console.controller.study.experiments import make_controller
 
     cfg = config  # a RigConfig
     scene = ConveyorScene(speed=10.0, ripple=0.0, x_start=-50.0, x_end=50.0)

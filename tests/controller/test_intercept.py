@@ -1,6 +1,6 @@
-"""The intercept's landing (controller/intercept.py, eqs L1–L3) against the servo model
-the Smith predictor uses (controller/prediction.py), and the planner's choice between it
-and ruckig's plan."""
+"""The intercept's landing (csm_console/controller/control/intercept.py, eqs L1–L3) against the
+servo model the Smith predictor uses (csm_console/controller/math/prediction.py), and the planner's
+choice between it and ruckig's plan."""
 
 from __future__ import annotations
 
@@ -9,10 +9,14 @@ import itertools
 import numpy as np
 import pytest
 
-from controller.controllers import ControllerConfig
-from controller.intercept import InterceptPlanner, JointLimits, Landing
-from controller.kinematics import DeltaGeometry, inverse_jacobian, inverse_kinematics
-from controller.prediction import advance_joints
+from csm_console.controller.control.controllers import ControllerConfig
+from csm_console.controller.control.intercept import InterceptPlanner, JointLimits, Landing
+from csm_console.controller.math.kinematics import (
+    DeltaGeometry,
+    inverse_jacobian,
+    inverse_kinematics,
+)
+from csm_console.controller.math.prediction import advance_joints
 
 TAU, T, SPEED, ACCEL = 0.05, 0.048, 2.0, 30.0
 

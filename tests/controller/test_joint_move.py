@@ -1,16 +1,16 @@
-"""The planned joint move (controller.joint_move) on the simulated robot."""
+"""The planned joint move (csm_console.controller.control.joint_move) on the simulated robot."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from controller.clocks import VirtualClock
-from controller.experiments import profile_config
-from controller.joint_move import JointMove, JointMoveConfig
-from controller.kinematics import inverse_kinematics
-from controller.loop import run_loop
-from controller.sim.rig import SimRig
+from csm_console.controller.control.clocks import VirtualClock
+from csm_console.controller.control.joint_move import JointMove, JointMoveConfig
+from csm_console.controller.control.loop import run_loop
+from csm_console.controller.math.kinematics import inverse_kinematics
+from csm_console.controller.sim.rig import SimRig
+from csm_console.controller.study.experiments import profile_config
 
 
 def test_the_move_arrives_within_its_limits() -> None:

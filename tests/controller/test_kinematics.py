@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from controller.kinematics import (
+from csm_console.controller.math.kinematics import (
     DeltaGeometry,
     SingularConfigurationError,
     UnreachableError,

@@ -7,15 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from controller.clocks import VirtualClock
-from controller.controllers import CSMController, improved_config, paper_config
-from controller.cycle import LoopState
-from controller.experiments import TrialSpec, run_trial
-from controller.loop import run_loop
-from controller.preplan import PreplanSamples, preplan_grid
-from controller.rig import Observation
-from controller.sim.rig import SimRig
-from controller.sim.scenes import StaticScene
+from csm_console.controller.control.clocks import VirtualClock
+from csm_console.controller.control.controllers import CSMController, improved_config, paper_config
+from csm_console.controller.control.cycle import LoopState
+from csm_console.controller.control.loop import run_loop
+from csm_console.controller.control.preplan import PreplanSamples, preplan_grid
+from csm_console.controller.control.rig import Observation
+from csm_console.controller.sim.rig import SimRig
+from csm_console.controller.sim.scenes import StaticScene
+from csm_console.controller.study.experiments import TrialSpec, run_trial
 
 
 def test_preplan_samples_cover_the_grid(sim_rig_and_preplan):
@@ -231,7 +231,7 @@ def test_paper_stop_rule_holds_still_once_converged(sim_rig_and_preplan):
 def test_real_time_driver_runs_the_same_loop_on_absolute_deadlines(sim_rig_and_preplan):
     """The console's driver: wall-clock time, cycles on the period's grid (next +=
     period), the same controller code."""
-    from controller.clocks import RealClock
+    from csm_console.controller.control.clocks import RealClock
 
     config, robot, samples = sim_rig_and_preplan
     rig = SimRig(config, true_robot=robot, noise_seed=9)

@@ -3,8 +3,9 @@ docs/rig-sim-3cams.toml) that sees the target ring behind the end-effector's dis
 start pose (the two overlap in its image, so it finds the disc and loses the ring) stopped
 the servo for the whole trial, although the first two cameras see both markers: the
 controller went "lost" when a marker was missing in any camera. The tracker now gives
-that camera the ring's image through the other two (controller.tracking.transfer_hidden).
-With the first two cameras alone the same trial converges."""
+that camera the ring's image through the other two
+(csm_console.controller.control.tracking.transfer_hidden). With the first two cameras alone the same
+trial converges."""
 
 from __future__ import annotations
 
@@ -12,8 +13,11 @@ import dataclasses
 
 import numpy as np
 
-from controller.camera_space import project
-from controller.experiments import (
+from csm_console.controller.control.preplan import preplan_grid
+from csm_console.controller.control.tracking import transfer_hidden
+from csm_console.controller.math.camera_space import project
+from csm_console.controller.sim.rig import SimRig
+from csm_console.controller.study.experiments import (
     OWN,
     TrialSpec,
     profile_config,
@@ -21,9 +25,6 @@ from controller.experiments import (
     run_trial,
     static_targets,
 )
-from controller.preplan import preplan_grid
-from controller.sim.rig import SimRig
-from controller.tracking import transfer_hidden
 
 SIDE_CAMERA = (1350.0, -300.0, 650.0)  # the third camera of docs/rig-sim-3cams.toml
 

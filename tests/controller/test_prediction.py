@@ -5,10 +5,10 @@ integration of ω̇ = clip((c − ω)/τ, ±a) written out here."""
 import numpy as np
 import pytest
 
-from controller.identification import simulate_joints
-from controller.kinematics import DeltaGeometry
-from controller.prediction import advance_joints, command_at
-from controller.sim.robot import JointDynamics, RobotErrors, SimRobot, TrueRobot
+from csm_console.controller.math.identification import simulate_joints
+from csm_console.controller.math.kinematics import DeltaGeometry
+from csm_console.controller.math.prediction import advance_joints, command_at
+from csm_console.controller.sim.robot import JointDynamics, RobotErrors, SimRobot, TrueRobot
 
 PERIOD, VMAX = 0.048, 1.5
 

@@ -3,9 +3,13 @@
 import numpy as np
 import pytest
 
-from controller.kinematics import DeltaGeometry, forward_kinematics
-from controller.limits import DriveLimits
-from controller.reach import bang_bang_reach, closest_reachable_mm, scored_rms_bound
+from csm_console.controller.math.kinematics import DeltaGeometry, forward_kinematics
+from csm_console.controller.math.limits import DriveLimits
+from csm_console.controller.study.reach import (
+    bang_bang_reach,
+    closest_reachable_mm,
+    scored_rms_bound,
+)
 
 GEOM = DeltaGeometry()
 LIMITS = DriveLimits(max_joint_speed=2.0, max_joint_accel=20.0)
@@ -45,7 +49,7 @@ def test_reach_command_prints_the_slow_servo_bound(capsys):
     the scored half; the default rig can."""
     from pathlib import Path
 
-    from app.cli import main
+    from csm_console.tools.cli import main
 
     rig = Path(__file__).parents[2] / "docs" / "rig-variants" / "slow-servo.toml"
     assert main(["reach", "--rig", str(rig), "--speeds", "70,120"]) == 0
@@ -87,7 +91,7 @@ def test_the_servo_lag_is_the_drive_models_flow():
 def test_best_open_loop_lies_above_the_bound_and_reaches_a_target_in_range():
     """A feasible trajectory's score can never beat the lower bound; for a target the
     drives reach before the scored cycles, the optimiser gets there."""
-    from controller.reach import best_open_loop_rms
+    from csm_console.controller.study.reach import best_open_loop_rms
 
     theta0 = np.array([0.3, 0.3, 0.3])
     start = forward_kinematics(theta0, GEOM)

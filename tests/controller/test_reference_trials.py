@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.experiments import run_trial
-from controller.trials import OWN, TrialSpec
+from csm_console.controller.study.experiments import run_trial
+from csm_console.controller.study.trials import OWN, TrialSpec
 
 DATA = Path(__file__).parent / "data" / "reference_trials.json"
 

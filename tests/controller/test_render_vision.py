@@ -1,5 +1,6 @@
-"""The simulated cameras' images (controller.sim.render) and the marker detector
-(controller.vision) on them: accuracy against ground truth, blur, loss, search modes."""
+"""The simulated cameras' images (csm_console.controller.sim.render) and the marker detector
+(csm_console.controller.vision.detector) on them: accuracy against ground truth, blur, loss, search
+modes."""
 
 from __future__ import annotations
 
@@ -14,9 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-import controller.vision
-from controller.sim.camera_model import PinholeCamera, default_camera_pair
-from controller.sim.render import (
+from csm_console.controller.sim.camera_model import PinholeCamera, default_camera_pair
+from csm_console.controller.sim.render import (
     DISC,
     RING,
     CameraRenderer,
@@ -25,7 +25,8 @@ from controller.sim.render import (
     RenderConfig,
     marker_normal_towards,
 )
-from controller.vision import (
+from csm_console.controller.vision import detector as detector_module
+from csm_console.controller.vision.detector import (
     DetectorConfig,
     FrameDetections,
     MarkerDetection,
@@ -553,12 +554,12 @@ def test_detect_bad_input_raises(
 
 
 def test_vision_does_not_import_the_simulator() -> None:
-    tree = ast.parse(Path(controller.vision.__file__).read_text())
+    tree = ast.parse(Path(detector_module.__file__).read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
-            assert not (node.module or "").startswith("controller.sim")
+            assert not (node.module or "").startswith("csm_console.controller.sim")
         elif isinstance(node, ast.Import):
-            assert not any(a.name.startswith("controller.sim") for a in node.names)
+            assert not any(a.name.startswith("csm_console.controller.sim") for a in node.names)
 
 
 # -- timing (printed with -s; not asserted) ---------------------------------------------
@@ -590,13 +591,13 @@ def test_print_timings() -> None:
 
 
 def test_the_detectors_median_is_numpys_bit_for_bit():
-    """The background level under a disc (controller.vision._median, without np.median's
-    NaN check: a quarter of the detector's time) for odd and even counts."""
+    """The background level under a disc (csm_console.controller.vision.detector._median, without
+    np.median's NaN check: a quarter of the detector's time) for odd and even counts."""
     rng = np.random.default_rng(5)
     for n in [*range(1, 40), 101, 400]:
         for values in (
             rng.integers(0, 256, n).astype(np.float32),
             rng.normal(40.0, 9.0, n).astype(np.float32),
         ):
-            got, expected = controller.vision._median(values), np.median(values)
+            got, expected = detector_module._median(values), np.median(values)
             assert got == expected and got.dtype == np.float32

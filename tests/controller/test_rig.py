@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.rig import (
+from csm_console.controller.control.rig import (
     CameraHealth,
     Closeable,
     DriveFaults,
@@ -14,9 +14,9 @@ from controller.rig import (
     ReportsStatus,
     SimulatedWorld,
 )
-from controller.sim.faults import FaultyRig
-from controller.sim.rig import RigConfig, SimRig
-from controller.sim.robot import JointDynamics
+from csm_console.controller.sim.faults import FaultyRig
+from csm_console.controller.sim.rig import RigConfig, SimRig
+from csm_console.controller.sim.robot import JointDynamics
 
 
 def _sim(config: RigConfig | None = None) -> SimRig:

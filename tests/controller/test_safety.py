@@ -5,9 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.kinematics import DeltaGeometry, condition_number, inverse_kinematics
-from controller.limits import DriveLimits
-from controller.safety import SafetyLimits, limit_command
+from csm_console.controller.control.safety import SafetyLimits, limit_command
+from csm_console.controller.math.kinematics import (
+    DeltaGeometry,
+    condition_number,
+    inverse_kinematics,
+)
+from csm_console.controller.math.limits import DriveLimits
 
 GEOM = DeltaGeometry()
 LIMITS = SafetyLimits()

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from controller.noise import identify_noise, pooled_noise
-from controller.target_filter import (
+from csm_console.controller.math.noise import identify_noise, pooled_noise
+from csm_console.controller.math.target_filter import (
     NIS_FAST,
     NIS_WINDOW,
     TREMOR_NIS_RANGE,
@@ -16,7 +16,7 @@ from controller.target_filter import (
     TargetVelocityFilter,
     nis_test,
 )
-from controller.trials import smoothness_arrays, smoothness_window
+from csm_console.controller.study.trials import smoothness_arrays, smoothness_window
 
 
 def test_smoothness_counts_the_change_of_the_command_over_the_scored_half():

@@ -1,4 +1,4 @@
-"""controller.sweep: executors give the same rows, a lost worker's tasks are retried, a
+"""csm_console.tools.sweep: executors give the same rows, a lost worker's tasks are retried, a
 killed sweep resumes with only its missing trials, a raising trial is a failed row.
 
 The trials are the smallest the API allows: a 16-pose pre-plan (150 / 75 mm grid), two
@@ -15,11 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.sweep_spec import load_sweep_spec
-from controller import sweep
-from controller.overrides import apply_overrides
-from controller.preplan import PreplanSamples
-from controller.sweep import (
+from csm_console.controller.control.overrides import apply_overrides
+from csm_console.controller.control.preplan import PreplanSamples
+from csm_console.tools import sweep
+from csm_console.tools.sweep import (
     DaskBackend,
     LocalBackend,
     oscillation_mm,
@@ -28,7 +27,8 @@ from controller.sweep import (
     run_sweep,
     tasks,
 )
-from controller.sweep_report import write_report
+from csm_console.tools.sweep.report import write_report
+from csm_console.tools.sweep.spec import load_sweep_spec
 
 # 3 controller variants × (2 static targets + 2 conveyor speeds) = 12 cells, one seed
 SPEC_12 = """
@@ -198,7 +198,7 @@ def test_killed_sweep_reruns_only_the_missing_trials(tmp_path):
     spec = SPEC_12.replace("batch_size = 2", "batch_size = 1").replace("[7]", "[1, 2]")
     path = _spec(tmp_path, spec)
     dataset = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "app.cli", "sweep", str(path), "--out", str(dataset)]
+    cmd = [sys.executable, "-m", "csm_console.tools.cli", "sweep", str(path), "--out", str(dataset)]
     proc = subprocess.Popen(
         [*cmd, "--workers", "2", "--flush-s", "0", "--quiet"],
         start_new_session=True,
@@ -270,7 +270,7 @@ def test_report_is_of_the_newest_code_version(local_run, tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from controller.sweep_report import latest_rows
+    from csm_console.tools.sweep.report import latest_rows
 
     _, dataset, _ = local_run
     copy = tmp_path / "dataset"
@@ -307,7 +307,7 @@ def test_oscillation_ignores_approach_drift_and_noise():
 
 
 def test_overrides_by_field_name():
-    from controller.controllers import paper_config
+    from csm_console.controller.control.controllers import paper_config
 
     c = apply_overrides(
         paper_config(), {"law.k": 4.0, "feedforward_lead_s": 0.1, "target_filter.model": "ca"}
@@ -343,7 +343,7 @@ def _conveyor_row(controller, rig, cell, err, **extra):
 
 
 def test_report_robustness_matrix_pairs_paper_and_improved():
-    from controller.sweep_report import _matrix_table, aggregate
+    from csm_console.tools.sweep.report import _matrix_table, aggregate
 
     row = _conveyor_row
     rows = [
@@ -364,7 +364,7 @@ def test_report_robustness_matrix_marks_the_cells_beyond_reach():
     """A conveyor cell whose trials' mean reach bound is above a fifth of the paper's
     error says how much any controller could win there, and the summary also names the
     worst cell that the 5× target can be met on."""
-    from controller.sweep_report import _matrix_table, aggregate
+    from csm_console.tools.sweep.report import _matrix_table, aggregate
 
     row = _conveyor_row
     rows = [
@@ -387,7 +387,7 @@ def test_report_checks_improved_against_its_other_variants():
     the matrix still pairs paper with its own configuration, and a section lists every
     cell where the own configuration is worse than the other variant, saying whether by
     more than the seeds' spread."""
-    from controller.sweep_report import _matrix_table, _variant_check, aggregate
+    from csm_console.tools.sweep.report import _matrix_table, _variant_check, aggregate
 
     def rows_of(controller, cell, errors, identify=None):
         return [

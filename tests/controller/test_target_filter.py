@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.target_filter import (
+from csm_console.controller.math.target_filter import (
     STILL_MIN_FRAMES,
     TargetFilterConfig,
     TargetVelocityFilter,
@@ -173,7 +173,7 @@ def test_one_camera_losing_the_target_leaves_the_other_measured():
 
 def test_tremor_model_discretisation_has_the_stated_steady_state_variance():
     """Iterating P = FPF' + Q over 48 ms steps settles on c's variance ½A² (A = 1.5 px)."""
-    from controller.target_filter import tremor_model
+    from csm_console.controller.math.target_filter import tremor_model
 
     F, Q = tremor_model(6.0, 0.05, 1.5, 0.048)
     P = np.zeros((2, 2))
@@ -221,7 +221,7 @@ def test_tremor_model_separates_the_hand_from_its_tremor():
 def test_tremor_frequency_found_in_the_band(hz):
     """A circling hand (60 px, 5 s a turn) with a 1 px tremor, 64 frames at ~20.8 Hz: the
     peak is at the tremor's frequency and clear; without a tremor there is no clear one."""
-    from controller.target_filter import TREMOR_PEAK_RATIO, tremor_frequency
+    from csm_console.controller.math.target_filter import TREMOR_PEAK_RATIO, tremor_frequency
 
     rng = np.random.default_rng(int(10 * hz))
     t = np.cumsum(0.048 + rng.uniform(-0.002, 0.002, 64))

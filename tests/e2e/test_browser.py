@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 import uvicorn
 
-from app.main import create_app
-from app.settings import Settings
+from csm_console.app.main import create_app
+from csm_console.app.settings import Settings
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMIUM_ARGS = [

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 import uvicorn
 
-from app.main import create_app
-from app.replay import create_replay_app
+from csm_console.app.main import create_app
+from csm_console.tools.replay import create_replay_app
 from tests.app.conftest import RIG_ID, console_settings, operator_client, save_preplan
 from tests.app.test_recording import record_trial
 from tests.e2e.test_browser import CHROMIUM, CHROMIUM_ARGS, _free_port, _wait, server  # noqa: F401

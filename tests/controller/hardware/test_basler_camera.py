@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from controller.hardware.basler_camera import BaslerCamera, BaslerSettings, TickClock
+from csm_console.controller.hardware.basler_camera import BaslerCamera, BaslerSettings, TickClock
 from tests.controller.hardware.conftest import wait_for
 
 # the optional extra [basler]: `make test` installs it, and CI must run these tests
@@ -105,9 +105,9 @@ def render_scene_frames(folder, n: int = 4):  # type: ignore[no-untyped-def]
     the detector's centroids on the renderer's own images: {camera: [(disc, ring), …]}."""
     import cv2
 
-    from controller.sim.rig import RigConfig, SimRig
-    from controller.sim.scenes import StaticScene
-    from controller.vision import MarkerDetector
+    from csm_console.controller.sim.rig import RigConfig, SimRig
+    from csm_console.controller.sim.scenes import StaticScene
+    from csm_console.controller.vision.detector import MarkerDetector
 
     config = RigConfig()
     rig = SimRig(
@@ -136,7 +136,7 @@ def render_scene_frames(folder, n: int = 4):  # type: ignore[no-untyped-def]
 def test_rendered_frames_through_the_emulator_keep_their_centroids(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """Frames of the simulated scene fed through pylon's image-file emulation: the
     detector's centroids on the grabbed frames equal those on the renderer's images."""
-    from controller.vision import MarkerDetector
+    from csm_console.controller.vision.detector import MarkerDetector
 
     truth = render_scene_frames(tmp_path)
     detector = MarkerDetector()

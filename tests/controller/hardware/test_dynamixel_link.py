@@ -10,8 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from controller.hardware.dynamixel_robot import DynamixelRobot, LinkDownError
-from controller.sim.dynamixel_bus import DEFAULT_JOINTS
+from csm_console.controller.hardware.dynamixel_robot import DynamixelRobot, LinkDownError
+from csm_console.controller.sim.dynamixel_bus import DEFAULT_JOINTS
 from tests.controller.hardware.conftest import EmulatorProcess, wait_for
 
 
@@ -70,7 +70,9 @@ def test_the_driver_reconnects_after_the_emulator_is_killed_and_restarted(
         assert wait_for(lambda: robot.status()["link_error"] is not None, 2.0) is not None
     finally:
         t0 = time.monotonic()
-        with caplog.at_level(logging.WARNING, logger="controller.hardware.dynamixel_robot"):
+        with caplog.at_level(
+            logging.WARNING, logger="csm_console.controller.hardware.dynamixel_robot"
+        ):
             caplog.clear()
             robot.close()  # neither hangs nor raises, nor fails a torque-off
         closed_s = time.monotonic() - t0

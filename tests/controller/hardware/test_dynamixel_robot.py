@@ -13,16 +13,16 @@ import dynamixel_sdk.port_handler
 import numpy as np
 import pytest
 
-from controller.hardware.dynamixel_robot import DriveFaultError, DynamixelRobot
-from controller.hardware.dynamixel_table import (
+from csm_console.controller.hardware.dynamixel_robot import DriveFaultError, DynamixelRobot
+from csm_console.controller.hardware.dynamixel_table import (
     ADDR,
     READ_BLOCK,
     HardwareError,
     JointConfig,
     to_signed,
 )
-from controller.sim.dynamixel_bus import BusConfig, DynamixelBus, default_bus
-from controller.sim.dynamixel_servers import PtyBus, serve_pty
+from csm_console.controller.sim.dynamixel_bus import BusConfig, DynamixelBus, default_bus
+from csm_console.controller.sim.dynamixel_servers import PtyBus, serve_pty
 from tests.controller.hardware.conftest import wait_for
 
 JOINTS = (

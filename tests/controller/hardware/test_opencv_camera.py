@@ -1,4 +1,4 @@
-"""OpenCV camera capture (controller.hardware.opencv_camera): record frames rendered by
+"""OpenCV camera capture (csm_console.controller.hardware.opencv_camera): record frames rendered by
 the simulated rig, replay them through OpenCVCamera and detect the markers; stale,
 blocked, failing and frozen sources through an injected fake VideoCapture; settings."""
 
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from controller.hardware.opencv_camera import (
+from csm_console.controller.hardware.opencv_camera import (
     Camera,
     CameraSettings,
     Frame,
@@ -25,9 +25,9 @@ from controller.hardware.opencv_camera import (
     read_timestamps,
     sidecar_path,
 )
-from controller.sim.rig import RigConfig, SimRig
-from controller.sim.scenes import ConveyorScene
-from controller.vision import FrameDetections, MarkerDetector
+from csm_console.controller.sim.rig import RigConfig, SimRig
+from csm_console.controller.sim.scenes import ConveyorScene
+from csm_console.controller.vision.detector import FrameDetections, MarkerDetector
 from tests.controller.hardware.conftest import wait_for
 
 N_FRAMES = 60

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.hardware.protocol import (
+from csm_console.controller.hardware.protocol import (
     MAX_FRAME_BYTES,
     Ack,
     Disable,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.hardware.serial_robot import LinkDownError, SerialRobot
+from csm_console.controller.hardware.serial_robot import LinkDownError, SerialRobot
 from tests.controller.hardware.conftest import EmulatorProcess, wait_for
 
 

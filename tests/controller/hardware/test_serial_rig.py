@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.clocks import RealClock
-from controller.hardware.serial_rig import HardwareRig
-from controller.rig import DriveLimits
+from csm_console.controller.control.clocks import RealClock
+from csm_console.controller.control.rig import DriveLimits
+from csm_console.controller.hardware.serial_rig import HardwareRig
 
 
 @dataclass

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import serial
 
-from controller.hardware.protocol import (
+from csm_console.controller.hardware.protocol import (
     PROTOCOL_VERSION,
     Enable,
     FaultCode,
@@ -38,14 +38,14 @@ from controller.hardware.protocol import (
     encode,
     frame_payload,
 )
-from controller.hardware.serial_robot import (
+from csm_console.controller.hardware.serial_robot import (
     CommandRejectedError,
     SerialRobot,
     TelemetrySample,
 )
-from controller.sim.firmware import FirmwareConfig, FirmwareEmulator, default_emulator
-from controller.sim.firmware_servers import PtyServer, serve_pty, serve_tcp
-from controller.sim.links import open_pty
+from csm_console.controller.sim.firmware import FirmwareConfig, FirmwareEmulator, default_emulator
+from csm_console.controller.sim.firmware_servers import PtyServer, serve_pty, serve_tcp
+from csm_console.controller.sim.links import open_pty
 from tests.controller.hardware.conftest import wait_for
 
 PERIOD = 1.0 / FirmwareConfig().telemetry_hz
@@ -580,7 +580,7 @@ def test_emulate_firmware_command_line() -> None:
         [
             sys.executable,
             "-c",
-            "import sys; from app.cli import main; "
+            "import sys; from csm_console.tools.cli import main; "
             "sys.exit(main(['emulate-firmware', '--pty', '--seed', '3']))",
         ],
         stdout=subprocess.PIPE,

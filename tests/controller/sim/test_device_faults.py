@@ -11,15 +11,15 @@ import time
 import pytest
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 
-from app.cli import emulate_dynamixel, emulate_firmware
-from controller.hardware.dynamixel_port import UrlPortHandler
-from controller.hardware.dynamixel_table import ADDR, HardwareError
-from controller.sim.device_faults import (
+from csm_console.controller.hardware.dynamixel_port import UrlPortHandler
+from csm_console.controller.hardware.dynamixel_table import ADDR, HardwareError
+from csm_console.controller.sim.device_faults import (
     DYNAMIXEL_FAULTS,
     FIRMWARE_FAULTS,
     ScheduledFault,
     parse_fault,
 )
+from csm_console.tools.cli import emulate_dynamixel, emulate_firmware
 
 
 @pytest.mark.parametrize(
@@ -111,7 +111,7 @@ def test_faults_from_the_command_line_reach_a_client() -> None:
         [
             sys.executable,
             "-m",
-            "app.cli",
+            "csm_console.tools.cli",
             "emulate-dynamixel",
             "--tcp",
             "0",

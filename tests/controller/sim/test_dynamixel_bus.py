@@ -21,9 +21,9 @@ from dynamixel_sdk import (
 from hypothesis import given
 from hypothesis import strategies as st
 
-from controller.hardware.dynamixel_table import ADDR, HardwareError, to_signed
-from controller.sim.dynamixel_bus import BusConfig, DynamixelBus, default_bus
-from controller.sim.dynamixel_packets import (
+from csm_console.controller.hardware.dynamixel_table import ADDR, HardwareError, to_signed
+from csm_console.controller.sim.dynamixel_bus import BusConfig, DynamixelBus, default_bus
+from csm_console.controller.sim.dynamixel_packets import (
     ALERT,
     PacketDecoder,
     StatusError,
@@ -32,7 +32,7 @@ from controller.sim.dynamixel_packets import (
     stuff,
     unstuff,
 )
-from controller.sim.dynamixel_servers import PtyBus, serve_pty
+from csm_console.controller.sim.dynamixel_servers import PtyBus, serve_pty
 
 IDS = (1, 2, 3)
 

@@ -1,5 +1,5 @@
 """The MuJoCo world as a rig: ``[sim] engine = "mujoco"`` (docs/rig-mujoco.toml) builds it
-through controller.sim.world, and the project's pre-plan runs on it unchanged.
+through csm_console.controller.sim.world, and the project's pre-plan runs on it unchanged.
 
 Outside CI the tests are skipped when ``mujoco`` is not installed; under ``CI=true`` a
 missing ``mujoco`` fails them.
@@ -20,12 +20,12 @@ if os.environ.get("CI", "").lower() in ("1", "true"):
 else:
     pytest.importorskip("mujoco", reason="the optional mujoco extra is not installed")
 
-from app.rigfile import load_rig_file
-from controller.experiments import profile_config, run_preplan, with_overrides
-from controller.rig import Closeable, HasDriveLimits, Rig, SimulatedWorld
-from controller.sim.mujoco_world.rig import MujocoRig
-from controller.sim.rig import RigConfig, SimRig
-from controller.sim.world import engine_name, make_world
+from csm_console.app.rigfile import load_rig_file
+from csm_console.controller.control.rig import Closeable, HasDriveLimits, Rig, SimulatedWorld
+from csm_console.controller.sim.mujoco_world.rig import MujocoRig
+from csm_console.controller.sim.rig import RigConfig, SimRig
+from csm_console.controller.sim.world import engine_name, make_world
+from csm_console.controller.study.experiments import profile_config, run_preplan, with_overrides
 
 RIG_FILE = Path(__file__).resolve().parents[3] / "docs" / "rig-mujoco.toml"
 

@@ -1,4 +1,4 @@
-"""The MuJoCo world (controller.sim.mujoco_world): the closed chains against the
+"""The MuJoCo world (csm_console.controller.sim.mujoco_world): the closed chains against the
 project's FK of the true robot, the drives' step response against their parameters, and
 the rendered marker's centroid against its true projection (docs/mujoco.md).
 
@@ -24,11 +24,11 @@ else:
 
 import mujoco
 
-from controller.kinematics import forward_kinematics, inverse_kinematics
-from controller.sim.mujoco_world.params import MujocoParams
-from controller.sim.mujoco_world.rig import MujocoRig, build_model, symmetric_inertia
-from controller.sim.rig import RigConfig, SimRig
-from controller.sim.robot import TrueRobot
+from csm_console.controller.math.kinematics import forward_kinematics, inverse_kinematics
+from csm_console.controller.sim.mujoco_params import MujocoParams
+from csm_console.controller.sim.mujoco_world.rig import MujocoRig, build_model, symmetric_inertia
+from csm_console.controller.sim.rig import RigConfig, SimRig
+from csm_console.controller.sim.robot import TrueRobot
 
 CFG = RigConfig()
 
@@ -200,7 +200,7 @@ def test_rendered_disc_centroid_is_unbiased() -> None:
 
 
 def test_frames_are_8bit_grey_with_both_markers_detectable() -> None:
-    from controller.vision import MarkerDetector
+    from csm_console.controller.vision.detector import MarkerDetector
 
     rig = _rig()
     rig.advance_to(0.06)

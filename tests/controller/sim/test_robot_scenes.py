@@ -5,10 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from controller.kinematics import DeltaGeometry, forward_kinematics
-from controller.preplan import preplan_grid
-from controller.sim.robot import JointDynamics, RobotErrors, SimRobot, TrueRobot
-from controller.sim.scenes import FREEHAND_PATHS, ConveyorScene, FreehandScene, StaticScene
+from csm_console.controller.control.preplan import preplan_grid
+from csm_console.controller.math.kinematics import DeltaGeometry, forward_kinematics
+from csm_console.controller.sim.robot import JointDynamics, RobotErrors, SimRobot, TrueRobot
+from csm_console.controller.sim.scenes import (
+    FREEHAND_PATHS,
+    ConveyorScene,
+    FreehandScene,
+    StaticScene,
+)
 
 GEOM = DeltaGeometry()
 

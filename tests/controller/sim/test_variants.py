@@ -1,4 +1,4 @@
-"""Rigs drawn at random within the robustness ranges (controller.sim.variants)."""
+"""Rigs drawn at random within the robustness ranges (csm_console.controller.sim.variants)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.rigfile import load_rig_file
-from controller.experiments import profile_config, with_overrides
-from controller.sim.variants import ROBUSTNESS_RANGES, draw_variant, variant_toml
+from csm_console.app.rigfile import load_rig_file
+from csm_console.controller.sim.variants import ROBUSTNESS_RANGES, draw_variant, variant_toml
+from csm_console.controller.study.experiments import profile_config, with_overrides
 
 
 def _within(value: float, lo_hi: tuple[float, float], rel: float = 1e-3) -> bool:

@@ -1,0 +1,77 @@
+"""WebSockets: telemetry at the control rate, camera frames (latest only per client)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+from csm_console.app.access import ControlLease
+from csm_console.app.streams import Publisher
+
+router = APIRouter(tags=["streams"])
+# what a send to a client that went away raises, depending on the server
+GONE = (WebSocketDisconnect, ConnectionError, RuntimeError)
+
+
+async def _lease_heartbeats(ws: WebSocket, lease: ControlLease) -> None:
+    """Read ``{"lease": token}`` messages from the client and renew that lease.
+
+    A page in a background tab gets its timers throttled (down to one a minute in
+    Chrome), but it still receives telemetry; it answers over this socket, so an
+    operator who merely switched tabs keeps control, and one whose connection drops
+    loses it after ``lease_timeout_s``.
+    """
+    while True:
+        try:
+            message = json.loads(await ws.receive_text())
+        except (ValueError, KeyError):  # not JSON, or a binary message
+            continue
+        if isinstance(message, dict) and isinstance(message.get("lease"), str):
+            lease.heartbeat(message["lease"][:128])
+
+
+async def _send_telemetry(ws: WebSocket, publisher: Publisher) -> None:
+    seq = 0
+    while True:
+        seq, (captured_at, text) = await publisher.telemetry.next(seq)
+        await ws.send_text(text)
+        publisher.stats.record("telemetry", captured_at)
+
+
+@router.websocket("/ws/telemetry")
+async def telemetry(ws: WebSocket) -> None:
+    publisher: Publisher = ws.app.state.publisher
+    await ws.accept()
+    tasks = [
+        asyncio.create_task(_send_telemetry(ws, publisher)),
+        asyncio.create_task(_lease_heartbeats(ws, ws.app.state.lease)),
+    ]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError, *GONE):
+                await task
+
+
+@router.websocket("/ws/camera/{camera}")
+async def camera(ws: WebSocket, camera: int) -> None:
+    publisher: Publisher = ws.app.state.publisher
+    if not 0 <= camera < len(publisher.cameras):
+        await ws.close(code=1008, reason=f"no camera {camera}")
+        return
+    await ws.accept()
+    slot = publisher.cameras[camera]
+    seq = 0
+    try:
+        while True:
+            seq, (captured_at, payload) = await slot.next(seq)
+            await ws.send_bytes(payload)
+            publisher.stats.record(f"camera{camera}", captured_at)
+    except GONE:
+        pass

@@ -1,0 +1,6 @@
+"""The marker detector: finding the rings in a camera image (``detector``), the ring's
+geometry (``markers``) and the sub-pixel ellipse fit (``ring_fit``).
+
+Rule: vision imports nothing of the project outside this package; it never sees a
+simulator or a driver (import-linter contract).
+"""
