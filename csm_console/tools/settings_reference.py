@@ -1,6 +1,6 @@
 """The settings reference, docs/settings.md, generated from
 :class:`csm_console.app.settings.Settings` so that it cannot drift from the model
-(tests/app/test_settings_reference.py compares the file with :func:`reference`).
+(tests/tools/test_settings_reference.py compares the file with :func:`reference`).
 
 Regenerate it with ``csm-console settings-reference > docs/settings.md``.
 """

@@ -49,7 +49,7 @@ NOT_WITH_LEASE = {
     ("POST", "/api/session/heartbeat"),
     ("DELETE", "/api/session/lease"),
 }
-# never-ending responses (TestClient would wait for their end): tests/app/test_mjpeg.py
+# never-ending responses (TestClient would wait for their end): tests/app/routes/test_mjpeg.py
 STREAMS = {("GET", "/api/cameras/{camera}/mjpeg")}
 GARBAGE_BODIES = [b"garbage", b"[]", b"{}", b'{"x": NaN}', b"\xff\xfe", b"null"]
 

@@ -17,7 +17,7 @@ import uvicorn
 from csm_console.app.main import create_app
 from csm_console.tools.replay import create_replay_app
 from tests.app.conftest import RIG_ID, console_settings, operator_client, save_preplan
-from tests.app.test_recording import record_trial
+from tests.app.routes.test_recording import record_trial
 from tests.e2e.test_browser import CHROMIUM, CHROMIUM_ARGS, _free_port, _wait, server  # noqa: F401
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
@@ -33,7 +33,7 @@ def replay_url(tmp_path: Path, sim_rig_and_preplan) -> Iterator[str]:
         path = tmp_path / "trial.mcap"
         path.write_bytes(record_trial(c, duration_s=3.0))
     # no viser, as in tests/e2e/test_browser.py: headless Chromium renders its WebGL in
-    # software, which starves a shared 2-core machine (tests/app/test_replay.py draws it)
+    # software, which starves a shared 2-core machine (tests/tools/test_replay.py draws it)
     settings = console_settings(tmp_path / "replay", port=_free_port())
     srv = uvicorn.Server(
         uvicorn.Config(

@@ -17,7 +17,7 @@ from fastapi.testclient import TestClient
 from csm_console.app import rigs
 from csm_console.tools.replay import create_replay_app
 from tests.app.conftest import console_settings, wait_for
-from tests.app.test_recording import record_trial
+from tests.app.routes.test_recording import record_trial
 
 
 @pytest.fixture

@@ -12,7 +12,7 @@ floating-point results may differ in the last bits for reasons outside this code
 figures the file also keeps, to 1e-9 relative.
 
 Regenerate, only for a change that is meant to change behaviour, with
-``CSM_WRITE_REFERENCE=1 pytest tests/controller/test_reference_trials.py``.
+``CSM_WRITE_REFERENCE=1 pytest tests/controller/study/test_reference_trials.py``.
 """
 
 from __future__ import annotations

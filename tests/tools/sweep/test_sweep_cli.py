@@ -109,7 +109,7 @@ def test_dry_run_prints_counts_and_estimate_only(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(
-    "path", sorted((Path(__file__).parents[2] / "docs" / "sweeps").glob("*.toml")), ids=str
+    "path", sorted((Path(__file__).parents[3] / "docs" / "sweeps").glob("*.toml")), ids=str
 )
 def test_example_specs_are_valid(path):
     _, plan = load_sweep_spec(path)

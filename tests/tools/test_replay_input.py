@@ -10,7 +10,7 @@ import httpx
 
 from csm_console.tools.replay import create_replay_app
 from tests.app.conftest import console_settings, free_port, serve_live
-from tests.app.test_replay import recording  # noqa: F401 (a fixture)
+from tests.tools.test_replay import recording  # noqa: F401 (a fixture)
 
 BAD = (
     '{"speed": Infinity}',

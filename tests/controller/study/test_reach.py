@@ -51,7 +51,7 @@ def test_reach_command_prints_the_slow_servo_bound(capsys):
 
     from csm_console.tools.cli import main
 
-    rig = Path(__file__).parents[2] / "docs" / "rig-variants" / "slow-servo.toml"
+    rig = Path(__file__).parents[3] / "docs" / "rig-variants" / "slow-servo.toml"
     assert main(["reach", "--rig", str(rig), "--speeds", "70,120"]) == 0
     lines = capsys.readouterr().out.splitlines()
     bounds = {float(ln.split()[0]): float(ln.split()[2]) for ln in lines if "mm/s " in ln}

@@ -7,7 +7,7 @@ import pytest
 from csm_console.controller.math.kinematics import DeltaGeometry
 from csm_console.controller.study.experiments import profile_config, protocol_trials, with_overrides
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+README = Path(__file__).resolve().parents[3] / "README.md"
 
 
 def test_full_protocol_has_the_papers_trial_counts():
