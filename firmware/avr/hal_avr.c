@@ -29,10 +29,14 @@ typedef struct {
     uint8_t is_up;       /* direction on the pin */
 } axis_t;
 
-static volatile axis_t axes[3];
+/* Not volatile: the interrupt owns it, and the main loop touches it only inside
+ * ATOMIC_BLOCK (whose memory barrier makes the compiler reload and store). Volatile would
+ * make the interrupt re-read every 32-bit field at each use. */
+static axis_t axes[3];
 
-/* One tick of one axis; true if it steps now. Direction changes take a tick of their own. */
-static inline uint8_t axis_tick(volatile axis_t *a)
+/* One tick of one axis: 1 if it steps now, 2 if its direction pin must flip (a tick of
+ * its own, without a step), 0 otherwise. */
+static inline uint8_t axis_tick(axis_t *a)
 {
     if (a->want_up != a->is_up) {
         a->is_up = a->want_up;
@@ -91,7 +95,7 @@ static void steps_init(void)
 {
     DDRF |= STEP0_BIT | DIR0_BIT | STEP1_BIT | DIR1_BIT;
     DDRL |= STEP2_BIT | DIR2_BIT;
-    DDRB |= ISR_PROBE_BIT;
+    DDRB |= ISR_PROBE_BIT | LOOP_PROBE_BIT;
     for (uint8_t j = 0; j < 3; j++)
         axes[j].want_up = axes[j].is_up = 0;
     OCR1A = (uint16_t)(F_CPU / STEP_TICK_HZ - 1); /* 799: 20 kHz */
@@ -137,26 +141,36 @@ static void io_init(void)
     PORTE |= END0_BIT | HOME_BIT; /* inputs with pull-ups */
     PORTJ |= END1_BIT;
     PORTD |= END2_BIT;
+    /* D2, D3 and D19 are also INT4, INT5 and INT2. Those interrupts stay masked (EIMSK 0:
+     * the pins are polled), but their sense is set to "any edge" instead of the reset
+     * default "low level": simavr polls a low-level external interrupt pin every few
+     * cycles while it is low, which slowed the simulation 6× with an endstop triggered
+     * or the HOME button held. No effect on the chip. */
+    EICRA = _BV(ISC20);
+    EICRB = _BV(ISC40) | _BV(ISC50);
 }
 
 /* --- microsecond clock ----------------------------------------------------------------------
- * Timer3 counts at F_CPU/8 = 2 MHz; its overflows (every 32.768 ms) extend it. µs =
- * (overflows · 65536 + count) / 2, kept modulo 2^32 as the protocol's u32. */
-static volatile uint32_t timer3_overflows;
+ * Timer3 counts at F_CPU/8 = 2 MHz (0.5 µs); each overflow (every 32.768 ms) adds 32768 µs
+ * to a base kept modulo 2^32 as the protocol's u32. µs = base + count / 2: no 32-bit
+ * variable shift (a loop on the AVR) in a function the main loop calls every pass. */
+#define US_PER_TIMER3_OVERFLOW 32768ul
 
-ISR(TIMER3_OVF_vect) { timer3_overflows++; }
+static volatile uint32_t us_base;
+
+ISR(TIMER3_OVF_vect) { us_base += US_PER_TIMER3_OVERFLOW; }
 
 uint32_t hal_micros(void)
 {
-    uint32_t ovf;
+    uint32_t base;
     uint16_t count;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         count = TCNT3;
-        ovf = timer3_overflows;
+        base = us_base;
         if ((TIFR3 & _BV(TOV3)) && count < 0x8000u)
-            ovf++; /* overflowed after the interrupts were blocked, not yet counted */
+            base += US_PER_TIMER3_OVERFLOW; /* overflowed while blocked, not yet counted */
     }
-    return (ovf << 15) | (count >> 1);
+    return base + (count >> 1);
 }
 
 static void clock_init(void)
@@ -167,10 +181,10 @@ static void clock_init(void)
 }
 
 /* --- USART0 ------------------------------------------------------------------------------------ */
-#define RX_SIZE 128u /* powers of two: indices wrap by masking */
+#define RX_SIZE 256u /* 2.5 ms of bytes at 1 Mbaud: longer than the loop's worst pass */
 #define TX_SIZE 256u
 
-static volatile uint8_t rx_buf[RX_SIZE];
+static volatile uint8_t rx_buf[RX_SIZE]; /* 256 for both: the uint8_t indices wrap by themselves */
 static volatile uint8_t rx_head, rx_tail; /* head: written by the ISR */
 static volatile uint8_t tx_buf[TX_SIZE];
 static volatile uint8_t tx_head, tx_tail; /* tail: advanced by the ISR */
@@ -179,7 +193,7 @@ static volatile uint16_t rx_overruns;
 ISR(USART0_RX_vect)
 {
     uint8_t byte = UDR0;
-    uint8_t next = (uint8_t)((rx_head + 1) & (RX_SIZE - 1));
+    uint8_t next = (uint8_t)(rx_head + 1);
     if (next == rx_tail) {
         rx_overruns++; /* the frame it belongs to fails its CRC and is counted there */
         return;
@@ -203,7 +217,7 @@ bool hal_uart_read(uint8_t *byte)
     if (rx_tail == rx_head)
         return false;
     *byte = rx_buf[rx_tail];
-    rx_tail = (uint8_t)((rx_tail + 1) & (RX_SIZE - 1));
+    rx_tail = (uint8_t)(rx_tail + 1);
     return true;
 }
 

@@ -11,4 +11,16 @@ void hal_avr_init(void);
 /* Next received byte, if any (main loop only). */
 bool hal_uart_read(uint8_t *byte);
 
+#include "pins.h"
+
+/* Drives the main-loop probe pin (D12): high while the loop works, for timing it.
+ * sbi/cbi: atomic against the step interrupt's own PORTB writes. */
+static inline void hal_avr_loop_probe(bool busy)
+{
+    if (busy)
+        PORTB |= LOOP_PROBE_BIT;
+    else
+        PORTB &= (uint8_t)~LOOP_PROBE_BIT;
+}
+
 #endif

@@ -33,9 +33,11 @@ int main(void)
     set_sleep_mode(SLEEP_MODE_IDLE);
     for (;;) {
         uint8_t byte;
+        hal_avr_loop_probe(true);
         while (hal_uart_read(&byte))
             fw_rx_byte(&fw, byte);
         fw_poll(&fw);
+        hal_avr_loop_probe(false);
         wdt_reset();
         cli();
         sleep_enable();

@@ -29,5 +29,7 @@
 
 /* high while the step interrupt runs: its duration on a scope (or in the simavr harness) */
 #define ISR_PROBE_BIT _BV(PB7) /* D13, the on-board LED */
+/* high while the main loop works (received bytes, the tick, the telemetry) */
+#define LOOP_PROBE_BIT _BV(PB6) /* D12 */
 
 #endif

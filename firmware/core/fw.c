@@ -43,7 +43,7 @@ void fw_angles(const fw_t *fw, float angle_rad[3])
     int32_t steps[3];
     hal_read_steps(steps);
     for (uint8_t j = 0; j < 3; j++)
-        angle_rad[j] = (float)steps[j] / FW_STEPS_PER_RAD + fw->zero_rad[j];
+        angle_rad[j] = (float)steps[j] * FW_RAD_PER_STEP + fw->zero_rad[j];
 }
 
 uint16_t fw_flags(const fw_t *fw)
@@ -292,11 +292,12 @@ void fw_rx_byte(fw_t *fw, uint8_t byte)
 static bool limit_ahead(const fw_t *fw, const float angle[3])
 {
     const float tick_s = (float)FW_TICK_US * 1e-6f;
+    const float half_per_accel = 0.5f / FW_MAX_ACCEL_RAD_S2; /* s²/rad, folded at compile time */
     for (uint8_t j = 0; j < 3; j++) {
         float v = fw->vel_rad_s[j];
         if (absf(v) <= FW_STANDSTILL_RAD_S)
             continue;
-        float reach = angle[j] + v * tick_s + v * absf(v) / (2.0f * FW_MAX_ACCEL_RAD_S2);
+        float reach = angle[j] + v * (tick_s + absf(v) * half_per_accel);
         if ((v > 0 && reach >= FW_HARD_LIMIT_HI_RAD - FW_LIMIT_MARGIN_RAD) ||
             (v < 0 && reach <= FW_HARD_LIMIT_LO_RAD + FW_LIMIT_MARGIN_RAD))
             return true;
@@ -361,17 +362,24 @@ static void run_homing(fw_t *fw, const float angle[3])
     }
 }
 
-/* Moves every joint's velocity towards its target by at most FW_MAX_ACCEL_RAD_S2 · dt. */
+/* Moves every joint's velocity towards its target by at most FW_MAX_ACCEL_RAD_S2 · dt;
+ * the step generator is told only when a velocity changed (float work is dear here). */
 static void ramp(fw_t *fw, float dt_s)
 {
     const float dv = FW_MAX_ACCEL_RAD_S2 * dt_s;
-    float rates[3];
+    bool changed = false;
     for (uint8_t j = 0; j < 3; j++) {
         float v = fw->vel_rad_s[j];
-        v += clampf(fw->target_rad_s[j] - v, -dv, dv);
-        fw->vel_rad_s[j] = v;
-        rates[j] = v * FW_STEPS_PER_RAD;
+        if (v == fw->target_rad_s[j])
+            continue;
+        fw->vel_rad_s[j] = v + clampf(fw->target_rad_s[j] - v, -dv, dv);
+        changed = true;
     }
+    if (!changed)
+        return;
+    float rates[3];
+    for (uint8_t j = 0; j < 3; j++)
+        rates[j] = fw->vel_rad_s[j] * FW_STEPS_PER_RAD;
     hal_set_step_rates(rates);
 }
 

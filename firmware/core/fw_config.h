@@ -32,6 +32,8 @@
 #define FW_MICROSTEPS 16.0f
 #define FW_GEAR_RATIO 5.0f
 #define FW_STEPS_PER_RAD (FW_MOTOR_STEPS_PER_REV * FW_MICROSTEPS * FW_GEAR_RATIO / 6.2831853f)
+#define FW_RAD_PER_STEP (1.0f / FW_STEPS_PER_RAD) /* multiply: a float division costs ~500
+                                                     cycles on the AVR, a product ~150 */
 
 /* Angle the joints are assumed to stand at when the firmware starts, before homing. */
 #define FW_POWER_ON_ANGLE_RAD 0.0f

@@ -37,8 +37,11 @@ void put_u16(uint8_t *p, uint16_t v)
 
 void put_u32(uint8_t *p, uint32_t v)
 {
-    for (uint8_t i = 0; i < 4; i++)
-        p[i] = (uint8_t)(v >> (8 * i));
+    /* constant shifts: the AVR has no barrel shifter, a variable shift is a loop */
+    p[0] = (uint8_t)v;
+    p[1] = (uint8_t)(v >> 8);
+    p[2] = (uint8_t)(v >> 16);
+    p[3] = (uint8_t)(v >> 24);
 }
 
 void put_f32(uint8_t *p, float v)

@@ -50,7 +50,8 @@ static const joint_wiring_t wiring[3] = {
 #define HOME_PORT 'E'
 #define HOME_PIN 5
 #define PROBE_PORT 'B'
-#define PROBE_PIN 7
+#define PROBE_PIN 7      /* high during the step interrupt */
+#define LOOP_PROBE_PIN 6 /* high while the main loop works */
 
 typedef struct {
     long steps;
@@ -67,9 +68,17 @@ static joint_t joints[3];
 static avr_irq_t *home_irq;
 static volatile sig_atomic_t stop_requested;
 
-static uint64_t probe_rise_cycle;
-static uint64_t isr_worst_cycles;
-static uint64_t isr_count;
+#define PROBE_BUCKET_CYCLES 16u /* 1 µs */
+#define PROBE_BUCKETS 4096u      /* up to 4.096 ms; longer ones land in the last */
+
+typedef struct {
+    uint64_t rise_cycle; /* 0: not high */
+    uint64_t worst_cycles;
+    uint64_t count;
+    uint64_t histogram[PROBE_BUCKETS]; /* high times, 1 µs buckets */
+} probe_t;
+
+static probe_t isr_probe, loop_probe;
 
 static double joint_angle(const joint_t *j) { return j->steps / (double)FW_STEPS_PER_RAD + j->offset_rad; }
 
@@ -106,16 +115,20 @@ static void on_enable(struct avr_irq_t *irq, uint32_t value, void *param)
     ((joint_t *)param)->enabled = value == 0; /* active low */
 }
 
+/* A probe pin's high time, in cycles: from the instruction that sets it to the one that
+ * clears it (the interrupt's prologue and epilogue, ~40 cycles, are outside). */
 static void on_probe(struct avr_irq_t *irq, uint32_t value, void *param)
 {
-    (void)param;
+    probe_t *p = param;
     if (value && !irq->value) {
-        probe_rise_cycle = avr->cycle;
-    } else if (!value && irq->value && probe_rise_cycle) {
-        uint64_t d = avr->cycle - probe_rise_cycle;
-        if (d > isr_worst_cycles)
-            isr_worst_cycles = d;
-        isr_count++;
+        p->rise_cycle = avr->cycle;
+    } else if (!value && irq->value && p->rise_cycle) {
+        uint64_t d = avr->cycle - p->rise_cycle;
+        if (d > p->worst_cycles)
+            p->worst_cycles = d;
+        uint64_t b = d / PROBE_BUCKET_CYCLES;
+        p->histogram[b < PROBE_BUCKETS ? b : PROBE_BUCKETS - 1]++;
+        p->count++;
     }
 }
 
@@ -136,7 +149,8 @@ static void wire_joints(const double offset_rad[3])
     }
     home_irq = pin_irq(HOME_PORT, HOME_PIN);
     avr_raise_irq(home_irq, 1); /* released */
-    avr_irq_register_notify(pin_irq(PROBE_PORT, PROBE_PIN), on_probe, NULL);
+    avr_irq_register_notify(pin_irq(PROBE_PORT, PROBE_PIN), on_probe, &isr_probe);
+    avr_irq_register_notify(pin_irq(PROBE_PORT, LOOP_PROBE_PIN), on_probe, &loop_probe);
 }
 
 static double wall_s(void)
@@ -210,13 +224,33 @@ static int run_paced(run_opts_t *o, double t0_wall)
     return 0;
 }
 
+/* The high time below which a fraction q of a probe's pulses lie, µs (bucket's upper edge). */
+static double probe_quantile_us(const probe_t *p, double q)
+{
+    uint64_t want = (uint64_t)(q * p->count), seen = 0;
+    for (unsigned b = 0; b < PROBE_BUCKETS; b++) {
+        seen += p->histogram[b];
+        if (seen > want)
+            return (b + 1) * PROBE_BUCKET_CYCLES / 16.0;
+    }
+    return p->worst_cycles / 16.0;
+}
+
+static void report_probe(const char *name, const probe_t *p)
+{
+    fprintf(stderr, "harness: %s: %llu pulses; high time median %.0f us, 99%% %.0f us, "
+                    "99.9%% %.0f us, worst %.2f us (%llu cycles)\n",
+            name, (unsigned long long)p->count, probe_quantile_us(p, 0.5), probe_quantile_us(p, 0.99),
+            probe_quantile_us(p, 0.999), p->worst_cycles / 16.0, (unsigned long long)p->worst_cycles);
+}
+
 static void report(const run_opts_t *o, double wall)
 {
     double busy = wall - o->slept_s;
     fprintf(stderr, "harness: simulated %.3f s in %.3f s wall (%.3f s busy): could run at %.1fx real time\n",
             sim_s(), wall, busy, busy > 0 ? sim_s() / busy : 0.0);
-    fprintf(stderr, "harness: step interrupt: %llu runs, worst %llu cycles = %.2f us\n",
-            (unsigned long long)isr_count, (unsigned long long)isr_worst_cycles, isr_worst_cycles / 16.0);
+    report_probe("step interrupt (PB7)", &isr_probe);
+    report_probe("main loop pass, interrupts included (PB6)", &loop_probe);
     for (int i = 0; i < 3; i++)
         fprintf(stderr, "harness: joint %d: angle %.6f rad, %ld steps, %ld while disabled\n", i,
                 joint_angle(&joints[i]), joints[i].steps, joints[i].steps_while_off);

@@ -1,0 +1,572 @@
+"""The C firmware (firmware/, ATmega2560) in the simavr harness, driven by the project's
+real host driver (SerialRobot) over the harness's pty: the protocol checks the Python
+emulator's tests make (tests/controller/hardware/test_serial_robot.py) — handshake and
+telemetry rate, nothing moves before ENABLE, a velocity command in the telemetry, the
+watchdog's stop, STOP's latch and re-enable, heartbeats, non-finite and stale commands,
+the joint limit — plus what only the firmware has: the step output decoded by the
+harness agrees with the telemetry's step count, and homing finds the true angle.
+
+Built with ``make -C firmware all harness``. Without avr-gcc or simavr the module is
+skipped, except under CI=true, where it fails (.ci/run installs them).
+
+Differences from the emulator that these tests allow for, each explained where it
+appears: the firmware ramps at 30 rad/s² (the emulator's robot lags with τ = 40 ms on
+top), so its stops are shorter; and opening the pty can cut one telemetry frame in half
+(the harness's UART writes whether or not the host is listening, as a real board does).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import shutil
+import signal
+import struct
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+try:  # the packages are moving to csm_console/…; either layout works
+    from csm_console.controller.hardware.protocol import (
+        PROTOCOL_VERSION,
+        Enable,
+        FaultCode,
+        FrameDecoder,
+        Hello,
+        HelloAck,
+        Message,
+        MsgType,
+        Nack,
+        NackReason,
+        StatusFlags,
+        Telemetry,
+        VelocityCommand,
+        encode,
+        frame_payload,
+    )
+    from csm_console.controller.hardware.serial_robot import (
+        CommandRejectedError,
+        SerialRobot,
+        TelemetrySample,
+    )
+except ImportError:  # pragma: no cover - the layout before the move
+    from controller.hardware.protocol import (  # type: ignore[no-redef]
+        PROTOCOL_VERSION,
+        Enable,
+        FaultCode,
+        FrameDecoder,
+        Hello,
+        HelloAck,
+        Message,
+        MsgType,
+        Nack,
+        NackReason,
+        StatusFlags,
+        Telemetry,
+        VelocityCommand,
+        encode,
+        frame_payload,
+    )
+    from controller.hardware.serial_robot import (  # type: ignore[no-redef]
+        CommandRejectedError,
+        SerialRobot,
+        TelemetrySample,
+    )
+
+import serial
+
+FIRMWARE = Path(__file__).resolve().parents[2] / "firmware"
+ELF = FIRMWARE / "build" / "csm-firmware.elf"
+HARNESS = FIRMWARE / "build" / "simavr-harness"
+
+PERIOD = 0.004  # telemetry period, s (250 Hz)
+SLACK = 0.025  # scheduling jitter allowed on a loaded 2-core machine, s
+MAX_ACCEL = 30.0  # the firmware's ramp, rad/s² (firmware/core/fw_config.h)
+STEPS_PER_RAD = 200 * 16 * 5 / (2 * math.pi)  # fw_config.h: one step is 0.39 mrad
+SOFT_HI = 1.75 - 0.10  # upper soft limit, rad
+ENDSTOP = 1.70  # endstop angle, rad
+BACKOFF = 1.55  # where homing leaves the joints, rad
+FIRMWARE_VERSION = "csm-avr 0.1.0"
+
+
+def _missing_tools() -> list[str]:
+    missing = [tool for tool in ("make", "cc", "avr-gcc", "avr-objcopy") if not shutil.which(tool)]
+    if not Path("/usr/include/simavr/sim_avr.h").exists():
+        missing.append("libsimavr-dev (/usr/include/simavr)")
+    return missing
+
+
+@pytest.fixture(scope="module", autouse=True)
+def built() -> None:
+    """``make -C firmware all harness`` once per module."""
+    missing = _missing_tools()
+    if missing:
+        reason = f"the AVR toolchain or simavr is missing: {', '.join(missing)}"
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"{reason} (CI must install gcc-avr avr-libc simavr libsimavr-dev)")
+        pytest.skip(f"{reason} (apt-get install gcc-avr avr-libc simavr libsimavr-dev libelf-dev)")
+    subprocess.run(
+        ["make", "-C", str(FIRMWARE), "all", "harness"],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+
+
+@dataclass
+class HarnessReport:
+    """What the harness printed on stderr when it stopped."""
+
+    text: str
+
+    def angles(self) -> list[float]:
+        """Each joint's angle decoded from the step/dir pins, rad."""
+        out = []
+        for line in self.text.splitlines():
+            if line.startswith("harness: joint "):
+                out.append(float(line.split("angle ")[1].split(" rad")[0]))
+        return out
+
+    def steps_while_disabled(self) -> list[int]:
+        return [
+            int(line.split(", ")[-1].split(" while")[0])
+            for line in self.text.splitlines()
+            if line.startswith("harness: joint ")
+        ]
+
+
+class Harness:
+    """``simavr-harness ELF --link PATH [args]`` as a child process."""
+
+    def __init__(self, link: Path, *args: str) -> None:
+        self.link = link
+        self.proc = subprocess.Popen(
+            [str(HARNESS), str(ELF), "--link", str(link), *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert self.proc.stdout is not None
+        self.pty = ""
+        for line in self.proc.stdout:  # simavr's own lines first, then ours
+            if line.startswith("pty: "):
+                self.pty = line[5:].strip()
+            if line.startswith("link: "):
+                break
+        if not self.pty:
+            raise AssertionError(f"the harness printed no pty: {self.stop().text}")
+
+    def stop(self, sig: int = signal.SIGTERM) -> HarnessReport:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        _, err = self.proc.communicate(timeout=10)
+        return HarnessReport(err)
+
+
+@pytest.fixture
+def harness(tmp_path: Path) -> Iterator[Harness]:
+    h = Harness(tmp_path / "firmware")
+    yield h
+    h.stop()
+
+
+@pytest.fixture
+def robot(harness: Harness) -> Iterator[SerialRobot]:
+    r = SerialRobot(str(harness.link))
+    r.connect()
+    yield r
+    r.close()
+
+
+def wait_for(pred: Callable[[], bool], timeout: float, step: float = 0.002) -> float | None:
+    """Poll ``pred`` until true: the seconds it took, or None on timeout."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if pred():
+            return time.monotonic() - t0
+        time.sleep(step)
+    return None
+
+
+def drive(robot: SerialRobot, q_dot: tuple[float, float, float], duration: float) -> float:
+    """Send ``q_dot`` at 100 Hz for ``duration`` s; returns the time of the last send."""
+    t_end = time.monotonic() + duration
+    t_last = time.monotonic()
+    while time.monotonic() < t_end:
+        robot.command(q_dot)
+        t_last = time.monotonic()
+        time.sleep(0.01)
+    return t_last
+
+
+def collect(robot: SerialRobot, duration: float) -> list[TelemetrySample]:
+    """Every telemetry sample received during ``duration`` s."""
+    out: list[TelemetrySample] = []
+    t_end = time.monotonic() + duration
+    last = robot.latest_telemetry()
+    seq = last.seq if last is not None else 0
+    while time.monotonic() < t_end:
+        s = robot.wait_telemetry(seq, timeout=0.05)
+        if s is not None:
+            out.append(s)
+            seq = s.seq
+    return out
+
+
+def latest(robot: SerialRobot) -> TelemetrySample:
+    s = robot.wait_telemetry(timeout=0.1)
+    assert s is not None, robot.status()
+    return s
+
+
+def standing(robot: SerialRobot) -> bool:
+    s = robot.latest_telemetry()
+    return s is not None and not s.flags & StatusFlags.MOVING
+
+
+# --- handshake ---------------------------------------------------------------------------
+
+
+def test_handshake_and_telemetry_rate(harness: Harness) -> None:
+    r = SerialRobot(str(harness.link))
+    try:
+        t0 = time.monotonic()
+        ack = r.connect()
+        print(f"\nhandshake with the firmware in simavr: {(time.monotonic() - t0) * 1e3:.1f} ms")
+        assert ack.protocol_version == PROTOCOL_VERSION
+        assert ack.joint_count == 3 and ack.telemetry_hz == 250 and ack.watchdog_ms == 100
+        assert ack.firmware_version == FIRMWARE_VERSION
+        st = r.status()
+        assert st["connected"] and not st["enabled"]
+        n0 = r.status()["telemetry_received"]
+        samples = collect(r, 1.0)  # the newest at each wake-up: not every one
+        received = r.status()["telemetry_received"] - n0
+        # on the wall clock as loose as the emulator's test (a loaded machine slows the
+        # simulation); on the device's clock exactly 250 Hz: one frame per 4 ms slot
+        assert 1.0 / PERIOD * 0.5 < received < 1.0 / PERIOD * 1.3
+        first, last = samples[0].telemetry, samples[-1].telemetry
+        frames = (last.seq - first.seq) & 0xFFFF  # nothing but telemetry was sent
+        span_us = last.device_time_us - first.device_time_us
+        assert frames * PERIOD * 1e6 == pytest.approx(span_us, abs=100)
+        assert all(not s.enabled and s.telemetry.fault_code == 0 for s in samples)
+        # device period between frames the firmware sent one after the other (the reader
+        # may hand over only the newest of two frames that arrived together)
+        pairs = [
+            (a, b)
+            for a, b in itertools.pairwise(samples)
+            if b.telemetry.seq == (a.telemetry.seq + 1) & 0xFFFF
+        ]
+        dt = np.array(
+            [(b.telemetry.device_time_us - a.telemetry.device_time_us) * 1e-6 for a, b in pairs]
+        )
+        assert len(dt) > 100
+        q = np.percentile(dt, [0, 1, 50, 99, 100]) * 1e3
+        print(
+            f"telemetry: {len(samples)} in 1 s; device period, ms: min {q[0]:.3f}, "
+            f"1% {q[1]:.3f}, median {q[2]:.3f}, 99% {q[3]:.3f}, max {q[4]:.3f}"
+        )
+        assert abs(float(np.median(dt)) - PERIOD) < 1e-4
+        assert PERIOD - 0.0015 < float(dt.min()) and float(dt.max()) < PERIOD + 0.0015
+        assert r.status()["dropped_frames"] == 0
+    finally:
+        r.close()
+
+
+def test_command_validation_never_sends(robot: SerialRobot) -> None:
+    for bad in ([math.nan, 0, 0], [0, math.inf, 0], [0, 0], [[0, 0, 0]]):
+        with pytest.raises(ValueError):
+            robot.command(bad)
+    assert robot.status()["commands_sent"] == 0
+
+
+# --- motion ------------------------------------------------------------------------------
+
+
+def test_nothing_moves_before_enable(robot: SerialRobot) -> None:
+    first = latest(robot)
+    drive(robot, (1.0, -1.0, 0.5), 0.15)
+    last = latest(robot)
+    assert not last.enabled
+    assert np.array_equal(last.encoders, first.encoders)
+    assert np.all(last.velocities == 0.0)
+    sent = robot.status()["commands_sent"]
+    assert sent >= 5
+    assert wait_for(lambda: robot.status()["commands_rejected"] == sent, 0.5) is not None
+    assert robot.last_nack is not None and robot.last_nack.reason == NackReason.NOT_ENABLED
+    assert wait_for(lambda: robot.status()["firmware_rejected_commands"] == sent, 0.5) is not None
+
+
+def test_command_shows_up_in_telemetry_and_in_the_step_output(
+    harness: Harness, robot: SerialRobot
+) -> None:
+    robot.enable()
+    assert wait_for(lambda: robot.enabled, 0.1) is not None
+    e0 = latest(robot).encoders
+    drive(robot, (0.5, -0.5, 0.0), 0.25)
+    s = latest(robot)
+    assert s.enabled
+    moved = s.encoders - e0
+    assert moved[0] > 0.05 and moved[1] < -0.05 and abs(moved[2]) < 1e-3
+    np.testing.assert_allclose(s.velocities, [0.5, -0.5, 0.0], atol=0.05)
+    assert s.flags & StatusFlags.MOVING
+    assert s.telemetry.last_command_seq != 0
+    st = robot.status()
+    assert st["commands_sent"] >= 5 and st["commands_rejected"] == 0
+    # opening the pty may cut the frame in flight (the emulator waits for its client;
+    # a board's UART, and the harness's, do not): at most that one
+    assert st["crc_errors"] + st["framing_errors"] <= 1 and st["dropped_frames"] == 0
+    # the command expires after 100 ms; then the step count and the pins agree
+    assert wait_for(lambda: standing(robot), 0.5) is not None
+    final = latest(robot).encoders
+    robot.close()
+    report = harness.stop()
+    print(f"\nsteps: telemetry {final.tolist()} rad, decoded from the pins {report.angles()} rad")
+    np.testing.assert_allclose(report.angles(), final, atol=0.5 / STEPS_PER_RAD)
+    assert report.steps_while_disabled() == [0, 0, 0]
+
+
+def test_watchdog_stops_within_its_timeout_and_the_deceleration_time(robot: SerialRobot) -> None:
+    v0 = 2.0
+    robot.enable()
+    samples: list[TelemetrySample] = []
+    recorder = threading.Thread(target=lambda: samples.extend(collect(robot, 0.9)))
+    recorder.start()  # from before the last command: its echo must be seen
+    t_last = drive(robot, (v0, v0, v0), 0.3)
+    recorder.join()
+    trip = next(s for s in samples if s.flags & StatusFlags.WATCHDOG_TRIPPED)
+    t_trip_host = trip.host_time_s - t_last
+    # firmware side, from the first telemetry seen that echoes the last command (applied at
+    # most a period before it): the trip came after the last sample seen without it and
+    # at or before the first seen with it (the reader may skip frames under load)
+    last_seq = max(s.telemetry.last_command_seq for s in samples)
+    echoed = next(s for s in samples if s.telemetry.last_command_seq == last_seq)
+    before = [s for s in samples if s.telemetry.device_time_us < trip.telemetry.device_time_us]
+    t_trip_fw = (trip.telemetry.device_time_us - echoed.telemetry.device_time_us) * 1e-6
+    t_untripped_fw = (before[-1].telemetry.device_time_us - echoed.telemetry.device_time_us) * 1e-6
+    v_trip = float(np.max(np.abs(before[-1].velocities))) if before else v0
+    eps = 0.01
+    after = [s for s in samples if s.telemetry.device_time_us >= trip.telemetry.device_time_us]
+    stopped = next(s for s in after if np.max(np.abs(s.velocities)) < eps)
+    t_stop = (stopped.telemetry.device_time_us - trip.telemetry.device_time_us) * 1e-6
+    # the velocities are the last control tick's, the time stamp is when the frame was
+    # built: up to one tick (1 ms) apart, so a 4 ms slice may hold 5 ticks of ramp
+    dv = np.diff([s.velocities for s in after], axis=0)
+    dt = np.diff([s.telemetry.device_time_us for s in after]) * 1e-6
+    decel = float(np.max(np.abs(dv) / (dt[:, None] + 0.001)))
+    mean_decel = v_trip / t_stop
+    print(
+        f"\nwatchdog: trip between {t_untripped_fw * 1e3:.1f} and {t_trip_fw * 1e3:.1f} ms after "
+        f"the echo of the last command (firmware clock), flag seen by the host "
+        f"{t_trip_host * 1e3:.1f} ms after the last send; stop from {v_trip:.2f} rad/s to < "
+        f"{eps} rad/s in {t_stop * 1e3:.0f} ms (ramp {v_trip / MAX_ACCEL * 1e3:.0f} ms); "
+        f"mean deceleration {mean_decel:.1f} rad/s², peak ≤ {decel:.1f}"
+    )
+    assert trip.telemetry.fault_code == FaultCode.WATCHDOG and not trip.enabled
+    assert t_trip_fw >= 0.100 - PERIOD - 0.0005 and t_untripped_fw <= 0.100 + 0.002
+    assert t_trip_host <= 0.100 + PERIOD + SLACK
+    assert t_stop <= v_trip / MAX_ACCEL + 2 * PERIOD
+    assert decel <= MAX_ACCEL * 1.05 and mean_decel <= MAX_ACCEL * 1.05
+    e0 = latest(robot).encoders  # latched: commands are refused until ENABLE
+    drive(robot, (v0, v0, v0), 0.1)
+    np.testing.assert_allclose(latest(robot).encoders, e0, atol=1e-3)
+    assert robot.status()["fault_code"] == FaultCode.WATCHDOG
+
+
+def test_stop_decelerates_disables_and_latches(robot: SerialRobot) -> None:
+    robot.enable()
+    drive(robot, (2.0, 0.0, -2.0), 0.15)  # the emulator's test: 1 rad/s, whose stop
+    robot.stop()  # takes 184 ms there; the firmware's ramp takes 33 ms, 67 from 2 rad/s
+    s = latest(robot)
+    assert not s.enabled and s.telemetry.fault_code == FaultCode.STOP_REQUESTED
+    assert s.flags & StatusFlags.STOPPING
+    with pytest.raises(CommandRejectedError, match="decelerating"):
+        robot.enable()  # still moving: a reset never happens mid-stop
+    assert wait_for(lambda: standing(robot), 0.5) is not None
+    e0 = latest(robot).encoders
+    robot.command((1.0, 0.0, 0.0))
+    time.sleep(0.05)
+    s = latest(robot)
+    assert not robot.enabled and np.all(s.velocities == 0.0)
+    np.testing.assert_array_equal(s.encoders, e0)
+    robot.enable()
+    assert wait_for(lambda: robot.enabled, 0.1) is not None
+    assert robot.status()["fault"] is None
+    robot.disable()
+    assert wait_for(lambda: not robot.enabled, 0.1) is not None
+
+
+def test_heartbeats_keep_it_enabled_but_hold_still(robot: SerialRobot) -> None:
+    robot.enable()
+    drive(robot, (0.5, 0.5, 0.5), 0.1)
+    t_end = time.monotonic() + 0.4
+    while time.monotonic() < t_end:
+        assert robot.heartbeat()
+        time.sleep(0.02)
+    s = latest(robot)
+    assert s.enabled and not s.flags & StatusFlags.WATCHDOG_TRIPPED
+    assert np.max(np.abs(s.velocities)) < 0.02  # the command expired after 100 ms
+
+
+def test_firmware_restarted_at_the_same_link_reconnects_disabled(
+    tmp_path: Path, harness: Harness, robot: SerialRobot
+) -> None:
+    robot.enable()
+    drive(robot, (0.5, 0.5, 0.5), 0.1)
+    harness.stop(signal.SIGKILL)  # the board loses power
+    assert wait_for(lambda: not robot.connected, 0.1 + SLACK + PERIOD) is not None
+    second = Harness(harness.link)  # powered on again: a new pty at the same link
+    try:
+        took = wait_for(lambda: robot.connected, 2.0)
+        assert took is not None, robot.status()
+        print(f"\nreconnected {took * 1e3:.0f} ms after the harness printed its pty")
+        st = robot.status()
+        assert st["reconnects"] == 1 and not robot.enabled
+        e0 = latest(robot).encoders
+        drive(robot, (1.0, 1.0, 1.0), 0.15)
+        s = latest(robot)
+        assert not s.enabled and np.array_equal(s.encoders, e0)
+        robot.enable()
+        drive(robot, (0.5, 0.0, 0.0), 0.1)
+        assert latest(robot).velocities[0] > 0.2
+    finally:
+        robot.close()
+        second.stop()
+
+
+# --- refusals: a bare client without SerialRobot's safety ------------------------------
+
+
+class RawHost:
+    """A bare protocol client on the pty."""
+
+    def __init__(self, path: str) -> None:
+        self.port = serial.serial_for_url(path, baudrate=1_000_000, timeout=0.01, write_timeout=0.1)
+        self.decoder = FrameDecoder()
+        self.seq = 0
+
+    def send(self, make: Callable[[int], Message]) -> int:
+        seq, self.seq = self.seq, self.seq + 1
+        self.port.write(encode(make(seq)))
+        return seq
+
+    def receive(
+        self, want: type, timeout: float = 0.2, pred: Callable[[Message], bool] = lambda m: True
+    ) -> Message:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            for msg in self.decoder.feed(self.port.read(max(1, self.port.in_waiting))):
+                if isinstance(msg, want) and pred(msg):
+                    return msg
+        raise AssertionError(f"no {want.__name__} within {timeout} s")
+
+    def telemetry(self, pred: Callable[[Telemetry], bool] = lambda t: True) -> Telemetry:
+        t = self.receive(Telemetry, pred=lambda m: isinstance(m, Telemetry) and pred(m))
+        assert isinstance(t, Telemetry)
+        return t
+
+    def close(self) -> None:
+        self.port.close()
+
+
+def test_firmware_refuses_a_non_finite_command_and_faults(harness: Harness) -> None:
+    host = RawHost(str(harness.link))
+    try:
+        host.send(lambda s: Hello(seq=s))
+        host.receive(HelloAck)
+        host.send(lambda s: Enable(seq=s))
+        host.telemetry(lambda t: bool(t.flags & StatusFlags.ENABLED))
+        seq = host.seq
+        host.seq += 1
+        payload = struct.pack("<BHI3f", MsgType.VELOCITY_COMMAND, seq, 0, 1.0, math.nan, 1.0)
+        host.port.write(frame_payload(payload))
+        nack = host.receive(Nack)
+        assert isinstance(nack, Nack) and nack.acked_seq == seq
+        assert nack.reason == NackReason.NON_FINITE
+        t = host.telemetry(lambda m: m.fault_code != 0)
+        assert t.fault_code == FaultCode.NON_FINITE_COMMAND and not t.flags & StatusFlags.ENABLED
+        assert t.velocities == (0.0, 0.0, 0.0) and t.rejected_commands == 1
+    finally:
+        host.close()
+
+
+def test_firmware_survives_garbage_and_refuses_stale_commands(harness: Harness) -> None:
+    host = RawHost(str(harness.link))
+    rng = np.random.default_rng(2)
+    try:
+        host.port.write(rng.integers(0, 256, 500, dtype=np.uint8).tobytes() + b"\x00")
+        host.send(lambda s: Hello(seq=s))
+        host.receive(HelloAck)
+        host.send(lambda s: Enable(seq=s))
+        host.telemetry(lambda t: bool(t.flags & StatusFlags.ENABLED))
+        now_us = int(time.monotonic() * 1e6)
+        first = host.send(lambda s: VelocityCommand(now_us & 0xFFFFFFFF, (0.1, 0.0, 0.0), seq=s))
+        stale = host.send(  # 200 ms older than the first: refused as stale
+            lambda s: VelocityCommand((now_us - 200_000) & 0xFFFFFFFF, (0.2, 0.0, 0.0), seq=s)
+        )
+        nack = host.receive(Nack)
+        assert isinstance(nack, Nack) and nack.acked_seq == stale
+        assert nack.reason == NackReason.LATE_COMMAND
+        t = host.telemetry(lambda m: abs(m.velocities[0] - 0.1) < 1e-6)  # ramped up
+        assert t.last_command_seq == first and t.velocities[0] == pytest.approx(0.1)
+        assert t.late_commands == 1 and t.rx_errors >= 1
+    finally:
+        host.close()
+
+
+def test_joint_limit_trips_and_refuses_driving_further(robot: SerialRobot) -> None:
+    robot.enable()
+    # joint 0 from 0 rad (power-on) towards its upper limit at 3 rad/s
+    t_end = time.monotonic() + 1.5
+    while time.monotonic() < t_end and robot.enabled:
+        robot.command((3.0, 0.0, 0.0))
+        time.sleep(0.01)
+    assert wait_for(lambda: standing(robot), 0.5) is not None
+    s = latest(robot)
+    assert s.flags & StatusFlags.LIMIT_HIT and s.telemetry.fault_code == FaultCode.JOINT_LIMIT
+    theta = float(s.encoders[0])
+    print(f"\njoint limit: joint 0 stopped at {theta:.4f} rad (soft limit {SOFT_HI})")
+    assert SOFT_HI - 0.2 < theta < ENDSTOP  # never reached the endstop, nor the hard stop
+    robot.enable()
+    rejected = robot.status()["commands_rejected"]
+    robot.command((0.5, 0.0, 0.0))  # further in: refused if beyond the soft limit
+    if theta >= SOFT_HI:
+        assert wait_for(lambda: robot.status()["commands_rejected"] > rejected, 0.2) is not None
+    robot.command((-0.5, 0.0, 0.0))  # away from it: accepted
+    assert wait_for(lambda: latest(robot).velocities[0] < -0.4, 0.3) is not None
+
+
+# --- homing ---------------------------------------------------------------------------
+
+
+def test_homing_to_the_endstops_finds_the_true_angle(tmp_path: Path) -> None:
+    """The joints power on at 1.2, 1.3 and 1.4 rad while the firmware assumes 0: the
+    HOME button (held from 0.2 s to 6 s) seeks the endstops at 1.70 rad, re-zeroes, and
+    backs off to 1.55 rad; the telemetry then reads the true angles."""
+    true0 = (1.2, 1.3, 1.4)
+    h = Harness(tmp_path / "firmware", "--offset", ",".join(map(str, true0)), "--home", "200:6000")
+    r = SerialRobot(str(h.link))
+    try:
+        r.connect()
+        assert np.allclose(latest(r).encoders, 0.0)
+        homing = wait_for(lambda: bool(latest(r).flags & StatusFlags.MOVING), 1.0)
+        assert homing is not None and not latest(r).enabled
+        assert wait_for(lambda: standing(r) and latest(r).encoders[0] > 1.0, 5.0) is not None
+        s = latest(r)
+        assert s.telemetry.fault_code == 0 and not s.enabled
+        np.testing.assert_allclose(s.encoders, BACKOFF, atol=0.002)
+        r.close()
+        report = h.stop()
+        print(f"\nhoming: telemetry {s.encoders.tolist()} rad, true {report.angles()} rad")
+        # one control tick at the homing speed (0.2 mrad) plus a step (0.4 mrad)
+        np.testing.assert_allclose(report.angles(), s.encoders, atol=0.0002 + 1 / STEPS_PER_RAD)
+        assert report.steps_while_disabled() == [0, 0, 0]
+    finally:
+        r.close()
+        h.stop()
