@@ -1,6 +1,6 @@
 /* hal.h on the ATmega2560 at 16 MHz:
  *   Timer1 CTC at 20 kHz: the step interrupt (three DDA phase accumulators);
- *   Timer3 free-running at 2 MHz with an overflow count: the microsecond clock;
+ *   Timer5 in CTC mode at 1 kHz: the microsecond clock and the main loop's wake-up;
  *   USART0 at 1 Mbaud (U2X, UBRR 1: exact at 16 MHz), interrupt-driven ring buffers. */
 #include "hal_avr.h"
 
@@ -12,18 +12,20 @@
 #include "pins.h"
 
 /* --- step generation ------------------------------------------------------------------
- * Each axis adds its rate to a 32-bit phase every tick; a carry is one step. Rates are
- * capped at half the tick rate (phase increment ≤ 2^31), so every step pulse is followed
- * by at least one tick (50 µs) low: the drivers see ≥ 50 µs high, ≥ 50 µs low (A4988 and
- * DRV8825 need ≥ 1 µs). A change of direction is written one tick before the next step
- * (DIR setup ≥ 50 µs; DRV8825 needs 650 ns). */
+ * Each axis adds its rate to a 16-bit phase every tick; a carry is one step. Rates are
+ * capped at half the tick rate (increment ≤ 2^15), so every step pulse is followed by at
+ * least one tick (50 µs) low: the drivers see ≥ 50 µs high, ≥ 50 µs low (A4988 and
+ * DRV8825 need ≥ 1 µs). Rate resolution: 20 kHz / 2^16 = 0.31 steps/s (0.12 mrad/s). A
+ * change of direction is written one tick before the next step (DIR setup ≥ 50 µs;
+ * DRV8825 needs 650 ns). The interrupt calls no function: a call would make it save
+ * every call-clobbered register. */
 #define STEP_TICK_HZ 20000ul
-#define PHASE_PER_STEP_S (4294967296.0f / (float)STEP_TICK_HZ) /* increment per 1 step/s */
-#define PHASE_MAX 0x80000000ul
+#define PHASE_PER_STEP_S (65536.0f / (float)STEP_TICK_HZ) /* increment per 1 step/s */
+#define PHASE_MAX 0x8000u
 
 typedef struct {
-    uint32_t phase;
-    uint32_t increment;  /* steps per tick · 2^32 (written by the main loop) */
+    uint16_t phase;
+    uint16_t increment;  /* steps per tick · 2^16 (written by the main loop) */
     int32_t steps;       /* position, steps */
     uint8_t want_up;     /* direction asked for: 1 = positive (DIR high) */
     uint8_t is_up;       /* direction on the pin */
@@ -31,23 +33,28 @@ typedef struct {
 
 /* Not volatile: the interrupt owns it, and the main loop touches it only inside
  * ATOMIC_BLOCK (whose memory barrier makes the compiler reload and store). Volatile would
- * make the interrupt re-read every 32-bit field at each use. */
+ * make the interrupt re-read every field at each use. */
 static axis_t axes[3];
 
-/* One tick of one axis: 1 if it steps now, 2 if its direction pin must flip (a tick of
- * its own, without a step), 0 otherwise. */
-static inline uint8_t axis_tick(axis_t *a)
+enum { AXIS_IDLE, AXIS_STEP, AXIS_DIR_FLIP };
+
+/* One tick of one axis: AXIS_STEP if it steps now, AXIS_DIR_FLIP if its direction pin
+ * must change (a tick of its own, without a step). */
+static inline __attribute__((always_inline)) uint8_t axis_tick(axis_t *a)
 {
     if (a->want_up != a->is_up) {
         a->is_up = a->want_up;
-        return 2; /* flip DIR, no step in this tick */
+        return AXIS_DIR_FLIP;
     }
-    uint32_t before = a->phase;
-    a->phase = before + a->increment;
+    uint16_t before = a->phase;
+    a->phase = (uint16_t)(before + a->increment);
     if (a->phase >= before)
-        return 0;
-    a->steps += a->is_up ? 1 : -1;
-    return 1;
+        return AXIS_IDLE;
+    if (a->is_up)
+        a->steps++;
+    else
+        a->steps--;
+    return AXIS_STEP;
 }
 
 ISR(TIMER1_COMPA_vect)
@@ -57,14 +64,19 @@ ISR(TIMER1_COMPA_vect)
     PORTL &= (uint8_t)~STEP2_BIT;
     uint8_t f_step = 0, l_step = 0;
     uint8_t r;
-    if ((r = axis_tick(&axes[0])) == 1) f_step |= STEP0_BIT;
-    else if (r == 2) PORTF = axes[0].is_up ? (PORTF | DIR0_BIT) : (PORTF & (uint8_t)~DIR0_BIT);
-    if ((r = axis_tick(&axes[1])) == 1) f_step |= STEP1_BIT;
-    else if (r == 2) PORTF = axes[1].is_up ? (PORTF | DIR1_BIT) : (PORTF & (uint8_t)~DIR1_BIT);
-    if ((r = axis_tick(&axes[2])) == 1) l_step |= STEP2_BIT;
-    else if (r == 2) PORTL = axes[2].is_up ? (PORTL | DIR2_BIT) : (PORTL & (uint8_t)~DIR2_BIT);
+    if ((r = axis_tick(&axes[0])) == AXIS_STEP) f_step |= STEP0_BIT;
+    else if (r == AXIS_DIR_FLIP) PORTF = axes[0].is_up ? (PORTF | DIR0_BIT) : (PORTF & (uint8_t)~DIR0_BIT);
+    if ((r = axis_tick(&axes[1])) == AXIS_STEP) f_step |= STEP1_BIT;
+    else if (r == AXIS_DIR_FLIP) PORTF = axes[1].is_up ? (PORTF | DIR1_BIT) : (PORTF & (uint8_t)~DIR1_BIT);
+    if ((r = axis_tick(&axes[2])) == AXIS_STEP) l_step |= STEP2_BIT;
+    else if (r == AXIS_DIR_FLIP) PORTL = axes[2].is_up ? (PORTL | DIR2_BIT) : (PORTL & (uint8_t)~DIR2_BIT);
     PORTF |= f_step;
     PORTL |= l_step;
+    /* Nothing to step and no pulse left high: the interrupt switches itself off until
+     * hal_set_step_rates() asks for motion (the main loop's 1 ms wake-up is Timer5's). At
+     * rest this saves 20000 wake-ups a second, and most of the simulator's work. */
+    if (!(f_step | l_step) && !(axes[0].increment | axes[1].increment | axes[2].increment))
+        TIMSK1 = 0;
     PORTB &= (uint8_t)~ISR_PROBE_BIT;
 }
 
@@ -82,11 +94,13 @@ void hal_set_step_rates(const float steps_per_s[3])
         float r = steps_per_s[j];
         uint8_t up = r >= 0.0f;
         float mag = (up ? r : -r) * PHASE_PER_STEP_S;
-        uint32_t inc = mag >= (float)PHASE_MAX ? PHASE_MAX : (uint32_t)mag;
+        uint16_t inc = mag >= (float)PHASE_MAX ? PHASE_MAX : (uint16_t)mag;
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
             axes[j].increment = inc;
-            if (inc != 0)
+            if (inc != 0) {
                 axes[j].want_up = up; /* at rest the direction pin stays where it is */
+                TIMSK1 = _BV(OCIE1A);  /* the step interrupt on again */
+            }
         }
     }
 }
@@ -101,7 +115,7 @@ static void steps_init(void)
     OCR1A = (uint16_t)(F_CPU / STEP_TICK_HZ - 1); /* 799: 20 kHz */
     TCCR1A = 0;
     TCCR1B = _BV(WGM12) | _BV(CS10); /* CTC on OCR1A, no prescaler */
-    TIMSK1 = _BV(OCIE1A);
+    TIMSK1 = 0; /* on with the first non-zero rate */
 }
 
 /* --- enable, endstops, button -------------------------------------------------------------- */
@@ -150,34 +164,41 @@ static void io_init(void)
     EICRB = _BV(ISC40) | _BV(ISC50);
 }
 
-/* --- microsecond clock ----------------------------------------------------------------------
- * Timer3 counts at F_CPU/8 = 2 MHz (0.5 µs); each overflow (every 32.768 ms) adds 32768 µs
- * to a base kept modulo 2^32 as the protocol's u32. µs = base + count / 2: no 32-bit
- * variable shift (a loop on the AVR) in a function the main loop calls every pass. */
-#define US_PER_TIMER3_OVERFLOW 32768ul
+/* --- microsecond clock and the 1 ms wake-up --------------------------------------------
+ * Timer5 in CTC mode, unprescaled, wraps every 16000 cycles (1 ms); its compare interrupt
+ * adds 1000 µs to a base kept modulo 2^32 (the protocol's u32) and wakes the main loop,
+ * whose tick is due every 1 ms, whether or not the step interrupt runs. µs = base +
+ * count / 16. Started after fw_init() (hal_avr_start_clock): the core's boot time is 0,
+ * so its ticks fall due exactly at the wake-ups.
+ * (Tried first, in simavr 1.6: Timer3 free-running at 2 MHz read frozen between its
+ * overflows once the chip slept between wake-ups; prescaled compare-match wake-ups,
+ * Timer0 / 64 and Timer4 / 8, never came. Unprescaled Timer1 and Timer5 behave.) */
+#define CYCLES_PER_MS ((uint16_t)(F_CPU / 1000ul))
 
 static volatile uint32_t us_base;
 
-ISR(TIMER3_OVF_vect) { us_base += US_PER_TIMER3_OVERFLOW; }
+ISR(TIMER5_COMPA_vect) { us_base += 1000u; }
 
 uint32_t hal_micros(void)
 {
     uint32_t base;
     uint16_t count;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        count = TCNT3;
+        count = TCNT5;
         base = us_base;
-        if ((TIFR3 & _BV(TOV3)) && count < 0x8000u)
-            base += US_PER_TIMER3_OVERFLOW; /* overflowed while blocked, not yet counted */
+        if ((TIFR5 & _BV(OCF5A)) && count < CYCLES_PER_MS / 2)
+            base += 1000u; /* wrapped while blocked, not yet counted */
     }
-    return base + (count >> 1);
+    return base + count / 16u;
 }
 
-static void clock_init(void)
+void hal_avr_start_clock(void)
 {
-    TCCR3A = 0;
-    TCCR3B = _BV(CS31); /* normal mode, prescaler 8 */
-    TIMSK3 = _BV(TOIE3);
+    OCR5A = CYCLES_PER_MS - 1; /* 15999 */
+    TCNT5 = 0;
+    TCCR5A = 0;
+    TIMSK5 = _BV(OCIE5A);
+    TCCR5B = _BV(WGM52) | _BV(CS50); /* CTC on OCR5A, no prescaler: counting from now */
 }
 
 /* --- USART0 ------------------------------------------------------------------------------------ */
@@ -246,6 +267,5 @@ void hal_avr_init(void)
 {
     io_init();
     steps_init();
-    clock_init();
     uart_init();
 }

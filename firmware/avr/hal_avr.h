@@ -5,8 +5,12 @@
 #include <stdbool.h>
 #include <stdint.h>
 
-/* Pins, the step timer, the µs clock and USART0; interrupts still off. */
+/* Pins, the step timer and USART0; interrupts still off, the clock stopped (reads 0). */
 void hal_avr_init(void);
+
+/* Starts the µs clock and with it the main loop's 1 ms wake-up. Call it right after
+ * fw_init(), which then read 0 as its boot time: its ticks fall due at the wake-ups. */
+void hal_avr_start_clock(void);
 
 /* Next received byte, if any (main loop only). */
 bool hal_uart_read(uint8_t *byte);

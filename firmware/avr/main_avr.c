@@ -1,6 +1,7 @@
 /* The firmware on the ATmega2560: start-up, then a main loop that feeds received bytes
- * to the core, runs what is due (fw_poll) and sleeps until the next interrupt (the step
- * timer wakes it every 50 µs). The AVR watchdog resets the chip if the loop hangs for
+ * to the core, runs what is due (fw_poll) and sleeps until the next interrupt (Timer5
+ * wakes it every 1 ms, the step interrupt every 50 µs while a joint moves, the UART with
+ * each byte). The AVR watchdog resets the chip if the loop hangs for
  * 60 ms; after such a reset the core latches fault RESET. */
 #include <avr/interrupt.h>
 #include <avr/io.h>
@@ -29,15 +30,19 @@ int main(void)
     hal_avr_init();
     sei();
     fw_init(&fw, power_on);
+    hal_avr_start_clock();
     wdt_enable(WDTO_60MS);
     set_sleep_mode(SLEEP_MODE_IDLE);
     for (;;) {
         uint8_t byte;
-        hal_avr_loop_probe(true);
-        while (hal_uart_read(&byte))
-            fw_rx_byte(&fw, byte);
-        fw_poll(&fw);
-        hal_avr_loop_probe(false);
+        bool ran;
+        do { /* one job at a time, the received bytes between them */
+            hal_avr_loop_probe(true);
+            while (hal_uart_read(&byte))
+                fw_rx_byte(&fw, byte);
+            ran = fw_poll(&fw);
+            hal_avr_loop_probe(false);
+        } while (ran);
         wdt_reset();
         cli();
         sleep_enable();

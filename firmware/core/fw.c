@@ -22,20 +22,18 @@ static void set_targets_zero(fw_t *fw)
     fw->command_live = false;
 }
 
-static bool moving(const fw_t *fw)
+/* The velocities change only in ramp(); what depends on them is worked out there once
+ * per tick (float comparisons cost ~80 cycles each on the AVR). */
+static void update_motion_state(fw_t *fw)
 {
-    for (uint8_t j = 0; j < 3; j++)
+    fw->moving = false;
+    fw->at_rest = true;
+    for (uint8_t j = 0; j < 3; j++) {
         if (absf(fw->vel_rad_s[j]) > FW_STANDSTILL_RAD_S)
-            return true;
-    return false;
-}
-
-static bool at_rest(const fw_t *fw)
-{
-    for (uint8_t j = 0; j < 3; j++)
+            fw->moving = true;
         if (fw->vel_rad_s[j] != 0.0f)
-            return false;
-    return true;
+            fw->at_rest = false;
+    }
 }
 
 void fw_angles(const fw_t *fw, float angle_rad[3])
@@ -51,7 +49,7 @@ uint16_t fw_flags(const fw_t *fw)
     uint16_t f = fw->latched;
     if (fw->enabled)
         f |= FLAG_ENABLED;
-    if (moving(fw))
+    if (fw->moving)
         f |= FLAG_MOVING;
     if (fw->stopping)
         f |= FLAG_STOPPING;
@@ -137,6 +135,7 @@ void fw_init(fw_t *fw, bool power_on)
     }
     for (uint8_t j = 0; j < 3; j++)
         fw->zero_rad[j] = FW_POWER_ON_ANGLE_RAD;
+    update_motion_state(fw);
     fw->next_tick_us = fw->last_tick_us = fw->boot_us;
     fw->next_telemetry_us = fw->boot_us;
     float zero[3] = {0.0f, 0.0f, 0.0f};
@@ -160,7 +159,7 @@ static void on_enable(fw_t *fw, const msg_t *msg)
         send_nack(fw, msg, NACK_NO_SESSION);
         return;
     }
-    if (moving(fw) || fw->homing.phase != HOMING_IDLE) {
+    if (fw->moving || fw->homing.phase != HOMING_IDLE) {
         send_nack(fw, msg, NACK_STILL_MOVING); /* a reset never happens mid-stop */
         return;
     }
@@ -327,7 +326,7 @@ static void supervise(fw_t *fw, uint32_t now, const float angle[3])
         if (fw->enabled && (limit_ahead(fw, angle) || endstop_hit(fw)))
             trip(fw, FAULT_JOINT_LIMIT);
     }
-    if (fw->stopping && !moving(fw))
+    if (fw->stopping && !fw->moving)
         fw->stopping = false;
 }
 
@@ -340,7 +339,7 @@ static void run_homing(fw_t *fw, const float angle[3])
     bool pressed = held && !fw->home_was_held;
     fw->home_was_held = held;
     if (fw->homing.phase == HOMING_IDLE) {
-        if (!pressed || fw->enabled || fw->stopping || !at_rest(fw))
+        if (!pressed || fw->enabled || fw->stopping || !fw->at_rest)
             return;
         homing_start(&fw->homing, angle);
         fw->homed = false;
@@ -377,6 +376,7 @@ static void ramp(fw_t *fw, float dt_s)
     }
     if (!changed)
         return;
+    update_motion_state(fw);
     float rates[3];
     for (uint8_t j = 0; j < 3; j++)
         rates[j] = fw->vel_rad_s[j] * FW_STEPS_PER_RAD;
@@ -386,7 +386,7 @@ static void ramp(fw_t *fw, float dt_s)
 /* The drivers are energised while enabled, stopping or homing; off at rest otherwise. */
 static void update_drives(fw_t *fw)
 {
-    bool on = fw->enabled || fw->homing.phase != HOMING_IDLE || !at_rest(fw);
+    bool on = fw->enabled || fw->homing.phase != HOMING_IDLE || !fw->at_rest;
     if (on != fw->drives_on) {
         fw->drives_on = on;
         hal_drives_enable(on);
@@ -407,7 +407,7 @@ static void tick(fw_t *fw, uint32_t now)
     update_drives(fw);
 }
 
-void fw_poll(fw_t *fw)
+bool fw_poll(fw_t *fw)
 {
     uint32_t now = hal_micros();
     if (us_diff(now, fw->next_tick_us) >= 0) {
@@ -415,11 +415,14 @@ void fw_poll(fw_t *fw)
         fw->next_tick_us += FW_TICK_US;
         if (us_diff(now, fw->next_tick_us) >= 0) /* overrun: resync rather than burst */
             fw->next_tick_us = now + FW_TICK_US;
+        return true;
     }
     if (us_diff(now, fw->next_telemetry_us) >= 0) {
         send_telemetry(fw);
         fw->next_telemetry_us += FW_TELEMETRY_PERIOD_US;
         if (us_diff(now, fw->next_telemetry_us) >= 0)
             fw->next_telemetry_us = now + FW_TELEMETRY_PERIOD_US;
+        return true;
     }
+    return false;
 }

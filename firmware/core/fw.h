@@ -34,6 +34,8 @@ typedef struct {
     float target_rad_s[3];      /* the command being applied (zero when none) */
     float vel_rad_s[3];         /* the ramp's output: the step rate, rad/s */
     float zero_rad[3];          /* angle = steps / FW_STEPS_PER_RAD + zero_rad */
+    bool moving;                /* some |vel| > FW_STANDSTILL_RAD_S (as of the last tick) */
+    bool at_rest;               /* every vel exactly 0: the drives may go off */
     bool homed;
 
     /* watchdog and command lifetime, device µs */
@@ -71,9 +73,10 @@ void fw_init(fw_t *fw, bool power_on);
 /* One received byte: framing, then the message's handling and reply. */
 void fw_rx_byte(fw_t *fw, uint8_t byte);
 
-/* Runs what is due: the control tick every FW_TICK_US, the telemetry every
- * FW_TELEMETRY_PERIOD_US. Call it as often as possible (at least every tick). */
-void fw_poll(fw_t *fw);
+/* Runs one job that is due: the control tick (every FW_TICK_US) first, else the
+ * telemetry (every FW_TELEMETRY_PERIOD_US). Returns true if it ran one: call it again
+ * (reading the UART in between) until it returns false, then sleep. */
+bool fw_poll(fw_t *fw);
 
 /* The joints' angles now, rad (steps and zero). */
 void fw_angles(const fw_t *fw, float angle_rad[3]);

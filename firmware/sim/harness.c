@@ -27,6 +27,7 @@
 #include <unistd.h>
 
 #include <avr_ioport.h>
+#include <avr_uart.h>
 #include <parts/uart_pty.h>
 #include <sim_avr.h>
 #include <sim_elf.h>
@@ -71,14 +72,24 @@ static volatile sig_atomic_t stop_requested;
 #define PROBE_BUCKET_CYCLES 16u /* 1 µs */
 #define PROBE_BUCKETS 4096u      /* up to 4.096 ms; longer ones land in the last */
 
+/* A distribution of durations, cycles: a probe pin's high times, or the turnaround. */
 typedef struct {
-    uint64_t rise_cycle; /* 0: not high */
+    uint64_t rise_cycle; /* probe pins: when it went high; 0 = low */
     uint64_t worst_cycles;
     uint64_t count;
-    uint64_t histogram[PROBE_BUCKETS]; /* high times, 1 µs buckets */
-} probe_t;
+    uint64_t histogram[PROBE_BUCKETS]; /* 1 µs buckets */
+} timing_t;
 
-static probe_t isr_probe, loop_probe;
+static timing_t isr_probe, loop_probe, turnaround;
+
+static void timing_record(timing_t *t, uint64_t cycles)
+{
+    if (cycles > t->worst_cycles)
+        t->worst_cycles = cycles;
+    uint64_t b = cycles / PROBE_BUCKET_CYCLES;
+    t->histogram[b < PROBE_BUCKETS ? b : PROBE_BUCKETS - 1]++;
+    t->count++;
+}
 
 static double joint_angle(const joint_t *j) { return j->steps / (double)FW_STEPS_PER_RAD + j->offset_rad; }
 
@@ -119,17 +130,53 @@ static void on_enable(struct avr_irq_t *irq, uint32_t value, void *param)
  * clears it (the interrupt's prologue and epilogue, ~40 cycles, are outside). */
 static void on_probe(struct avr_irq_t *irq, uint32_t value, void *param)
 {
-    probe_t *p = param;
-    if (value && !irq->value) {
+    timing_t *p = param;
+    if (value && !irq->value)
         p->rise_cycle = avr->cycle;
-    } else if (!value && irq->value && p->rise_cycle) {
-        uint64_t d = avr->cycle - p->rise_cycle;
-        if (d > p->worst_cycles)
-            p->worst_cycles = d;
-        uint64_t b = d / PROBE_BUCKET_CYCLES;
-        p->histogram[b < PROBE_BUCKETS ? b : PROBE_BUCKETS - 1]++;
-        p->count++;
+    else if (!value && irq->value && p->rise_cycle)
+        timing_record(p, avr->cycle - p->rise_cycle);
+}
+
+/* --- turnaround: a host frame's last byte in, the reply's first byte out -----------------
+ * uart_pty hands the host's bytes to the simulated UART as fast as it takes them; the
+ * line is modelled here: each byte ends 10 bits (160 cycles at 1 Mbaud) after the
+ * previous one ended or after it was handed over, whichever is later. Only frames that
+ * are always answered (HELLO, ENABLE, DISABLE, STOP) start a measurement; it ends at the
+ * first HELLO_ACK, ACK or NACK the firmware starts to send (a UDR0 write). */
+#define BYTE_CYCLES 160u
+#define COBS_TYPE_POS 1 /* byte 0 is the COBS code, byte 1 the message type (never 0) */
+
+static uint64_t rx_line_free;   /* when the modelled line has sent the last byte */
+static uint64_t rx_answer_due;  /* end of a frame awaiting its reply; 0 = none */
+static int rx_pos, rx_type;
+static int tx_pos;
+
+static void on_uart_in(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    (void)param;
+    uint64_t start = avr->cycle > rx_line_free ? avr->cycle : rx_line_free;
+    rx_line_free = start + BYTE_CYCLES;
+    if (value != 0) {
+        if (rx_pos++ == COBS_TYPE_POS)
+            rx_type = (int)value;
+        return;
     }
+    if (rx_pos > COBS_TYPE_POS && rx_type >= 0x01 && rx_type <= 0x05 && rx_type != 0x04)
+        rx_answer_due = rx_line_free;
+    rx_pos = 0;
+}
+
+static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    (void)param;
+    if (tx_pos == COBS_TYPE_POS && value >= 0x81 && value <= 0x83 && rx_answer_due) {
+        uint64_t now = avr->cycle;
+        timing_record(&turnaround, now > rx_answer_due ? now - rx_answer_due : 0);
+        rx_answer_due = 0;
+    }
+    tx_pos = value == 0 ? 0 : tx_pos + 1;
 }
 
 static avr_irq_t *pin_irq(char port, uint8_t pin) { return avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(port), pin); }
@@ -149,6 +196,8 @@ static void wire_joints(const double offset_rad[3])
     }
     home_irq = pin_irq(HOME_PORT, HOME_PIN);
     avr_raise_irq(home_irq, 1); /* released */
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT), on_uart_in, NULL);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), on_uart_out, NULL);
     avr_irq_register_notify(pin_irq(PROBE_PORT, PROBE_PIN), on_probe, &isr_probe);
     avr_irq_register_notify(pin_irq(PROBE_PORT, LOOP_PROBE_PIN), on_probe, &loop_probe);
 }
@@ -179,6 +228,7 @@ typedef struct {
     double seconds;              /* stop after this much simulated time; 0 = never */
     double home_from_s, home_to_s; /* HOME held in [from, to) of simulated time */
     double slept_s;              /* wall time spent waiting for the clock */
+    double worst_lag_s;          /* simulated clock behind speed × wall clock, worst */
 } run_opts_t;
 
 static double sim_s(void) { return avr->cycle / (double)F_CPU_HZ; }
@@ -213,6 +263,8 @@ static int run_paced(run_opts_t *o, double t0_wall)
             break;
         if (o->speed > 0) {
             double ahead = sim_s() / o->speed - (wall_s() - t0_wall);
+            if (-ahead > o->worst_lag_s && sim_s() > 1.0)
+                o->worst_lag_s = -ahead; /* the first second holds the process start-up */
             if (ahead > 2e-4) {
                 struct timespec ts = {0, (long)(ahead * 1e9)};
                 double before = wall_s();
@@ -225,7 +277,7 @@ static int run_paced(run_opts_t *o, double t0_wall)
 }
 
 /* The high time below which a fraction q of a probe's pulses lie, µs (bucket's upper edge). */
-static double probe_quantile_us(const probe_t *p, double q)
+static double probe_quantile_us(const timing_t *p, double q)
 {
     uint64_t want = (uint64_t)(q * p->count), seen = 0;
     for (unsigned b = 0; b < PROBE_BUCKETS; b++) {
@@ -236,9 +288,9 @@ static double probe_quantile_us(const probe_t *p, double q)
     return p->worst_cycles / 16.0;
 }
 
-static void report_probe(const char *name, const probe_t *p)
+static void report_probe(const char *name, const timing_t *p)
 {
-    fprintf(stderr, "harness: %s: %llu pulses; high time median %.0f us, 99%% %.0f us, "
+    fprintf(stderr, "harness: %s: %llu times; median %.0f us, 99%% %.0f us, "
                     "99.9%% %.0f us, worst %.2f us (%llu cycles)\n",
             name, (unsigned long long)p->count, probe_quantile_us(p, 0.5), probe_quantile_us(p, 0.99),
             probe_quantile_us(p, 0.999), p->worst_cycles / 16.0, (unsigned long long)p->worst_cycles);
@@ -251,6 +303,9 @@ static void report(const run_opts_t *o, double wall)
             sim_s(), wall, busy, busy > 0 ? sim_s() / busy : 0.0);
     report_probe("step interrupt (PB7)", &isr_probe);
     report_probe("main loop pass, interrupts included (PB6)", &loop_probe);
+    report_probe("turnaround, frame in to reply out", &turnaround);
+    fprintf(stderr, "harness: worst lag behind %.2fx real time after the first second: %.2f ms\n",
+            o->speed, o->worst_lag_s * 1e3);
     for (int i = 0; i < 3; i++)
         fprintf(stderr, "harness: joint %d: angle %.6f rad, %ld steps, %ld while disabled\n", i,
                 joint_angle(&joints[i]), joints[i].steps, joints[i].steps_while_off);
@@ -290,7 +345,7 @@ int main(int argc, char **argv)
 {
     const char *elf_path = NULL, *link = NULL;
     double offset[3] = {FW_POWER_ON_ANGLE_RAD, FW_POWER_ON_ANGLE_RAD, FW_POWER_ON_ANGLE_RAD};
-    run_opts_t opts = {1.0, 0.0, -1.0, -1.0, 0.0};
+    run_opts_t opts = {1.0, 0.0, -1.0, -1.0, 0.0, 0.0};
     if (parse_args(argc, argv, &elf_path, &link, offset, &opts) != 0) {
         fprintf(stderr, "usage: %s FIRMWARE.elf [--link PATH] [--offset A,B,C] [--speed X] "
                         "[--seconds S] [--home MS_FROM:MS_TO]\n", argv[0]);

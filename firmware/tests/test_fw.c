@@ -246,12 +246,14 @@ static void test_telemetry_at_250_hz_with_no_session_until_hello(void)
     for (int i = 0; i < rx_count; i++)
         if (rx[i].type == MSG_TELEMETRY) {
             uint32_t t = get_u32(rx[i].body);
-            if (n > 0) /* the first one is sent at the first poll, 50 µs after boot */
+            /* the first one is sent 100 µs after boot (the first poll runs the tick, the
+             * second the telemetry), the others one poll (50 µs) after their tick */
+            if (n > 0)
                 CHECK(t - prev == (n == 1 ? FW_TELEMETRY_PERIOD_US - 50 : FW_TELEMETRY_PERIOD_US));
             prev = t;
             n++;
         }
-    CHECK(n == 251); /* at 50 µs, then every 4 ms up to 1 s */
+    CHECK(n == 250); /* at 100 µs, then every 4 ms up to 1 s */
     const rx_msg_t *t = last_of(MSG_TELEMETRY);
     CHECK(t && tel_flags(t) == FLAG_NO_SESSION && tel_fault(t) == FAULT_NONE);
     /* sequence numbers: one counter, +1 per frame */
@@ -389,6 +391,7 @@ static void test_stop_latches_and_enable_waits_for_standstill(void)
     t = telemetry_now();
     CHECK(tel_flags(t) == FLAG_ENABLED && tel_fault(t) == FAULT_NONE);
     send(MSG_DISABLE, NULL, 0);
+    run_ms(1.0); /* STOPPING until the next tick sees the joints at rest */
     t = telemetry_now();
     CHECK(tel_flags(t) == 0 && !hal_host.drives_on);
 }

@@ -134,6 +134,20 @@ class HarnessReport:
                 out.append(float(line.split("angle ")[1].split(" rad")[0]))
         return out
 
+    def timing_us(self, name: str) -> dict[str, float]:
+        """A timing line's median, 99 %, 99.9 % and worst, µs."""
+        line = next(x for x in self.text.splitlines() if x.startswith(f"harness: {name}"))
+        out = {}
+        for key, label in (("median", "median "), ("p99", "99% "), ("p999", "99.9% ")):
+            out[key] = float(line.split(label)[1].split(" us")[0])
+        out["worst"] = float(line.split("worst ")[1].split(" us")[0])
+        out["count"] = float(line.split(": ")[2].split(" times")[0])
+        return out
+
+    def worst_lag_ms(self) -> float:
+        line = next(x for x in self.text.splitlines() if "worst lag" in x)
+        return float(line.rsplit(": ", 1)[1].split(" ms")[0])
+
     def steps_while_disabled(self) -> list[int]:
         return [
             int(line.split(", ")[-1].split(" while")[0])
@@ -570,3 +584,39 @@ def test_homing_to_the_endstops_finds_the_true_angle(tmp_path: Path) -> None:
     finally:
         r.close()
         h.stop()
+
+
+# --- timing on the MCU, from simavr's cycle counts ------------------------------------
+
+
+def test_mcu_timing_with_all_three_joints_at_full_speed(
+    harness: Harness, robot: SerialRobot
+) -> None:
+    """All three joints at the drive limit (3 rad/s: 7639 steps/s each), then 20 DISABLE /
+    ENABLE pairs for the turnaround; the harness times the step interrupt and the main
+    loop from their probe pins and the turnaround on the UART."""
+    robot.enable()
+    drive(robot, (3.0, 3.0, -3.0), 0.3)
+    assert wait_for(lambda: standing(robot), 0.5) is not None
+    for _ in range(20):
+        robot.disable()
+        robot.enable()
+    s = latest(robot)
+    assert s.enabled and s.telemetry.fault_code == 0, s
+    robot.close()
+    report = harness.stop()
+    isr = report.timing_us("step interrupt")
+    loop = report.timing_us("main loop pass")
+    turn = report.timing_us("turnaround")
+    print(
+        f"\nstep interrupt every 50 us: median {isr['median']:.0f} us, "
+        f"worst {isr['worst']:.2f} us; main loop pass: 99.9% {loop['p999']:.0f} us, "
+        f"worst {loop['worst']:.0f} us; turnaround ({turn['count']:.0f}): median "
+        f"{turn['median']:.0f} us, worst {turn['worst']:.0f} us; worst lag behind real time "
+        f"{report.worst_lag_ms():.1f} ms"
+    )
+    print(f"steps decoded {report.angles()} rad, telemetry {s.encoders.tolist()} rad")
+    np.testing.assert_allclose(report.angles(), s.encoders, atol=0.5 / STEPS_PER_RAD)
+    assert isr["worst"] < 25.0  # half the 50 us period, probe to probe
+    assert loop["worst"] < 2000.0  # a tick is 1 ms: never more than one late
+    assert turn["count"] >= 40 and turn["worst"] < 2000.0
