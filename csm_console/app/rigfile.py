@@ -5,7 +5,9 @@
 :meth:`RigFile.world_overrides` turns ``[sim]``, ``[geometry]``, ``[markers]`` and
 ``[rig]`` ``period_s``/``exposure_s`` into the simulated rig's parameters for both.
 Every key is optional except, for real hardware, ``[robot] port`` and the
-``[[cameras]]``; unknown keys, NaN and Inf are errors. ``docs/rig-real.toml`` documents
+``[[cameras]]``; unknown keys, NaN and Inf are errors. The ``[robot]`` and
+``[[cameras]]`` tables are the registered drivers' sections, chosen by their ``kind``
+(:mod:`csm_console.app.devices`). ``docs/rig-real.toml`` documents
 every field for a real robot; ``docs/rig-emulator.toml`` runs the real serial code path
 against the firmware emulator with the simulated cameras.
 """
@@ -15,22 +17,26 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator
 
+from csm_console.app import devices
+from csm_console.app.devices import CameraSection, RobotSection
+from csm_console.app.devices import Section as _Section
+from csm_console.app.devices.registry import Positive
 from csm_console.app.settings import GAIN_MIN_PER_S, ControllerName
-from csm_console.controller.math.limits import DriveLimits
 
 __all__ = ["RigFile", "load_rig_file"]
 
-_DRIVE = DriveLimits()  # the drives' defaults (csm_console.controller.math.limits)
-
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+# [robot] and [[cameras]]: the registered drivers' tables, discriminated by kind
+# (csm_console.app.devices); to the type checker, what every driver's table has
+if TYPE_CHECKING:
+    AnyRobotSection = RobotSection
+    AnyCameraSection = CameraSection
+else:
+    AnyRobotSection = devices.robot_section_type()
+    AnyCameraSection = devices.camera_section_type()
 
 
 class RigSection(_Section):
@@ -57,85 +63,6 @@ class GeometrySection(_Section):
     workspace_size: tuple[Positive, Positive, Positive] | None = None
 
 
-class DynamixelJointSection(_Section):
-    """One arm's Dynamixel servo (csm_console.controller.hardware.dynamixel_table.JointConfig)."""
-
-    id: int = Field(ge=0, le=252, description="Dynamixel ID")
-    sign: Literal[1, -1] = Field(1, description="+1 if the servo's CCW rotation raises θ")
-    gear_ratio: Positive = Field(1.0, description="horn revolutions per arm revolution")
-    zero_ticks: int = Field(2048, description="Present Position at θ = 0 (arm horizontal)")
-    max_speed_rad_s: Positive | None = Field(
-        None, le=20.0, description="Velocity Limit; default [robot] max_joint_speed_rad_s"
-    )
-    limits_rad: tuple[float, float] | None = Field(
-        None, description="Min/Max Position Limit; default [robot] joint_limits_rad"
-    )
-
-
-class RobotSection(_Section):
-    kind: Literal["serial", "dynamixel"] = Field(
-        "serial",
-        description="serial: the project's firmware (docs/serial-protocol.md); dynamixel: "
-        "three X-series servos in velocity mode (docs/hardware-dynamixel.md)",
-    )
-    port: str | None = Field(
-        None, description="serial device, or a pyserial URL (socket://host:port, loop://)"
-    )
-    baudrate: int = Field(1_000_000, gt=0)
-    link_timeout_s: Positive = Field(0.1, le=2.0, description="telemetry silence = link down")
-    max_joint_speed_rad_s: Positive = Field(
-        _DRIVE.max_joint_speed, le=20.0, description="command saturation"
-    )
-    max_joint_accel_rad_s2: Positive = Field(
-        _DRIVE.max_joint_accel, le=1000.0, description="largest change of the command per second"
-    )
-    joint_limits_rad: tuple[float, float] = Field(
-        _DRIVE.joint_limits,
-        description="encoder angle range; the console slows and stops short of it",
-    )
-    watchdog_s: Positive = Field(0.1, le=1.0, description="emulator: command watchdog")
-    joints: list[DynamixelJointSection] = Field(
-        default_factory=list, max_length=3, description="dynamixel: the three servos (IDs 1-3)"
-    )
-    bus_period_s: Positive = Field(0.01, le=0.1, description="dynamixel: longest bus cycle")
-    bus_watchdog_s: Positive = Field(
-        0.1, le=2.54, description="dynamixel: Bus Watchdog, a multiple of 20 ms"
-    )
-    return_delay_us: float = Field(
-        0.0, ge=0, le=508, allow_inf_nan=False, description="dynamixel: Return Delay Time"
-    )
-
-
-class CameraSection(_Section):
-    id: str = Field(pattern=r"^[\w.-]{1,64}$")
-    kind: Literal["opencv", "pylon", "basler"] = Field(
-        "opencv",
-        description="opencv: cv2.VideoCapture; pylon (or basler): a Basler camera through "
-        "pypylon (extra [basler])",
-    )
-    source: int | str | None = Field(
-        None, description="opencv: device index, /dev/videoN, a video file or a URL"
-    )
-    width: int = Field(640, gt=0, le=8192)
-    height: int = Field(480, gt=0, le=8192)
-    fps: Positive | None = None
-    exposure: float | None = Field(None, allow_inf_nan=False)
-    loop: bool = Field(False, description="video file: replay in a loop")
-    # basler (csm_console.controller.hardware.basler_camera.BaslerSettings)
-    serial_number: str | None = Field(None, description="basler: open by serial number")
-    user_name: str | None = Field(None, description="basler: or by user-defined name")
-    offset_x: int = Field(0, ge=0, description="basler: ROI left, px")
-    offset_y: int = Field(0, ge=0, description="basler: ROI top, px")
-    exposure_us: Positive | None = Field(None, description="basler: ExposureTime, µs")
-    gain_db: float | None = Field(None, ge=0, le=48, allow_inf_nan=False)
-    trigger: Literal["free", "hardware"] = Field("free", description="basler: trigger mode")
-    trigger_line: str = Field("Line1", description="basler: hardware trigger input")
-    trigger_edge: Literal["RisingEdge", "FallingEdge"] = "RisingEdge"
-    emulator_images: str | None = Field(
-        None, description="basler, pylon's emulation only: an image file or folder to deliver"
-    )
-
-
 class MarkersSection(_Section):
     """Marker sizes, mm (the simulated cameras render them)."""
 
@@ -153,8 +80,8 @@ class ControlSection(_Section):
 class RigFile(_Section):
     rig: RigSection = RigSection()
     geometry: GeometrySection = GeometrySection()
-    robot: RobotSection = RobotSection()
-    cameras: list[CameraSection] = Field(default_factory=list, max_length=8)
+    robot: AnyRobotSection = Field(default_factory=devices.default_robot_section)
+    cameras: list[AnyCameraSection] = Field(default_factory=list, max_length=8)
     markers: MarkersSection = MarkersSection()
     detector: dict[str, Any] = Field(
         default_factory=dict,
@@ -213,15 +140,7 @@ class RigFile(_Section):
     def check(self) -> RigFile:
         """Cross-field rules (pydantic checked each field)."""
         kind = self.rig.kind
-        if self.robot.kind == "dynamixel":
-            servo_ids = [j.id for j in self.robot.joints]
-            if servo_ids and (len(servo_ids) != 3 or len(set(servo_ids)) != 3):
-                raise ValueError(
-                    f"[[robot.joints]] must be three servos with distinct IDs; {servo_ids}"
-                )
-            units = self.robot.bus_watchdog_s / 0.02
-            if abs(units - round(units)) > 1e-9:
-                raise ValueError("[robot] bus_watchdog_s must be a multiple of 0.02 s")
+        self.robot.check()
         if kind == "hardware":
             if not self.robot.port:
                 raise ValueError("a hardware rig needs [robot] port")
@@ -231,8 +150,7 @@ class RigFile(_Section):
             if len(sizes) != 1:
                 raise ValueError(f"every camera must deliver one image size; got {sizes}")
             for c in self.cameras:
-                if c.kind == "opencv" and c.source is None:
-                    raise ValueError(f"camera {c.id!r}: an opencv camera needs a source")
+                c.check()
             ids = [c.id for c in self.cameras]
             if len(set(ids)) != len(ids):
                 raise ValueError(f"camera ids must be unique; got {ids}")

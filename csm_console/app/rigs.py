@@ -5,15 +5,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from csm_console.app.rigfile import (
-    ControlSection,
-    DynamixelJointSection,
-    RigFile,
-    RobotSection,
-    load_rig_file,
-)
+from csm_console.app import devices
+from csm_console.app.devices import RobotSection
+from csm_console.app.rigfile import ControlSection, RigFile, load_rig_file
 from csm_console.app.settings import Settings
 from csm_console.controller.control.clocks import PacedClock
 from csm_console.controller.control.rig import (
@@ -26,15 +22,9 @@ from csm_console.controller.control.rig import (
     SimulatedWorld,
 )
 from csm_console.controller.control.safety import SafetyLimits
-from csm_console.controller.hardware.basler_camera import BaslerCamera, BaslerSettings
-from csm_console.controller.hardware.dynamixel_table import JointConfig
-from csm_console.controller.hardware.opencv_camera import CameraSettings, OpenCVCamera
 from csm_console.controller.hardware.serial_rig import HardwareRig
-from csm_console.controller.hardware.serial_robot import SerialRobot
 from csm_console.controller.math.kinematics import DeltaGeometry, as_point
-from csm_console.controller.sim.dynamixel_bus import BusConfig, DynamixelBus
 from csm_console.controller.sim.emulated_rig import EmulatedRig
-from csm_console.controller.sim.firmware import FirmwareConfig, FirmwareEmulator
 from csm_console.controller.sim.links import open_pty
 from csm_console.controller.sim.rig import RigConfig, SimRig
 from csm_console.controller.sim.scenes import StaticScene
@@ -49,9 +39,6 @@ __all__ = [
     "require_console_engine",
     "sim_world_config",
 ]
-
-if TYPE_CHECKING:  # the driver imports pyserial (termios, fcntl): only when one is built
-    from csm_console.controller.hardware.dynamixel_robot import DynamixelRobot
 
 # the ring's stand when no trial moves it: in the workspace, below the robot's home
 STAND_MM = (30.0, -20.0, -400.0)
@@ -145,15 +132,6 @@ class WakeClock(PacedClock):
         self.woke_wall = time.time()
 
 
-def _drive(robot: RobotSection) -> DriveLimits:
-    """The drives' limits as the rig file's ``[robot]`` table states them."""
-    return DriveLimits(
-        max_joint_speed=robot.max_joint_speed_rad_s,
-        max_joint_accel=robot.max_joint_accel_rad_s2,
-        joint_limits=robot.joint_limits_rad,
-    )
-
-
 def _sim_drive(robot: RobotSection, world: DriveLimits) -> DriveLimits:
     """A simulated robot's drives: the rig file's speed limit, if lower, and the
     simulated dynamics' acceleration and joint range."""
@@ -231,85 +209,32 @@ def build_rig(settings: Settings) -> RigSetup:
     name = f"{profile}-seed{seed}" + ("" if n_cameras == 2 else f"-{n_cameras}cams")
     if kind == "sim":
         return RigSetup(rig=world, rig_id=rigfile.rig.id or f"sim-{name}", world=world, **common)
-    if rigfile.robot.kind == "dynamixel":
-        return _dynamixel_emulator(rigfile, world, clock, name, common)
-    # the firmware emulator drives the world's robot; the controller reaches it through
-    # the real serial code path over a pty
-    emulator = FirmwareEmulator(
-        world.robot, config=FirmwareConfig(watchdog_s=rigfile.robot.watchdog_s), clock=clock.now
-    )
+    return _emulator(rigfile, world, clock, name, common)
+
+
+def _emulator(
+    rigfile: RigFile, world: SimRig, clock: WakeClock, name: str, common: dict[str, Any]
+) -> RigSetup:
+    """The world's robot behind its driver's emulator on a pty, reached through the
+    driver exactly as on hardware (the firmware emulator and the serial link, emulated
+    Dynamixel servos and the official SDK, …)."""
+    driver = devices.robot_driver(rigfile.robot.kind)
+    if driver.emulator is None:
+        raise ValueError(f"[robot] kind = {driver.kind!r} has no emulator: use a hardware rig")
+    emulator = driver.emulator.start(rigfile.robot, world.robot, clock.now)
     master, slave = open_pty()
     emulator.attach(master)
     emulator.start()
-    robot = SerialRobot(
-        slave, baudrate=rigfile.robot.baudrate, link_timeout_s=rigfile.robot.link_timeout_s
-    )
+    robot = driver.open(rigfile.robot, slave)
     try:
         robot.connect()
     except Exception:
         emulator.close()
         raise
-    rig = EmulatedRig(world, emulator, robot, clock)
+    rig = EmulatedRig(world, emulator, robot, clock, status_key=driver.kind)
     return RigSetup(
         rig=rig,
-        rig_id=rigfile.rig.id or f"emulator-{name}",
-        world=rig,
-        **common,
-    )
-
-
-def _dynamixel_joints(robot: RobotSection) -> tuple[JointConfig, ...]:
-    """The rig file's servos (default IDs 1, 2, 3, direct drive, zero at 2048 ticks)."""
-    given = robot.joints or [DynamixelJointSection(id=i) for i in (1, 2, 3)]
-    return tuple(
-        JointConfig(
-            id=j.id,
-            sign=j.sign,
-            gear_ratio=j.gear_ratio,
-            zero_ticks=j.zero_ticks,
-            max_speed_rad_s=j.max_speed_rad_s or robot.max_joint_speed_rad_s,
-            limits_rad=j.limits_rad or robot.joint_limits_rad,
-        )
-        for j in given
-    )
-
-
-def _dynamixel_robot(robot: RobotSection, url: str) -> DynamixelRobot:
-    from csm_console.controller.hardware.dynamixel_robot import DynamixelRobot
-
-    return DynamixelRobot(
-        url,
-        _dynamixel_joints(robot),
-        baudrate=robot.baudrate,
-        bus_period_s=robot.bus_period_s,
-        bus_watchdog_s=robot.bus_watchdog_s,
-        link_timeout_s=robot.link_timeout_s,
-        return_delay_s=robot.return_delay_us * 1e-6,
-    )
-
-
-def _dynamixel_emulator(
-    rigfile: RigFile, world: SimRig, clock: WakeClock, name: str, common: dict[str, Any]
-) -> RigSetup:
-    """The world's robot behind emulated Dynamixel servos on a pty, driven through the
-    official SDK exactly as on hardware."""
-    joints = _dynamixel_joints(rigfile.robot)
-    bus = DynamixelBus(
-        world.robot, joints, config=BusConfig(baudrate=rigfile.robot.baudrate), clock=clock.now
-    )
-    master, slave = open_pty()
-    bus.attach(master)
-    bus.start()
-    drive = _dynamixel_robot(rigfile.robot, slave)
-    try:
-        drive.connect()
-    except Exception:
-        bus.close()
-        raise
-    rig = EmulatedRig(world, bus, drive, clock, status_key="dynamixel")
-    return RigSetup(
-        rig=rig,
-        rig_id=rigfile.rig.id or f"dynamixel-emulator-{name}",
+        rig_id=rigfile.rig.id or f"{driver.emulator.rig_id}-{name}",
         world=rig,
         **common,
     )
@@ -317,62 +242,28 @@ def _dynamixel_emulator(
 
 def _hardware(rigfile: RigFile, clock: WakeClock, detector: DetectorConfig) -> RigSetup:
     assert rigfile.robot.port is not None  # RigFile.check
-    robot: SerialRobot | DynamixelRobot
-
-    if rigfile.robot.kind == "dynamixel":
-        robot = _dynamixel_robot(rigfile.robot, rigfile.robot.port)
-    else:
-        robot = SerialRobot(
-            rigfile.robot.port,
-            baudrate=rigfile.robot.baudrate,
-            link_timeout_s=rigfile.robot.link_timeout_s,
-        )
+    driver = devices.robot_driver(rigfile.robot.kind)
+    robot = driver.open(rigfile.robot, rigfile.robot.port)
     robot.connect()
-    cameras: list[OpenCVCamera | BaslerCamera] = []
-    for cam in rigfile.cameras:
-        camera: OpenCVCamera | BaslerCamera
-        if cam.kind in ("pylon", "basler"):
-            camera = BaslerCamera(
-                BaslerSettings(
-                    serial_number=cam.serial_number,
-                    user_name=cam.user_name,
-                    width=cam.width,
-                    height=cam.height,
-                    offset_x=cam.offset_x,
-                    offset_y=cam.offset_y,
-                    exposure_us=cam.exposure_us,
-                    gain_db=cam.gain_db,
-                    fps=cam.fps,
-                    trigger=cam.trigger,
-                    trigger_line=cam.trigger_line,
-                    trigger_edge=cam.trigger_edge,
-                    emulator_images=cam.emulator_images,
-                ),
-                name=cam.id,
-            )
-        else:
-            assert cam.source is not None  # RigFile.check
-            camera = OpenCVCamera(
-                CameraSettings(
-                    source=cam.source,
-                    width=cam.width,
-                    height=cam.height,
-                    fps=cam.fps,
-                    exposure=cam.exposure,
-                    loop=cam.loop,
-                )
-            )
-        camera.start()
-        cameras.append(camera)
-    for camera in cameras:  # a Basler camera opens in its grab thread: let it connect
-        if isinstance(camera, BaslerCamera):
-            camera.wait_frame(timeout=5.0)
+    cameras = []
+    for section in rigfile.cameras:
+        cameras.append(devices.camera_driver(section.kind).open(section))
+    for section, camera in zip(rigfile.cameras, cameras, strict=True):
+        ready = devices.camera_driver(section.kind).ready
+        if ready is not None:
+            ready(camera)
     size = (rigfile.cameras[0].width, rigfile.cameras[0].height)
     period = rigfile.rig.period_s or 0.048
     exposure = rigfile.rig.exposure_s or 0.0
-    key = "dynamixel" if rigfile.robot.kind == "dynamixel" else "serial"
     rig = HardwareRig(
-        robot, cameras, clock, period, size, _drive(rigfile.robot), exposure, status_key=key
+        robot,
+        cameras,
+        clock,
+        period,
+        size,
+        rigfile.robot.drive_limits(),
+        exposure,
+        status_key=driver.kind,
     )
     return RigSetup(
         rig=rig,

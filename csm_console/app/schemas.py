@@ -9,11 +9,12 @@ printable (no control or format characters such as U+202E).
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Discriminator, Field, Tag
 from pydantic import Strict as StrictType
 
+from csm_console.app import devices
 from csm_console.app.settings import GAIN_MIN_PER_S, ControllerName
 
 __all__ = [
@@ -219,13 +220,23 @@ class CameraInfo(BaseModel):
     height: int
 
 
+# the rig's device counters: each registered driver's status model
+# (csm_console.app.devices.hardware_status_type); to the type checker, a dict
+if TYPE_CHECKING:
+    HardwareStatus = dict[str, Any]
+else:
+    HardwareStatus = devices.hardware_status_type()
+
+
 class RigInfo(BaseModel):
     kind: Literal["sim", "emulator", "hardware"]
     id: str
     period_s: float
     cameras: list[CameraInfo]
-    hardware: dict[str, Any] = Field(
-        default_factory=dict, description="serial link and camera counters (not on sim)"
+    hardware: HardwareStatus = Field(
+        default_factory=dict,
+        description="the robot driver's counters under its kind, the emulator's and the "
+        "cameras' (not on sim)",
     )
 
 
