@@ -109,7 +109,7 @@ static void steps_init(void)
 {
     DDRF |= STEP0_BIT | DIR0_BIT | STEP1_BIT | DIR1_BIT;
     DDRL |= STEP2_BIT | DIR2_BIT;
-    DDRB |= ISR_PROBE_BIT | LOOP_PROBE_BIT;
+    DDRB |= ISR_PROBE_BIT | LOOP_PROBE_BIT | TICK_PROBE_BIT;
     for (uint8_t j = 0; j < 3; j++)
         axes[j].want_up = axes[j].is_up = 0;
     OCR1A = (uint16_t)(F_CPU / STEP_TICK_HZ - 1); /* 799: 20 kHz */
@@ -143,6 +143,14 @@ uint8_t hal_endstops(void)
 }
 
 bool hal_home_button(void) { return !(PINE & HOME_BIT); }
+
+void hal_tick_probe(bool busy)
+{
+    if (busy) /* sbi/cbi: atomic against the step interrupt's PORTB writes */
+        PORTB |= TICK_PROBE_BIT;
+    else
+        PORTB &= (uint8_t)~TICK_PROBE_BIT;
+}
 
 static void io_init(void)
 {

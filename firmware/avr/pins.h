@@ -31,5 +31,7 @@
 #define ISR_PROBE_BIT _BV(PB7) /* D13, the on-board LED */
 /* high while the main loop works (received bytes, the tick, the telemetry) */
 #define LOOP_PROBE_BIT _BV(PB6) /* D12 */
+/* high while the core's control tick runs */
+#define TICK_PROBE_BIT _BV(PB5) /* D11 */
 
 #endif

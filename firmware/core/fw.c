@@ -411,7 +411,9 @@ bool fw_poll(fw_t *fw)
 {
     uint32_t now = hal_micros();
     if (us_diff(now, fw->next_tick_us) >= 0) {
+        hal_tick_probe(true);
         tick(fw, now);
+        hal_tick_probe(false);
         fw->next_tick_us += FW_TICK_US;
         if (us_diff(now, fw->next_tick_us) >= 0) /* overrun: resync rather than burst */
             fw->next_tick_us = now + FW_TICK_US;

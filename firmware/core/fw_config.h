@@ -9,7 +9,10 @@
 /* --- protocol timing ---------------------------------------------------------------- */
 #define FW_TELEMETRY_HZ 250u
 #define FW_TELEMETRY_PERIOD_US (1000000ul / FW_TELEMETRY_HZ) /* 4000 µs */
-#define FW_TICK_US 1000ul             /* control tick: ramps, watchdog, limits, homing */
+#define FW_TICK_US 2000ul /* control tick: ramps, watchdog, limits, homing. 2 ms, the
+                             protocol's longest: at 1 ms the soft-float tick took half of
+                             the ATmega2560 with all three joints at full speed, and the
+                             telemetry lost its 4 ms slot (periods of 1.7 to 8 ms) */
 #define FW_WATCHDOG_MS 100u           /* no VELOCITY_COMMAND/HEARTBEAT this long: trip */
 #define FW_COMMAND_TIMEOUT_US 100000ul /* a command is applied at most this long */
 #define FW_MAX_COMMAND_AGE_US 100000l  /* older (offset-corrected) commands are stale */

@@ -25,6 +25,10 @@ uint8_t hal_endstops(void);
 /* The HOME push-button is held (hold-to-run homing). */
 bool hal_home_button(void);
 
+/* A timing probe: high while the control tick runs (a pin on the board, for a scope or
+ * the simavr harness; nothing on the host). */
+void hal_tick_probe(bool busy);
+
 /* Queues a whole frame for transmission; false (nothing queued) if it does not fit. */
 bool hal_tx(const uint8_t *frame, uint16_t len);
 

@@ -59,6 +59,8 @@ uint8_t hal_endstops(void)
 
 bool hal_home_button(void) { return hal_host.home_button; }
 
+void hal_tick_probe(bool busy) { (void)busy; }
+
 bool hal_tx(const uint8_t *frame, uint16_t len)
 {
     if (len > hal_host.tx_room)

@@ -53,6 +53,7 @@ static const joint_wiring_t wiring[3] = {
 #define PROBE_PORT 'B'
 #define PROBE_PIN 7      /* high during the step interrupt */
 #define LOOP_PROBE_PIN 6 /* high while the main loop works */
+#define TICK_PROBE_PIN 5 /* high while the core's control tick runs */
 
 typedef struct {
     long steps;
@@ -80,7 +81,7 @@ typedef struct {
     uint64_t histogram[PROBE_BUCKETS]; /* 1 µs buckets */
 } timing_t;
 
-static timing_t isr_probe, loop_probe, turnaround;
+static timing_t isr_probe, loop_probe, tick_probe, turnaround;
 
 static void timing_record(timing_t *t, uint64_t cycles)
 {
@@ -200,6 +201,7 @@ static void wire_joints(const double offset_rad[3])
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), on_uart_out, NULL);
     avr_irq_register_notify(pin_irq(PROBE_PORT, PROBE_PIN), on_probe, &isr_probe);
     avr_irq_register_notify(pin_irq(PROBE_PORT, LOOP_PROBE_PIN), on_probe, &loop_probe);
+    avr_irq_register_notify(pin_irq(PROBE_PORT, TICK_PROBE_PIN), on_probe, &tick_probe);
 }
 
 static double wall_s(void)
@@ -303,6 +305,7 @@ static void report(const run_opts_t *o, double wall)
             sim_s(), wall, busy, busy > 0 ? sim_s() / busy : 0.0);
     report_probe("step interrupt (PB7)", &isr_probe);
     report_probe("main loop pass, interrupts included (PB6)", &loop_probe);
+    report_probe("control tick, interrupts included (PB5)", &tick_probe);
     report_probe("turnaround, frame in to reply out", &turnaround);
     fprintf(stderr, "harness: worst lag behind %.2fx real time after the first second: %.2f ms\n",
             o->speed, o->worst_lag_s * 1e3);

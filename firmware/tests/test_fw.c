@@ -307,7 +307,8 @@ static void test_ramp_within_the_acceleration_limit(void)
     send_velocity(1.0f, -0.5f, 0.0f);
     run_ms(10.0);
     /* 10 ms at 30 rad/s² is 0.3 rad/s (one tick of slack either way) */
-    CHECK(fabsf(fw.vel_rad_s[0] - 0.3f) <= 0.031f && fabsf(fw.vel_rad_s[1] + 0.3f) <= 0.031f);
+    const float tick_dv = FW_MAX_ACCEL_RAD_S2 * FW_TICK_US * 1e-6f * 1.01f;
+    CHECK(fabsf(fw.vel_rad_s[0] - 0.3f) <= tick_dv && fabsf(fw.vel_rad_s[1] + 0.3f) <= tick_dv);
     drive_ms(1.0f, -0.5f, 0.0f, 250.0);
     const rx_msg_t *t = telemetry_now();
     CHECK(tel_vel(t, 0) == 1.0f && tel_vel(t, 1) == -0.5f && tel_vel(t, 2) == 0.0f);
@@ -321,12 +322,12 @@ static void test_ramp_within_the_acceleration_limit(void)
     float prev = fw.vel_rad_s[0], worst = 0.0f;
     send_velocity(-1.0f, 0.0f, 0.0f);
     for (int i = 0; i < 100; i++) {
-        run_ms(1.0);
+        run_ms(FW_TICK_US * 1e-3);
         float dv = fabsf(fw.vel_rad_s[0] - prev);
         worst = dv > worst ? dv : worst;
         prev = fw.vel_rad_s[0];
     }
-    CHECK(worst <= FW_MAX_ACCEL_RAD_S2 * 0.001f * 1.001f);
+    CHECK(worst <= FW_MAX_ACCEL_RAD_S2 * FW_TICK_US * 1e-6f * 1.001f);
     CHECK(get_u16(t->body + 32) != 0); /* last_command_seq */
 }
 
@@ -355,7 +356,7 @@ static void test_watchdog_trips_after_100_ms_and_decelerates(void)
         if (fw.fault == FAULT_WATCHDOG)
             t_trip = hal_host.now_us;
     }
-    CHECK(t_trip - t_last >= 100000 && t_trip - t_last <= 102000);
+    CHECK(t_trip - t_last >= 100000 && t_trip - t_last <= 100000 + FW_TICK_US + 100);
     const rx_msg_t *t = telemetry_now();
     CHECK((tel_flags(t) & (FLAG_WATCHDOG_TRIPPED | FLAG_FAULT | FLAG_STOPPING)) ==
           (FLAG_WATCHDOG_TRIPPED | FLAG_FAULT | FLAG_STOPPING));
@@ -391,7 +392,7 @@ static void test_stop_latches_and_enable_waits_for_standstill(void)
     t = telemetry_now();
     CHECK(tel_flags(t) == FLAG_ENABLED && tel_fault(t) == FAULT_NONE);
     send(MSG_DISABLE, NULL, 0);
-    run_ms(1.0); /* STOPPING until the next tick sees the joints at rest */
+    run_ms(FW_TICK_US * 1e-3); /* STOPPING until the next tick sees the joints at rest */
     t = telemetry_now();
     CHECK(tel_flags(t) == 0 && !hal_host.drives_on);
 }
@@ -446,16 +447,16 @@ static void test_joint_limit_trips_and_refuses_driving_further(void)
     CHECK((tel_flags(t) & FLAG_LIMIT_HIT) && tel_fault(t) == FAULT_JOINT_LIMIT);
     CHECK(theta < FW_HARD_LIMIT_HI_RAD - FW_LIMIT_MARGIN_RAD + 0.01f);
     CHECK(theta > FW_HARD_LIMIT_HI_RAD - 3 * FW_LIMIT_MARGIN_RAD);
-    /* past the soft limit by a hair or not: park it beyond, then check the refusal */
-    send(MSG_ENABLE, NULL, 0);
-    uint16_t rejected = fw.rejected_commands;
-    drive_ms(0.1f, 0.0f, 0.0f, 400.0); /* creeps on, then trips again */
-    run_ms(20.0);
-    send(MSG_ENABLE, NULL, 0);
+    /* a joint beyond its soft limit (here: it stands there at power-on) may only move out */
+    boot(true);
+    hal_host.steps[0] = (FW_HARD_LIMIT_HI_RAD - 0.5f * FW_LIMIT_MARGIN_RAD) * FW_STEPS_PER_RAD;
+    open_session_and_enable();
     t = telemetry_now();
     CHECK(tel_flags(t) == FLAG_ENABLED);
+    uint16_t rejected = fw.rejected_commands;
     send_velocity(0.5f, 0.0f, 0.0f);
-    CHECK(fw.rejected_commands > rejected && get_u16(last_of(MSG_NACK)->body + 3) == NACK_JOINT_LIMIT);
+    CHECK(fw.rejected_commands == rejected + 1 && get_u16(last_of(MSG_NACK)->body + 3) == NACK_JOINT_LIMIT);
+    CHECK(fw.target_rad_s[0] == 0.0f && fw.enabled);
     send_velocity(-0.5f, 0.0f, 0.0f); /* away from it: accepted */
     CHECK(fw.target_rad_s[0] == -0.5f);
 }

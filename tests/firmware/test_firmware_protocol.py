@@ -356,9 +356,10 @@ def test_watchdog_stops_within_its_timeout_and_the_deceleration_time(robot: Seri
     recorder.join()
     trip = next(s for s in samples if s.flags & StatusFlags.WATCHDOG_TRIPPED)
     t_trip_host = trip.host_time_s - t_last
-    # firmware side, from the first telemetry seen that echoes the last command (applied at
-    # most a period before it): the trip came after the last sample seen without it and
-    # at or before the first seen with it (the reader may skip frames under load)
+    # firmware side: the trip came after the last sample seen without it, at most 100 ms
+    # plus a tick (2 ms) after the first telemetry seen that echoes the last command
+    # (seen: the reader may skip frames under load, so that echo may be a later one); on
+    # the host's clock it cannot be seen before the watchdog's 100 ms from the last send
     last_seq = max(s.telemetry.last_command_seq for s in samples)
     echoed = next(s for s in samples if s.telemetry.last_command_seq == last_seq)
     before = [s for s in samples if s.telemetry.device_time_us < trip.telemetry.device_time_us]
@@ -383,7 +384,7 @@ def test_watchdog_stops_within_its_timeout_and_the_deceleration_time(robot: Seri
         f"mean deceleration {mean_decel:.1f} rad/s², peak ≤ {decel:.1f}"
     )
     assert trip.telemetry.fault_code == FaultCode.WATCHDOG and not trip.enabled
-    assert t_trip_fw >= 0.100 - PERIOD - 0.0005 and t_untripped_fw <= 0.100 + 0.002
+    assert t_trip_host >= 0.100 and t_untripped_fw <= 0.100 + 0.002 + 0.0005
     assert t_trip_host <= 0.100 + PERIOD + SLACK
     assert t_stop <= v_trip / MAX_ACCEL + 2 * PERIOD
     assert decel <= MAX_ACCEL * 1.05 and mean_decel <= MAX_ACCEL * 1.05
@@ -596,8 +597,21 @@ def test_mcu_timing_with_all_three_joints_at_full_speed(
     ENABLE pairs for the turnaround; the harness times the step interrupt and the main
     loop from their probe pins and the turnaround on the UART."""
     robot.enable()
+    moving: list[TelemetrySample] = []
+    recorder = threading.Thread(target=lambda: moving.extend(collect(robot, 0.3)))
+    recorder.start()
     drive(robot, (3.0, 3.0, -3.0), 0.3)
+    recorder.join()
     assert wait_for(lambda: standing(robot), 0.5) is not None
+    # the telemetry period on the device's clock while all three step at full speed
+    periods = np.array(
+        [
+            (b.telemetry.device_time_us - a.telemetry.device_time_us) * 1e-3
+            for a, b in itertools.pairwise(moving)
+            if b.telemetry.seq == (a.telemetry.seq + 1) & 0xFFFF
+        ]
+    )
+    assert len(periods) > 10
     for _ in range(20):
         robot.disable()
         robot.enable()
@@ -616,7 +630,15 @@ def test_mcu_timing_with_all_three_joints_at_full_speed(
         f"{report.worst_lag_ms():.1f} ms"
     )
     print(f"steps decoded {report.angles()} rad, telemetry {s.encoders.tolist()} rad")
+    print(
+        f"telemetry period while moving ({len(periods)} pairs): min {periods.min():.3f} ms, "
+        f"max {periods.max():.3f} ms"
+    )
+    # every 4 ms slot has its frame (a lost slot would show 8 ms: the firmware resyncs),
+    # built up to a main-loop pass late
+    assert abs(float(periods.mean()) - 4.0) < 0.25 and periods.max() < 8.0
     np.testing.assert_allclose(report.angles(), s.encoders, atol=0.5 / STEPS_PER_RAD)
     assert isr["worst"] < 25.0  # half the 50 us period, probe to probe
-    assert loop["worst"] < 2000.0  # a tick is 1 ms: never more than one late
+    # the 256-byte receive ring holds 2.56 ms of bytes at the full line rate
+    assert loop["worst"] < 2500.0
     assert turn["count"] >= 40 and turn["worst"] < 2000.0
