@@ -166,13 +166,13 @@ def test_draw_handles_clearing_and_jumps(view):
     view.set_preplan(np.asarray([GEOM.workspace_center]))
     view.set_preplan(None)
     view.draw(_snapshot(0, _circle(0)))  # target None at seq 0: hidden
-    assert not view._target.visible
+    assert not view._robot.target.visible
     for k in range(1, 10):
         view.draw(_snapshot(k, _circle(k)))
-    assert view._target.visible and len(view._trail) == 10
+    assert view._robot.target.visible and len(view._robot.trail) == 10
     far = np.asarray(GEOM.workspace_center) + np.array([0.0, 0.0, 100.0])
     view.draw(_snapshot(10, far))  # a jump clears the trail
-    assert len(view._trail) == 1 and not view._trail_handle.visible
+    assert len(view._robot.trail) == 1 and not view._robot.trail_handle.visible
 
 
 def test_send_button_shows_a_rejected_target_and_survives():
@@ -186,7 +186,7 @@ def test_send_button_shows_a_rejected_target_and_survives():
     try:
         view.gizmo_position_mm = [0.0, 0.0, 100.0]
         # The button's registered callback (what viser calls on click).
-        (callback,) = view._send_button._impl.update_cb
+        (callback,) = view._panel.send_button._impl.update_cb
         callback(None)
         assert "outside the workspace box" in view.target_status
         assert "Target rejected" in view.target_status

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from csm_console.app.store import SampleRow, TrialStore, table_csv, table_parquet
+from csm_console.app.store import SampleRow, TrialStore
+from csm_console.app.store_exports import table_csv, table_parquet
 
 
 def _row(k: int) -> SampleRow:

@@ -128,9 +128,9 @@ def test_the_3d_view_draws_the_replayed_cycles(recording: Path) -> None:
         assert snap.plan is not None
         assert snap.plan.meeting_mm.tolist() == rec.telemetry[i]["plan"]["meeting_mm"]
         scene.draw(snap)
-        assert scene._plan.visible
+        assert scene._robot.plan.visible
         scene.draw(dataclasses.replace(snap, plan=None))  # a cycle without one
-        assert not scene._plan.visible
+        assert not scene._robot.plan.visible
         # a recording made before plans were recorded: no plan, no meeting point
         old = {k: v for k, v in rec.telemetry[i].items() if k != "plan"}
         old["cameras"] = [{k: v for k, v in c.items() if k != "plan_uv"} for c in old["cameras"]]

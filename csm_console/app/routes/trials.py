@@ -13,7 +13,8 @@ from csm_console.app.deps import RecorderDep, RuntimeDep
 from csm_console.app.recorder import Recorder
 from csm_console.app.replay_servers import ReplayServers
 from csm_console.app.schemas import ActionResult, Trial, TrialCreated, TrialRequest
-from csm_console.app.store import StoreUnavailableError, table_csv, table_parquet
+from csm_console.app.store import StoreUnavailableError
+from csm_console.app.store_exports import table_csv, table_parquet
 
 router = APIRouter(prefix="/api/trials", tags=["trials"])
 operator = [Depends(require_control)]  # the operator role and the control lease
