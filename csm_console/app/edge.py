@@ -9,7 +9,8 @@
   (WebSockets, MJPEG) at once; one more is refused (its handshake gets 403, an MJPEG
   request 503), so idle sockets cannot pile up without end.
 - :func:`bounded_errors`: the details of a 422 with each offending input cut to a few
-  characters (a 1 MB field no longer comes back as 5 MB) and non-finite numbers named.
+  characters (a large field is not echoed whole; docs/security.md) and non-finite
+  numbers named.
 
 The server's own limits (a request head's deadline, keep-alive, the bound on open
 connections) are in :mod:`csm_console.app.server`; the Host, Origin, cross-site and rate checks in

@@ -226,10 +226,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         # A full collection of the heap the console has built (the modules, the rig, the
-        # pre-plan: about 180 000 objects) holds the GIL for ~100 ms, as long as a
-        # hardware rig's bus thread may go silent (the servos' bus watchdog and the link
-        # timeout are 100 ms). Those objects live as long as the console: they are taken
-        # out of the collector's reach, collected once before any rig runs, so a full
+        # pre-plan) holds the GIL about as long as a hardware rig's bus thread may go
+        # silent (the servos' bus watchdog and the link timeout are 100 ms; measured in
+        # docs/hardware-dynamixel.md). Those objects live as long as the console: they are
+        # taken out of the collector's reach, collected once before any rig runs, so a full
         # collection walks only what came after.
         gc.collect()
         gc.freeze()

@@ -54,9 +54,9 @@ DEFAULT_GAINS: dict[str, float] = {
     "conveyor": max(CONVEYOR_GAINS),
     "freehand": FREEHAND_GAIN,
 }
-# Time estimate before a sweep starts, on one core of the 2-core development VM: CPU
-# seconds per simulated control cycle of a trial (render + detect + fit + law) and of a
-# pre-plan pose (a pre-plan visits each pose for about 12.5 cycles of ~1.5 ms).
+# Time estimate before a sweep starts: CPU seconds on one core per simulated control
+# cycle of a trial (render + detect + fit + law) and per pre-plan pose (a pre-plan visits
+# each pose for about 12.5 cycles); where they were measured: docs/sweeps.md.
 _TRIAL_CYCLE_S = 0.003
 _PREPLAN_POSE_S = 0.019
 _STATIC_CYCLES = 100  # typically reached at ~2 s, then held for 50 cycles

@@ -117,7 +117,7 @@ def reach_bound_mm(result: TrialResult, config: RigConfig, robot: TrueRobot) -> 
     ``csm-console reach --robot N --noise-seed S`` (S: the row's ``noise_seed``) prints
     the same bound for a belt speed; without them, the bound for the nominal robot and a
     belt without a ripple phase, which can differ from a drawn robot's by a third and
-    more (random-1 at 120 mm/s: 2.39 mm against 1.42 over robots 0–2).
+    more (docs/sweeps.md, ``reach_bound_mm``).
     """
     if result.spec.protocol != "conveyor" or result.t.size == 0:
         return math.nan
