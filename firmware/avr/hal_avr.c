@@ -90,16 +90,20 @@ void hal_read_steps(int32_t steps[3])
 
 void hal_set_step_rates(const float steps_per_s[3])
 {
-    for (uint8_t j = 0; j < 3; j++) {
+    uint16_t inc[3];
+    uint8_t up[3];
+    for (uint8_t j = 0; j < 3; j++) { /* the float work outside the critical section */
         float r = steps_per_s[j];
-        uint8_t up = r >= 0.0f;
-        float mag = (up ? r : -r) * PHASE_PER_STEP_S;
-        uint16_t inc = mag >= (float)PHASE_MAX ? PHASE_MAX : (uint16_t)mag;
-        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-            axes[j].increment = inc;
-            if (inc != 0) {
-                axes[j].want_up = up; /* at rest the direction pin stays where it is */
-                TIMSK1 = _BV(OCIE1A);  /* the step interrupt on again */
+        up[j] = r >= 0.0f;
+        float mag = (up[j] ? r : -r) * PHASE_PER_STEP_S;
+        inc[j] = mag >= (float)PHASE_MAX ? PHASE_MAX : (uint16_t)mag;
+    }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { /* all three from the same step tick on */
+        for (uint8_t j = 0; j < 3; j++) {
+            axes[j].increment = inc[j];
+            if (inc[j] != 0) {
+                axes[j].want_up = up[j]; /* at rest the direction pin stays where it is */
+                TIMSK1 = _BV(OCIE1A);     /* the step interrupt on again */
             }
         }
     }
