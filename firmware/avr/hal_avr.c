@@ -179,7 +179,8 @@ static void io_init(void)
 /* --- microsecond clock and the 1 ms wake-up --------------------------------------------
  * Timer5 in CTC mode, unprescaled, wraps every 16000 cycles (1 ms); its compare interrupt
  * adds 1000 µs to a base kept modulo 2^32 (the protocol's u32) and wakes the main loop,
- * whose tick is due every 1 ms, whether or not the step interrupt runs. µs = base +
+ * whether or not the step interrupt runs: the core's tick (every 2 ms) and telemetry
+ * (every 4 ms) fall due on these wake-ups. µs = base +
  * count / 16. Started after fw_init() (hal_avr_start_clock): the core's boot time is 0,
  * so its ticks fall due exactly at the wake-ups.
  * (Tried first, in simavr 1.6: Timer3 free-running at 2 MHz read frozen between its
@@ -221,15 +222,13 @@ static volatile uint8_t rx_buf[RX_SIZE]; /* 256 for both: the uint8_t indices wr
 static volatile uint8_t rx_head, rx_tail; /* head: written by the ISR */
 static volatile uint8_t tx_buf[TX_SIZE];
 static volatile uint8_t tx_head, tx_tail; /* tail: advanced by the ISR */
-static volatile uint16_t rx_overruns;
 
 ISR(USART0_RX_vect)
 {
     uint8_t byte = UDR0;
     uint8_t next = (uint8_t)(rx_head + 1);
     if (next == rx_tail) {
-        rx_overruns++; /* the frame it belongs to fails its CRC and is counted there */
-        return;
+        return; /* ring full: the byte is lost, its frame fails the CRC and is counted there */
     }
     rx_buf[rx_head] = byte;
     rx_head = next;

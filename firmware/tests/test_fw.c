@@ -102,7 +102,7 @@ static uint16_t send_velocity(float q0, float q1, float q2)
 }
 
 /* Runs the firmware for ms milliseconds of simulated time in 50 µs steps (the AVR
- * build's main loop wakes at the 20 kHz step interrupt). */
+ * build's main loop wakes every 50 µs while the step interrupt runs, every 1 ms at rest). */
 static void run_ms(double ms)
 {
     long steps = (long)(ms * 20.0 + 0.5);
@@ -477,8 +477,9 @@ static void test_homing_finds_the_true_angle(void)
     run_ms(50.0);
     fw_angles(&fw, angle);
     for (uint8_t j = 0; j < 3; j++) {
-        /* detected within one tick at the homing speed: 0.2 mrad, plus a step */
-        CHECK(fabs(angle[j] - hal_host_true_angle(j)) < 0.0002 + 2.0 / FW_STEPS_PER_RAD);
+        /* detected within one tick at the homing speed (2 ms · 0.2 rad/s), plus a step */
+        CHECK(fabs(angle[j] - hal_host_true_angle(j)) <
+              FW_TICK_US * 1e-6 * FW_HOMING_SPEED_RAD_S + 1.0 / FW_STEPS_PER_RAD);
         CHECK(angle[j] <= FW_HOMING_BACKOFF_RAD && angle[j] > FW_HOMING_BACKOFF_RAD - 0.01f);
     }
     CHECK(!hal_host.drives_on && hal_host.steps_while_off == 0.0);

@@ -588,8 +588,8 @@ def test_homing_to_the_endstops_finds_the_true_angle(tmp_path: Path) -> None:
         r.close()
         report = h.stop()
         print(f"\nhoming: telemetry {s.encoders.tolist()} rad, true {report.angles()} rad")
-        # one control tick at the homing speed (0.2 mrad) plus a step (0.4 mrad)
-        np.testing.assert_allclose(report.angles(), s.encoders, atol=0.0002 + 1 / STEPS_PER_RAD)
+        # one control tick (2 ms) at the homing speed (0.4 mrad) plus a step (0.4 mrad)
+        np.testing.assert_allclose(report.angles(), s.encoders, atol=0.0004 + 1 / STEPS_PER_RAD)
         assert report.steps_while_disabled() == [0, 0, 0]
     finally:
         r.close()
