@@ -4,6 +4,7 @@
 #   make -C firmware           the AVR ELF and HEX (avr-gcc), with flash and RAM use
 #   make -C firmware test      the core's unit tests, built and run natively
 #   make -C firmware harness   the simavr harness (libsimavr, libsimavrparts)
+#   make -C firmware pty       the core natively on a pty (host HAL, no simavr)
 #   make -C firmware flash PORT=/dev/ttyACM0   avrdude (untested here)
 
 BUILD := build
@@ -14,6 +15,7 @@ CORE_SRC := core/cobs.c core/crc16.c core/protocol.c core/framer.c core/homing.c
 AVR_SRC := $(CORE_SRC) avr/hal_avr.c avr/main_avr.c
 TEST_SRC := $(CORE_SRC) host/hal_host.c tests/test_fw.c
 HARNESS_SRC := sim/harness.c
+PTY_SRC := $(CORE_SRC) host/hal_host.c host/main_pty.c
 HEADERS := $(wildcard core/*.h avr/*.h host/*.h)
 
 WARN := -Wall -Wextra -Wshadow -Wstrict-prototypes -Wmissing-prototypes -Werror
@@ -33,8 +35,9 @@ ELF := $(BUILD)/csm-firmware.elf
 HEX := $(BUILD)/csm-firmware.hex
 TEST := $(BUILD)/test_fw
 HARNESS := $(BUILD)/simavr-harness
+PTY := $(BUILD)/fw-pty
 
-.PHONY: all test harness flash clean
+.PHONY: all test harness pty flash clean
 
 all: $(HEX)
 	@avr-size --mcu=$(MCU) -C $(ELF) 2>/dev/null || avr-size $(ELF)
@@ -53,8 +56,13 @@ $(TEST): $(TEST_SRC) $(HEADERS) Makefile | $(BUILD)
 
 harness: $(HARNESS)
 
-$(HARNESS): $(HARNESS_SRC) Makefile | $(BUILD)
+$(HARNESS): $(HARNESS_SRC) $(HEADERS) Makefile | $(BUILD)
 	$(HOST_CC) $(HOST_CFLAGS) -D_DEFAULT_SOURCE $(SIMAVR_CFLAGS) $(HARNESS_SRC) $(SIMAVR_LIBS) -o $@
+
+pty: $(PTY)
+
+$(PTY): $(PTY_SRC) $(HEADERS) Makefile | $(BUILD)
+	$(HOST_CC) $(HOST_CFLAGS) -D_DEFAULT_SOURCE -D_XOPEN_SOURCE=600 $(PTY_SRC) -lm -o $@
 
 # Untested here (no board): the Mega 2560's stk500v2 bootloader at 115200 Bd.
 PORT ?= /dev/ttyACM0

@@ -265,8 +265,8 @@ static int run_paced(run_opts_t *o, double t0_wall)
             break;
         if (o->speed > 0) {
             double ahead = sim_s() / o->speed - (wall_s() - t0_wall);
-            if (-ahead > o->worst_lag_s && sim_s() > 1.0)
-                o->worst_lag_s = -ahead; /* the first second holds the process start-up */
+            if (-ahead > o->worst_lag_s && sim_s() > 0.1)
+                o->worst_lag_s = -ahead; /* the first 0.1 s holds the process start-up */
             if (ahead > 2e-4) {
                 struct timespec ts = {0, (long)(ahead * 1e9)};
                 double before = wall_s();
@@ -307,7 +307,7 @@ static void report(const run_opts_t *o, double wall)
     report_probe("main loop pass, interrupts included (PB6)", &loop_probe);
     report_probe("control tick, interrupts included (PB5)", &tick_probe);
     report_probe("turnaround, frame in to reply out", &turnaround);
-    fprintf(stderr, "harness: worst lag behind %.2fx real time after the first second: %.2f ms\n",
+    fprintf(stderr, "harness: worst lag behind %.2fx real time after the first 0.1 s: %.2f ms\n",
             o->speed, o->worst_lag_s * 1e3);
     for (int i = 0; i < 3; i++)
         fprintf(stderr, "harness: joint %d: angle %.6f rad, %ld steps, %ld while disabled\n", i,
