@@ -108,7 +108,7 @@ def _drive_scene(runtime: Runtime, scene: SceneView, closing: threading.Event) -
 
 def _start_scene(app: FastAPI, settings: Settings, runtime: Runtime) -> None:
     def on_target_mm(point_mm: FloatArray) -> None:
-        runtime.call(lambda: runtime.propose_target(point_mm))
+        runtime.call(lambda: runtime.targets.propose(point_mm))
 
     # viser has no notion of roles: its gizmo only *proposes* a target, which the
     # operator holding the control lease applies from the console
@@ -211,7 +211,7 @@ def _halt_on_expiry(runtime: Runtime, lease: ControlLease) -> Callable[[str], No
         at = datetime.now(UTC).isoformat(timespec="seconds")
         reason = StopReason("lease_expired", at, holder=holder, timeout_s=lease.timeout_s)
         try:
-            runtime.call(lambda: runtime.stop(reason))
+            runtime.call(lambda: runtime.motion.stop(reason))
         except (ConflictError, TimeoutError) as exc:
             log.error("halting the robot after the lease expired failed: %s", exc)
 

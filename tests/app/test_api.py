@@ -366,7 +366,7 @@ def test_a_finished_preplan_is_fitted_while_the_loop_keeps_cycling(client: TestC
         if snap is not None and "fitting" in snap.message:
             assert snap.state == "preplan"
             fitting.add(snap.seq)
-        if runtime.preplan_name != before:
+        if runtime.preplan.name != before:
             break
         time.sleep(0.005)
     st = status(client)
@@ -565,11 +565,11 @@ def test_docs_work_offline(client: TestClient) -> None:
 
 def test_the_3d_view_only_proposes_a_target(client: TestClient) -> None:
     runtime = client.app.state.runtime
-    proposed = runtime.call(lambda: runtime.propose_target(POINT_MM))
+    proposed = runtime.call(lambda: runtime.targets.propose(POINT_MM))
     st = status(client)
     assert st["target"]["mode"] == "none"  # nothing applied
     assert st["target"]["proposed_mm"] == pytest.approx(POINT_MM.tolist())
     with pytest.raises(ValueError, match="workspace"):
-        runtime.call(lambda: runtime.propose_target(np.array([0.0, 0.0, -100.0])))
+        runtime.call(lambda: runtime.targets.propose(np.array([0.0, 0.0, -100.0])))
     r = client.post("/api/target", json={"point_mm": proposed.tolist()})  # the operator applies
     assert r.status_code == 200 and r.json()["mode"] == "pixels"

@@ -58,10 +58,10 @@ def test_a_bug_in_an_action_is_a_500_and_halts_the_robot(
     wait_for(lambda: np.any(client.app.state.runtime.snapshot.q_dot != 0), 5.0)
 
     def broken() -> None:
-        runtime.tracking = True  # half done, then a bug
+        runtime.motion.tracking = True  # half done, then a bug
         raise ValueError("a bug in the action")
 
-    monkeypatch.setattr(runtime, "track_ring", broken)
+    monkeypatch.setattr(runtime.targets, "track_ring", broken)
     with caplog.at_level(logging.ERROR):
         r = client.post("/api/target", json={"marker": "ring"})
     assert r.status_code == 500, r.text

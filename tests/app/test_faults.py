@@ -70,15 +70,15 @@ def _no_jumps(snaps: list[Snapshot], runtime: Runtime) -> None:
 
 def _move_towards_far_target(rec: Rec, speed: float = 0.5) -> None:
     rt = rec.runtime
-    rt.call(lambda: rt.set_target_point(FAR_MM))
-    rt.call(rt.start_tracking)
+    rt.call(lambda: rt.targets.set_point(FAR_MM))
+    rt.call(rt.motion.start_tracking)
     rec.until(lambda s: np.max(np.abs(s.q_dot)) > speed, 10.0)
 
 
 def test_target_hidden_for_500_ms_coasts_then_resumes_smoothly(rec: Rec) -> None:
     rt, rig = rec.runtime, rec.rig
     assert rig is not None
-    rt.call(lambda: rt.start_trial(TrialRequest(protocol="conveyor", speed_mm_s=40.0)))
+    rt.call(lambda: rt.trials.start(TrialRequest(protocol="conveyor", speed_mm_s=40.0)))
     rec.until(lambda s: s.state == "tracking", 10.0)
     time.sleep(1.0)
     before = rec.max_e()
@@ -88,7 +88,7 @@ def test_target_hidden_for_500_ms_coasts_then_resumes_smoothly(rec: Rec) -> None
     rig.faults.occluded = set()
     t_back = rec.last().t
     time.sleep(1.8)
-    rt.call(rt.cancel_trial)  # the belt (6 s) is still running
+    rt.call(rt.trials.cancel)  # the belt (6 s) is still running
     hidden = [s for s in rec.snaps if t_hidden + 0.1 <= s.t <= t_back]
     assert hidden and all(s.state == "lost" for s in hidden), {s.state for s in hidden}
     assert "camera 1" in hidden[-1].message
@@ -106,9 +106,9 @@ def test_30_percent_dropped_frames(rec: Rec) -> None:
     rt, rig = rec.runtime, rec.rig
     assert rig is not None
     rig.faults.drop_rate = 0.3
-    rt.call(lambda: rt.set_target_point(POINT_MM))
+    rt.call(lambda: rt.targets.set_point(POINT_MM))
     start = len(rec.snaps)
-    rt.call(rt.start_tracking)
+    rt.call(rt.motion.start_tracking)
     wait_for(lambda: rec.max_e() < 1.0, 20.0)
     run = rec.snaps[start:]
     for c in range(2):
@@ -136,10 +136,10 @@ def test_camera_disconnect_stops_the_robot_and_reconnects(rec: Rec) -> None:
     assert zero.t - t0 < 0.2
     # reconnected: the operator resets (nothing moves) and starts again
     rig.faults.cameras_down = set()
-    rt.call(rt.reset)
+    rt.call(rt.motion.reset)
     snap = rec.until(lambda s: s.state == "idle", 2.0)
     assert not np.any(snap.q_dot)
-    rt.call(rt.start_tracking)
+    rt.call(rt.motion.start_tracking)
     rec.until(lambda s: np.max(np.abs(s.q_dot)) > 0.1, 5.0)
     _no_jumps(rec.snaps, rt)
 
@@ -158,7 +158,7 @@ def test_nan_encoders_are_a_fault_and_nothing_non_finite_is_sent(rec: Rec) -> No
         f"zero command {1e3 * (zero.t - t0):.0f} ms"
     )
     rig.faults.nan_encoders = False
-    rt.call(rt.reset)
+    rt.call(rt.motion.reset)
     rec.until(lambda s: s.state == "idle", 2.0)
     _no_jumps(rec.snaps, rt)
 
@@ -174,8 +174,8 @@ def test_serial_link_loss_faults_and_nothing_moves_until_started(
     runtime.start()
     try:
         rec.until(lambda s: s.state == "idle", 10.0)
-        runtime.call(lambda: runtime.set_target_point(FAR_MM))
-        runtime.call(runtime.start_tracking)
+        runtime.call(lambda: runtime.targets.set_point(FAR_MM))
+        runtime.call(runtime.motion.start_tracking)
         rec.until(lambda s: np.max(np.abs(s.q_dot)) > 0.5, 10.0)
         emulator = runtime.rig.emulator  # type: ignore[attr-defined]
         t0 = runtime.rig.t
@@ -193,11 +193,11 @@ def test_serial_link_loss_faults_and_nothing_moves_until_started(
         time.sleep(0.5)
         assert np.max(np.abs(emulator.robot.omega)) < 1e-3
         assert not runtime.rig.robot.enabled  # type: ignore[attr-defined]
-        runtime.call(runtime.reset)
+        runtime.call(runtime.motion.reset)
         time.sleep(0.5)
         assert not runtime.rig.robot.enabled  # type: ignore[attr-defined]
         assert np.max(np.abs(emulator.robot.omega)) < 1e-3
-        runtime.call(runtime.start_tracking)
+        runtime.call(runtime.motion.start_tracking)
         wait_for(lambda: np.max(np.abs(emulator.robot.omega)) > 0.05, 5.0)
     finally:
         runtime.close()
@@ -207,7 +207,7 @@ def test_stop_is_a_ramp_then_disabled_and_reset_does_not_move(rec: Rec) -> None:
     rt = rec.runtime
     _move_towards_far_target(rec, speed=1.0)
     t0 = rt.rig.t
-    rt.call(rt.stop)
+    rt.call(rt.motion.stop)
     zero = rec.until(lambda s: s.state == "stopped", 2.0)
     robot = rt.world.robot  # type: ignore[union-attr]
     wait_for(lambda: np.max(np.abs(robot.omega)) < 0.01, 2.0)
@@ -215,9 +215,9 @@ def test_stop_is_a_ramp_then_disabled_and_reset_does_not_move(rec: Rec) -> None:
         f"\nstop → zero command {1e3 * (zero.t - t0):.0f} ms, "
         f"joints below 0.01 rad/s {1e3 * (rt.rig.t - t0):.0f} ms"
     )
-    rt.call(rt.reset)
+    rt.call(rt.motion.reset)
     time.sleep(0.5)
-    assert np.max(np.abs(robot.omega)) < 0.01 and not rt.tracking
+    assert np.max(np.abs(robot.omega)) < 0.01 and not rt.motion.tracking
     _no_jumps(rec.snaps, rt)
 
 
@@ -241,8 +241,8 @@ def test_status_never_shows_a_fault_beside_a_preplan_still_running(data_dir: Pat
     # the loop's last snapshot was taken mid-pre-plan; the pre-plan has since ended on
     # a failed fit
     runtime._snapshot = replace(snaps[-1], preplan=PreplanProgress(True, 3, 10, 0))
-    runtime._preplan = None
-    runtime.fault = "pre-plan failed: the pre-plan recorded no samples"
+    runtime.preplan.runner = None
+    runtime.motion.fault = "pre-plan failed: the pre-plan recorded no samples"
     st = runtime.status()
     assert st.fault is not None and not st.preplan.running
     assert not st.preplan.fitting

@@ -38,18 +38,18 @@ def console_trial(data_dir: Path, controller: str, protocol: str, request: dict)
     """One console trial under a virtual clock, started away from the start pose."""
     rt = Runtime(console_settings(data_dir, controller=controller, gain=2.3))
     try:
-        rt.set_target_point(AWAY_MM)
-        rt.start_tracking()
+        rt.targets.set_point(AWAY_MM)
+        rt.motion.start_tracking()
         rt.run_virtual(lambda: False, max_s=3.0)
-        rt.stop_tracking()
-        rt.run_virtual(lambda: not rt._ramp, max_s=2.0)
+        rt.motion.stop_tracking()
+        rt.run_virtual(lambda: not rt.motion.ramping, max_s=2.0)
         assert rt.snapshot is not None
         away = forward_kinematics(rt.snapshot.theta, rt.geom)
-        assert np.linalg.norm(away - rt._start_pose()) > 30.0  # the trial must move home
-        trial_id = rt.start_trial(TrialRequest(protocol=protocol, seed=SEED, **request))
+        assert np.linalg.norm(away - rt.trials.start_pose()) > 30.0  # the trial must move home
+        trial_id = rt.trials.start(TrialRequest(protocol=protocol, seed=SEED, **request))
         phases = []
         rt.add_listener(lambda s: phases.append(None if s.trial is None else s.trial.phase))
-        rt.run_virtual(lambda: rt._trial is None)
+        rt.run_virtual(lambda: rt.trials.running is None)
         rt.store.flush()
         trial = rt.store.get_trial(trial_id)
         assert trial is not None and trial["status"] == "complete", trial
@@ -142,8 +142,8 @@ def test_console_trial_scores_like_the_bench_with_more_cameras(
         try:
             assert rt.n_cameras == n_cameras and rt.samples is not None
             request = TrialRequest(protocol="conveyor", seed=seed, speed_mm_s=120.0)
-            trial_id = rt.start_trial(request)
-            rt.run_virtual(lambda rt=rt: rt._trial is None)
+            trial_id = rt.trials.start(request)
+            rt.run_virtual(lambda rt=rt: rt.trials.running is None)
             rt.store.flush()
             trial = rt.store.get_trial(trial_id)
         finally:

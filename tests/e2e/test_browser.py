@@ -184,13 +184,13 @@ def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
         # click the target in camera 0, then in camera 1 (where the cameras really see it)
         uv = runtime.world.true_image_points(TARGET_MM)
         _click_image_point(page, "#cam0", uv[0])
-        _wait(lambda: runtime.target.pending is not None, "the first click")
-        assert runtime.target.pending["camera"] == 0
+        _wait(lambda: runtime.targets.target.pending is not None, "the first click")
+        assert runtime.targets.target.pending.camera == 0
         page.wait_for_timeout(500)
         page.screenshot(path=str(shots / "3-first-click.png"))
         _click_image_point(page, "#cam1", uv[1])
-        _wait(lambda: runtime.target.mode == "pixels", "the second click")
-        assert np.linalg.norm(runtime.target.point_mm - TARGET_MM) < 10.0
+        _wait(lambda: runtime.targets.target.mode == "pixels", "the second click")
+        assert np.linalg.norm(runtime.targets.target.point_mm - TARGET_MM) < 10.0
 
         # track until the camera-space error is below 1 px; the approach is planned, and
         # the page says when and where the plan meets the target
@@ -263,7 +263,7 @@ def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
         )
         page.screenshot(path=str(shots / "5-stopped.png"))
         browser.close()
-    assert runtime.stopped and not runtime.tracking
+    assert runtime.motion.stopped and not runtime.motion.tracking
     assert not errors, errors
 
 
@@ -286,8 +286,8 @@ def test_the_next_page_shows_why_the_robot_stopped_after_a_lost_lease(server, sh
         # the page goes away without a pagehide (no release): its renderer crashes
         with contextlib.suppress(Exception):
             first.context.new_cdp_session(first).send("Page.crash", timeout=2000)
-        _wait(lambda: app.state.runtime.stopped, "the halt after the lease expired", 10.0)
-        reason = app.state.runtime.stop_reason
+        _wait(lambda: app.state.runtime.motion.stopped, "the halt after the lease expired", 10.0)
+        reason = app.state.runtime.motion.stop_reason
         assert reason.kind == "lease_expired" and reason.holder == holder
 
         second = browser.new_context().new_page()
@@ -348,7 +348,7 @@ def test_three_cameras_from_the_browser(server, shots: Path) -> None:
         uv = runtime.world.true_image_points(TARGET_MM)
         assert uv.shape == (3, 2)
         _click_image_point(page, "#cam1", uv[1])
-        _wait(lambda: runtime.target.pending is not None, "the first click")
+        _wait(lambda: runtime.targets.target.pending is not None, "the first click")
         # the epipolar lines of the first click, in the other two cameras
         page.wait_for_function(
             "() => ['#cam0', '#cam2'].every("
@@ -359,9 +359,10 @@ def test_three_cameras_from_the_browser(server, shots: Path) -> None:
         page.wait_for_timeout(300)
         page.screenshot(path=str(shots / "3cams-1-first-click.png"))
         _click_image_point(page, "#cam2", uv[2])
-        _wait(lambda: runtime.target.mode == "pixels", "the second click")
-        assert np.linalg.norm(runtime.target.point_mm - TARGET_MM) < 10.0
-        assert runtime.target.s_star is not None and runtime.target.s_star.shape == (6,)
+        _wait(lambda: runtime.targets.target.mode == "pixels", "the second click")
+        assert np.linalg.norm(runtime.targets.target.point_mm - TARGET_MM) < 10.0
+        s_star = runtime.targets.target.s_star
+        assert s_star is not None and s_star.shape == (6,)
 
         page.click("#track-start")
         page.wait_for_function(

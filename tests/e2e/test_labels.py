@@ -55,7 +55,7 @@ def test_the_labels_say_what_runs(server, sim_rig_and_preplan) -> None:  # noqa:
 
         # a pre-plan, and trials as the table lists them
         save_preplan(rt.data_dir, sim_rig_and_preplan[2], RIG_ID)
-        rt.call(lambda: rt.load_preplan(None))
+        rt.call(lambda: rt.preplan.load(None))
         config = ControlConfig().model_dump()
         ran = {**config, "gain_run": 10.15, "gain_source": "loop model"}
         params = {"speed_mm_s": 120.0, "seed": 1}

@@ -29,29 +29,29 @@ def set_target(body: TargetRequest, runtime: RuntimeDep) -> dict[str, Any]:
     """A click in one camera, then in another (the first gives its epipolar line in every
     other camera), the ring marker, or a 3D point."""
     if isinstance(body, ClickTarget):
-        target = runtime.call(lambda: runtime.click(body.camera, body.u, body.v))
+        target = runtime.call(lambda: runtime.targets.click(body.camera, body.u, body.v))
     elif isinstance(body, MarkerTarget):
-        target = runtime.call(runtime.track_ring)
+        target = runtime.call(runtime.targets.track_ring)
     else:
         point = np.asarray(body.point_mm, dtype=np.float64)
-        target = runtime.call(lambda: runtime.set_target_point(point))
+        target = runtime.call(lambda: runtime.targets.set_point(point))
     return target.to_json()
 
 
 @router.delete("/target", response_model=TargetInfo, dependencies=operator)
 def clear_target(runtime: RuntimeDep) -> dict[str, Any]:
-    return runtime.call(runtime.clear_target).to_json()
+    return runtime.call(runtime.targets.clear).to_json()
 
 
 @router.post("/tracking/start", dependencies=operator)
 def start_tracking(runtime: RuntimeDep) -> ActionResult:
-    runtime.call(runtime.start_tracking)
+    runtime.call(runtime.motion.start_tracking)
     return ActionResult(detail="tracking")
 
 
 @router.post("/tracking/stop", dependencies=operator)
 def stop_tracking(runtime: RuntimeDep) -> ActionResult:
-    runtime.call(runtime.stop_tracking)
+    runtime.call(runtime.motion.stop_tracking)
     return ActionResult(detail="tracking stopped: decelerating to rest")
 
 
@@ -63,14 +63,14 @@ def stop(request: Request, runtime: RuntimeDep, lease_token: LeaseHeader = None)
     control = request.app.state.lease.status(lease_token)
     at = datetime.now(UTC).isoformat(timespec="seconds")
     reason = StopReason("operator", at, holder=control["holder"] if control["you"] else None)
-    runtime.call(lambda: runtime.stop(reason))
+    runtime.call(lambda: runtime.motion.stop(reason))
     return ActionResult(detail="stopping: decelerating, then disabled until reset")
 
 
 @router.post("/reset", dependencies=operator)
 def reset(runtime: RuntimeDep) -> ActionResult:
     """Clear the stop latch and faults; does not move and does not start."""
-    runtime.call(runtime.reset)
+    runtime.call(runtime.motion.reset)
     return ActionResult(detail="reset: enabled, not moving; start tracking again to move")
 
 

@@ -18,13 +18,13 @@ operator = [Depends(require_control)]  # the operator role and the control lease
 def start_preplan(runtime: RuntimeDep, body: PreplanStart | None = None) -> ActionResult:
     """Start the pre-plan grid; progress in status and telemetry."""
     body = body or PreplanStart()
-    n = runtime.call(lambda: runtime.start_preplan(body.spacing_xy_mm, body.spacing_z_mm))
+    n = runtime.call(lambda: runtime.preplan.start(body.spacing_xy_mm, body.spacing_z_mm))
     return ActionResult(detail=f"pre-plan started: {n} poses", data={"poses": n})
 
 
 @router.post("/cancel", dependencies=operator)
 def cancel_preplan(runtime: RuntimeDep) -> ActionResult:
-    runtime.call(runtime.cancel_preplan)
+    runtime.call(runtime.preplan.cancel)
     return ActionResult(detail="pre-plan cancelled")
 
 
@@ -32,7 +32,7 @@ def cancel_preplan(runtime: RuntimeDep) -> ActionResult:
 def load_preplan(runtime: RuntimeDep, body: PreplanLoad | None = None) -> ActionResult:
     """Load a saved pre-plan of this rig (default: the newest)."""
     name = (body or PreplanLoad()).name
-    loaded = runtime.call(lambda: runtime.load_preplan(name))
+    loaded = runtime.call(lambda: runtime.preplan.load(name))
     return ActionResult(detail=f"loaded {loaded}", data={"name": loaded})
 
 

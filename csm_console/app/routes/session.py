@@ -66,7 +66,7 @@ def release(lease: LeaseDep, runtime: RuntimeDep, lease_token: LeaseHeader = Non
     at = datetime.now(UTC).isoformat(timespec="seconds")
     reason = StopReason("lease_released", at, holder=holder)
     try:
-        halted = runtime.call(lambda: runtime.halt_if_moving(reason))
+        halted = runtime.call(lambda: runtime.motion.halt_if_moving(reason))
     except (ConflictError, TimeoutError) as exc:  # no loop running: nothing moves it
         log.error("checking for motion after the lease was given up failed: %s", exc)
         halted = False

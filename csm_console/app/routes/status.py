@@ -62,8 +62,8 @@ def get_diagnostics(
     thread's whole busy time: render, detect, control, publish), ms; per-stream send
     counts and capture-to-send latencies."""
     return {
-        "cycle_ms": _stats(runtime.cycle_ms[-last:]),
-        "loop_busy_ms": _stats(runtime.loop_ms[-last:]),
+        "cycle_ms": _stats(runtime.cycle.cycle_ms[-last:]),
+        "loop_busy_ms": _stats(runtime.cycle.loop_ms[-last:]),
         "streams": publisher.stats.summary(),
         "recorder": None if recorder is None else recorder.state(),
     }

@@ -29,13 +29,13 @@ def start_trial(body: TrialRequest, runtime: RuntimeDep) -> TrialCreated:
     """Run a protocol trial (static, conveyor, freehand, or the current target). 409 if
     it could not be stored: the disk's free space below ``storage_refuse_free_mb``, or
     the trial store not committing a write (checked here, before the 202)."""
-    runtime.check_storage()
-    return TrialCreated(id=runtime.call(lambda: runtime.start_trial(body)))
+    runtime.trials.check_storage()
+    return TrialCreated(id=runtime.call(lambda: runtime.trials.start(body)))
 
 
 @router.post("/cancel", dependencies=operator)
 def cancel_trial(runtime: RuntimeDep) -> ActionResult:
-    runtime.call(runtime.cancel_trial)
+    runtime.call(runtime.trials.cancel)
     return ActionResult(detail="trial cancelled (kept, marked cancelled)")
 
 

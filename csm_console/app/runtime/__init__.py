@@ -1,19 +1,23 @@
 """The console's runtime: the rig, the control loop thread and what it publishes.
 
-Parts, each testable without threads:
+:class:`Runtime` (:mod:`~csm_console.app.runtime.core`) sits on the loop host
+(:mod:`~csm_console.app.runtime.host`: thread, one-writer call queue, immutable
+per-cycle snapshots) and is composed of parts, each in its own module:
 
-- :mod:`csm_console.app.runtime.host`: the loop host (thread, one-writer call queue, immutable
-  per-cycle snapshots);
-- :mod:`csm_console.app.runtime.core`: :class:`Runtime` on the host: the rig, the cycle and the
-  operator actions;
-- :mod:`csm_console.app.runtime.trials`: console trials on the shared trial model;
-- :mod:`csm_console.app.runtime.actions`: which actions are allowed now, and why not (the rules the
-  runtime enforces and the page renders its buttons from);
-- :mod:`csm_console.app.runtime.supervisor`: the stop latch, the stop ramp, the stale-frame rule and
-  faults (a pure class);
-- :mod:`csm_console.app.runtime.targets`: the target and its checks (workspace, visibility);
-- :mod:`csm_console.app.runtime.preplans`: the saved pre-plans of a rig;
-- :mod:`csm_console.app.runtime.noise`: the status's markers' noise and the target filter.
+- ``preplan_part``: the pre-plan, its fit in a worker process (``fitter``) and the saved
+  pre-plans of a rig (``preplans``);
+- ``target_part``: the target and the clicks' geometry (the target's value and checks:
+  ``targets``);
+- ``trial_part``: console trials on the shared trial model (its pieces: ``trials``) and
+  their storage;
+- ``motion_part``: tracking, the stops, faults and the sent command (the stop latch, the
+  stop ramp and the stale-frame rule: ``supervisor``, a pure class);
+- ``cycle_part``: each cycle's state, measurements and snapshot;
+- ``status_view``: the status the API sends, read from the parts.
+
+Beside them: ``actions``, which actions are allowed now and why not (the rules the
+runtime enforces and the page renders its buttons from), and ``noise``, the status's
+markers' noise and the target filter.
 """
 
 from csm_console.app.runtime.core import Runtime

@@ -84,11 +84,11 @@ class LoopHost:
                 return
             fut.set_exception(ConflictError("the control loop is not running"))
 
-    def _next_seq(self) -> int:
+    def next_seq(self) -> int:
         self._seq += 1
         return self._seq
 
-    def _publish(self, snap: Snapshot) -> None:
+    def publish(self, snap: Snapshot) -> None:
         """Publish the cycle's snapshot (loop thread): readers see it whole, listeners
         are called in turn."""
         with self._snapshot_cond:

@@ -1,7 +1,8 @@
-"""The operator's target: what it is, and the checks every way of setting it passes
-(the workspace box and reachability, visibility in every camera). The clicks
-themselves (a first click's epipolar line, the second click moved onto it and
-triangulated) are in :meth:`csm_console.app.runtime.core.Runtime.click`."""
+"""The operator's target as a value: what it is (:class:`TargetStatus`, with a first
+click waiting for its second as a :class:`PendingClick`), and the checks every way of
+setting it passes (the workspace box and reachability, visibility in every camera).
+The part of the runtime that sets it (the clicks and their geometry) is
+:mod:`csm_console.app.runtime.target_part`."""
 
 from __future__ import annotations
 
@@ -19,9 +20,37 @@ from csm_console.controller.math.kinematics import (
 )
 from csm_console.controller.math.validation import InputError
 
-__all__ = ["TargetStatus", "check_in_images", "check_workspace"]
+__all__ = ["PendingClick", "TargetStatus", "check_in_images", "check_workspace"]
 
 FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PendingClick:
+    """A first click, waiting for the second in another camera.
+
+    Attributes:
+        camera: the camera clicked.
+        uv: the click, (u, v), px.
+        epipolar: for every other camera, (camera, (a, b, c)): the click's epipolar line
+            a·u + b·v + c = 0 there, with a² + b² = 1.
+    """
+
+    camera: int
+    uv: tuple[float, float]
+    epipolar: tuple[tuple[int, tuple[float, float, float]], ...]
+
+    def line_in(self, camera: int) -> tuple[float, float, float]:
+        """The first click's epipolar line in ``camera`` (not the clicked one)."""
+        return next(line for c, line in self.epipolar if c == camera)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "camera": self.camera,
+            "u": self.uv[0],
+            "v": self.uv[1],
+            "epipolar": [{"camera": c, "line": list(line)} for c, line in self.epipolar],
+        }
 
 
 @dataclass(frozen=True)
@@ -32,14 +61,14 @@ class TargetStatus:
     source: str = ""  # for pixels: "clicks" or "point" (a 3D point was asked for)
     s_star: FloatArray | None = None  # shape (2N,), px
     point_mm: FloatArray | None = None  # triangulated, shape (3,), mm
-    pending: dict[str, Any] | None = None  # first click and its epipolar lines
+    pending: PendingClick | None = None  # a first click and its epipolar lines
 
     def to_json(self) -> dict[str, Any]:
         return {
             "mode": self.mode,
             "s_star": None if self.s_star is None else self.s_star.reshape(-1, 2).round(3).tolist(),
             "point_mm": None if self.point_mm is None else self.point_mm.round(2).tolist(),
-            "pending": self.pending,
+            "pending": None if self.pending is None else self.pending.to_json(),
         }
 
 

@@ -60,9 +60,9 @@ def test_snapshots_latest_value_to_readers_and_listeners() -> None:
     assert host.wait_snapshot(0, timeout=0.01) is None
     snaps: list[Any] = []
     for _ in range(3):
-        snap = type("Snap", (), {"seq": host._next_seq()})()
+        snap = type("Snap", (), {"seq": host.next_seq()})()
         snaps.append(snap)
-        host._publish(snap)  # type: ignore[arg-type]
+        host.publish(snap)  # type: ignore[arg-type]
     assert host.snapshot is snaps[-1] and heard == snaps
     assert host.wait_snapshot(1, timeout=0.01) is snaps[-1]  # the newest, not the next
     assert host.wait_snapshot(3, timeout=0.01) is None

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from csm_console.app.runtime import Runtime
-from csm_console.app.runtime.core import preplan_rate
+from csm_console.app.runtime.preplan_part import preplan_rate
 from csm_console.controller.control.clocks import PacedClock
 from tests.app.conftest import console_settings, wait_for
 
@@ -44,7 +44,7 @@ def test_the_simulated_preplan_runs_faster_than_real_time(tmp_path: Path) -> Non
     rt.start()
     try:
         wait_for(lambda: rt.snapshot is not None, 10.0)
-        rt.call(lambda: rt.start_preplan(125.0, 75.0))
+        rt.call(lambda: rt.preplan.start(125.0, 75.0))
         t0, wall0 = rt.rig.t, time.monotonic()
         wait_for(lambda: rt.snapshot is not None and rt.snapshot.preplan.running, 5.0)
         wait_for(lambda: rt.samples is not None, 120.0, interval=0.2)
@@ -52,7 +52,7 @@ def test_the_simulated_preplan_runs_faster_than_real_time(tmp_path: Path) -> Non
         print(f"\npre-plan: {rig_s:.1f} s of rig time in {wall_s:.1f} s")
         assert rig_s > 2.0 * wall_s, (rig_s, wall_s)
         assert any("× real time: the simulated rig" in m for m in messages), messages[-3:]
-        assert rt._clock.rate == 1.0  # real time again once it ended
+        assert rt.clock.rate == 1.0  # real time again once it ended
         t1, wall1 = rt.rig.t, time.monotonic()
         time.sleep(1.0)
         assert rt.rig.t - t1 == pytest.approx(time.monotonic() - wall1, abs=0.3)

@@ -49,9 +49,9 @@ def test_a_rig_whose_id_extends_this_ones_keeps_its_files(
     assert PreplanStore(folder, RIG_ID, tuple(newer.camera_ids)).names() == [own]
     rt = Runtime(console_settings(data_dir))
     try:
-        assert rt.samples is not None and rt.preplan_name == own
-        assert rt.saved_preplans() == [own]
-        assert rt.load_preplan(None) == own
+        assert rt.samples is not None and rt.preplan.name == own
+        assert rt.preplan.saved() == [own]
+        assert rt.preplan.load(None) == own
     finally:
         rt.close()
 

@@ -24,9 +24,9 @@ def test_a_trial_is_stored_with_the_gain_that_ran(
     rt = Runtime(console_settings(data_dir, controller=controller, gain=4.0))
     try:
         assert isinstance(rt.controller, CSMController)
-        rt.set_target_point(np.array([0.0, 0.0, -400.0]))
-        trial_id = rt.start_trial(TrialRequest(protocol="current", duration_s=0.5))
-        rt.run_virtual(lambda: rt._trial is None, max_s=2.0)
+        rt.targets.set_point(np.array([0.0, 0.0, -400.0]))
+        trial_id = rt.trials.start(TrialRequest(protocol="current", duration_s=0.5))
+        rt.run_virtual(lambda: rt.trials.running is None, max_s=2.0)
         rt.store.flush()
         trial = rt.store.get_trial(trial_id)
         assert trial is not None
