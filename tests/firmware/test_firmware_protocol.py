@@ -36,9 +36,12 @@ import pytest
 try:  # the packages are moving to csm_console/…; either layout works
     from csm_console.controller.hardware.protocol import (
         PROTOCOL_VERSION,
+        Ack,
+        Disable,
         Enable,
         FaultCode,
         FrameDecoder,
+        Heartbeat,
         Hello,
         HelloAck,
         Message,
@@ -46,6 +49,7 @@ try:  # the packages are moving to csm_console/…; either layout works
         Nack,
         NackReason,
         StatusFlags,
+        Stop,
         Telemetry,
         VelocityCommand,
         encode,
@@ -56,12 +60,17 @@ try:  # the packages are moving to csm_console/…; either layout works
         SerialRobot,
         TelemetrySample,
     )
+    from csm_console.controller.sim.firmware import default_emulator
+    from csm_console.controller.sim.firmware_servers import serve_pty
 except ImportError:  # pragma: no cover - the layout before the move
     from controller.hardware.protocol import (  # type: ignore[no-redef]
         PROTOCOL_VERSION,
+        Ack,
+        Disable,
         Enable,
         FaultCode,
         FrameDecoder,
+        Heartbeat,
         Hello,
         HelloAck,
         Message,
@@ -69,6 +78,7 @@ except ImportError:  # pragma: no cover - the layout before the move
         Nack,
         NackReason,
         StatusFlags,
+        Stop,
         Telemetry,
         VelocityCommand,
         encode,
@@ -79,6 +89,8 @@ except ImportError:  # pragma: no cover - the layout before the move
         SerialRobot,
         TelemetrySample,
     )
+    from controller.sim.firmware import default_emulator  # type: ignore[no-redef]
+    from controller.sim.firmware_servers import serve_pty  # type: ignore[no-redef]
 
 import serial
 
@@ -695,3 +707,117 @@ def test_the_core_natively_on_a_pty(tmp_path: Path) -> None:
         r.close()
         proc.terminate()
         proc.wait(timeout=5)
+
+
+# --- one recorded script, both device sides ----------------------------------------------
+
+STATE_FLAGS = (
+    StatusFlags.ENABLED
+    | StatusFlags.WATCHDOG_TRIPPED
+    | StatusFlags.LIMIT_HIT
+    | StatusFlags.FAULT
+    | StatusFlags.NO_SESSION
+)
+"""The flags whose sequence must agree. MOVING and STOPPING last as long as each side's
+deceleration (a ramp on the firmware, a lagging servo on the emulator): left out."""
+
+
+class ScriptRecorder(RawHost):
+    """A RawHost that keeps every reply and every change of the telemetry's state."""
+
+    def __init__(self, path: str) -> None:
+        super().__init__(path)
+        self.replies: list[tuple[str, int, int]] = []  # (kind, acked type, reason)
+        self.states: list[tuple[int, int]] = []  # (flags & STATE_FLAGS, fault code)
+
+    def pump(self, duration: float) -> None:
+        """Read and record for ``duration`` s."""
+        t_end = time.monotonic() + duration
+        while time.monotonic() < t_end:
+            for msg in self.decoder.feed(self.port.read(max(1, self.port.in_waiting))):
+                self._record(msg)
+
+    def _record(self, msg: Message) -> None:
+        if isinstance(msg, HelloAck):
+            self.replies.append(("HELLO_ACK", 0, 0))
+        elif isinstance(msg, Ack):
+            self.replies.append(("ACK", msg.acked_type, 0))
+        elif isinstance(msg, Nack):
+            self.replies.append(("NACK", msg.acked_type, msg.reason))
+        elif isinstance(msg, Telemetry):
+            state = (msg.flags & STATE_FLAGS, msg.fault_code)
+            if not self.states or self.states[-1] != state:
+                self.states.append(state)
+
+    def command(self, q0: float, q1: float, q2: float) -> None:
+        """A VELOCITY_COMMAND stamped now; a non-finite one crafted past ``encode``."""
+        stamp = int(time.monotonic() * 1e6) & 0xFFFFFFFF
+        if all(math.isfinite(v) for v in (q0, q1, q2)):
+            self.send(lambda s: VelocityCommand(stamp, (q0, q1, q2), seq=s))
+            return
+        payload = struct.pack("<BHI3f", MsgType.VELOCITY_COMMAND, self.seq, stamp, q0, q1, q2)
+        self.seq += 1
+        self.port.write(frame_payload(payload))
+
+
+def run_script(path: str) -> ScriptRecorder:
+    """Refusals before the handshake and before ENABLE, motion, STOP and an ENABLE
+    refused while decelerating, heartbeats, a non-finite command, the watchdog, DISABLE."""
+    host = ScriptRecorder(path)
+    try:
+        host.pump(0.05)
+        host.command(0.1, 0.0, 0.0)  # no session
+        host.send(lambda s: Enable(seq=s))  # no session
+        host.pump(0.05)
+        host.send(lambda s: Hello(seq=s))
+        host.pump(0.05)
+        host.command(0.1, 0.0, 0.0)  # not enabled
+        host.send(lambda s: Enable(seq=s))
+        host.pump(0.05)
+        for _ in range(20):
+            host.command(1.0, 0.0, 0.0)
+            host.pump(0.01)
+        host.send(lambda s: Stop(seq=s))
+        host.send(lambda s: Enable(seq=s))  # still decelerating
+        host.pump(0.4)
+        host.send(lambda s: Enable(seq=s))
+        for _ in range(10):
+            host.send(lambda s: Heartbeat(seq=s))
+            host.pump(0.03)
+        host.command(1.0, math.nan, 0.0)  # faults
+        host.pump(0.3)
+        host.send(lambda s: Enable(seq=s))
+        host.command(0.2, 0.0, 0.0)
+        host.pump(0.4)  # the watchdog trips
+        host.send(lambda s: Enable(seq=s))
+        host.pump(0.05)
+        host.send(lambda s: Disable(seq=s))
+        host.pump(0.1)
+        return host
+    finally:
+        host.close()
+
+
+def test_a_recorded_script_gives_the_same_replies_flags_and_faults_on_both(
+    harness: Harness,
+) -> None:
+    firmware = run_script(str(harness.link))
+    server = serve_pty(default_emulator)
+    try:
+        emulator = run_script(server.slave_path)
+    finally:
+        server.close()
+    print(f"\nreplies: {firmware.replies}\nstates: {firmware.states}")
+    assert firmware.replies == emulator.replies
+    assert firmware.states == emulator.states
+    nacks = [reason for kind, _, reason in firmware.replies if kind == "NACK"]
+    assert nacks == [
+        NackReason.NO_SESSION,
+        NackReason.NO_SESSION,
+        NackReason.NOT_ENABLED,
+        NackReason.STILL_MOVING,
+        NackReason.NON_FINITE,
+    ]
+    faults = [fault for _, fault in firmware.states]
+    assert FaultCode.STOP_REQUESTED in faults and FaultCode.WATCHDOG in faults
+    assert FaultCode.NON_FINITE_COMMAND in faults
