@@ -4,7 +4,7 @@
 // header `X-CSM-Role: monitor` to every fetch and `?role=monitor` to every WebSocket
 // URL: a self-declared downgrade to read-only.
 //
-// Control lease: an operator page that holds the lease (see app.js) sends its token in
+// Control lease: an operator page that holds the lease (js/lease.js) sends its token in
 // `X-CSM-Lease` with every request. A 409 marked `X-CSM-Control: lost` means the lease
 // is gone (taken over, expired): the listeners of onControlLost() are told.
 
@@ -18,6 +18,9 @@ export function isMonitor() {
 export function setMonitor(on) {
   monitor = monitor || on; // a downgrade is never undone by the page itself
 }
+
+/** How often the control lease is renewed (the page's timer, its worker, the telemetry socket). */
+export const HEARTBEAT_MS = 1000;
 
 let lease = null; // the control lease token while this page holds it
 const lostListeners = [];
@@ -238,4 +241,104 @@ function pickUnionBranch(items) {
   const cost = (g) => g.filter((it) => it.type === "extra_forbidden" || it.type === "missing").length * 100 + g.length;
   const best = [...groups.values()].sort((a, b) => cost(a) - cost(b))[0];
   return best.map((it) => ({ ...it, loc: strip(it).slice(1) }));
+}
+
+// ---------------------------------------------------------------- the API's shapes
+//
+// What the page reads of the API's answers, after the server's pydantic models (the
+// full schema: GET /openapi.json, docs/api.md). The decoders below are the one place
+// where an answer's shape is checked; the rest of the page uses the decoded value.
+
+/**
+ * @typedef {object} EpipolarLine
+ * @property {number} camera
+ * @property {[number, number, number]} line  a·u + b·v + c = 0
+ *
+ * @typedef {object} PendingClick  the first of the two clicks of a pixel target
+ * @property {number} camera
+ * @property {number} u
+ * @property {number} v
+ * @property {EpipolarLine[] | null} epipolar  its line in every other camera (null: not yet known)
+ *
+ * @typedef {object} TargetInfo  status.target, and the answer of POST/DELETE /api/target
+ * @property {"none" | "marker" | "pixels"} mode
+ * @property {[number, number][] | null} s_star  per camera, px
+ * @property {[number, number, number] | null} point_mm
+ * @property {PendingClick | null} pending
+ * @property {[number, number, number] | null} [proposed_mm]  the 3D view's proposal (status only)
+ *
+ * @typedef {object} ControlConfig  status.config, GET/PUT /api/config
+ * @property {string} controller
+ * @property {number} gain
+ * @property {number} feedforward_lead_s
+ * (and the switches: kalman, auto_gain, exact_jacobian, stop_rule, ca_filter, identify,
+ * predict, integral, planner; booleans)
+ *
+ * @typedef {object} TrialInfo  the running trial (status.trial, telemetry.trial)
+ * @property {number} id
+ * @property {string} protocol
+ * @property {number} elapsed_s
+ * @property {number} duration_s
+ * @property {"homing" | "running"} phase
+ *
+ * @typedef {object} Status  GET /api/status (the fields the page reads)
+ * @property {"operator" | "monitor"} role
+ * @property {{holder: string | null, you: boolean, ended: object | null}} control
+ * @property {string} state
+ * @property {string} message
+ * @property {boolean} stopped
+ * @property {object | null} stop_reason  {kind, at, holder, timeout_s}
+ * @property {string | null} fault
+ * @property {{kind: string, id: string, cameras: {id: string, width: number, height: number}[]}} rig
+ * @property {{url: string} | null} viser
+ * @property {object} preplan  {loaded, running, fitting, progress, index, total, loop, noise, …}
+ * @property {TargetInfo} target
+ * @property {{active?: boolean}} tracking
+ * @property {object | null} target_filter
+ * @property {ControlConfig} config
+ * @property {TrialInfo | null} trial
+ * @property {object | null} last_trial
+ * @property {string[]} allowed  the actions allowed now
+ * @property {Object<string, string>} refused  why each other action is refused
+ * @property {object | null} recording
+ * @property {object | null} storage
+ * @property {object} [replay]  replay mode only: the recording's cursor
+ *
+ * @typedef {object} Telemetry  one /ws/telemetry message (the fields the page reads)
+ * @property {string} state
+ * @property {string} message
+ * @property {boolean} stopped
+ * @property {object | null} stop_reason
+ * @property {string | null} fault
+ * @property {object[]} cameras  per camera: {s, s_star, e, e_norm, disc, ring, fresh, plan_uv}
+ * @property {{running: boolean, progress: number, index: number, total: number, fitting: boolean}} preplan
+ * @property {TrialInfo | null} trial
+ * @property {object | null} plan  the intercept plan: {eta_s, meeting_mm, landing, weight}
+ * @property {object} [replay]  replay mode only
+ */
+
+const isObject = (x) => Boolean(x) && typeof x === "object" && !Array.isArray(x);
+
+/** The target in an /api/target answer: the TargetInfo itself (or one wrapped in
+ * {target}); null for anything else. */
+export function decodeTarget(res) {
+  if (!isObject(res)) return null;
+  if (isObject(res.target)) return res.target;
+  return "pending" in res || "mode" in res ? res : null;
+}
+
+/** The settings in a PUT /api/config answer (a ControlConfig); null for anything else. */
+export function decodeConfig(res) {
+  return isObject(res) && "controller" in res ? res : null;
+}
+
+/** The trials of GET /api/trials: its list (or one wrapped in {trials}). */
+export function decodeTrialList(res) {
+  if (Array.isArray(res)) return res;
+  return (res && res.trials) || [];
+}
+
+/** The new trial's id in a POST /api/trials answer ({id}); null without one. */
+export function decodeTrialCreated(res) {
+  return res && res.id !== undefined ? res.id : null;
 }

@@ -1,9 +1,16 @@
 // The operator's controls: the action runner, which buttons are enabled, the controller
 // settings form, the pre-plan / motion buttons, and STOP (button, Space, Esc).
+// What it owns: whether the settings form has edits not applied (configDirty). It renders
+// from the page's state (js/state.js): each status, telemetry whose slow fields shifted,
+// and a target an /api/target answer reported.
 
-import { api, hasControl, isMonitor } from "./api.js";
-import { $, showError, showInfo, ui } from "./page.js";
+import { api, decodeConfig, hasControl, isMonitor } from "./api.js";
+import { $, showError, showInfo } from "./page.js";
+import { slowFieldsShifted, state, subscribe } from "./state.js";
 import { pollSoon } from "./status.js";
+
+let configDirty = false; // the settings form has edits not applied
+let onControlBack = () => {}; // initControls: what else re-enables with control
 
 /** Run an operator action; errors go to the message area. Returns the response or undefined. */
 export async function act(context, method, path, body, btn) {
@@ -25,14 +32,14 @@ export async function act(context, method, path, body, btn) {
 }
 
 export function trialRunning() {
-  const t = (ui.tel && ui.telConnected ? ui.tel.trial : null) ?? (ui.status ? ui.status.trial : null);
+  const t = (state.tel && state.telConnected ? state.tel.trial : null) ?? (state.status ? state.status.trial : null);
   return Boolean(t);
 }
 
 export function refreshControls() {
-  const st = ui.status;
+  const st = state.status;
   // fresh telemetry knows first that a stop or fault ended the tracking
-  const telState = ui.tel && ui.telConnected ? ui.tel.state : null;
+  const telState = state.tel && state.telConnected ? state.tel.state : null;
   const halted = ["stopping", "stopped", "fault"].includes(telState);
   const tracking = Boolean(st && st.tracking && st.tracking.active) && !halted;
   const trial = trialRunning();
@@ -66,7 +73,7 @@ export function refreshControls() {
       delete el.dataset.noLease;
     }
     for (const el of $("trial-form").elements) el.disabled = false;
-    if (ui.trials) ui.trials.updateFormFields();
+    onControlBack();
     $("trial-run").disabled = trialRunning();
     for (const id of ["target-ring", "target-clear", "target-proposed", "trial-cancel"]) {
       $(id).disabled = false;
@@ -100,12 +107,12 @@ export function refreshControls() {
   $("config-reason").textContent = reason;
   const form = $("config-form");
   for (const el of form.elements) {
-    if (el.id === "config-revert") el.disabled = !ui.configDirty;
+    if (el.id === "config-revert") el.disabled = !configDirty;
     else if (el.id === "config-apply") el.disabled = Boolean(reason);
     else el.disabled = Boolean(reason);
   }
   $("config-apply").title = reason || "apply these settings to the controller";
-  $("config-revert").title = ui.configDirty ? "discard the edits: back to the settings that run" : "no edits to revert";
+  $("config-revert").title = configDirty ? "discard the edits: back to the settings that run" : "no edits to revert";
   refreshImprovedOpts();
 }
 
@@ -128,7 +135,7 @@ export function fillConfig(cfg) {
 
 function readConfig() {
   const el = $("config-form").elements;
-  const base = (ui.status && ui.status.config) || {};
+  const base = (state.status && state.status.config) || {};
   const cfg = { ...base };
   cfg.controller = el.controller.value;
   cfg.gain = Number(el.gain.value);
@@ -145,7 +152,8 @@ function refreshImprovedOpts() {
   // improved with its own gains: k and the lead come from its loop model (the identified
   // loop, or the nominal one with identification off)
   const own = improved && el.auto_gain.checked;
-  const loop = ui.status && ui.status.preplan ? ui.status.preplan.loop : null;
+  const st = state.status;
+  const loop = st && st.preplan ? st.preplan.loop : null;
   const k = loop && Number.isFinite(loop.gain_k) ? ` (k = ${loop.gain_k.toFixed(2)} now)` : "";
   el.gain.title = own
     ? `set by improved's loop model${k}, from the pre-plan (pre-plan panel): untick "gains and lead from the loop model" to set it here`
@@ -161,7 +169,7 @@ function refreshImprovedOpts() {
 }
 
 function setDirty(on) {
-  ui.configDirty = on;
+  configDirty = on;
   $("config-dirty").hidden = !on;
   $("config-revert").disabled = !on;
 }
@@ -223,7 +231,24 @@ export function setRecording(rec, storage = null) {
   info.textContent = parts.join(" · ") || "trials are recorded (MCAP)";
 }
 
-export function initControls() {
+/** A new status: the settings (unless edited), the recorder, and every control. */
+function onStatus(st) {
+  if (!configDirty && st.config) fillConfig(st.config);
+  setRecording(st.recording, st.storage);
+  refreshControls();
+  applyRoleDisabled();
+}
+
+/** ``onControlBack()``: called when control comes back, after the trial form's fields
+ * are enabled again (the trials runner disables those of the other protocols). */
+export function initControls({ onControlBack: back } = {}) {
+  if (back) onControlBack = back;
+  subscribe("status", onStatus);
+  subscribe("target", refreshControls);
+  // fresh telemetry of a stop, a fault or a trial's end changes what is allowed now
+  subscribe("telemetry", (tel, prev) => {
+    if (slowFieldsShifted(tel, prev)) refreshControls();
+  });
   $("record-btn").addEventListener("click", async () => {
     const on = $("record-btn").getAttribute("aria-pressed") !== "true";
     const res = await act("Could not change the recording", "POST", "/api/recording", { on }, $("record-btn"));
@@ -239,7 +264,7 @@ export function initControls() {
   });
   $("config-revert").addEventListener("click", () => {
     setDirty(false);
-    if (ui.status) fillConfig(ui.status.config);
+    if (state.status) fillConfig(state.status.config);
   });
   $("config-form").addEventListener("submit", async (ev) => {
     ev.preventDefault();
@@ -248,7 +273,8 @@ export function initControls() {
     const res = await act("Could not apply the controller settings", "PUT", "/api/config", readConfig(), $("config-apply"));
     if (res !== undefined) {
       setDirty(false);
-      if (res && typeof res === "object" && "controller" in res) fillConfig(res);
+      const cfg = decodeConfig(res);
+      if (cfg) fillConfig(cfg);
       showInfo("Controller settings applied.");
     }
   });

@@ -5,13 +5,16 @@
 // lease was taken over or expired) the page offers no controls but STOP, and a banner
 // with a button to take control. Monitors never ask for the lease. How a lease ended is
 // read from the server's structured record (status → control.ended), never from prose.
+// What it owns: the lease's state on this page (`control`). It follows the page's state
+// (js/state.js): each status (the holder, whether the lease is still ours), the server
+// making this page a monitor, and the camera views once built (the role's look).
 
-import { api, describeError, getLease, hasControl, isMonitor, onControlLost, setLease, setMonitor } from "./api.js";
-import { $, clock, showInfo, ui } from "./page.js";
+import { api, describeError, getLease, HEARTBEAT_MS, hasControl, isMonitor, onControlLost, setLease, setMonitor } from "./api.js";
+import { $, clock, showInfo } from "./page.js";
+import { state, subscribe } from "./state.js";
 import { poll, pollSoon } from "./status.js";
 
 const LEASE_KEY = "csm-lease";
-export const HEARTBEAT_MS = 1000;
 
 export const control = {
   name: null,
@@ -155,7 +158,7 @@ function releaseOnExit() {
 }
 
 /** The status poll's view of the lease: ``sentLease`` is the lease the poll was sent with. */
-export function leaseFromStatus(st, sentLease) {
+function leaseFromStatus(st, sentLease) {
   if (!st.control) return;
   const changed = st.control.holder !== control.holder;
   control.holder = st.control.holder;
@@ -186,8 +189,8 @@ export function applyRole() {
   for (const el of document.querySelectorAll(".op-only button, button.op-only, .op-only input, .op-only select")) {
     if (mon) el.disabled = true;
   }
-  for (const cam of ui.cams) cam.setClickable(hasControl());
   for (const el of $("config-form").elements) if (mon) el.disabled = true;
+  // the listeners re-render what depends on the role (the cameras' clicks among them)
   for (const fn of listeners) fn();
 }
 
@@ -237,7 +240,6 @@ export function refreshControl() {
       text.textContent = "Nobody has control — take it to operate the robot.";
     }
   }
-  for (const cam of ui.cams) cam.setClickable(mine);
   for (const fn of listeners) fn();
 }
 
@@ -254,4 +256,12 @@ export function initLease() {
     if (ev.persisted && !isMonitor() && !getLease()) acquire(false);
   });
   $("control-take").addEventListener("click", () => acquire(true));
+  subscribe("status", (st) => leaseFromStatus(st, state.statusLease));
+  // the server made this page a monitor: no lease, and the page looks it
+  subscribe("role", () => {
+    dropLease("none");
+    applyRole();
+  });
+  // the new camera panels take the role's look
+  subscribe("cams", applyRole);
 }

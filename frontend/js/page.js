@@ -1,5 +1,5 @@
-// What the page's modules share: the element lookup, the page's view of the server (the
-// last status and telemetry), the camera views, and the message area.
+// What the page's modules share: the element lookup, number and time formats, and the
+// message area. (The page's state is js/state.js's.)
 
 import { describeError } from "./api.js";
 
@@ -10,21 +10,6 @@ export const clock = (iso) => {
   const d = iso ? new Date(iso) : null;
   if (!d) return "";
   return Number.isNaN(d.getTime()) ? String(iso) : `${d.toISOString().slice(11, 19)} UTC`;
-};
-
-/** The page's state: written by the status poll and the telemetry socket (js/status.js). */
-export const ui = {
-  status: null,
-  tel: null,
-  telAt: 0,
-  telConnected: false,
-  camConnected: [],
-  statusOk: null,
-  configDirty: false,
-  viserUrl: undefined,
-  pendingOptimistic: null,
-  /** one CameraView per camera of status.rig.cameras, built by js/status.js */
-  cams: [],
 };
 
 // ---------------------------------------------------------------- messages

@@ -1,368 +1,10 @@
-// The server's state on the page: the status poll (slow fields), the telemetry socket
-// (every cycle), the state badge and latch banner, the pre-plan progress, the 3D view's
-// frame, the connection banner, and the camera panels built from status.rig.cameras.
+// The server's state arriving: the status poll (GET /api/status, the slow fields) and the
+// telemetry socket (every cycle). Both only write the page's state (js/state.js); the
+// panels, the controls, the lease and the target subscribe to it. This module imports
+// no module that renders, so any of them may ask for a poll (poll, pollSoon).
 
-import { api, getLease, isMonitor, ReconnectingSocket, setMonitor } from "./api.js";
-import { CameraView, createCameraPanel } from "./camera.js";
-import { applyRoleDisabled, fillConfig, refreshControls, setRecording } from "./controls.js";
-import { applyRole, dropLease, HEARTBEAT_MS, leaseFromStatus } from "./lease.js";
-import { $, clock, num, showError, ui } from "./page.js";
-import { LivePlots } from "./plots.js";
-import { ReplayBar } from "./replay.js";
-import { onCameraClick, refreshTargetOverlays } from "./target.js";
-
-const STATE_LABEL = {
-  idle: "IDLE",
-  preplan: "PRE-PLAN",
-  approaching: "APPROACHING",
-  holding: "HOLDING",
-  tracking: "TRACKING",
-  lost: "TARGET LOST",
-  fault: "FAULT",
-  stopping: "STOPPING",
-  stopped: "STOPPED",
-};
-
-// ---------------------------------------------------------------- state badge
-
-/** The latch banner's sentence for the server's structured stop reason. */
-function describeStop(reason) {
-  if (reason && reason.kind === "lease_expired")
-    return `STOPPED — the control lease of ${reason.holder} expired at ${clock(reason.at)} (no heartbeat for ${reason.timeout_s} s), so the robot was halted. The stop is latched.`;
-  if (reason && reason.kind === "lease_released")
-    return `STOPPED — the control lease of ${reason.holder} was given up at ${clock(reason.at)} while the robot moved (its page closed), so the robot was halted. The stop is latched.`;
-  if (reason && reason.kind === "operator")
-    return `STOPPED by ${reason.holder ? `the operator (${reason.holder})` : "an operator"} at ${clock(reason.at)} — the stop is latched.`;
-  return "STOPPED — the stop is latched.";
-}
-
-export function setState(state, message, stopped, fault, stopReason = null) {
-  const el = $("state");
-  const s = state || "unknown";
-  el.dataset.state = s;
-  el.className = `state-badge state-${s}`;
-  el.textContent = STATE_LABEL[s] || s.toUpperCase();
-  $("state-message").textContent = message || "";
-  $("state-message").title = message || "";
-  const mon = $("monitor-state");
-  mon.className = `monitor-state monitor-only state-${s}`;
-  mon.textContent = STATE_LABEL[s] || s.toUpperCase();
-
-  const latch = $("latch-banner");
-  if (fault) {
-    latch.textContent = `FAULT: ${fault}${isMonitor() ? "" : " — fix the cause, then press Reset."}`;
-    latch.hidden = false;
-  } else if (stopped) {
-    latch.textContent = `${describeStop(stopReason)}${isMonitor() ? "" : " Press Reset to clear it (Reset does not move the robot)."}`;
-    latch.dataset.kind = stopReason ? stopReason.kind : "";
-    latch.hidden = false;
-  } else {
-    latch.hidden = true;
-  }
-  $("reset-btn").classList.toggle("attention", Boolean(stopped || fault));
-}
-
-function setEMax(cameras) {
-  const el = $("e-max");
-  let max = null;
-  if (Array.isArray(cameras)) {
-    for (const c of cameras) {
-      const e = c ? num(c.e_norm) : null;
-      if (e !== null && (max === null || e > max)) max = e;
-    }
-  }
-  el.dataset.value = max === null ? "" : String(max);
-  el.textContent = max === null ? "—" : `${max < 10 ? max.toFixed(2) : max.toFixed(1)} px`;
-  el.classList.toggle("good", max !== null && max <= 1);
-}
-
-// ---------------------------------------------------------------- pre-plan
-
-function setPreplanProgress(pp) {
-  if (!pp) return;
-  const total = num(pp.total) ?? 0;
-  const index = num(pp.index) ?? 0;
-  let p = num(pp.progress);
-  if (p === null) p = total ? index / total : 0;
-  const loaded = Boolean(ui.status && ui.status.preplan && ui.status.preplan.loaded);
-  if (!pp.running && !total) p = loaded ? 1 : p; // telemetry resets index/total after a run
-  p = Math.max(0, Math.min(1, p));
-  const bar = $("preplan-progress");
-  bar.style.width = `${(p * 100).toFixed(1)}%`;
-  bar.dataset.progress = p.toFixed(4);
-  bar.classList.toggle("running", Boolean(pp.running));
-  let text = "—";
-  if (pp.running && pp.fitting) text = `${index} / ${total} — fitting`;
-  else if (pp.running) text = total ? `${index} / ${total} — running` : "starting…";
-  else if (total) text = `${index} / ${total}`;
-  else if (loaded) text = "loaded";
-  else if (p >= 1) text = "complete";
-  $("preplan-progress-text").textContent = text;
-}
-
-function refreshPreplanInfo(pp) {
-  const info = $("preplan-info");
-  if (!pp) {
-    info.textContent = "—";
-    return;
-  }
-  if (pp.running && pp.fitting) info.textContent = "Fitting the samples: view parameters and the loop… the robot rests.";
-  else if (pp.running) info.textContent = "Sampling the workspace grid… the robot moves.";
-  else if (pp.loaded) {
-    const bits = [`${pp.n_samples ?? "?"} samples loaded`];
-    if (num(pp.skipped)) bits.push(`${pp.skipped} skipped`);
-    if (pp.name) bits.push(pp.name);
-    else if (pp.created) bits.push(String(pp.created));
-    const loop = pp.loop;
-    if (loop && loop.identified && loop.joints.length) {
-      const j = loop.joints;
-      const f = (xs, d = 0) => xs.map((x) => x.toFixed(d)).join("/");
-      // a limit the steps did not reach is only a lower bound
-      const atLeast = (key) => (j.every((x) => x[key]) ? "" : "≥ ");
-      bits.push(
-        `loop: delay ${f(j.map((x) => x.delay_ms))} ms, τ ${f(j.map((x) => x.tau_ms))} ms, ` +
-          `${atLeast("speed_limited")}${f(j.map((x) => x.max_speed_rad_s), 2)} rad/s, ` +
-          `${atLeast("accel_limited")}${f(j.map((x) => x.max_accel_rad_s2))} rad/s², ` +
-          `camera latency ${loop.camera_latency_ms.toFixed(1)} ± ${loop.camera_latency_sigma_ms.toFixed(1)} ms`,
-      );
-    } else if (loop) bits.push(`loop not identified (${loop.note || "no identification steps"})`);
-    if (loop && loop.gain_k !== null) {
-      // the controller may model the nominal loop instead (the paper's, or identification off)
-      const which = loop.controller_loop === "nominal" ? " (the controller assumes the nominal loop)" : "";
-      bits.push(`gains k = ${loop.gain_k.toFixed(2)}, kᵢ = ${loop.gain_k_i.toFixed(2)}${which}`);
-    }
-    // the planner's limits: an acceleration limit the steps did not reach is the drives'
-    // rated one (docs/loop-identification.md §4)
-    if (loop && num(loop.planner_max_speed_rad_s) && num(loop.planner_max_accel_rad_s2))
-      bits.push(
-        `planner limits ${loop.planner_max_speed_rad_s.toFixed(2)} rad/s, ` +
-          `${loop.planner_max_accel_rad_s2.toFixed(0)} rad/s²`,
-      );
-    info.textContent = bits.join(" · ");
-  } else info.textContent = "No pre-plan loaded — Start one or Load a saved one (needed before tracking and trials).";
-  info.classList.toggle("warn", !pp.loaded && !pp.running);
-}
-
-/** A small positive figure that spans decades, to 2 significant digits ("—" if none). */
-export function small(v) {
-  if (num(v) === null) return "—";
-  if (v === 0) return "0";
-  return v >= 100 ? v.toFixed(0) : v.toPrecision(2);
-}
-
-const SUPERSCRIPT = { "-": "⁻", 0: "⁰", 1: "¹", 2: "²", 3: "³", 4: "⁴", 5: "⁵", 6: "⁶", 7: "⁷", 8: "⁸", 9: "⁹" };
-
-/** A figure in scientific notation where it needs one: 2.5 × 10⁴. */
-export function sci(v) {
-  if (num(v) === null) return "—";
-  if (v === 0 || (Math.abs(v) >= 0.01 && Math.abs(v) < 1e4)) return v.toPrecision(3);
-  const [m, e] = v.toExponential(1).split("e");
-  return `${m} × 10${String(Number(e)).replace(/./g, (c) => SUPERSCRIPT[c] ?? c)}`;
-}
-
-const esc = (x) =>
-  String(x ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
-
-/** The markers' noise the pre-plan identified, per camera (status.preplan.noise). */
-function refreshNoise(pp) {
-  const el = $("preplan-noise");
-  const noise = pp && pp.loaded && !pp.running ? pp.noise : null;
-  el.hidden = !noise;
-  if (!noise) return;
-  let html;
-  if (!noise.identified) {
-    html = `<div class="noise-head">marker noise not identified <span title="${esc(noise.note)}">(${esc(noise.note || "no held frames")})</span> — the target filter uses the configured noise</div>`;
-  } else {
-    const beta = (m) => (num(m.size_exponent) === null ? "—" : m.size_exponent.toFixed(2).replace("-", "−"));
-    const row = (label, m) =>
-      m
-        ? `<tr><td>${label}</td><td>${small(m.sigma_px)}</td><td>${num(m.area_px) === null ? "—" : m.area_px.toFixed(0)}</td><td title="σ ∝ area^β over the held poses${num(m.size_exponent) === null ? ": too few poses or sizes to fit it" : ""}">${beta(m)}</td><td>${esc(m.poses)}</td></tr>`
-        : `<tr><td>${label}</td><td class="na" colspan="4">not in view during the holds</td></tr>`;
-    const rows = noise.cameras.map(
-      (c) =>
-        row(`<span title="${esc(c.id)}">cam ${esc(c.camera)}</span> disc`, c.disc) +
-        row(`<span title="${esc(c.id)}">cam ${esc(c.camera)}</span> ring`, c.ring),
-    );
-    html =
-      `<div class="noise-head">marker noise, identified from ${esc(noise.frames)} frames held still per pose (σ per image axis)</div>` +
-      `<table><thead><tr><th>marker</th><th>σ px</th><th>area px²</th><th title="σ ∝ area^β">size β</th><th>poses</th></tr></thead>` +
-      `<tbody>${rows.join("")}</tbody></table>`;
-  }
-  if (el.dataset.html !== html) {
-    el.innerHTML = html;
-    el.dataset.html = html;
-  }
-}
-
-/** The CSM controller's target filter (status.target_filter): where its measurement
- * noise comes from, and its process noise (now, while tracking). */
-function refreshFilter(tf) {
-  const el = $("filter-info");
-  el.hidden = !tf;
-  if (!tf) return;
-  const sig = Array.isArray(tf.measurement_noise_px) ? tf.measurement_noise_px : [];
-  const perCam = [];
-  for (let c = 0; 2 * c + 1 < sig.length; c++) {
-    const [u, v] = [sig[2 * c], sig[2 * c + 1]];
-    perCam.push(Math.abs(u - v) < 1e-12 ? small(u) : `${small(u)}/${small(v)}`);
-  }
-  const same = perCam.every((x) => x === perCam[0]);
-  const sigma = same && perCam.length ? `σ ${perCam[0]} px` : `σ ${perCam.join(" / ")} px per camera`;
-  const source =
-    tf.noise_source === "identified"
-      ? `identified (the ring's, ${sigma})`
-      : `configured (${sigma}${tf.noise_note ? `: ${tf.noise_note}` : ""})`;
-  const unit = tf.process_noise_unit || "";
-  // the filter runs whenever the controller steps (tracking or not): its value now
-  const ratio = num(tf.process_noise_configured) ? tf.process_noise / tf.process_noise_configured : null;
-  const how = tf.adapt
-    ? ` (× ${ratio === null ? "?" : sci(ratio)} of the configured ${sci(tf.process_noise_configured)}, moved by the consistency test of its innovations)`
-    : " (fixed)";
-  const process = `process noise now ${sci(tf.process_noise)} ${unit}${how}`;
-  el.textContent = `Target filter (${tf.model}${tf.tracking ? ", tracking" : ""}): measurement noise ${source} · ${process}`;
-  el.dataset.source = tf.noise_source;
-}
-
-// ---------------------------------------------------------------- viser
-
-function setViser(viser) {
-  let url = viser && viser.url ? String(viser.url) : null;
-  if (url) {
-    // a loopback URL means "on the server": viewers on another machine use the page's host
-    try {
-      const u = new URL(url, location.href);
-      const loop = ["127.0.0.1", "localhost", "0.0.0.0", "[::1]"];
-      if (loop.includes(u.hostname) && !loop.includes(location.hostname)) u.hostname = location.hostname;
-      url = u.toString();
-    } catch {
-      /* keep as is */
-    }
-  }
-  if (url === ui.viserUrl) return;
-  ui.viserUrl = url;
-  const frame = $("viser-frame");
-  const open = $("viser-open");
-  $("viser-note").hidden = Boolean(url);
-  document.querySelector(".lower").classList.toggle("no-viser", !url);
-  frame.hidden = !url;
-  open.hidden = !url;
-  if (url) {
-    frame.src = url;
-    open.href = url;
-  } else {
-    frame.removeAttribute("src");
-  }
-}
-
-// ---------------------------------------------------------------- storage banner
-
-const fmtMB = (x) => (x < 10 ? x.toFixed(1) : x.toFixed(0));
-
-/** The disk and the recorder in one banner: warn below the warning threshold, alert
- * below the refusal one or when a write failed (status.storage, status.recording). */
-export function setStorage(storage, rec, lastTrial) {
-  const el = $("storage-banner");
-  const lines = [];
-  let danger = false;
-  if (storage) {
-    const free = num(storage.free_mb);
-    const growth = num(storage.growth_mb_per_min);
-    const left = num(storage.minutes_to_refusal);
-    const rate = growth !== null && growth > 0 ? ` The data directory grows ${growth.toFixed(1)} MB/min` : "";
-    const eta = rate && left !== null ? `: the refusal threshold in about ${Math.round(left)} min.` : rate ? "." : "";
-    if (storage.level === "refuse") {
-      danger = true;
-      lines.push(
-        `DISK FULL — ${fmtMB(free ?? 0)} MB free, below the refusal threshold of ${storage.refuse_free_mb} MB: no trial starts, a running one ends (failed) and recording stops. Free space in the data directory.`,
-      );
-    } else if (storage.level === "warning") {
-      lines.push(`Disk space low — ${fmtMB(free ?? 0)} MB free (warning below ${storage.warn_free_mb} MB; trials are refused below ${storage.refuse_free_mb} MB).${rate}${eta}`);
-    }
-    if (storage.store_error) {
-      danger = true;
-      lines.push(`Trial storage failed: ${storage.store_error}. A trial that cannot be stored ends, marked failed.`);
-    }
-    const storageTrouble = storage.level === "refuse" || num(storage.store_failed_writes);
-    if (lastTrial && lastTrial.status === "failed" && storageTrouble && lastTrial.message) {
-      danger = true;
-      lines.push(`Trial #${lastTrial.id} ended, failed: ${lastTrial.message}`);
-    }
-  }
-  if (rec && rec.enabled && rec.error) lines.push(`Recording: ${rec.error} (the trials are still stored).`);
-  el.hidden = !lines.length;
-  el.textContent = lines.join(" ");
-  el.classList.toggle("banner-danger", danger);
-  el.classList.toggle("banner-warn", !danger);
-  el.setAttribute("role", danger ? "alert" : "status");
-}
-
-// ---------------------------------------------------------------- connection banner
-
-function refreshBanner() {
-  const banner = $("conn-banner");
-  const down = [];
-  if (ui.statusOk === false) down.push("server");
-  if (!ui.telConnected) down.push("telemetry");
-  ui.camConnected.forEach((on, i) => {
-    if (!on) down.push(`camera ${i}`);
-  });
-  const started = performance.now() > 2500; // don't flash during the first connect
-  banner.hidden = !(down.length && started);
-  // the state shown is only the last known one while telemetry and status are both down
-  const stale = !ui.telConnected && ui.statusOk === false;
-  $("state").classList.toggle("stale", stale);
-  $("state").title = stale ? "last known state — disconnected" : "";
-  banner.textContent =
-    ui.statusOk === false ? "Disconnected from the server — reconnecting…" : `Disconnected (${down.join(", ")}) — reconnecting…`;
-}
-
-// ---------------------------------------------------------------- the command's steps
-
-/** The Motion panel's line on the sent command's steps over the plots' window (from
- * LivePlots: {median, max, clip, clipped, n}; null without any). */
-function setSteps(sum) {
-  const el = $("dq-info");
-  el.hidden = !sum;
-  if (!sum) return;
-  const clip = num(sum.clip) === null ? "" : ` · limit ${small(sum.clip)} rad/s a cycle (a_max · T)`;
-  const text =
-    `Command step |Δq̇| over ${Math.round(sum.windowS)} s: median ${small(sum.median)}, max ${small(sum.max)} rad/s${clip}` +
-    ` · ${sum.clipped} cycle${sum.clipped === 1 ? "" : "s"} clipped`;
-  if (el.textContent !== text) el.textContent = text;
-  el.classList.toggle("chatter", sum.clipped > 0);
-  el.dataset.clipped = String(sum.clipped);
-}
-
-// ---------------------------------------------------------------- cameras
-
-const sockets = [];
-
-/** The camera panels, their sockets and the live plots, once, for the rig's cameras. */
-function ensureCameras(rigCameras) {
-  if (ui.cams.length || !Array.isArray(rigCameras) || !rigCameras.length) return;
-  const container = $("cameras");
-  container.style.setProperty("--n-cams", String(rigCameras.length <= 3 ? rigCameras.length : Math.ceil(rigCameras.length / 2)));
-  ui.camConnected = rigCameras.map(() => false);
-  ui.cams = rigCameras.map((info, i) => {
-    createCameraPanel(container, i, info);
-    return new CameraView(i, { onClick: onCameraClick });
-  });
-  ui.plots = new LivePlots({ windowS: 20, nCameras: ui.cams.length, onSteps: setSteps });
-  for (const cam of ui.cams) {
-    sockets.push(
-      new ReconnectingSocket(`/ws/camera/${cam.index}`, {
-        binary: true,
-        onMessage: (buf) => cam.handleMessage(buf),
-        onStatus: (on) => {
-          ui.camConnected[cam.index] = on;
-          cam.setConnected(on);
-          refreshBanner();
-        },
-      }),
-    );
-  }
-  applyRole();
-}
+import { api, getLease, HEARTBEAT_MS, isMonitor, ReconnectingSocket, setMonitor } from "./api.js";
+import { announceRole, setStatus, setStatusOk, setTelConnected, setTelemetry, slowFieldsShifted, subscribe } from "./state.js";
 
 // ---------------------------------------------------------------- status poll
 
@@ -374,13 +16,17 @@ export async function poll() {
   try {
     const sent = getLease();
     const st = await api("GET", "/api/status");
-    ui.statusOk = true;
-    onStatus(st, sent);
+    try {
+      onStatus(st, sent);
+    } finally {
+      // the server answered, whatever rendering its answer did (the connection banner
+      // refreshes after the status: its camera list may be new)
+      setStatusOk(true);
+    }
   } catch (err) {
-    if (err.status === 0 || err.status >= 500) ui.statusOk = false;
+    if (err.status === 0 || err.status >= 500) setStatusOk(false);
     else console.warn("status", err);
   }
-  refreshBanner();
   if (!pollTimer) pollTimer = setTimeout(poll, 1000);
 }
 
@@ -390,83 +36,15 @@ export function pollSoon() {
 }
 
 function onStatus(st, sentLease) {
+  // the server may make this page a monitor: the lease goes and the sockets reconnect
+  // as a monitor's (js/lease.js, js/panels.js and the telemetry socket below)
   const wasMonitor = isMonitor();
   if (st.role === "monitor") setMonitor(true);
-  if (isMonitor() !== wasMonitor) {
-    dropLease("none");
-    applyRole();
-    for (const s of sockets) s.restart();
-    if (ui.trials) ui.trials.render();
-  }
-  ui.status = st;
-  leaseFromStatus(st, sentLease);
-  if (st.rig) {
-    $("rig-id").textContent = `${st.rig.kind ?? ""} ${st.rig.id ?? ""}`.trim() || "—";
-    ensureCameras(st.rig.cameras);
-    if (ui.trials) ui.trials.setRig(st.rig.id);
-  }
-  if (st.replay && ui.plots) replay.activate(st.replay);
-  // when telemetry is down the status poll carries the state
-  if (!ui.telConnected || performance.now() - ui.telAt > 2000) {
-    setState(st.state, st.message, st.stopped, st.fault, st.stop_reason);
-    if (st.preplan) setPreplanProgress(st.preplan);
-    if (ui.trials) ui.trials.setRunning(st.trial);
-  }
-  refreshPreplanInfo(st.preplan);
-  refreshNoise(st.preplan);
-  refreshFilter(st.target_filter);
-  if (st.target && st.target.pending) ui.pendingOptimistic = null;
-  refreshTargetOverlays();
-  if (!ui.configDirty && st.config) fillConfig(st.config);
-  setViser(st.viser);
-  setRecording(st.recording, st.storage);
-  setStorage(st.storage, st.recording, st.last_trial);
-  refreshControls();
-  applyRoleDisabled();
+  if (isMonitor() !== wasMonitor) announceRole();
+  setStatus(st, sentLease);
 }
-
-// ---------------------------------------------------------------- replay mode
-
-// at a seek, the plots show the recording's last window before the cursor
-let refilling = 0;
-async function refillPlots(index) {
-  refilling += 1;
-  try {
-    const rows = await replay.history(index);
-    if (!ui.plots) return;
-    ui.plots.reset();
-    for (const tel of rows) ui.plots.push(tel);
-  } catch (err) {
-    console.warn("replay history", err);
-  } finally {
-    refilling -= 1;
-  }
-}
-
-const replay = new ReplayBar({
-  onSeek: refillPlots,
-  onError: showError,
-  // the plots span the whole recording when it is shorter than their live window
-  onActivate: (st) => {
-    if (ui.plots) ui.plots.windowS = Math.min(ui.plots.windowS, Math.max(1, st.duration_s));
-  },
-});
 
 // ---------------------------------------------------------------- telemetry
-
-/** The intercept plan of the newest cycle: when and where it meets the target (the
- * cameras draw the meeting point), and whether its landing is commanding. */
-function setPlan(plan) {
-  const el = $("plan-info");
-  const p = plan && Array.isArray(plan.meeting_mm) ? plan : null;
-  el.hidden = !p;
-  if (!p) return;
-  const at = p.meeting_mm.map((x) => x.toFixed(0)).join(", ");
-  const how = p.landing ? "landing" : "minimum-time approach";
-  const share = `${Math.round(100 * p.weight)} % of the command`;
-  const text = `Intercept: meets the target in ${p.eta_s.toFixed(2)} s at (${at}) mm · ${how}, ${share}`;
-  if (el.textContent !== text) el.textContent = text;
-}
 
 function onTelemetry(data) {
   let tel;
@@ -475,29 +53,7 @@ function onTelemetry(data) {
   } catch {
     return;
   }
-  const prevTrial = Boolean(ui.tel && ui.tel.trial);
-  const prevState = ui.tel ? ui.tel.state : tel.state;
-  const prevFitting = Boolean(ui.tel && ui.tel.preplan && ui.tel.preplan.fitting);
-  ui.tel = tel;
-  ui.telAt = performance.now();
-  setState(tel.state, tel.message, tel.stopped, tel.fault, tel.stop_reason);
-  setEMax(tel.cameras);
-  setPlan(tel.plan);
-  const camsTel = Array.isArray(tel.cameras) ? tel.cameras : [];
-  ui.cams.forEach((cam, i) => cam.setTelemetry(camsTel[i]));
-  if (tel.preplan) setPreplanProgress(tel.preplan);
-  if (ui.trials) ui.trials.setRunning(tel.trial);
-  // a state change usually changes the slower fields too (target, tracking, pre-plan)
-  const fitting = Boolean(tel.preplan && tel.preplan.fitting);
-  if (prevTrial !== Boolean(tel.trial) || tel.state !== prevState || fitting !== prevFitting) {
-    refreshControls();
-    pollSoon();
-  }
-  if (tel.replay) {
-    replay.update(tel.replay);
-    if (replay.dragging || refilling) return; // the seek's history refills the plots
-  }
-  if (ui.plots) ui.plots.push(tel);
+  setTelemetry(tel);
 }
 
 // The lease is also renewed over the telemetry socket, driven by its messages: a page in
@@ -512,23 +68,18 @@ function leaseOverSocket(socket) {
   socket.send(JSON.stringify({ lease: token }));
 }
 
-/** Open the telemetry socket and start the connection banner's clock. */
+/** Open the telemetry socket. */
 export function initStatus() {
   const telemetry = new ReconnectingSocket("/ws/telemetry", {
     onMessage: (text) => {
       onTelemetry(text);
       leaseOverSocket(telemetry);
     },
-    onStatus: (on) => {
-      ui.telConnected = on;
-      if (!on) {
-        setEMax(null);
-        setPlan(null);
-        for (const cam of ui.cams) cam.setTelemetry(null);
-      }
-      refreshBanner();
-    },
+    onStatus: setTelConnected,
   });
-  sockets.push(telemetry);
-  setInterval(refreshBanner, 1000);
+  subscribe("role", () => telemetry.restart());
+  // a state change usually changes the slower fields too (target, tracking, pre-plan)
+  subscribe("telemetry", (tel, prev) => {
+    if (slowFieldsShifted(tel, prev)) pollSoon();
+  });
 }

@@ -1,25 +1,36 @@
 // The target: clicks in the camera views (the first click's epipolar lines drawn in every
 // other camera, the second click in any of them), the ring marker, the 3D view's
 // proposal, and the hint under the cameras.
+// What it owns: the first click just sent, until the server's status or answer has it.
+// The target itself is the status's (js/state.js); an /api/target answer updates it
+// there (setTarget), until the next status.
 
-import { hasControl } from "./api.js";
-import { act, refreshControls } from "./controls.js";
-import { $, num, ui } from "./page.js";
+import { decodeTarget, hasControl } from "./api.js";
+import { act } from "./controls.js";
+import { $, num } from "./page.js";
+import { setTarget, state, subscribe } from "./state.js";
+
+/** status.target after a clear (DELETE /api/target) whose answer said nothing else. */
+const NO_TARGET = { mode: "none", s_star: null, point_mm: null, pending: null };
+
+/** @type {import("./api.js").PendingClick | null} the first click sent, before the server has it */
+let pendingOptimistic = null;
 
 function currentTarget() {
-  return ui.status && ui.status.target ? ui.status.target : null;
+  const st = state.status;
+  return st && st.target ? st.target : null;
 }
 
 /** The first click (the server's, else the one just sent): {camera, u, v, epipolar: [{camera, line}…]}. */
 function pendingClick() {
   const tgt = currentTarget();
-  return (tgt && tgt.pending) || ui.pendingOptimistic;
+  return (tgt && tgt.pending) || pendingOptimistic;
 }
 
 /** The cameras that may take the second click, in order. */
 function otherCameras(pending) {
   if (Array.isArray(pending.epipolar) && pending.epipolar.length) return pending.epipolar.map((e) => e.camera);
-  return ui.cams.map((c) => c.index).filter((i) => i !== pending.camera);
+  return state.cams.map((c) => c.index).filter((i) => i !== pending.camera);
 }
 
 const list = (xs) => (xs.length <= 1 ? String(xs[0] ?? "") : `${xs.slice(0, -1).join(", ")} or ${xs[xs.length - 1]}`);
@@ -27,7 +38,7 @@ const list = (xs) => (xs.length <= 1 ? String(xs[0] ?? "") : `${xs.slice(0, -1).
 export function refreshTargetOverlays() {
   const pending = pendingClick();
   const lines = pending && Array.isArray(pending.epipolar) ? pending.epipolar : [];
-  for (const cam of ui.cams) {
+  for (const cam of state.cams) {
     const mine = pending && pending.camera === cam.index && num(pending.u) !== null ? { u: pending.u, v: pending.v } : null;
     const epi = lines.find((e) => e && e.camera === cam.index && Array.isArray(e.line));
     cam.setTargetOverlay(mine, epi ? epi.line : null);
@@ -62,14 +73,13 @@ export function refreshTargetHint() {
       : "Target: none. Click a point in one camera, then the same point in another — or track the ring marker.";
 }
 
+/** An /api/target answer: its target is the page's until the next status (the
+ * subscribers of "target" re-render: the overlays below, the controls). */
 function applyTargetResponse(res) {
-  if (!res || typeof res !== "object") return;
-  const tgt = res.target && typeof res.target === "object" ? res.target : "pending" in res || "mode" in res ? res : null;
-  if (tgt && ui.status) {
-    ui.status.target = tgt;
-    ui.pendingOptimistic = null;
-    refreshTargetOverlays();
-    refreshControls();
+  const tgt = decodeTarget(res);
+  if (tgt && state.status) {
+    pendingOptimistic = null;
+    setTarget(tgt);
   }
 }
 
@@ -79,12 +89,12 @@ export async function onCameraClick(camera, u, v) {
   const tgt = currentTarget();
   const first = !(tgt && tgt.pending);
   if (first) {
-    ui.pendingOptimistic = { camera, u, v, epipolar: null };
+    pendingOptimistic = { camera, u, v, epipolar: null };
     refreshTargetOverlays();
   }
   const res = await act(`Could not set the target point in camera ${camera}`, "POST", "/api/target", { camera, u, v });
   if (res === undefined) {
-    ui.pendingOptimistic = null;
+    pendingOptimistic = null;
     refreshTargetOverlays();
     return;
   }
@@ -118,10 +128,15 @@ export function initTarget() {
   $("target-clear").addEventListener("click", async () => {
     const res = await act("Could not clear the target", "DELETE", "/api/target", undefined, $("target-clear"));
     if (res !== undefined) {
-      ui.pendingOptimistic = null;
-      if (ui.status) ui.status.target = { mode: "none", s_star: null, point_mm: null, pending: null };
-      applyTargetResponse(res);
-      refreshTargetOverlays();
+      pendingOptimistic = null;
+      // the answer's target, else none; without a status yet only the overlays redraw
+      if (!setTarget(decodeTarget(res) ?? NO_TARGET)) refreshTargetOverlays();
     }
   });
+  subscribe("status", (st) => {
+    // the server has the first click now: its own (with the epipolar lines) is drawn
+    if (st.target && st.target.pending) pendingOptimistic = null;
+    refreshTargetOverlays();
+  });
+  subscribe("target", refreshTargetOverlays);
 }

@@ -1,7 +1,7 @@
 // Trials: the run form, the running trial's progress, the results table (ours beside the
 // paper's published number) and one trial's error series.
 
-import { api, hasControl, isMonitor } from "./api.js";
+import { api, decodeTrialCreated, decodeTrialList, hasControl, isMonitor } from "./api.js";
 import { TrialPlot } from "./plots.js";
 
 const esc = (s) =>
@@ -261,10 +261,10 @@ export class Trials {
     const btn = document.getElementById("trial-run");
     btn.disabled = true;
     try {
-      const res = await api("POST", "/api/trials", this.request());
-      this.onInfo(`Trial ${res && res.id !== undefined ? `#${res.id} ` : ""}started.`);
+      const id = decodeTrialCreated(await api("POST", "/api/trials", this.request()));
+      this.onInfo(`Trial ${id !== null ? `#${id} ` : ""}started.`);
       await this.refresh();
-      if (res && res.id !== undefined) this.select(res.id, { quiet: true });
+      if (id !== null) this.select(id, { quiet: true });
     } catch (err) {
       this.onError(err, "Could not start the trial");
     } finally {
@@ -329,8 +329,7 @@ export class Trials {
       do {
         this.again = false;
         try {
-          const list = await api("GET", "/api/trials");
-          this.trials = Array.isArray(list) ? list : (list && list.trials) || [];
+          this.trials = decodeTrialList(await api("GET", "/api/trials"));
           this.render();
         } catch (err) {
           if (err.status !== 0) console.warn("trial list", err);
