@@ -54,8 +54,8 @@ class DynamixelRobotSection(RobotSection):
     """The ``[robot]`` table of three Dynamixel servos."""
 
     kind: Literal["dynamixel"] = Field(
-        description="serial: the project's firmware (docs/serial-protocol.md); dynamixel: "
-        "three X-series servos in velocity mode (docs/hardware-dynamixel.md)",
+        description="dynamixel: three X-series servos in velocity mode "
+        "(docs/hardware-dynamixel.md)",
     )
     joints: list[DynamixelJointSection] = Field(
         default_factory=list, max_length=3, description="dynamixel: the three servos (IDs 1-3)"

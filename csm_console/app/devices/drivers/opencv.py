@@ -26,8 +26,8 @@ class OpenCVCameraSection(CameraSection):
 
     kind: Literal["opencv"] = Field(
         "opencv",
-        description="opencv: cv2.VideoCapture; pylon (or basler): a Basler camera through "
-        "pypylon (extra [basler])",
+        description="opencv (the default): cv2.VideoCapture on a device index, a device "
+        "path, a video file or a URL",
     )
     source: int | str | None = Field(
         None, description="opencv: device index, /dev/videoN, a video file or a URL"

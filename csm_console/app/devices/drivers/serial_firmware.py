@@ -33,8 +33,7 @@ class SerialRobotSection(RobotSection):
 
     kind: Literal["serial"] = Field(
         "serial",
-        description="serial: the project's firmware (docs/serial-protocol.md); dynamixel: "
-        "three X-series servos in velocity mode (docs/hardware-dynamixel.md)",
+        description="serial (the default): the project's firmware (docs/serial-protocol.md)",
     )
     watchdog_s: Positive = Field(0.1, le=1.0, description="emulator: command watchdog")
 
