@@ -36,13 +36,14 @@ int main(void)
     for (;;) {
         uint8_t byte;
         bool ran;
-        do { /* one job at a time, the received bytes between them */
+        do { /* one job at a time, the received bytes after each until a job falls due:
+              * a backlog of commands does not hold back the telemetry's time stamp */
             hal_avr_loop_probe(true);
-            while (hal_uart_read(&byte))
-                fw_rx_byte(&fw, byte);
             ran = fw_poll(&fw);
+            while (!fw_due(&fw) && hal_uart_read(&byte))
+                fw_rx_byte(&fw, byte);
             hal_avr_loop_probe(false);
-        } while (ran);
+        } while (ran || fw_due(&fw));
         wdt_reset();
         cli();
         sleep_enable();

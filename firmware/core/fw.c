@@ -287,18 +287,24 @@ void fw_rx_byte(fw_t *fw, uint8_t byte)
 /* --- the control tick -------------------------------------------------------------------- */
 
 /* Would a joint moving towards a limit stop beyond its soft limit? Stopping distance at
- * the ramp's deceleration, plus one tick of travel before the next check. */
+ * the ramp's deceleration, plus one tick of travel before the next check. A joint
+ * farther from both soft limits than the stopping distance at full speed is skipped
+ * without the float products (the commands are clamped to FW_MAX_SPEED_RAD_S). */
 static bool limit_ahead(const fw_t *fw, const float angle[3])
 {
     const float tick_s = (float)FW_TICK_US * 1e-6f;
     const float half_per_accel = 0.5f / FW_MAX_ACCEL_RAD_S2; /* s²/rad, folded at compile time */
+    const float soft_hi = FW_HARD_LIMIT_HI_RAD - FW_LIMIT_MARGIN_RAD;
+    const float soft_lo = FW_HARD_LIMIT_LO_RAD + FW_LIMIT_MARGIN_RAD;
+    const float reach_max = FW_MAX_SPEED_RAD_S * (tick_s + FW_MAX_SPEED_RAD_S * half_per_accel);
     for (uint8_t j = 0; j < 3; j++) {
+        if (angle[j] > soft_lo + reach_max && angle[j] < soft_hi - reach_max)
+            continue;
         float v = fw->vel_rad_s[j];
         if (absf(v) <= FW_STANDSTILL_RAD_S)
             continue;
         float reach = angle[j] + v * (tick_s + absf(v) * half_per_accel);
-        if ((v > 0 && reach >= FW_HARD_LIMIT_HI_RAD - FW_LIMIT_MARGIN_RAD) ||
-            (v < 0 && reach <= FW_HARD_LIMIT_LO_RAD + FW_LIMIT_MARGIN_RAD))
+        if ((v > 0 && reach >= soft_hi) || (v < 0 && reach <= soft_lo))
             return true;
     }
     return false;
@@ -407,23 +413,37 @@ static void tick(fw_t *fw, uint32_t now)
     update_drives(fw);
 }
 
+/* The next due time on the boot-time grid after now: a late job skips the slots it
+ * missed instead of bursting, and stays on the grid (the AVR's 1 ms wake-ups are on it:
+ * a due time shifted off it would wait for the next wake-up, 1 ms late). */
+static uint32_t next_slot(uint32_t due, uint32_t period_us, uint32_t now)
+{
+    do
+        due += period_us;
+    while (us_diff(now, due) >= 0);
+    return due;
+}
+
+bool fw_due(const fw_t *fw)
+{
+    uint32_t now = hal_micros();
+    return us_diff(now, fw->next_telemetry_us) >= 0 || us_diff(now, fw->next_tick_us) >= 0;
+}
+
 bool fw_poll(fw_t *fw)
 {
     uint32_t now = hal_micros();
+    if (us_diff(now, fw->next_telemetry_us) >= 0) { /* first: its time stamp is the
+                                                        one that must not jitter */
+        send_telemetry(fw);
+        fw->next_telemetry_us = next_slot(fw->next_telemetry_us, FW_TELEMETRY_PERIOD_US, now);
+        return true;
+    }
     if (us_diff(now, fw->next_tick_us) >= 0) {
         hal_tick_probe(true);
         tick(fw, now);
         hal_tick_probe(false);
-        fw->next_tick_us += FW_TICK_US;
-        if (us_diff(now, fw->next_tick_us) >= 0) /* overrun: resync rather than burst */
-            fw->next_tick_us = now + FW_TICK_US;
-        return true;
-    }
-    if (us_diff(now, fw->next_telemetry_us) >= 0) {
-        send_telemetry(fw);
-        fw->next_telemetry_us += FW_TELEMETRY_PERIOD_US;
-        if (us_diff(now, fw->next_telemetry_us) >= 0)
-            fw->next_telemetry_us = now + FW_TELEMETRY_PERIOD_US;
+        fw->next_tick_us = next_slot(fw->next_tick_us, FW_TICK_US, now);
         return true;
     }
     return false;

@@ -73,10 +73,13 @@ void fw_init(fw_t *fw, bool power_on);
 /* One received byte: framing, then the message's handling and reply. */
 void fw_rx_byte(fw_t *fw, uint8_t byte);
 
-/* Runs one job that is due: the control tick (every FW_TICK_US) first, else the
- * telemetry (every FW_TELEMETRY_PERIOD_US). Returns true if it ran one: call it again
- * (reading the UART in between) until it returns false, then sleep. */
+/* Runs one job that is due: the telemetry (every FW_TELEMETRY_PERIOD_US) first, else the
+ * control tick (every FW_TICK_US). Returns true if it ran one: call it again (reading the
+ * UART in between) until it returns false, then sleep. */
 bool fw_poll(fw_t *fw);
+
+/* A job (telemetry or tick) is due: stop handling received bytes and call fw_poll(). */
+bool fw_due(const fw_t *fw);
 
 /* The joints' angles now, rad (steps and zero). */
 void fw_angles(const fw_t *fw, float angle_rad[3]);

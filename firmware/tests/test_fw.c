@@ -246,14 +246,13 @@ static void test_telemetry_at_250_hz_with_no_session_until_hello(void)
     for (int i = 0; i < rx_count; i++)
         if (rx[i].type == MSG_TELEMETRY) {
             uint32_t t = get_u32(rx[i].body);
-            /* the first one is sent 100 µs after boot (the first poll runs the tick, the
-             * second the telemetry), the others one poll (50 µs) after their tick */
+            /* the first one at the first poll, 50 µs after boot; then on the 4 ms grid */
             if (n > 0)
                 CHECK(t - prev == (n == 1 ? FW_TELEMETRY_PERIOD_US - 50 : FW_TELEMETRY_PERIOD_US));
             prev = t;
             n++;
         }
-    CHECK(n == 250); /* at 100 µs, then every 4 ms up to 1 s */
+    CHECK(n == 251); /* at 50 µs, then every 4 ms up to 1 s */
     const rx_msg_t *t = last_of(MSG_TELEMETRY);
     CHECK(t && tel_flags(t) == FLAG_NO_SESSION && tel_fault(t) == FAULT_NONE);
     /* sequence numbers: one counter, +1 per frame */
@@ -327,7 +326,9 @@ static void test_ramp_within_the_acceleration_limit(void)
         worst = dv > worst ? dv : worst;
         prev = fw.vel_rad_s[0];
     }
-    CHECK(worst <= FW_MAX_ACCEL_RAD_S2 * FW_TICK_US * 1e-6f * 1.001f);
+    /* a tick may run a poll (50 µs) after it fell due, behind the telemetry: the ramp
+     * uses the time that really passed, so a window of one tick may hold 50 µs more */
+    CHECK(worst <= FW_MAX_ACCEL_RAD_S2 * (FW_TICK_US + 50) * 1e-6f * 1.001f);
     CHECK(get_u16(t->body + 32) != 0); /* last_command_seq */
 }
 
