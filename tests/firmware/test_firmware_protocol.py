@@ -785,9 +785,9 @@ def run_script(path: str) -> ScriptRecorder:
         host.send(lambda s: Enable(seq=s))  # still decelerating
         host.pump(0.4)
         host.send(lambda s: Enable(seq=s))
-        for _ in range(10):
+        for _ in range(30):  # every 10 ms: a loaded host may stall for tens of ms
             host.send(lambda s: Heartbeat(seq=s))
-            host.pump(0.03)
+            host.pump(0.01)
         host.command(1.0, math.nan, 0.0)  # faults
         host.pump(0.3)
         host.send(lambda s: Enable(seq=s))
