@@ -11,11 +11,20 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Discriminator, Field, Tag
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    create_model,
+)
 from pydantic import Strict as StrictType
 
 from csm_console.app import devices
 from csm_console.app.settings import GAIN_MIN_PER_S, ControllerName
+from csm_console.controller.control.catalog import CONTROLLERS
 
 __all__ = [
     "ActionResult",
@@ -137,37 +146,43 @@ TargetRequest = Annotated[
 ]
 
 
-class ControlConfig(Strict):
-    """The controller variant and its switches (``GET/PUT /api/config``)."""
+class ControlConfigBase(Strict):
+    """What every controller takes: its name, the gain k of eq (26) and the Kalman
+    feed-forward switch. :data:`ControlConfig` adds the registered controllers' options
+    and switches."""
 
     controller: ControllerName = "improved"
     gain: float = Field(4.0, ge=GAIN_MIN_PER_S, le=20, description="k of eq (26), 1/s")
     kalman: bool = Field(True, description="Kalman feed-forward of the target velocity")
-    exact_jacobian: bool = Field(True, description="improved: exact J_csm (false: eq 21)")
-    stop_rule: bool = Field(False, description="improved: stop commanding within 1 px")
-    ca_filter: bool = Field(True, description="improved: constant-acceleration target filter")
-    feedforward_lead_s: float = Field(0.07, ge=0, le=0.5, description="improved: s̈* lead")
-    auto_gain: bool = Field(
-        True,
-        description="improved: derive k, k_i and the lead from the pre-plan's identified loop "
-        "(gain and feedforward_lead_s are then unused)",
+
+
+def control_config_model() -> type[ControlConfigBase]:
+    """``GET/PUT /api/config``'s model, generated from the registry of controllers: each
+    controller's options and its switches that the console offers, with their defaults,
+    bounds and descriptions (``csm_console.controller.control.registry``)."""
+    fields: dict[str, Any] = {}
+    for o in CONTROLLERS.options().values():
+        if isinstance(o.default, bool):
+            fields[o.key] = (bool, Field(o.default, description=o.description))
+        else:
+            fields[o.key] = (
+                float,
+                Field(o.default, ge=o.minimum, le=o.maximum, description=o.description),
+            )
+    for s in CONTROLLERS.console_switches().values():
+        fields[s.key] = (bool, Field(s.default, description=s.description))  # type: ignore[index]
+    return create_model(
+        "ControlConfig",
+        __base__=ControlConfigBase,
+        __doc__="The controller variant and its switches (``GET/PUT /api/config``).",
+        **fields,
     )
-    identify: bool = Field(
-        True,
-        description="improved: model the loop the pre-plan identified (false: the nominal "
-        "loop, one period of delay, a 40 ms servo, no camera latency, the rated limits)",
-    )
-    predict: bool = Field(
-        True,
-        description="improved: act on the error predicted for when the command acts "
-        "(the servo model: a Smith predictor)",
-    )
-    integral: bool = Field(True, description="improved: integral action on the error")
-    planner: bool = Field(
-        True,
-        description="improved: approach by the minimum-time intercept under the drives' "
-        "limits (ruckig, landed by the servo's model of a hold)",
-    )
+
+
+if TYPE_CHECKING:
+    ControlConfig = ControlConfigBase
+else:
+    ControlConfig = control_config_model()
 
 
 class TrialRequest(Strict):

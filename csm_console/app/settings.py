@@ -10,7 +10,7 @@ from __future__ import annotations
 import ipaddress
 import os
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import (
@@ -20,9 +20,16 @@ from pydantic_settings import (
     TomlConfigSettingsSource,
 )
 
+from csm_console.controller.control.catalog import CONTROLLERS
+
 __all__ = ["GAIN_MIN_PER_S", "ControllerName", "Settings", "load_settings"]
 
-ControllerName = Literal["paper", "improved", "kinematic"]
+# the registered controllers (csm_console.controller.control.registry): the settings,
+# the rig file and the API take their names
+if TYPE_CHECKING:
+    ControllerName = str
+else:
+    ControllerName = Literal[CONTROLLERS.names()]
 # the lowest gain k of eq (26) the console takes, 1/s (a 20 s time constant; lower is no
 # servoing: 5e-324 was accepted)
 GAIN_MIN_PER_S = 0.05

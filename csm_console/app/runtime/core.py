@@ -56,9 +56,9 @@ from csm_console.app.store import TrialStore
 from csm_console.controller.control.clocks import VirtualClock
 from csm_console.controller.control.controllers import CSMController
 from csm_console.controller.control.cycle import CycleResult, LoopState
-from csm_console.controller.control.kinematic import KinematicController
 from csm_console.controller.control.loop import run_loop
 from csm_console.controller.control.preplan import PreplanRunner, PreplanSamples
+from csm_console.controller.control.registry import Controller
 from csm_console.controller.control.rig import CameraHealth, Observation
 from csm_console.controller.math.arrays import FloatArray
 from csm_console.controller.math.kinematics import DeltaGeometry, forward_kinematics
@@ -147,7 +147,7 @@ class Runtime(LoopHost):
             gain=rig_control.gain or settings.gain,
             kalman=settings.kalman if rig_control.kalman is None else rig_control.kalman,
         )
-        self.controller: CSMController | KinematicController | None = None
+        self.controller: Controller | None = None
         self._detect_only = _DetectOnly(self.n_cameras, self.setup.detector)
         self.clock: WakeClock | _VirtualWakeClock = self.setup.clock
         self.p_nom = np.full(3, np.nan)  # nominal FK of this cycle's encoders, mm
@@ -281,7 +281,7 @@ class Runtime(LoopHost):
             raise ConflictError(why)
 
     # --- the active controller ----------------------------------------------------------------
-    def build_controller(self) -> CSMController | KinematicController:
+    def build_controller(self) -> Controller:
         """The controller of the console's choice, built by the trial model's
         ``make_controller`` within the rig's drive limits."""
         samples = self.preplan.samples

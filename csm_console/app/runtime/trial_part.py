@@ -25,6 +25,7 @@ from csm_console.app.runtime.trials import (
     TrialLife,
     TrialRun,
     control_spec,
+    derives_gains,
     trial_metrics,
 )
 from csm_console.app.schemas import StorageInfo, TrialRequest
@@ -198,7 +199,7 @@ class TrialPart:
         rt = self._rt
         ctrl = rt.controller
         csm = isinstance(ctrl, CSMController)
-        own = csm and rt.control.controller == "improved" and rt.control.auto_gain
+        own = csm and derives_gains(rt.control)
         return {
             **rt.control.model_dump(),
             "gain_run": ctrl.k if isinstance(ctrl, CSMController) else None,

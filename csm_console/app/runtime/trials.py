@@ -4,7 +4,7 @@ console's controller choice as a trial spec, a trial's life cycle and its score.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -12,14 +12,10 @@ from numpy.typing import NDArray
 
 from csm_console.app.schemas import ControlConfig, TrialRequest
 from csm_console.app.snapshot import TrialProgress
-from csm_console.controller.control.controllers import (
-    ControllerConfig,
-    improved_config,
-    paper_config,
-)
+from csm_console.controller.control.catalog import CONTROLLERS
+from csm_console.controller.control.controller_config import ControllerConfig
 from csm_console.controller.control.joint_move import JointMove
 from csm_console.controller.sim.scenes import Scene
-from csm_console.controller.study.experiments import ABLATIONS, PAPER_FILTER
 from csm_console.controller.study.trials import (
     OWN,
     TrialMonitor,
@@ -36,6 +32,7 @@ __all__ = [
     "TrialRun",
     "console_config",
     "control_spec",
+    "derives_gains",
     "smoothness_metrics",
     "trial_metrics",
 ]
@@ -109,46 +106,30 @@ class TrialLife:
 
 
 def console_config(c: ControlConfig) -> ControllerConfig | None:
-    """The CSM configuration of the console's switches (None: "kinematic")."""
-    if c.controller == "kinematic":
-        return None
-    if c.controller == "paper":
-        return paper_config(c.gain, kalman=c.kalman)
-    config = improved_config(
-        c.gain,
-        kalman=c.kalman,
-        feedforward_lead_s=c.feedforward_lead_s,
-        auto_gain=c.auto_gain,
-        identify=c.identify,
-        predict=c.predict,
-        integral=c.integral,
-        planner=c.planner,
-    )
-    config = replace(
-        config,
-        law=replace(
-            config.law,
-            jacobian_mode="exact" if c.exact_jacobian else "paper",
-            stop_at_convergence=c.stop_rule,
-        ),
-    )
-    if not c.ca_filter:  # the bench's ablation of the same switch
-        config = ABLATIONS[PAPER_FILTER](config)
-    return config
+    """The configuration of the console's choice: the registered controller's at the
+    console's gain, with its options and switches as set (None: a controller without
+    one, as the kinematic)."""
+    values = c.model_dump()
+    return CONTROLLERS.get(c.controller).console_config(c.gain, values)
+
+
+def derives_gains(c: ControlConfig) -> bool:
+    """The console's choice runs on gains the controller derives from its loop model
+    (improved with ``auto_gain`` on), not on the console's ``gain``."""
+    return CONTROLLERS.get(c.controller).derives_gains(c.model_dump())
 
 
 def control_spec(
     c: ControlConfig, protocol: str = "static", seed: int = 0, **scene: Any
 ) -> TrialSpec:
-    """The console's controller choice ``c`` as a trial spec of csm_console.controller.study.trials
-    (``scene``: its target, speed or path)."""
-    own = c.controller == "improved" and c.auto_gain
+    """The console's controller choice ``c`` as a trial spec of
+    csm_console.controller.study.trials (``scene``: its target, speed or path)."""
     return TrialSpec(
         controller=c.controller,
         protocol=protocol,  # type: ignore[arg-type]
         seed=seed,
         gain=c.gain,
-        gain_key=OWN if own else f"{c.gain:g}",
+        gain_key=OWN if derives_gains(c) else f"{c.gain:g}",
         kalman=c.kalman,
         **scene,
     )

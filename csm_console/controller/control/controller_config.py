@@ -1,11 +1,15 @@
 """The CSM controller's configuration: every improvement over the paper is a switch of
 :class:`ControllerConfig`; :func:`paper_config` is the method as published and
-:func:`improved_config` ours (:mod:`csm_console.controller.control.controllers` runs them).
+:func:`improved_config` ours (:mod:`csm_console.controller.control.controllers` runs them
+and registers both). :data:`IMPROVED_SWITCHES` are improved's parts that the ablation
+study reverts one at a time, and the console's switches; :data:`IMPROVED_OPTIONS` its
+other console settings.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 from csm_console.controller.math.control_law import ControlLawConfig
@@ -14,7 +18,17 @@ from csm_console.controller.math.target_filter import TargetFilterConfig
 from csm_console.controller.math.validation import require_numbers
 from csm_console.controller.vision.detector import DetectorConfig
 
-__all__ = ["ControllerConfig", "improved_config", "paper_config"]
+__all__ = [
+    "FIXED_GAIN",
+    "IMPROVED_OPTIONS",
+    "IMPROVED_SWITCHES",
+    "PAPER_FILTER",
+    "ControllerConfig",
+    "Option",
+    "Switch",
+    "improved_config",
+    "paper_config",
+]
 
 
 @dataclass(frozen=True)
@@ -211,3 +225,129 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         planner=True,
     )
     return replace(base, **switches)  # type: ignore[arg-type]
+
+
+# The switch of the filter, named in the ablation study and the console's constant-
+# acceleration filter: the paper's constant-velocity filter instead.
+PAPER_FILTER = "paper's CV filter"
+FIXED_GAIN = 3.1  # the gain of the ablation's "fixed gain": the paper's conveyor gain, 1/s
+
+
+def _paper_filter(c: ControllerConfig) -> ControllerConfig:
+    return replace(c, target_filter=TargetFilterConfig(), filtered_target=False)
+
+
+def _law(c: ControllerConfig, **fields: object) -> ControllerConfig:
+    return replace(c, law=replace(c.law, **fields))  # type: ignore[arg-type]
+
+
+def _filter(c: ControllerConfig, **fields: object) -> ControllerConfig:
+    return replace(c, target_filter=replace(c.target_filter, **fields))  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Switch:
+    """One of improved's parts, and how it is reverted to the paper's choice.
+
+    Attributes:
+        label: its name in the ablation study.
+        off: the configuration with the part reverted.
+        key: its name in the console's settings and the API (None: the ablation only).
+        default: the console's value that keeps the part (False where the key names
+            the paper's choice, as ``stop_rule``).
+        description: what the key does (API schema, console page).
+    """
+
+    label: str
+    off: Callable[[ControllerConfig], ControllerConfig]
+    key: str | None = None
+    default: bool = True
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Option:
+    """A console setting of a controller beside the gain: the :class:`ControllerConfig`
+    field ``key``, its ``default``, what it does, and a number's bounds."""
+
+    key: str
+    default: bool | float
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+
+
+# improved's parts, each reverted to the paper's choice (the ablation study's order)
+IMPROVED_SWITCHES: tuple[Switch, ...] = (
+    Switch(
+        "paper J_csm (eq 21)",
+        lambda c: _law(c, jacobian_mode="paper"),
+        "exact_jacobian",
+        description="improved: exact J_csm (false: eq 21)",
+    ),
+    Switch(
+        "stop rule (1 px)",
+        lambda c: _law(c, stop_at_convergence=True),
+        "stop_rule",
+        default=False,
+        description="improved: stop commanding within 1 px",
+    ),
+    Switch(
+        PAPER_FILTER,
+        _paper_filter,
+        "ca_filter",
+        description="improved: constant-acceleration target filter",
+    ),
+    Switch(
+        "no tremor model",
+        lambda c: replace(_filter(c, tremor_hz=0.0), filtered_target=False),
+    ),
+    Switch("no still-target gate", lambda c: _filter(c, motion_test=False)),
+    Switch("no consistency test (fixed band)", lambda c: _filter(c, adapt=False)),
+    Switch("noise not identified", lambda c: replace(c, identified_noise=False)),
+    Switch("acceleration fed forward whole", lambda c: replace(c, shrink_acceleration=False)),
+    Switch("re-fit at every move", lambda c: replace(c, refit_px=0.0)),
+    Switch("unweighted fit (eq 14)", lambda c: replace(c, weighted=False)),
+    Switch(
+        "loop not identified",
+        lambda c: replace(c, identify=False),
+        "identify",
+        description="improved: model the loop the pre-plan identified (false: the nominal "
+        "loop, one period of delay, a 40 ms servo, no camera latency, the rated limits)",
+    ),
+    Switch(
+        "fixed gain (k = 3.1)",
+        lambda c: _law(replace(c, auto_gain=False), k=FIXED_GAIN),
+    ),
+    Switch(
+        "no latency prediction",
+        lambda c: replace(c, predict=False),
+        "predict",
+        description="improved: act on the error predicted for when the command acts "
+        "(the servo model: a Smith predictor)",
+    ),
+    Switch(
+        "no integral action",
+        lambda c: replace(c, integral=False),
+        "integral",
+        description="improved: integral action on the error",
+    ),
+    Switch("no landing (ruckig to the end)", lambda c: replace(c, landing_holds=0)),
+    Switch(
+        "no intercept planner",
+        lambda c: replace(c, planner=False),
+        "planner",
+        description="improved: approach by the minimum-time intercept under the drives' "
+        "limits (ruckig, landed by the servo's model of a hold)",
+    ),
+)
+
+IMPROVED_OPTIONS: tuple[Option, ...] = (
+    Option("feedforward_lead_s", 0.07, "improved: s̈* lead", minimum=0.0, maximum=0.5),
+    Option(
+        "auto_gain",
+        True,
+        "improved: derive k, k_i and the lead from the pre-plan's identified loop "
+        "(gain and feedforward_lead_s are then unused)",
+    ),
+)

@@ -23,6 +23,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from csm_console.controller.control.controller_config import (
+    IMPROVED_OPTIONS,
+    IMPROVED_SWITCHES,
     ControllerConfig,
     improved_config,
     paper_config,
@@ -30,6 +32,7 @@ from csm_console.controller.control.controller_config import (
 from csm_console.controller.control.cycle import CyclePlan, CycleResult, LoopState
 from csm_console.controller.control.intercept import InterceptPlanner, JointLimits, Landing
 from csm_console.controller.control.preplan import PreplanSamples
+from csm_console.controller.control.registry import CONTROLLERS, ControllerKind
 from csm_console.controller.control.rig import Observation
 from csm_console.controller.control.tracking import MarkerTracker, TrackedTarget
 from csm_console.controller.math.camera_space import (
@@ -48,8 +51,9 @@ from csm_console.controller.math.kinematics import (
     forward_kinematics,
     inverse_jacobian,
 )
+from csm_console.controller.math.limits import DriveLimits
 from csm_console.controller.math.prediction import advance_joints, command_at
-from csm_console.controller.vision.detector import FrameDetections
+from csm_console.controller.vision.detector import DetectorConfig, FrameDetections
 
 __all__ = [
     "CSMController",
@@ -534,3 +538,41 @@ class CSMController:
             landing=plan.landing,
             weight=weight,
         )
+
+
+def _build_csm(
+    geom: DeltaGeometry,
+    preplan: PreplanSamples,
+    period_s: float,
+    drive: DriveLimits,
+    config: ControllerConfig | None,
+    detector: DetectorConfig | None,
+) -> CSMController:
+    """The registry's factory of a CSM controller (``config`` carries the drive limits
+    and the detector already: ``csm_console.controller.study.trials.make_controller``)."""
+    assert config is not None
+    return CSMController(geom, preplan, config, period_s)
+
+
+CONTROLLERS.register(
+    ControllerKind(
+        name="paper",
+        summary="the method as published (Loredo et al. 2022): eq (21), Kalman feed-forward, "
+        "the 1 px stop rule",
+        build=_build_csm,
+        config=lambda k, kalman: paper_config(k, kalman=kalman),
+    )
+)
+CONTROLLERS.register(
+    ControllerKind(
+        name="improved",
+        summary="exact J_csm, the loop identified and its gains derived, latency predicted, "
+        "a tremor-aware target filter and a minimum-time intercept",
+        build=_build_csm,
+        # at a given gain, the gain rule stands aside
+        config=lambda k, kalman: improved_config(k, kalman=kalman, auto_gain=False),
+        own_config=lambda kalman: improved_config(kalman=kalman),
+        options=IMPROVED_OPTIONS,
+        switches=IMPROVED_SWITCHES,
+    )
+)

@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike
 from csm_console.controller.control.controllers import ControllerConfig
 from csm_console.controller.control.cycle import CycleResult, LoopState
 from csm_console.controller.control.preplan import PreplanSamples
+from csm_console.controller.control.registry import CONTROLLERS, ControllerKind
 from csm_console.controller.control.rig import Observation
 from csm_console.controller.control.tracking import MarkerTracker
 from csm_console.controller.math.camera_space import (
@@ -31,6 +32,7 @@ from csm_console.controller.math.kinematics import (
     inverse_jacobian,
     inverse_kinematics,
 )
+from csm_console.controller.math.limits import DriveLimits
 from csm_console.controller.math.target_filter import TargetFilterConfig
 from csm_console.controller.vision.detector import DetectorConfig
 
@@ -139,3 +141,26 @@ class KinematicController:
             s_star_dot=s_star_dot,
             Ps=Ps,
         )
+
+
+def _build_kinematic(
+    geom: DeltaGeometry,
+    preplan: PreplanSamples,
+    period_s: float,
+    drive: DriveLimits,
+    config: ControllerConfig | None,
+    detector: DetectorConfig | None,
+) -> KinematicController:
+    return KinematicController(
+        geom, preplan, max_joint_speed=drive.max_joint_speed, detector=detector
+    )
+
+
+CONTROLLERS.register(
+    ControllerKind(
+        name="kinematic",
+        summary="the robot's original control: triangulate the target, nominal IK, servo the "
+        "encoders (no visual feedback on the end-effector)",
+        build=_build_kinematic,
+    )
+)

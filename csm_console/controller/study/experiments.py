@@ -15,13 +15,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from csm_console.controller.control.catalog import CONTROLLERS
 from csm_console.controller.control.clocks import VirtualClock
-from csm_console.controller.control.controllers import (
-    ControllerConfig,
-    CSMController,
-)
+from csm_console.controller.control.controller_config import PAPER_FILTER, ControllerConfig
 from csm_console.controller.control.cycle import CycleResult, LoopState
-from csm_console.controller.control.kinematic import KinematicController
 from csm_console.controller.control.loop import run_loop
 from csm_console.controller.control.preplan import (
     PreplanRunner,
@@ -32,19 +29,16 @@ from csm_console.controller.control.preplan import (
 from csm_console.controller.control.rig import Closeable, Observation
 from csm_console.controller.math.kinematics import DeltaGeometry, as_point
 from csm_console.controller.math.limits import DriveLimits
-from csm_console.controller.math.target_filter import TargetFilterConfig
 from csm_console.controller.sim.rig import RigConfig
 from csm_console.controller.sim.robot import TrueRobot
 from csm_console.controller.sim.scenes import FREEHAND_PATHS, Scene, StaticScene
 from csm_console.controller.sim.world import make_world
-from csm_console.controller.study import trials
 from csm_console.controller.study.reach import best_open_loop_rms, scored_rms_bound
 from csm_console.controller.study.trials import (
-    CONTROLLERS,
     OWN,
     TrialMonitor,
     TrialSpec,
-    controller_config,
+    make_controller,
     scene_for,
     score_arrays,
     smoothness_arrays,
@@ -61,7 +55,6 @@ __all__ = [
     "TrialResult",
     "TrialSpec",
     "ablation_trials",
-    "make_controller",
     "open_loop_best_mm",
     "profile_config",
     "protocol_trials",
@@ -178,34 +171,11 @@ def protocol_trials(
     return specs
 
 
-# What each of improved's additions buys: the switch reverted to the paper's choice.
+# What each of improved's additions buys: each of its registered switches reverted in
+# turn to the paper's choice (csm_console.controller.control.controller_config)
 ALL_ON = "all switches on"
-PAPER_FILTER = "paper's CV filter"  # the console's "constant-acceleration filter" off
 ABLATIONS: dict[str, Callable[[ControllerConfig], ControllerConfig]] = {
-    "paper J_csm (eq 21)": lambda c: replace(c, law=replace(c.law, jacobian_mode="paper")),
-    "stop rule (1 px)": lambda c: replace(c, law=replace(c.law, stop_at_convergence=True)),
-    PAPER_FILTER: lambda c: replace(c, target_filter=TargetFilterConfig(), filtered_target=False),
-    "no tremor model": lambda c: replace(
-        c, target_filter=replace(c.target_filter, tremor_hz=0.0), filtered_target=False
-    ),
-    "no still-target gate": lambda c: replace(
-        c, target_filter=replace(c.target_filter, motion_test=False)
-    ),
-    "no consistency test (fixed band)": lambda c: replace(
-        c, target_filter=replace(c.target_filter, adapt=False)
-    ),
-    "noise not identified": lambda c: replace(c, identified_noise=False),
-    "acceleration fed forward whole": lambda c: replace(c, shrink_acceleration=False),
-    "re-fit at every move": lambda c: replace(c, refit_px=0.0),
-    "unweighted fit (eq 14)": lambda c: replace(c, weighted=False),
-    "loop not identified": lambda c: replace(c, identify=False),
-    "fixed gain (k = 3.1)": lambda c: replace(
-        c, auto_gain=False, law=replace(c.law, k=CONVEYOR_GAINS[-1])
-    ),
-    "no latency prediction": lambda c: replace(c, predict=False),
-    "no integral action": lambda c: replace(c, integral=False),
-    "no landing (ruckig to the end)": lambda c: replace(c, landing_holds=0),
-    "no intercept planner": lambda c: replace(c, planner=False),
+    s.label: s.off for s in CONTROLLERS.get("improved").switches
 }
 
 
@@ -253,22 +223,6 @@ def ablation_trials(geom: DeltaGeometry, seed: int) -> list[TrialSpec]:
                 )
             )
     return specs
-
-
-def make_controller(
-    spec: TrialSpec,
-    geom: DeltaGeometry,
-    preplan: PreplanSamples,
-    period_s: float,
-    drive: DriveLimits,
-) -> CSMController | KinematicController:
-    """The trial's controller (``csm_console.controller.study.trials.make_controller``), with the
-    ablation study's switch reverted when ``spec.ablation`` names one of ABLATIONS; ``drive`` is
-    the rig's :class:`DriveLimits`."""
-    config = None
-    if spec.controller == "improved" and spec.ablation in ABLATIONS:
-        config = ABLATIONS[spec.ablation](controller_config(spec))
-    return trials.make_controller(spec, geom, preplan, period_s, drive, config=config)
 
 
 def run_preplan(

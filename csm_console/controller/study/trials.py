@@ -17,16 +17,12 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from csm_console.controller.control.controllers import (
-    ControllerConfig,
-    CSMController,
-    improved_config,
-    paper_config,
-)
+from csm_console.controller.control.catalog import CONTROLLERS
+from csm_console.controller.control.controllers import ControllerConfig
 from csm_console.controller.control.cycle import CycleResult
-from csm_console.controller.control.kinematic import KinematicController
 from csm_console.controller.control.overrides import apply_overrides
 from csm_console.controller.control.preplan import PreplanSamples
+from csm_console.controller.control.registry import Controller
 from csm_console.controller.math.camera_space import triangulate
 from csm_console.controller.math.kinematics import DeltaGeometry
 from csm_console.controller.math.limits import DriveLimits
@@ -53,7 +49,6 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 Protocol = Literal["static", "conveyor", "freehand"]
-CONTROLLERS = ("paper", "improved", "kinematic")
 # gain_key of improved's own configuration: gains derived from the identified loop
 OWN = "own"
 
@@ -71,7 +66,7 @@ class TrialSpec:
     """One trial of a protocol.
 
     Attributes:
-        controller: "paper", "improved" or "kinematic".
+        controller: a registered controller's name ("paper", "improved", "kinematic", …).
         protocol: "static", "conveyor" or "freehand".
         seed: trial seed (target, image noise, ripple phase, hand wander).
         gain: k of eq (26); gain_key labels it in reports ("2.3", …, or "own": the
@@ -79,9 +74,8 @@ class TrialSpec:
         kalman: Kalman feedforward on.
         target: static target, mm; speed: conveyor speed, mm/s; path: freehand path.
         group: index of the static target (repetitions share it).
-        ablation: for the ablation study of ``improved``: the name of the switch
-            reverted to the paper's (a key of
-            ``csm_console.controller.study.experiments.ABLATIONS``) or ALL_ON; "" outside it.
+        ablation: for the ablation study: the label of the controller's switch reverted
+            to the paper's choice (``Switch.label``), or ALL_ON; "" outside it.
         overrides: ControllerConfig fields set last, as (dotted field path, value)
             pairs (``("law.rcond", 1e-5)``; see csm_console.controller.control.overrides).
     """
@@ -130,16 +124,24 @@ def scene_for(spec: TrialSpec, duration_s: float | None = None) -> tuple[Scene, 
 
 
 def controller_config(spec: TrialSpec) -> ControllerConfig:
-    """The CSM controller's configuration of ``spec`` (not "kinematic"), before the
-    drives' limits and the overrides."""
-    if spec.controller == "paper":
-        return paper_config(spec.gain, kalman=spec.kalman)
-    if spec.controller == "improved":
-        if spec.gain_key == OWN:
-            return improved_config(kalman=spec.kalman)
-        # at a given gain: the gain rule stands aside
-        return improved_config(spec.gain, kalman=spec.kalman, auto_gain=False)
-    raise ValueError(f"unknown controller {spec.controller!r}; choose from {CONTROLLERS}")
+    """The configuration of ``spec``'s controller (one with a :class:`ControllerConfig`),
+    before the drives' limits and the overrides: its own (gain key "own") or at the
+    spec's gain, with the ablation study's switch reverted when ``spec.ablation`` names
+    one of its switches.
+
+    Raises:
+        ValueError: an unknown controller, or one without a configuration.
+    """
+    kind = CONTROLLERS.get(spec.controller)
+    if kind.config is None:
+        raise ValueError(f"the {spec.controller} controller has no CSM configuration")
+    if spec.gain_key == OWN and kind.own_config is not None:
+        config = kind.own_config(spec.kalman)
+    else:
+        config = kind.config(spec.gain, spec.kalman)
+    if spec.ablation and any(s.label == spec.ablation for s in kind.switches):
+        config = kind.switch(spec.ablation).off(config)
+    return config
 
 
 def make_controller(
@@ -151,11 +153,11 @@ def make_controller(
     *,
     config: ControllerConfig | None = None,
     detector: DetectorConfig | None = None,
-) -> CSMController | KinematicController:
-    """The trial's controller.
+) -> Controller:
+    """The trial's controller, built by its registered factory.
 
     Args:
-        spec: the trial (its controller, gain, Kalman switch and overrides).
+        spec: the trial (its controller, gain, Kalman switch, ablation and overrides).
         geom: the nominal model (``DeltaGeometry``).
         preplan: the pre-plan's samples.
         period_s: the control period, s.
@@ -164,22 +166,21 @@ def make_controller(
             and a planner never plans beyond ``max_joint_accel``, rad/s², which is also
             its model's limit where the identification did not see the drives reach
             one and they demanded less (``LoopModel.accel_limit``).
-        config: the CSM configuration to use instead of ``controller_config(spec)``
-            (the bench's ablations, the console's switches); the limits, the detector
-            and ``spec.overrides`` still apply.
+        config: the configuration to use instead of ``controller_config(spec)`` (the
+            console's switches); the limits, the detector and ``spec.overrides`` still
+            apply.
         detector: the marker detector's settings (None: the defaults).
     """
-    if spec.controller == "kinematic":
-        return KinematicController(
-            geom, preplan, max_joint_speed=drive.max_joint_speed, detector=detector
-        )
+    kind = CONTROLLERS.get(spec.controller)
+    if kind.config is None:
+        return kind.build(geom, preplan, period_s, drive, None, detector)
     config = config or controller_config(spec)
     config = replace(config, law=replace(config.law, drive=drive))
     if detector is not None:
         config = replace(config, detector=detector)
     if spec.overrides:
         config = apply_overrides(config, dict(spec.overrides), what="ControllerConfig")
-    return CSMController(geom, preplan, config, period_s)
+    return kind.build(geom, preplan, period_s, drive, config, detector)
 
 
 @dataclass

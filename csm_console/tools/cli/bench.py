@@ -104,7 +104,7 @@ def _bench(args: argparse.Namespace) -> int:
     if unknown or not controllers:
         print(
             f"csm-console bench: unknown controller(s) {unknown}; choose from "
-            f"{', '.join(CONTROLLERS)}",
+            f"{', '.join(CONTROLLERS.names())}",
             file=sys.stderr,
         )
         return 2

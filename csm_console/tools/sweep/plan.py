@@ -83,10 +83,10 @@ class ControllerVariant:
 
     Attributes:
         label: name in reports.
-        base: "paper", "improved" or "kinematic".
-        gain: k of eq (26); None = the controller's default: improved's own
-            configuration (gains derived from the identified loop), else the paper's
-            gain for the protocol (DEFAULT_GAINS).
+        base: a registered controller's name ("paper", "improved", "kinematic", …).
+        gain: k of eq (26); None = the controller's default: its own configuration
+            where it has one (improved's gains derived from the identified loop), else
+            the paper's gain for the protocol (DEFAULT_GAINS).
         kalman: Kalman feedforward on (``law.feedforward``).
         overrides: further ControllerConfig fields, (dotted path, value) pairs.
         params: the controller-axis values that made it (for the dataset's columns).
@@ -101,7 +101,7 @@ class ControllerVariant:
 
     def __post_init__(self) -> None:
         if self.base not in CONTROLLERS:
-            raise ValueError(f"unknown controller {self.base!r}; choose from {CONTROLLERS}")
+            raise ValueError(f"unknown controller {self.base!r}; choose from {CONTROLLERS.names()}")
         if self.gain is not None and not (math.isfinite(self.gain) and self.gain > 0):
             raise ValueError(f"controller {self.label!r}: gain must be finite and > 0")
 
@@ -242,7 +242,7 @@ def expand(plan: SweepPlan) -> list[Trial]:
             for ctrl in plan.controllers:
                 for cell in plan.cells:
                     target = _cell_target(cell, rig.config)
-                    own = ctrl.gain is None and ctrl.base == "improved"
+                    own = ctrl.gain is None and CONTROLLERS.get(ctrl.base).own_config is not None
                     gain = 0.0 if own else ctrl.gain or DEFAULT_GAINS[cell.protocol]
                     for seed in plan.trial_seeds:
                         noise_seed = _stable_seed(seed, cell.protocol, cell.label)
@@ -263,7 +263,9 @@ def expand(plan: SweepPlan) -> list[Trial]:
                             "sweep": plan.name,
                             "controller": ctrl.label,
                             "controller_base": ctrl.base,
-                            "gain": None if ctrl.base == "kinematic" or own else gain,
+                            "gain": None
+                            if CONTROLLERS.get(ctrl.base).config is None or own
+                            else gain,
                             "gain_default": ctrl.gain is None,
                             "kalman": ctrl.kalman,
                             "overrides": json.dumps(dict(ctrl.overrides), sort_keys=True),

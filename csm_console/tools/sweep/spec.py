@@ -20,11 +20,9 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from csm_console.app.rigfile import load_rig_file
-from csm_console.controller.control.controllers import (
-    ControllerConfig,
-    improved_config,
-    paper_config,
-)
+from csm_console.app.settings import ControllerName
+from csm_console.controller.control.catalog import CONTROLLERS
+from csm_console.controller.control.controller_config import ControllerConfig
 from csm_console.controller.control.overrides import apply_overrides
 from csm_console.controller.sim.rig import RigConfig
 from csm_console.controller.sim.scenes import FREEHAND_PATHS
@@ -146,7 +144,7 @@ class RigAxes(_Strict):
 
 
 class ControllerEntry(_Strict):
-    name: Literal["paper", "improved", "kinematic"]
+    name: ControllerName
     label: Label | None = None
     gain: Positive | Annotated[list[Positive], Field(min_length=1)] | Range | None = None
     kalman: bool | Annotated[list[bool], Field(min_length=1)] = True
@@ -318,9 +316,10 @@ def _controller_variants(spec: SweepSpec) -> tuple[ControllerVariant, ...]:
             raise SweepSpecError(f"{where}.label: {label!r} is used twice; give each a label")
         labels.add(label)
         overrides = {_ALIASES.get(k, k): v for k, v in _flatten(entry.overrides).items()}
-        if entry.name == "kinematic" and overrides:
+        kind = CONTROLLERS.get(entry.name)
+        if kind.config is None and overrides:
             raise SweepSpecError(
-                f"{where}.overrides: the kinematic controller has no ControllerConfig"
+                f"{where}.overrides: the {entry.name} controller has no ControllerConfig"
             )
         gains: list[Any] = [None]
         if entry.gain is not None:
@@ -344,11 +343,12 @@ def _controller_variants(spec: SweepSpec) -> tuple[ControllerVariant, ...]:
             if not isinstance(kf, bool):
                 raise SweepSpecError(f"{where}.kalman: {kf!r} is not true or false")
         axes = {k: _axis(v, f"{where}.overrides.{k}") for k, v in overrides.items()}
+        # the overrides are checked against the controller's configuration at its defaults
         base: ControllerConfig | None = None
-        if entry.name == "paper":
-            base = paper_config()
-        elif entry.name == "improved":
-            base = improved_config()
+        if kind.own_config is not None:
+            base = kind.own_config(True)
+        elif kind.config is not None:
+            base = kind.config(2.3, True)  # any valid gain: the overrides are checked here
         for combo in itertools.product(*axes.values()):
             fixed = tuple(zip(axes, combo, strict=True))
             if base is not None:

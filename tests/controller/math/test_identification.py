@@ -284,7 +284,7 @@ def _belt_offset(config: object, robot: object, samples: PreplanSamples, ablatio
     from csm_console.controller.control.clocks import VirtualClock
     from csm_console.controller.control.loop import run_loop
     from csm_console.controller.sim.scenes import ConveyorScene
-    from csm_console.controller.study.experiments import make_controller
+    from csm_console.controller.study.trials import make_controller
 
     cfg = config  # a RigConfig
     scene = ConveyorScene(speed=10.0, ripple=0.0, x_start=-50.0, x_end=50.0)
