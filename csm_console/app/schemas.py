@@ -30,7 +30,9 @@ __all__ = [
     "ActionResult",
     "ClickTarget",
     "ControlConfig",
+    "ControlConfigBase",
     "ControlInfo",
+    "ControllerInfo",
     "LeaseGranted",
     "LeaseRequest",
     "MarkerTarget",
@@ -170,7 +172,7 @@ def control_config_model() -> type[ControlConfigBase]:
                 Field(o.default, ge=o.minimum, le=o.maximum, description=o.description),
             )
     for s in CONTROLLERS.console_switches().values():
-        fields[s.key] = (bool, Field(s.default, description=s.description))  # type: ignore[index]
+        fields[str(s.key)] = (bool, Field(s.default, description=s.description))
     return create_model(
         "ControlConfig",
         __base__=ControlConfigBase,
@@ -183,6 +185,53 @@ if TYPE_CHECKING:
     ControlConfig = ControlConfigBase
 else:
     ControlConfig = control_config_model()
+
+
+class ControllerOptionInfo(BaseModel):
+    key: str = Field(description="its field in GET/PUT /api/config")
+    default: bool | float
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+
+
+class ControllerSwitchInfo(BaseModel):
+    key: str = Field(description="its field in GET/PUT /api/config")
+    default: bool = Field(description="the value that keeps the controller's own choice")
+    label: str = Field(description="its name in the bench's ablation study (reverted)")
+    description: str
+
+
+class ControllerInfo(BaseModel):
+    """A registered controller, as the console page offers it (``GET /api/controllers``)."""
+
+    name: str
+    summary: str
+    configurable: bool = Field(description="has a gain and a Kalman switch to set")
+    derives_gains: bool = Field(description="can derive its own gains (auto_gain)")
+    options: list[ControllerOptionInfo]
+    switches: list[ControllerSwitchInfo]
+
+
+def controller_infos() -> list[ControllerInfo]:
+    """Every registered controller, in the registry's order."""
+    return [
+        ControllerInfo(
+            name=kind.name,
+            summary=kind.summary,
+            configurable=kind.config is not None,
+            derives_gains=kind.own_config is not None,
+            options=[ControllerOptionInfo(**vars(o)) for o in kind.options],
+            switches=[
+                ControllerSwitchInfo(
+                    key=s.key, default=s.default, label=s.label, description=s.description
+                )
+                for s in kind.switches
+                if s.key is not None
+            ],
+        )
+        for kind in CONTROLLERS
+    ]
 
 
 class TrialRequest(Strict):

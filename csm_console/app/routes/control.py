@@ -14,9 +14,11 @@ from csm_console.app.schemas import (
     ActionResult,
     ClickTarget,
     ControlConfig,
+    ControllerInfo,
     MarkerTarget,
     TargetInfo,
     TargetRequest,
+    controller_infos,
 )
 from csm_console.app.snapshot import StopReason
 
@@ -72,6 +74,13 @@ def reset(runtime: RuntimeDep) -> ActionResult:
     """Clear the stop latch and faults; does not move and does not start."""
     runtime.call(runtime.motion.reset)
     return ActionResult(detail="reset: enabled, not moving; start tracking again to move")
+
+
+@router.get("/controllers", response_model=list[ControllerInfo])
+def list_controllers() -> list[ControllerInfo]:
+    """The registered controllers, their options and their switches: what the page's
+    controller settings offer (``PUT /api/config`` takes them)."""
+    return controller_infos()
 
 
 @router.get("/config", response_model=ControlConfig)

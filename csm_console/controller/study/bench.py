@@ -22,13 +22,14 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from csm_console.controller.control.catalog import CONTROLLERS
 from csm_console.controller.control.preplan import preplan_grid
 from csm_console.controller.sim.rig import RigConfig, SimRig
 from csm_console.controller.sim.robot import TrueRobot
@@ -61,7 +62,8 @@ __all__ = [
 
 @dataclass(frozen=True)
 class BenchOptions:
-    controllers: tuple[str, ...] = ("paper", "improved", "kinematic")
+    # every registered controller (csm_console.controller.control.registry)
+    controllers: tuple[str, ...] = field(default_factory=CONTROLLERS.names)
     profile: str = "paper"
     seed: int = 0
     quick: bool = False
@@ -382,7 +384,8 @@ def _timing_pass(
     (the paper's method at k = 3.1, improved in its own configuration), and the first
     two freehand paths. CPU time (median, p99, ms), wall time, and the split: the marker
     detection's median and the rest of the cycle's (filter, re-fit, law, planner)."""
-    own = name == "improved"  # improved is timed in its own configuration (planner on)
+    # a controller with its own configuration is timed in it (improved: planner on)
+    own = CONTROLLERS.get(name).own_config is not None
     mine = [s for s in specs if s.controller == name and (s.gain_key == OWN) == own]
     conveyor: dict[float | None, TrialSpec] = {}
     for s in mine:

@@ -148,7 +148,7 @@ def protocol_trials(
     targets = static_targets(geom, n_targets, seed)
     specs: list[TrialSpec] = []
     for name in controllers:
-        tuned = [(0.0, OWN)] if name == "improved" else []
+        tuned = [(0.0, OWN)] if CONTROLLERS.get(name).own_config is not None else []
         for i, target in enumerate(targets):
             for rep in range(reps):
                 s = _trial_seed(seed, "static", i, rep)
@@ -179,15 +179,19 @@ ABLATIONS: dict[str, Callable[[ControllerConfig], ControllerConfig]] = {
 }
 
 
-def ablation_trials(geom: DeltaGeometry, seed: int) -> list[TrialSpec]:
-    """improved in its own configuration with each switch reverted in turn (and with
-    none): 10 static targets, 3 speeds × 3 belt phases, the six freehand paths."""
+def ablation_trials(
+    geom: DeltaGeometry, seed: int, controller: str = "improved"
+) -> list[TrialSpec]:
+    """A controller (improved by default) in its own configuration with each of its
+    registered switches reverted in turn (and with none): 10 static targets, 3 speeds ×
+    3 belt phases, the six freehand paths."""
+    kind = CONTROLLERS.get(controller)
     specs = []
-    for name in (ALL_ON, *ABLATIONS):
+    for name in (ALL_ON, *(s.label for s in kind.switches)):
         for i, target in enumerate(static_targets(geom, 10, seed)):
             specs.append(
                 TrialSpec(
-                    "improved",
+                    controller,
                     "static",
                     _trial_seed(seed, "static", i, 0),
                     0.0,
@@ -201,7 +205,7 @@ def ablation_trials(geom: DeltaGeometry, seed: int) -> list[TrialSpec]:
             for rep in range(3):
                 specs.append(
                     TrialSpec(
-                        "improved",
+                        controller,
                         "conveyor",
                         _trial_seed(seed, "conveyor", speed, rep),
                         0.0,
@@ -213,7 +217,7 @@ def ablation_trials(geom: DeltaGeometry, seed: int) -> list[TrialSpec]:
         for path in FREEHAND_PATHS:
             specs.append(
                 TrialSpec(
-                    "improved",
+                    controller,
                     "freehand",
                     _trial_seed(seed, "freehand", path),
                     0.0,

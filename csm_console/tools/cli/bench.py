@@ -18,6 +18,8 @@ __all__ = ["add_bench", "add_bench_console", "add_bench_dynamixel", "add_bench_f
 
 def add_bench(sub: SubParsers) -> None:
     """``bench``: the paper's experiments on the simulated rig."""
+    from csm_console.controller.control.catalog import CONTROLLERS
+
     bench = sub.add_parser("bench", help="run the paper's experiments on the simulated rig")
     bench.add_argument("--quick", action="store_true", help="a reduced set of trials (CI)")
     bench.add_argument("--seed", type=int, default=0, help="draws the robot and every trial")
@@ -32,8 +34,8 @@ def add_bench(sub: SubParsers) -> None:
     )
     bench.add_argument(
         "--controllers",
-        default="paper,improved,kinematic",
-        help="comma-separated: paper, improved, kinematic",
+        default=",".join(CONTROLLERS.names()),
+        help=f"comma-separated: {', '.join(CONTROLLERS.names())}",
     )
     bench.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
     bench.add_argument(
@@ -89,6 +91,7 @@ def add_bench_dynamixel(sub: SubParsers) -> None:
 def _bench(args: argparse.Namespace) -> int:
     import cv2
 
+    from csm_console.controller.control.catalog import CONTROLLERS
     from csm_console.controller.study.bench import (
         BenchOptions,
         report_json,
@@ -96,7 +99,6 @@ def _bench(args: argparse.Namespace) -> int:
         write_trials,
     )
     from csm_console.controller.study.bench_report import format_report, load_paper_results
-    from csm_console.controller.study.experiments import CONTROLLERS
 
     cv2.setNumThreads(1)
     controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
