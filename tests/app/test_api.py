@@ -327,7 +327,7 @@ def test_the_improved_switches_reach_the_controller(client: TestClient) -> None:
     off = {**cfg, "identify": False, "predict": False, "integral": False, "planner": False}
     assert client.put("/api/config", json=off).json() == off
     ctrl = client.app.state.runtime.controller  # type: ignore[attr-defined]
-    assert ctrl._planner is None and not ctrl.loop.identified
+    assert ctrl.blend.planner is None and not ctrl.loop.identified
     assert not ctrl.config.predict and ctrl.k_i == 0.0
     loop = status(client)["preplan"]["loop"]
     assert loop["identified"]  # the pre-plan still holds it; the controller assumes the nominal
@@ -335,7 +335,7 @@ def test_the_improved_switches_reach_the_controller(client: TestClient) -> None:
     assert loop["gain_k"] != identified["gain_k"]
     assert loop["planner_max_speed_rad_s"] is None is loop["planner_max_accel_rad_s2"]
     assert client.put("/api/config", json=cfg).json() == cfg
-    assert client.app.state.runtime.controller._planner is not None  # type: ignore[attr-defined]
+    assert client.app.state.runtime.controller.blend.planner is not None  # type: ignore[attr-defined]
 
 
 def test_preplan_runs_with_progress_and_can_be_cancelled(client: TestClient) -> None:

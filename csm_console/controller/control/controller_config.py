@@ -86,7 +86,7 @@ class ControllerConfig:
         blend_mm: (below, above): pure servoing below the first distance, pure planner
             above the second, a smooth blend between, mm; the distance is the error, or
             the overshoot of the velocity mismatch the servo would have to take out,
-            whichever is larger (``_blend_plan``).
+            whichever is larger (``PlanBlend.blend``).
         integral_limit_mm_s: the integral term's bound per axis, mm/s (it may have to
             carry a whole belt's speed when the feed-forward is off).
         planner_accel_margin: the share of the identified acceleration the planner plans

@@ -3,7 +3,8 @@ target's image position, velocity and acceleration from its filter (paper Append
 
 One :class:`MarkerTracker` per controller keeps the search windows' hints, the detectors
 (one per camera), the target filter and the target mode (the detected ring, or fixed
-image points from the operator's clicks).
+image points from the operator's clicks). :class:`DeadReckoning` carries the
+end-effector's disc through a moment hidden.
 """
 
 from __future__ import annotations
@@ -19,7 +20,14 @@ from csm_console.controller.math.camera_space import project, triangulate
 from csm_console.controller.math.target_filter import TargetFilterConfig, TargetVelocityFilter
 from csm_console.controller.vision.detector import DetectorConfig, FrameDetections, MarkerDetector
 
-__all__ = ["MarkerTracker", "TargetMode", "TrackedTarget", "image_points", "transfer_hidden"]
+__all__ = [
+    "DeadReckoning",
+    "MarkerTracker",
+    "TargetMode",
+    "TrackedTarget",
+    "image_points",
+    "transfer_hidden",
+]
 
 FloatArray = NDArray[np.float64]
 TargetMode = Literal["marker", "pixels"]
@@ -195,3 +203,47 @@ class MarkerTracker:
         return TrackedTarget(
             position, est.velocity, est.acceleration, est.moving, est.acceleration_std
         )
+
+
+class DeadReckoning:
+    """The end-effector's disc while it is hidden (e.g. crossing the ring): its image
+    position dead-reckoned from the encoders through the view parameters, keeping the
+    offset between the measured disc and that projection when it was last seen, for at
+    most ``max_s`` seconds and ``max_mm`` of the platform's travel.
+
+    Args:
+        max_s: how long after the disc was last seen, s.
+        max_mm: how far the nominal platform may have moved since, mm.
+    """
+
+    def __init__(self, max_s: float, max_mm: float) -> None:
+        self.max_s = max_s
+        self.max_mm = max_mm
+        self.offset: FloatArray | None = None  # s_measured − s_model, px
+        self.seen: tuple[float, FloatArray] | None = None  # (t, p_nom) last seen
+
+    def reset(self) -> None:
+        self.offset = None
+        self.seen = None
+
+    def prediction(self, s_model: FloatArray) -> FloatArray | None:
+        """Where the disc is expected, shape (2N,), px (the detector's hint), or None."""
+        return None if self.offset is None else s_model + self.offset
+
+    def disc(
+        self, s: FloatArray | None, p_nom: FloatArray, s_model: FloatArray, t: float
+    ) -> FloatArray | None:
+        """s from the images (``s``, shape (2N,), px, None where the disc is hidden);
+        while it is hidden, ``s_model`` (the projection of the nominal FK ``p_nom``, mm)
+        plus the last measured offset, within the limits; None beyond them."""
+        if s is not None:
+            self.offset = s - s_model
+            self.seen = (t, p_nom)
+            return s
+        if self.offset is None or self.seen is None:
+            return None
+        t_seen, p_seen = self.seen
+        if t - t_seen > self.max_s or float(np.linalg.norm(p_nom - p_seen)) > self.max_mm:
+            return None
+        out: FloatArray = s_model + self.offset
+        return out

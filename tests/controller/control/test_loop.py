@@ -261,9 +261,9 @@ def test_the_command_sent_replaces_the_one_computed_in_the_servo_model(sim_rig_a
     config, rig, ctrl = _tracking(sim_rig_and_preplan, 3, (20.0, 30.0, -360.0))
     rig.advance_to(0.1 + config.exposure_s)  # the frames' exposure is recorded
     result = ctrl.step(rig.capture(0.1))
-    t_act, computed = ctrl._schedule[-1]
+    t_act, computed = ctrl.servo.schedule[-1]
     np.testing.assert_array_equal(computed, result.q_dot)
     assert np.any(result.q_dot)  # it moves toward the target
     ctrl.sent(0.5 * result.q_dot)
-    assert ctrl._schedule[-1][0] == t_act
-    np.testing.assert_array_equal(ctrl._schedule[-1][1], 0.5 * result.q_dot)
+    assert ctrl.servo.schedule[-1][0] == t_act
+    np.testing.assert_array_equal(ctrl.servo.schedule[-1][1], 0.5 * result.q_dot)
