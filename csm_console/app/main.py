@@ -16,12 +16,10 @@ from datetime import UTC, datetime
 from importlib import resources
 from pathlib import Path
 
-import numpy as np
 from fastapi import FastAPI, Request
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
-from numpy.typing import NDArray
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from csm_console.app.access import ControlLease, LeaseMonitor
@@ -35,6 +33,7 @@ from csm_console.app.settings import Settings
 from csm_console.app.snapshot import StopReason
 from csm_console.app.streams import Publisher
 from csm_console.app.viser_guard import viser_host_check
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.preplan import PreplanSamples
 from csm_console.controller.math.camera_space import (
     CameraPose,
@@ -47,7 +46,6 @@ from csm_console.controller.sim.camera_model import camera_pose_from_pinhole
 __all__ = ["create_app", "frontend_dir"]
 
 log = logging.getLogger(__name__)
-FloatArray = NDArray[np.float64]
 SCENE_RATE_HZ = 20.0
 
 

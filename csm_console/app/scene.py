@@ -44,12 +44,12 @@ from csm_console.app.scene_parts import (
     to_scene,
 )
 from csm_console.app.snapshot import CameraView, Snapshot
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.camera_space import CameraPose
 from csm_console.controller.math.kinematics import DeltaGeometry
 
 __all__ = ["SceneView", "frustum_wxyz"]
 
-FloatArray = NDArray[np.float64]
 
 _IMAGE_PERIOD_S = 0.25  # frustum images at ~4 Hz: assigning .image re-encodes a JPEG
 _GUI_PERIOD_S = 0.2  # error plot and state text at ~5 Hz

@@ -16,6 +16,7 @@ import viser.uplot
 from numpy.typing import ArrayLike, NDArray
 
 from csm_console.app.snapshot import Snapshot
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.kinematics import (
     DeltaGeometry,
     arm_joint_positions,
@@ -25,7 +26,6 @@ from csm_console.controller.math.kinematics import (
 
 __all__ = ["CAMERA_COLORS", "M_PER_MM", "RobotScene", "ScenePanel", "to_m", "to_scene"]
 
-FloatArray = NDArray[np.float64]
 
 M_PER_MM = 1e-3
 CAMERA_COLORS = ((214, 39, 40), (31, 119, 180), (44, 160, 44), (148, 103, 189))

@@ -16,6 +16,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.cycle import CyclePlan
 from csm_console.controller.vision.detector import FrameDetections, MarkerDetection, MarkerStatus
 
@@ -29,8 +30,6 @@ __all__ = [
     "plan_json",
     "telemetry_json",
 ]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

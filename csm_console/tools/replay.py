@@ -28,7 +28,6 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.records import Channel, Message, Metadata
-from numpy.typing import NDArray
 
 from csm_console.app.access import ControlLease
 from csm_console.app.edge import protect
@@ -42,6 +41,7 @@ from csm_console.app.settings import Settings
 from csm_console.app.snapshot import CameraView, PreplanProgress, Snapshot
 from csm_console.app.streams import Streams, camera_message
 from csm_console.app.viser_guard import viser_host_check
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.cycle import CyclePlan
 from csm_console.controller.math.kinematics import DeltaGeometry
 from csm_console.controller.math.validation import InputError
@@ -49,7 +49,6 @@ from csm_console.controller.math.validation import InputError
 __all__ = ["Player", "Recording", "create_replay_app"]
 
 log = logging.getLogger(__name__)
-FloatArray = NDArray[np.float64]
 SPEEDS = (0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 MIN_SPEED, MAX_SPEED = 1 / 16, 16.0  # × real time (the request model's bounds)
 READ_ONLY = "replay mode: the console is read-only (no rig is open; nothing can move a robot)"

@@ -53,6 +53,7 @@ from csm_console.app.schemas import ControlConfig, ControlInfo, Status, ViserInf
 from csm_console.app.settings import Settings
 from csm_console.app.storage import DiskMonitor
 from csm_console.app.store import TrialStore
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.clocks import VirtualClock
 from csm_console.controller.control.controllers import CSMController
 from csm_console.controller.control.cycle import CycleResult, LoopState
@@ -60,7 +61,6 @@ from csm_console.controller.control.loop import run_loop
 from csm_console.controller.control.preplan import PreplanRunner, PreplanSamples
 from csm_console.controller.control.registry import Controller
 from csm_console.controller.control.rig import CameraHealth, Observation
-from csm_console.controller.math.arrays import FloatArray
 from csm_console.controller.math.kinematics import DeltaGeometry, forward_kinematics
 from csm_console.controller.sim.scenes import Scene
 from csm_console.controller.study.trials import make_controller

@@ -16,9 +16,9 @@ import numpy as np
 
 from csm_console.app.rigs import WakeClock
 from csm_console.app.snapshot import CameraView, Snapshot
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.cycle import CyclePlan, CycleResult
 from csm_console.controller.control.rig import Observation
-from csm_console.controller.math.arrays import FloatArray
 from csm_console.controller.math.camera_space import project_views, triangulate
 from csm_console.controller.study.trials import vms_error
 from csm_console.controller.vision.detector import FrameDetections

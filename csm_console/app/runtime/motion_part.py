@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING
 from csm_console.app.runtime.host import ConflictError
 from csm_console.app.runtime.supervisor import Supervisor
 from csm_console.app.snapshot import StopReason
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.controllers import CSMController
-from csm_console.controller.math.arrays import FloatArray
 
 if TYPE_CHECKING:  # the part is composed by the runtime, which it does not import
     from csm_console.app.runtime.core import Runtime

@@ -11,16 +11,14 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from numpy.typing import NDArray
 
 from csm_console.app.snapshot import StopReason
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.rig import Observation
 from csm_console.controller.control.safety import SafetyLimits, limit_command
 from csm_console.controller.math.kinematics import DeltaGeometry
 
 __all__ = ["Supervisor"]
-
-FloatArray = NDArray[np.float64]
 
 
 class Supervisor:

@@ -22,7 +22,7 @@ from csm_console.app.runtime.targets import (
     check_in_images,
     check_workspace,
 )
-from csm_console.controller.math.arrays import FloatArray
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.camera_space import (
     epipolar_line,
     fundamental_matrix,

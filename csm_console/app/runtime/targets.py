@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.kinematics import (
     DeltaGeometry,
     SingularConfigurationError,
@@ -21,8 +21,6 @@ from csm_console.controller.math.kinematics import (
 from csm_console.controller.math.validation import InputError
 
 __all__ = ["PendingClick", "TargetStatus", "check_in_images", "check_workspace"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -30,10 +30,10 @@ from csm_console.app.runtime.trials import (
 )
 from csm_console.app.schemas import StorageInfo, TrialRequest
 from csm_console.app.store import SampleRow, StoreUnavailableError
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.controllers import CSMController
 from csm_console.controller.control.cycle import CycleResult
 from csm_console.controller.control.joint_move import JointMove, JointMoveConfig
-from csm_console.controller.math.arrays import FloatArray
 from csm_console.controller.math.kinematics import as_point, inverse_kinematics
 from csm_console.controller.math.validation import InputError
 from csm_console.controller.sim.rig import RigConfig

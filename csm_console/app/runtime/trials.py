@@ -8,10 +8,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from csm_console.app.schemas import ControlConfig, TrialRequest
 from csm_console.app.snapshot import TrialProgress
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.catalog import CONTROLLERS
 from csm_console.controller.control.controller_config import ControllerConfig
 from csm_console.controller.control.joint_move import JointMove
@@ -23,8 +23,6 @@ from csm_console.controller.study.trials import (
     smoothness_arrays,
     smoothness_window,
 )
-
-FloatArray = NDArray[np.float64]
 
 __all__ = [
     "TrialEnd",

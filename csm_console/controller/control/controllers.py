@@ -19,8 +19,9 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.controller_config import (
     IMPROVED_OPTIONS,
     IMPROVED_SWITCHES,
@@ -60,8 +61,6 @@ __all__ = [
     "improved_config",
     "paper_config",
 ]
-
-FloatArray = NDArray[np.float64]
 
 
 def trusted_acceleration(

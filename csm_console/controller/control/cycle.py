@@ -5,14 +5,10 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-import numpy as np
-from numpy.typing import NDArray
-
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.vision.detector import FrameDetections
 
 __all__ = ["CyclePlan", "CycleResult", "LoopState"]
-
-FloatArray = NDArray[np.float64]
 
 
 class LoopState(enum.StrEnum):

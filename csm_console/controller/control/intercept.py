@@ -42,9 +42,9 @@ from dataclasses import dataclass
 
 import daqp
 import numpy as np
-from numpy.typing import NDArray
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.kinematics import (
     DeltaGeometry,
     inverse_jacobian,
@@ -52,8 +52,6 @@ from csm_console.controller.math.kinematics import (
 )
 
 __all__ = ["InterceptPlan", "InterceptPlanner", "JointLimits", "Landing"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -14,16 +14,14 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.cycle import CycleResult, LoopState
 from csm_console.controller.control.rig import Observation
 from csm_console.controller.math.validation import require_numbers
 
 __all__ = ["JointMove", "JointMoveConfig"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

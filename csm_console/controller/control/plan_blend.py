@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.cycle import CyclePlan
 from csm_console.controller.control.intercept import InterceptPlanner, JointLimits
 from csm_console.controller.control.servo_model import ServoModel
 from csm_console.controller.control.tracking import TrackedTarget
-from csm_console.controller.math.arrays import FloatArray
 from csm_console.controller.math.control_law import saturate
 from csm_console.controller.math.kinematics import DeltaGeometry, inverse_jacobian
 

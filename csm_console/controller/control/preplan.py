@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.cycle import CycleResult, LoopState
 from csm_console.controller.control.rig import Observation
 from csm_console.controller.math.camera_space import MIN_SAMPLES, fit_view_parameters
@@ -40,7 +41,6 @@ __all__ = [
     "serpentine",
 ]
 
-FloatArray = NDArray[np.float64]
 FORMAT = "csm-console/preplan@1"
 
 

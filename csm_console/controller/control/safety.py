@@ -13,8 +13,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.kinematics import (
     DeltaGeometry,
     condition_number,
@@ -24,8 +25,6 @@ from csm_console.controller.math.limits import DriveLimits
 from csm_console.controller.math.validation import require_numbers
 
 __all__ = ["SafetyLimits", "limit_command"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

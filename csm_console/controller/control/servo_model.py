@@ -15,7 +15,7 @@ from collections import deque
 import numpy as np
 from numpy.typing import ArrayLike
 
-from csm_console.controller.math.arrays import FloatArray
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.identification import LoopModel
 from csm_console.controller.math.prediction import advance_joints, command_at
 

@@ -16,6 +16,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.camera_space import project, triangulate
 from csm_console.controller.math.target_filter import TargetFilterConfig, TargetVelocityFilter
 from csm_console.controller.vision.detector import DetectorConfig, FrameDetections, MarkerDetector
@@ -29,7 +30,6 @@ __all__ = [
     "transfer_hidden",
 ]
 
-FloatArray = NDArray[np.float64]
 TargetMode = Literal["marker", "pixels"]
 
 

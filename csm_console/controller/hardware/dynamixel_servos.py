@@ -27,8 +27,8 @@ from dynamixel_sdk import (
     GroupSyncWrite,
     PacketHandler,
 )
-from numpy.typing import NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.hardware.dynamixel_port import UrlPortHandler
 from csm_console.controller.hardware.dynamixel_table import (
     ADDR,
@@ -45,7 +45,6 @@ __all__ = ["DriveFaultError", "DxlSample", "DynamixelServos"]
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 
 _ERRBIT_ALERT = 0x80
 

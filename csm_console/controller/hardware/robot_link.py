@@ -13,11 +13,12 @@ from abc import ABC, abstractmethod
 from typing import Any, Generic, Self, TypeVar
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
+
+from csm_console.controller.arrays import FloatArray
 
 __all__ = ["LinkDownError", "RobotLink"]
 
-FloatArray = NDArray[np.float64]
 
 S = TypeVar("S")
 

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.hardware.protocol import (
     PROTOCOL_VERSION,
     Ack,
@@ -43,8 +43,6 @@ from csm_console.controller.math.validation import require_numbers
 __all__ = ["CommandRejectedError", "SerialLink", "TelemetrySample"]
 
 log = logging.getLogger(__name__)
-
-FloatArray = NDArray[np.float64]
 
 
 def _serial_for_url(url: str, **kwargs: Any) -> Any:

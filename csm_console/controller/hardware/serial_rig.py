@@ -20,6 +20,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.clocks import RealClock
 from csm_console.controller.control.rig import DriveLimits, Observation
 from csm_console.controller.hardware.camera import Camera
@@ -27,8 +28,6 @@ from csm_console.controller.hardware.camera import Camera
 __all__ = ["FaultingDrive", "HardwareRig", "JointDrive"]
 
 log = logging.getLogger(__name__)
-
-FloatArray = NDArray[np.float64]
 
 
 class _Reading(Protocol):

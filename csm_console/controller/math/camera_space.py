@@ -13,7 +13,9 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
+
+from csm_console.controller.arrays import FloatArray
 
 __all__ = [
     "CameraPose",
@@ -32,7 +34,6 @@ __all__ = [
     "triangulate",
 ]
 
-FloatArray = NDArray[np.float64]
 JacobianMode = Literal["paper", "exact"]
 
 MIN_SAMPLES = 6

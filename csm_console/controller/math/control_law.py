@@ -10,8 +10,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.camera_space import JacobianMode, csm_jacobian, pinv_solve
 from csm_console.controller.math.kinematics import (
     DeltaGeometry,
@@ -28,8 +29,6 @@ __all__ = [
     "is_converged",
     "saturate",
 ]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -26,9 +26,10 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.optimize import least_squares
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.camera_space import project
 from csm_console.controller.math.kinematics import DeltaGeometry, forward_kinematics_batch
 from csm_console.controller.math.prediction import servo_step, servo_step_batch
@@ -44,8 +45,6 @@ __all__ = [
     "identify_loop",
     "simulate_joints",
 ]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

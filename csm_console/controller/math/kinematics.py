@@ -12,7 +12,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
+
+from csm_console.controller.arrays import FloatArray
 
 __all__ = [
     "DeltaGeometry",
@@ -30,8 +32,6 @@ __all__ = [
     "jacobians",
     "parallelogram_segments",
 ]
-
-FloatArray = NDArray[np.float64]
 
 
 def as_point(x: ArrayLike) -> tuple[float, float, float]:

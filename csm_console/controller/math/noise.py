@@ -16,12 +16,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.stats import chi2
+
+from csm_console.controller.arrays import FloatArray
 
 __all__ = ["MarkerNoise", "NoiseModel", "identify_noise", "pooled_noise"]
 
-FloatArray = NDArray[np.float64]
 MIN_HOLD_FRAMES = 3  # a hold shorter than this gives no usable spread
 NOISE_FLOOR_PX = 1e-3  # a noise-free render still has its centroid's rounding
 

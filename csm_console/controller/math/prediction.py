@@ -25,11 +25,11 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import NDArray
+
+from csm_console.controller.arrays import FloatArray
 
 __all__ = ["Schedule", "advance_joints", "command_at", "servo_step", "servo_step_batch"]
 
-FloatArray = NDArray[np.float64]
 # (time the command acts, s; joint speeds, shape (3,), rad/s), in time order
 Schedule = Sequence[tuple[float, FloatArray]]
 

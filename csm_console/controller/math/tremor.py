@@ -10,8 +10,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.linalg import expm
+
+from csm_console.controller.arrays import FloatArray
 
 __all__ = [
     "TREMOR_EVERY",
@@ -21,8 +23,6 @@ __all__ = [
     "tremor_frequency",
     "tremor_model",
 ]
-
-FloatArray = NDArray[np.float64]
 
 
 def tremor_model(

@@ -10,13 +10,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.camera_space import CameraPose
 
 __all__ = ["PinholeCamera", "camera_pose_from_pinhole", "default_camera_pair"]
-
-FloatArray = NDArray[np.float64]
 
 
 def _look_at(position: FloatArray, target: FloatArray) -> FloatArray:

@@ -17,8 +17,9 @@ from contextlib import AbstractContextManager
 from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.clocks import RealClock
 from csm_console.controller.control.rig import Observation
 from csm_console.controller.hardware.serial_rig import JointDrive, _SerialRobotRig
@@ -27,8 +28,6 @@ from csm_console.controller.sim.robot import SimRobot
 from csm_console.controller.sim.scenes import Scene
 
 __all__ = ["EmulatedRig", "RobotEmulator"]
-
-FloatArray = NDArray[np.float64]
 
 
 class RobotEmulator(Protocol):

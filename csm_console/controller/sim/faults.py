@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.rig import (
     Closeable,
     DriveLimits,
@@ -22,8 +23,6 @@ from csm_console.controller.control.rig import (
 )
 
 __all__ = ["Faults", "FaultyRig"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass

@@ -26,16 +26,14 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.sim.firmware_rules import FirmwareRules
 from csm_console.controller.sim.firmware_state import FirmwareConfig
 from csm_console.controller.sim.robot import SimRobot
 
 __all__ = ["FirmwareConfig", "FirmwareEmulator", "default_emulator"]
-
-FloatArray = NDArray[np.float64]
 
 
 class FirmwareEmulator(FirmwareRules):

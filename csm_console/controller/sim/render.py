@@ -45,6 +45,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.sim.camera_model import PinholeCamera
 
 __all__ = [
@@ -57,7 +58,6 @@ __all__ = [
     "marker_normal_towards",
 ]
 
-FloatArray = NDArray[np.float64]
 UInt8Array = NDArray[np.uint8]
 
 # Pixels drawn around each ellipse's bounding box (coverage is 0 beyond ~0.7 px).

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.rig import Observation
 from csm_console.controller.math.kinematics import DeltaGeometry, as_point
 from csm_console.controller.math.limits import DriveLimits
@@ -30,7 +31,6 @@ from csm_console.controller.sim.scenes import Scene, StaticScene
 
 __all__ = ["ENGINES", "RigConfig", "SimRig", "Truth"]
 
-FloatArray = NDArray[np.float64]
 ENGINES = ("own", "mujoco")
 """The worlds a simulated rig runs on (``RigConfig.engine``)."""
 

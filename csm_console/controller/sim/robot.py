@@ -9,8 +9,9 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.kinematics import (
     DeltaGeometry,
     as_point,
@@ -24,8 +25,6 @@ from csm_console.controller.math.prediction import servo_step
 from csm_console.controller.math.validation import require_numbers
 
 __all__ = ["JointDynamics", "RobotErrors", "SimRobot", "TrueRobot"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
+
+from csm_console.controller.arrays import FloatArray
 
 __all__ = [
     "FREEHAND_PATHS",
@@ -20,7 +22,6 @@ __all__ = [
     "freehand_path",
 ]
 
-FloatArray = NDArray[np.float64]
 
 FREEHAND_PATHS = ("circle", "square", "figure_eight", "lemniscate", "zig_zag", "decreasing_spiral")
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.catalog import CONTROLLERS
 from csm_console.controller.control.clocks import VirtualClock
 from csm_console.controller.control.controller_config import PAPER_FILTER, ControllerConfig
@@ -67,7 +68,6 @@ __all__ = [
     "with_overrides",
 ]
 
-FloatArray = NDArray[np.float64]
 CONVEYOR_SPEEDS = (70.0, 95.0, 120.0)
 CONVEYOR_GAINS = (2.3, 2.7, 3.1)
 STATIC_GAIN = 2.3

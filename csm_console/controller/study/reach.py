@@ -29,9 +29,10 @@ import bisect
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.optimize import minimize
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.kinematics import (
     DeltaGeometry,
     forward_kinematics,
@@ -43,8 +44,6 @@ from csm_console.controller.math.limits import DriveLimits
 from csm_console.controller.math.prediction import advance_joints
 
 __all__ = ["bang_bang_reach", "best_open_loop_rms", "closest_reachable_mm", "scored_rms_bound"]
-
-FloatArray = NDArray[np.float64]
 
 
 def bang_bang_reach(t: float, limits: DriveLimits, dead_s: float, tau_s: float = 0.0) -> float:

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.catalog import CONTROLLERS
 from csm_console.controller.control.controllers import ControllerConfig
 from csm_console.controller.control.cycle import CycleResult
@@ -47,7 +47,6 @@ __all__ = [
     "vms_error",
 ]
 
-FloatArray = NDArray[np.float64]
 Protocol = Literal["static", "conveyor", "freehand"]
 # gain_key of improved's own configuration: gains derived from the identified loop
 OWN = "own"

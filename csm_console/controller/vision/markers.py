@@ -15,7 +15,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+
+from csm_console.controller.arrays import FloatArray
 
 __all__ = [
     "LOST",
@@ -24,8 +25,6 @@ __all__ = [
     "MarkerDetection",
     "MarkerStatus",
 ]
-
-FloatArray = NDArray[np.float64]
 
 
 def _check_range(value: tuple[float, float], name: str, upper: float = math.inf) -> None:

@@ -15,12 +15,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from csm_console.controller.arrays import FloatArray
+
 if TYPE_CHECKING:  # the detector's settings; vision imports this module at run time
     from csm_console.controller.vision.detector import DetectorConfig
 
 __all__ = ["fit_occluded_ring"]
 
-FloatArray = NDArray[np.float64]
 UInt8Array = NDArray[np.uint8]
 
 

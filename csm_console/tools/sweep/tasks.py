@@ -19,8 +19,8 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 
 import numpy as np
-from numpy.typing import NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.cycle import LoopState
 from csm_console.controller.control.preplan import PreplanSamples, preplan_grid
 from csm_console.controller.sim.rig import RigConfig, SimRig
@@ -41,9 +41,6 @@ __all__ = [
     "run_batch",
     "run_preplan_task",
 ]
-
-
-FloatArray = NDArray[np.float64]
 
 
 def rebound_mm(err_mm: FloatArray) -> float:

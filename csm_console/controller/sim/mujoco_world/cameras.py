@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.sim.camera_model import PinholeCamera
 from csm_console.controller.sim.mujoco_world.mjcf import (
     MARKER_GROUP,
@@ -42,7 +43,6 @@ from csm_console.controller.sim.mujoco_world.mjcf import (
 
 __all__ = ["MujocoCameras", "distortion_maps"]
 
-FloatArray = NDArray[np.float64]
 UInt8Array = NDArray[np.uint8]
 
 

@@ -41,8 +41,9 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.sim.camera_model import PinholeCamera
 from csm_console.controller.sim.mujoco_params import MujocoParams
 from csm_console.controller.sim.render import MarkerShape, RenderConfig
@@ -50,7 +51,6 @@ from csm_console.controller.sim.robot import TrueRobot
 
 __all__ = ["MARKER_GROUP", "RENDER_MARGIN_PX", "SITE_GROUP", "STRUCTURE_GROUP", "build_mjcf"]
 
-FloatArray = NDArray[np.float64]
 MM = 1e-3  # m per mm
 RENDER_MARGIN_PX = 4
 """Pixels rendered beyond each edge of the 640 × 480 image, so that the k1 remap of the

@@ -15,15 +15,15 @@ import math
 
 import mujoco
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.kinematics import forward_kinematics, inverse_kinematics
 from csm_console.controller.sim.mujoco_params import MujocoParams
 from csm_console.controller.sim.robot import TrueRobot
 
 __all__ = ["MujocoRobot", "quat_between"]
 
-FloatArray = NDArray[np.float64]
 MM = 1e-3
 _HISTORY_S = 1.0
 

@@ -15,8 +15,9 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.rig import Observation
 from csm_console.controller.math.limits import DriveLimits
 from csm_console.controller.sim.camera_model import PinholeCamera
@@ -30,8 +31,6 @@ from csm_console.controller.sim.robot import TrueRobot
 from csm_console.controller.sim.scenes import Scene, StaticScene
 
 __all__ = ["MujocoRig", "build_model", "engine_version"]
-
-FloatArray = NDArray[np.float64]
 
 
 def engine_version() -> str:

@@ -1,5 +1,5 @@
-"""The array types the project's signatures name (shapes and units are in each
-docstring)."""
+"""The array types the project's signatures name (their shapes and units are in each
+function's docstring): one alias for the whole project, below every package."""
 
 from __future__ import annotations
 
