@@ -25,6 +25,7 @@ from csm_console.controller.sim.render import (
     RenderConfig,
     marker_normal_towards,
 )
+from csm_console.controller.vision import centroids as centroids_module
 from csm_console.controller.vision import detector as detector_module
 from csm_console.controller.vision.detector import (
     DetectorConfig,
@@ -554,12 +555,13 @@ def test_detect_bad_input_raises(
 
 
 def test_vision_does_not_import_the_simulator() -> None:
-    tree = ast.parse(Path(detector_module.__file__).read_text())
-    for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom):
-            assert not (node.module or "").startswith("csm_console.controller.sim")
-        elif isinstance(node, ast.Import):
-            assert not any(a.name.startswith("csm_console.controller.sim") for a in node.names)
+    for module in Path(detector_module.__file__).parent.glob("*.py"):
+        tree = ast.parse(module.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                assert not (node.module or "").startswith("csm_console.controller.sim")
+            elif isinstance(node, ast.Import):
+                assert not any(a.name.startswith("csm_console.controller.sim") for a in node.names)
 
 
 # -- timing (printed with -s; not asserted) ---------------------------------------------
@@ -591,7 +593,7 @@ def test_print_timings() -> None:
 
 
 def test_the_detectors_median_is_numpys_bit_for_bit():
-    """The background level under a disc (csm_console.controller.vision.detector._median, without
+    """The background level under a disc (csm_console.controller.vision.centroids._median, without
     np.median's NaN check: a quarter of the detector's time) for odd and even counts."""
     rng = np.random.default_rng(5)
     for n in [*range(1, 40), 101, 400]:
@@ -599,5 +601,5 @@ def test_the_detectors_median_is_numpys_bit_for_bit():
             rng.integers(0, 256, n).astype(np.float32),
             rng.normal(40.0, 9.0, n).astype(np.float32),
         ):
-            got, expected = detector_module._median(values), np.median(values)
+            got, expected = centroids_module._median(values), np.median(values)
             assert got == expected and got.dtype == np.float32
