@@ -32,67 +32,36 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-try:  # the packages are moving to csm_console/…; either layout works
-    from csm_console.controller.hardware.protocol import (
-        PROTOCOL_VERSION,
-        Ack,
-        Disable,
-        Enable,
-        FaultCode,
-        FrameDecoder,
-        Heartbeat,
-        Hello,
-        HelloAck,
-        Message,
-        MsgType,
-        Nack,
-        NackReason,
-        StatusFlags,
-        Stop,
-        Telemetry,
-        VelocityCommand,
-        encode,
-        frame_payload,
-    )
-    from csm_console.controller.hardware.serial_robot import (
-        CommandRejectedError,
-        SerialRobot,
-        TelemetrySample,
-    )
-    from csm_console.controller.sim.firmware import default_emulator
-    from csm_console.controller.sim.firmware_servers import serve_pty
-except ImportError:  # pragma: no cover - the layout before the move
-    from controller.hardware.protocol import (  # type: ignore[no-redef]
-        PROTOCOL_VERSION,
-        Ack,
-        Disable,
-        Enable,
-        FaultCode,
-        FrameDecoder,
-        Heartbeat,
-        Hello,
-        HelloAck,
-        Message,
-        MsgType,
-        Nack,
-        NackReason,
-        StatusFlags,
-        Stop,
-        Telemetry,
-        VelocityCommand,
-        encode,
-        frame_payload,
-    )
-    from controller.hardware.serial_robot import (  # type: ignore[no-redef]
-        CommandRejectedError,
-        SerialRobot,
-        TelemetrySample,
-    )
-    from controller.sim.firmware import default_emulator  # type: ignore[no-redef]
-    from controller.sim.firmware_servers import serve_pty  # type: ignore[no-redef]
-
 import serial
+
+from csm_console.controller.hardware.protocol import (
+    PROTOCOL_VERSION,
+    Ack,
+    Disable,
+    Enable,
+    FaultCode,
+    FrameDecoder,
+    Heartbeat,
+    Hello,
+    HelloAck,
+    Message,
+    MsgType,
+    Nack,
+    NackReason,
+    StatusFlags,
+    Stop,
+    Telemetry,
+    VelocityCommand,
+    encode,
+    frame_payload,
+)
+from csm_console.controller.hardware.serial_robot import (
+    CommandRejectedError,
+    SerialRobot,
+    TelemetrySample,
+)
+from csm_console.controller.sim.firmware import default_emulator
+from csm_console.controller.sim.firmware_servers import serve_pty
 
 FIRMWARE = Path(__file__).resolve().parents[2] / "firmware"
 ELF = FIRMWARE / "build" / "csm-firmware.elf"
