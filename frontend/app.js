@@ -7,7 +7,9 @@
 // The modules subscribe to the page's state in the order they are initialised here,
 // which is the order a new status renders in: the lease (holder, lost), the panels
 // (cameras, badge, pre-plan, banners), the trials, the target overlays, and last the
-// controls, whose enabled state has the final word on the shared buttons.
+// controls, whose enabled state has the final word on the shared buttons. The registered
+// controllers (GET /api/controllers) are fetched once, first: the trials name what a
+// trial's config ran with them, the controls build the settings form from them.
 
 import { hasControl } from "./js/api.js";
 import { initControls, refreshControls } from "./js/controls.js";
@@ -15,11 +17,12 @@ import { applyRole, initLease, onLeaseChange, refreshControl, startControl } fro
 import { initMessages, showError, showInfo } from "./js/page.js";
 import { initPanels, showConnecting } from "./js/panels.js";
 import { state, subscribe } from "./js/state.js";
-import { initStatus, poll } from "./js/status.js";
+import { initStatus, loadControllers, poll } from "./js/status.js";
 import { initTarget, refreshTargetHint } from "./js/target.js";
 import { Trials } from "./js/trials.js";
 
 initMessages();
+loadControllers(); // once: what the settings form offers, what a trial's config means
 const trials = new Trials({ onError: showError, onInfo: showInfo });
 onLeaseChange(() => {
   for (const cam of state.cams) cam.setClickable(hasControl());
@@ -36,6 +39,7 @@ subscribe("status", (st) => {
 });
 subscribe("telemetry", (tel) => trials.setRunning(tel.trial));
 subscribe("role", () => trials.render());
+subscribe("controllers", (controllers) => trials.setControllers(controllers));
 initTarget();
 initControls({ onControlBack: () => trials.updateFormFields() });
 initStatus();

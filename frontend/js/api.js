@@ -270,9 +270,30 @@ function pickUnionBranch(items) {
  * @typedef {object} ControlConfig  status.config, GET/PUT /api/config
  * @property {string} controller
  * @property {number} gain
- * @property {number} feedforward_lead_s
- * (and the switches: kalman, auto_gain, exact_jacobian, stop_rule, ca_filter, identify,
- * predict, integral, planner; booleans)
+ * @property {boolean} kalman
+ * (and one field per key of every controller's options and switches, ControllerInfo:
+ * booleans, or numbers for the numeric options)
+ *
+ * @typedef {object} ControllerOption  one of a controller's options (ControllerInfo.options)
+ * @property {string} key  its field in GET/PUT /api/config
+ * @property {boolean | number} default  a boolean: a checkbox; a number: a number field
+ * @property {string} description  "<controller>: what it does"
+ * @property {number | null} minimum
+ * @property {number | null} maximum
+ *
+ * @typedef {object} ControllerSwitch  one of a controller's switches (ControllerInfo.switches)
+ * @property {string} key  its field in GET/PUT /api/config
+ * @property {boolean} default  the value that keeps the controller's own choice
+ * @property {string} label  its name in the bench's ablation study (reverted)
+ * @property {string} description  "<controller>: what it does"
+ *
+ * @typedef {object} ControllerInfo  one registered controller (GET /api/controllers)
+ * @property {string} name
+ * @property {string} summary
+ * @property {boolean} configurable  has a gain and a Kalman switch to set
+ * @property {boolean} derives_gains  can derive its own gains (its auto_gain option)
+ * @property {ControllerOption[]} options
+ * @property {ControllerSwitch[]} switches
  *
  * @typedef {object} TrialInfo  the running trial (status.trial, telemetry.trial)
  * @property {number} id
@@ -330,6 +351,24 @@ export function decodeTarget(res) {
 /** The settings in a PUT /api/config answer (a ControlConfig); null for anything else. */
 export function decodeConfig(res) {
   return isObject(res) && "controller" in res ? res : null;
+}
+
+/** The controllers of GET /api/controllers, in the registry's order: each entry with a
+ * name, its options and switches lists (missing ones empty, entries without a key
+ * dropped); null for anything but a list. */
+export function decodeControllers(res) {
+  if (!Array.isArray(res)) return null;
+  const keyed = (xs) => (Array.isArray(xs) ? xs.filter((x) => isObject(x) && typeof x.key === "string" && x.key) : []);
+  return res
+    .filter((c) => isObject(c) && typeof c.name === "string" && c.name)
+    .map((c) => ({
+      name: c.name,
+      summary: typeof c.summary === "string" ? c.summary : "",
+      configurable: c.configurable !== false,
+      derives_gains: c.derives_gains === true,
+      options: keyed(c.options),
+      switches: keyed(c.switches).map((sw) => ({ ...sw, default: Boolean(sw.default) })),
+    }));
 }
 
 /** The trials of GET /api/trials: its list (or one wrapped in {trials}). */

@@ -1,12 +1,13 @@
 // The operator's controls: the action runner, which buttons are enabled, the controller
-// settings form, the pre-plan / motion buttons, and STOP (button, Space, Esc).
+// settings form (built from the registered controllers), the pre-plan / motion buttons,
+// and STOP (button, Space, Esc).
 // What it owns: whether the settings form has edits not applied (configDirty). It renders
 // from the page's state (js/state.js): each status, telemetry whose slow fields shifted,
-// and a target an /api/target answer reported.
+// a target an /api/target answer reported, and the registered controllers.
 
 import { api, decodeConfig, hasControl, isMonitor } from "./api.js";
 import { $, showError, showInfo } from "./page.js";
-import { slowFieldsShifted, state, subscribe } from "./state.js";
+import { controllerInfo, slowFieldsShifted, state, subscribe } from "./state.js";
 import { pollSoon } from "./status.js";
 
 let configDirty = false; // the settings form has edits not applied
@@ -102,8 +103,13 @@ export function refreshControls() {
   $("trial-run").title = $("trial-run").dataset.refused;
   set("record-btn", false); // recording never moves the robot: allowed in every state
 
-  // controller settings: refused while tracking or a trial runs
-  const reason = may("config_set") ? "" : refused.config_set || "Settings are locked now.";
+  // controller settings: refused while tracking or a trial runs, and offered once the
+  // registered controllers are known
+  const reason = !state.controllers.length
+    ? "Loading the controllers…"
+    : may("config_set")
+      ? ""
+      : refused.config_set || "Settings are locked now.";
   $("config-reason").textContent = reason;
   const form = $("config-form");
   for (const el of form.elements) {
@@ -113,59 +119,190 @@ export function refreshControls() {
   }
   $("config-apply").title = reason || "apply these settings to the controller";
   $("config-revert").title = configDirty ? "discard the edits: back to the settings that run" : "no edits to revert";
-  refreshImprovedOpts();
+  refreshControllerOpts();
 }
 
 // ---------------------------------------------------------------- controller settings
+//
+// The form offers what the registry of controllers declares (GET /api/controllers, in
+// the state once it arrived): one select option per controller, and one input per key of
+// their options and switches, named as the key (its field in PUT /api/config). Only the
+// selected controller's keys show; the others stay in the form, hidden, and are sent as
+// filled from the status, so PUT /api/config gets every key as before.
 
-// the settings' checkboxes, named as the ControlSettings fields (all but kalman: improved's)
-const SWITCHES = ["kalman", "auto_gain", "exact_jacobian", "stop_rule", "ca_filter", "identify", "predict", "integral", "planner"];
-const CONFIG_KEYS = ["controller", "gain", "feedforward_lead_s", ...SWITCHES];
+/** The fields every configurable controller has (ControlConfigBase), in the page. */
+const BASE_KEYS = ["controller", "gain", "kalman"];
+/** The fields a controller's own gains replace (its auto_gain option: the loop model's k
+ * and lead); the registry does not name them, auto_gain's description does. */
+const OWN_GAIN_KEYS = ["gain", "feedforward_lead_s"];
+
+/** The unit a key's suffix names (feedforward_lead_s: s), shown beside its number field. */
+const UNITS = { _s: "s", _ms: "ms", _mm: "mm", _mm_s: "mm/s", _px: "px", _rad: "rad", _rad_s: "rad/s", _hz: "Hz" };
+
+/** Every key of the controllers' options and switches, once each: key → {entry, kind,
+ * owners (the controllers that have it)}, in the registry's order. */
+function controllerKeys(controllers) {
+  const keys = new Map();
+  for (const c of controllers) {
+    for (const [kind, list] of [["option", c.options], ["switch", c.switches]]) {
+      for (const entry of list) {
+        if (BASE_KEYS.includes(entry.key)) continue;
+        if (!keys.has(entry.key)) keys.set(entry.key, { entry, kind, owners: [] });
+        keys.get(entry.key).owners.push(c.name);
+      }
+    }
+  }
+  return keys;
+}
+
+/** What a key's label says: its description without the "<controller>: " prefix. */
+function labelText(entry, owners) {
+  const text = String(entry.description || entry.key);
+  for (const name of owners) if (text.startsWith(`${name}: `)) return text.slice(name.length + 2);
+  return text;
+}
+
+/** A number field's step: the coarsest power of ten its default and minimum are
+ * multiples of, and at most a fiftieth of its range (0…0.5, 0.07: 0.01). */
+function numberStep(entry) {
+  const decimals = (x) => (Number.isFinite(x) ? (String(x).split(".")[1] || "").length : 0);
+  let d = Math.max(decimals(entry.default), decimals(entry.minimum));
+  if (Number.isFinite(entry.minimum) && Number.isFinite(entry.maximum) && entry.maximum > entry.minimum)
+    d = Math.max(d, -Math.floor(Math.log10((entry.maximum - entry.minimum) / 50) + 1e-9));
+  return d > 0 ? (10 ** -d).toFixed(d) : "1";
+}
+
+/** One labelled input for a key: a checkbox for a switch or a boolean option, a number
+ * field for a numeric option (the look index.html gave them). */
+function keyInput(key, { entry, owners }) {
+  const label = document.createElement("label");
+  label.dataset.controllers = owners.join(" ");
+  const input = document.createElement("input");
+  input.name = key;
+  const text = document.createElement("span");
+  text.textContent = labelText(entry, owners);
+  if (typeof entry.default === "boolean") {
+    label.className = "check";
+    input.type = "checkbox";
+    input.checked = entry.default;
+    label.append(input, " ", text);
+  } else {
+    label.className = "field";
+    input.type = "number";
+    input.required = true;
+    if (Number.isFinite(entry.minimum)) input.min = String(entry.minimum);
+    if (Number.isFinite(entry.maximum)) input.max = String(entry.maximum);
+    input.step = numberStep(entry);
+    if (Number.isFinite(entry.default)) input.value = String(entry.default);
+    const suffix = Object.keys(UNITS)
+      .filter((sfx) => key.endsWith(sfx))
+      .sort((a, b) => b.length - a.length)[0];
+    if (suffix) {
+      const unit = document.createElement("span");
+      unit.className = "unit";
+      unit.textContent = UNITS[suffix];
+      text.append(" ", unit);
+    }
+    label.append(text, input);
+  }
+  return label;
+}
+
+/** The registered controllers arrived: the select's options and every key's input (the
+ * checkboxes first, then the number fields), filled from the last status. */
+function renderControllers(controllers) {
+  const select = $("config-form").elements.controller;
+  const was = select.value;
+  select.replaceChildren(
+    ...controllers.map((c) => {
+      const opt = document.createElement("option");
+      opt.value = c.name;
+      opt.textContent = c.name;
+      opt.title = c.summary;
+      return opt;
+    }),
+  );
+  const keys = [...controllerKeys(controllers)];
+  const checks = keys.filter(([, k]) => typeof k.entry.default === "boolean");
+  const numbers = keys.filter(([, k]) => typeof k.entry.default !== "boolean");
+  const box = $("controller-opts");
+  box.replaceChildren(box.querySelector("legend"), ...[...checks, ...numbers].map(([key, k]) => keyInput(key, k)));
+  const cfg = state.status && state.status.config;
+  if (cfg && !configDirty) fillConfig(cfg);
+  else if (was && controllerInfo(was)) select.value = was;
+  refreshControls();
+  applyRoleDisabled();
+}
+
+/** The keys the form sends: the base fields and every controller's keys it shows. */
+function configKeys() {
+  return [...BASE_KEYS, ...[...$("controller-opts").querySelectorAll("input[name]")].map((e) => e.name)];
+}
 
 export function fillConfig(cfg) {
   if (!cfg) return;
   const el = $("config-form").elements;
-  for (const k of CONFIG_KEYS) {
+  for (const k of configKeys()) {
     if (!(k in cfg) || !el[k]) continue;
     if (el[k].type === "checkbox") el[k].checked = Boolean(cfg[k]);
     else el[k].value = String(cfg[k]);
   }
-  refreshImprovedOpts();
+  refreshControllerOpts();
 }
 
 function readConfig() {
   const el = $("config-form").elements;
   const base = (state.status && state.status.config) || {};
   const cfg = { ...base };
-  cfg.controller = el.controller.value;
-  cfg.gain = Number(el.gain.value);
-  for (const k of SWITCHES) cfg[k] = el[k].checked;
-  cfg.feedforward_lead_s = Number(el.feedforward_lead_s.value);
+  for (const k of configKeys()) {
+    if (!el[k]) continue;
+    if (el[k].type === "checkbox") cfg[k] = el[k].checked;
+    else if (el[k].type === "number") cfg[k] = Number(el[k].value);
+    else cfg[k] = el[k].value;
+  }
   return cfg;
 }
 
-function refreshImprovedOpts() {
+/** Show the selected controller's keys (and its legend), hide the others'; grey what it
+ * does not use: the gain and Kalman of one that has none, k and the lead while its own
+ * gains (auto_gain) replace them. */
+function refreshControllerOpts() {
   const el = $("config-form").elements;
-  const improved = el.controller.value === "improved";
-  $("improved-opts").classList.toggle("inactive", !improved);
-  $("improved-opts").title = improved ? "" : "These switches only affect the improved controller.";
-  // improved with its own gains: k and the lead come from its loop model (the identified
-  // loop, or the nominal one with identification off)
-  const own = improved && el.auto_gain.checked;
+  const name = el.controller.value;
+  const info = controllerInfo(name);
+  const box = $("controller-opts");
+  let shown = 0;
+  for (const label of box.querySelectorAll("label[data-controllers]")) {
+    const on = label.dataset.controllers.split(" ").includes(name);
+    label.hidden = !on;
+    if (on) shown += 1;
+  }
+  box.hidden = shown === 0;
+  box.querySelector("legend").textContent = `${name} options`;
+  el.controller.title = info ? info.summary : "";
+  const unused = Boolean(info) && !info.configurable;
+  for (const k of ["gain", "kalman"]) {
+    el[k].classList.toggle("inactive", unused);
+    el[k].closest("label").title = unused ? `${name} has no gain or Kalman feed-forward: these settings do not affect it` : "";
+  }
+  // a controller with its own gains: k and the lead come from its loop model (the
+  // identified loop, or the nominal one with identification off)
+  const own = Boolean(info && info.derives_gains && el.auto_gain && el.auto_gain.checked);
   const st = state.status;
   const loop = st && st.preplan ? st.preplan.loop : null;
   const k = loop && Number.isFinite(loop.gain_k) ? ` (k = ${loop.gain_k.toFixed(2)} now)` : "";
-  el.gain.title = own
-    ? `set by improved's loop model${k}, from the pre-plan (pre-plan panel): untick "gains and lead from the loop model" to set it here`
-    : "";
-  el.feedforward_lead_s.title = el.gain.title;
-  el.gain.classList.toggle("inactive", own);
-  el.feedforward_lead_s.classList.toggle("inactive", own);
+  const autoLabel = own ? el.auto_gain.closest("label").querySelector("span").textContent.split(" (")[0] : "";
+  const title = own ? `set by ${name}'s loop model${k}, from the pre-plan (pre-plan panel): untick "${autoLabel}" to set it here` : "";
   // the loop model sets them: disabled (readConfig still reads their values), and
   // enabled again with the switch off, unless the whole form is locked
   const locked = isMonitor() || !hasControl() || Boolean($("config-reason").textContent);
-  el.gain.disabled = own || locked;
-  el.feedforward_lead_s.disabled = own || locked;
+  for (const key of OWN_GAIN_KEYS) {
+    const input = el[key];
+    if (!input) continue;
+    input.title = title;
+    input.classList.toggle("inactive", own || (unused && BASE_KEYS.includes(key)));
+    input.disabled = own || locked;
+  }
 }
 
 function setDirty(on) {
@@ -245,6 +382,7 @@ export function initControls({ onControlBack: back } = {}) {
   if (back) onControlBack = back;
   subscribe("status", onStatus);
   subscribe("target", refreshControls);
+  subscribe("controllers", renderControllers);
   // fresh telemetry of a stop, a fault or a trial's end changes what is allowed now
   subscribe("telemetry", (tel, prev) => {
     if (slowFieldsShifted(tel, prev)) refreshControls();
@@ -256,11 +394,11 @@ export function initControls({ onControlBack: back } = {}) {
   });
   $("config-form").addEventListener("input", () => {
     setDirty(true);
-    refreshImprovedOpts();
+    refreshControllerOpts();
   });
   $("config-form").addEventListener("change", () => {
     setDirty(true);
-    refreshImprovedOpts();
+    refreshControllerOpts();
   });
   $("config-revert").addEventListener("click", () => {
     setDirty(false);

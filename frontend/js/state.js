@@ -14,12 +14,15 @@
 //                down; fn(link, on) with link "server" | "telemetry" | "camera"
 //   "cams"       the camera views were built (setCams)
 //   "role"       the server made this page a monitor (announceRole)
+//   "controllers" the registered controllers arrived (GET /api/controllers, once at
+//                start: setControllers); fn(controllers)
 //
-// The typedefs of what is stored (Status, Telemetry, TargetInfo) are in api.js.
+// The typedefs of what is stored (Status, Telemetry, TargetInfo, ControllerInfo) are in api.js.
 
 /** @typedef {import("./api.js").Status} Status */
 /** @typedef {import("./api.js").Telemetry} Telemetry */
 /** @typedef {import("./api.js").TargetInfo} TargetInfo */
+/** @typedef {import("./api.js").ControllerInfo} ControllerInfo */
 
 /** A telemetry message older than this hands the state badge back to the status poll. */
 const TELEMETRY_FRESH_MS = 2000;
@@ -42,6 +45,8 @@ const s = {
   camConnected: Object.freeze([]),
   /** @type {readonly object[]} one CameraView per camera of status.rig.cameras */
   cams: Object.freeze([]),
+  /** @type {readonly ControllerInfo[]} the registered controllers (empty: not yet known) */
+  controllers: Object.freeze([]),
 };
 
 /** The page's state, read-only. */
@@ -72,6 +77,9 @@ export const state = Object.freeze({
   },
   get cams() {
     return s.cams;
+  },
+  get controllers() {
+    return s.controllers;
   },
 });
 
@@ -140,12 +148,23 @@ export function setTarget(target) {
   return true;
 }
 
+/** The registered controllers (GET /api/controllers, decoded), in the registry's order. */
+export function setControllers(controllers) {
+  s.controllers = Object.freeze(controllers.map((c) => Object.freeze({ ...c })));
+  publish("controllers", s.controllers);
+}
+
 /** The server reported this page as a monitor (it was an operator page until now). */
 export function announceRole() {
   publish("role");
 }
 
 // ---------------------------------------------------------------- derived
+
+/** The registered controller named ``name`` (null: unknown, or the list not yet known). */
+export function controllerInfo(name) {
+  return s.controllers.find((c) => c.name === name) || null;
+}
 
 /** The telemetry's slow fields changed (trial, state, pre-plan fitting): the status's
  * slower fields (target, tracking, pre-plan) likely changed too. */

@@ -1,10 +1,20 @@
-// The server's state arriving: the status poll (GET /api/status, the slow fields) and the
-// telemetry socket (every cycle). Both only write the page's state (js/state.js); the
+// The server's state arriving: the status poll (GET /api/status, the slow fields), the
+// telemetry socket (every cycle) and, once at start, the registered controllers (GET
+// /api/controllers: what the settings form offers). They only write the page's state (js/state.js); the
 // panels, the controls, the lease and the target subscribe to it. This module imports
 // no module that renders, so any of them may ask for a poll (poll, pollSoon).
 
-import { api, getLease, HEARTBEAT_MS, isMonitor, ReconnectingSocket, setMonitor } from "./api.js";
-import { announceRole, setStatus, setStatusOk, setTelConnected, setTelemetry, slowFieldsShifted, subscribe } from "./state.js";
+import { api, decodeControllers, getLease, HEARTBEAT_MS, isMonitor, ReconnectingSocket, setMonitor } from "./api.js";
+import {
+  announceRole,
+  setControllers,
+  setStatus,
+  setStatusOk,
+  setTelConnected,
+  setTelemetry,
+  slowFieldsShifted,
+  subscribe,
+} from "./state.js";
 
 // ---------------------------------------------------------------- status poll
 
@@ -42,6 +52,21 @@ function onStatus(st, sentLease) {
   if (st.role === "monitor") setMonitor(true);
   if (isMonitor() !== wasMonitor) announceRole();
   setStatus(st, sentLease);
+}
+
+// ---------------------------------------------------------------- the controllers
+
+/** Fetch the registered controllers once (they change only with the server's code);
+ * until an answer decodes, try again (the server may not be up yet). */
+export async function loadControllers(retryMs = 1000) {
+  let controllers = null;
+  try {
+    controllers = decodeControllers(await api("GET", "/api/controllers"));
+  } catch (err) {
+    console.warn("controllers", err);
+  }
+  if (controllers && controllers.length) setControllers(controllers);
+  else setTimeout(() => loadControllers(Math.min(2 * retryMs, 10_000)), retryMs);
 }
 
 // ---------------------------------------------------------------- telemetry

@@ -53,9 +53,10 @@ export function ourMetric(trial) {
 /**
  * The paper's published cell that matches a trial: {text, title}; text "—" when there is
  * none. Table 1 (static mean), Table 2 (conveyor RMS by speed and gain; the paper ran it
- * with the Kalman feed-forward), Table 3 (freehand RMS / final per path).
+ * with the Kalman feed-forward), Table 3 (freehand RMS / final per path). ``controllers``:
+ * the registered controllers (GET /api/controllers; empty: not yet known).
  */
-export function paperCell(trial, paper) {
+export function paperCell(trial, paper, controllers = []) {
   const none = (why) => ({ text: "—", title: why });
   if (!paper) return none("published results not loaded");
   if (trial.status && trial.status !== "complete")
@@ -70,7 +71,7 @@ export function paperCell(trial, paper) {
     case "conveyor": {
       const speed = num(Number(param(trial, "speed_mm_s")));
       // improved on its own gains stands beside the paper's method at the bench's k
-      const own = ownGains(cfg);
+      const own = ownGains(cfg, controllers);
       const gain = own ? OWN_REFERENCE_K : num(Number(cfg.gain_run ?? cfg.gain));
       const row = byNumericKey(paper.conveyor_rms_mm, speed);
       if (row === undefined) return none(`the paper has no conveyor run at ${speed ?? "?"} mm/s (70, 95, 120)`);
@@ -150,20 +151,23 @@ function paramsText(trial) {
 /** The paper's gain the bench sets improved's own gains beside on the conveyor (README). */
 const OWN_REFERENCE_K = 3.1;
 
-/** improved took its gains from its loop model (trials stored before gain_source: from
- * its auto_gain switch). */
-function ownGains(cfg) {
+/** The trial's controller took its gains from its loop model (trials stored before
+ * gain_source: a controller that derives its gains, with its auto_gain switch on). */
+function ownGains(cfg, controllers) {
   if (cfg.gain_source) return cfg.gain_source === "loop model";
-  return cfg.controller === "improved" && cfg.auto_gain !== false;
+  const info = controllers.find((c) => c.name === cfg.controller);
+  return Boolean(info && info.derives_gains) && cfg.auto_gain !== false;
 }
 
 /** The controller and the gain that ran: the loop model's k (or "own" where the trial
- * did not record it), never a configured k that was unused. */
-export function controllerText(cfg) {
+ * did not record it), never a configured k that was unused (none for a controller
+ * without a gain). ``controllers``: the registered controllers (empty: not yet known). */
+export function controllerText(cfg, controllers = []) {
   if (!cfg) return "—";
   const parts = [cfg.controller ?? "?"];
-  if (cfg.controller === "kinematic") return parts.join(" ");
-  if (ownGains(cfg)) parts.push(num(cfg.gain_run) !== null ? `k=${cfg.gain_run.toFixed(2)} (loop model)` : "own gains");
+  const info = controllers.find((c) => c.name === cfg.controller);
+  if (info && !info.configurable) return parts.join(" ");
+  if (ownGains(cfg, controllers)) parts.push(num(cfg.gain_run) !== null ? `k=${cfg.gain_run.toFixed(2)} (loop model)` : "own gains");
   else if (num(cfg.gain_run ?? cfg.gain) !== null) parts.push(`k=${cfg.gain_run ?? cfg.gain}`);
   if (cfg.kalman === true) parts.push("KF");
   else if (cfg.kalman === false) parts.push("no KF");
@@ -211,6 +215,7 @@ export class Trials {
     this.progressText = document.getElementById("trial-progress-text");
     this.trials = [];
     this.rigId = null; // this console's rig (setRig): other rigs' trials are marked
+    this.controllers = []; // the registered controllers (setControllers): what a trial's config means
     this.paper = null;
     this.selected = null;
     this.running = null;
@@ -288,6 +293,14 @@ export class Trials {
     this.render();
   }
 
+  /** The registered controllers (GET /api/controllers): the table and the selected
+   * trial's line say what each trial's config ran. */
+  setControllers(controllers) {
+    this.controllers = controllers || [];
+    this.render();
+    if (this.selected !== null) this.select(this.selected, { quiet: true });
+  }
+
   /** telemetry/status trial field: {id, protocol, elapsed_s, duration_s} or null */
   setRunning(trial) {
     const prev = this.running;
@@ -356,7 +369,7 @@ export class Trials {
     }
     const rows = this.trials.map((t) => {
       const ours = ourMetric(t);
-      const pub = paperCell(t, this.paper);
+      const pub = paperCell(t, this.paper, this.controllers);
       const sm = smoothCells(t);
       const running = t.status === "running";
       const del =
@@ -374,7 +387,7 @@ export class Trials {
         <td class="nowrap">${createdText(t.created)}</td>
         <td class="nowrap${this.rigId && t.rig_id !== this.rigId ? " other-rig" : ""}" data-col="rig" title="${esc(this.rigId && t.rig_id !== this.rigId ? `another rig's trial (this console runs ${this.rigId})` : "this console's rig")}">${esc(t.rig_id)}</td>
         <td>${esc(paramsText(t))}</td>
-        <td class="nowrap">${esc(controllerText(t.config))}</td>
+        <td class="nowrap">${esc(controllerText(t.config, this.controllers))}</td>
         <td><span class="pill pill-${esc(t.status)}" title="${esc(t.message || "")}">${esc(t.status)}</span></td>
         <td class="num" title="${esc(ours.title)}">${esc(ours.text)}</td>
         <td class="num paper" title="${esc(pub.title)}">${esc(pub.text)}</td>
@@ -440,8 +453,8 @@ export class Trials {
       const t = await api("GET", `/api/trials/${encodeURIComponent(id)}`);
       if (this.selected !== id) return;
       const ours = ourMetric(t);
-      const pub = paperCell(t, this.paper);
-      this.detailTitle.innerHTML = `Trial #${esc(t.id)} <span class="muted">— ${esc(paramsText(t))}, ${esc(controllerText(t.config))}</span>`;
+      const pub = paperCell(t, this.paper, this.controllers);
+      this.detailTitle.innerHTML = `Trial #${esc(t.id)} <span class="muted">— ${esc(paramsText(t))}, ${esc(controllerText(t.config, this.controllers))}</span>`;
       this.detailMeta.innerHTML =
         `${esc(t.status)} · ${num(t.n_samples) ?? "?"} cycles · ${num(t.duration_s) !== null ? t.duration_s.toFixed(1) : "?"} s` +
         ` · ours <b>${esc(ours.text)}</b> mm <span class="muted">(${esc(ours.title)})</span>` +

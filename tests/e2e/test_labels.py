@@ -70,6 +70,8 @@ def test_the_labels_say_what_runs(server, sim_rig_and_preplan) -> None:  # noqa:
         page.wait_for_function(
             "() => document.querySelectorAll('#trial-table tbody tr[data-id]').length === 3"
             " && !document.querySelector('#trial-run').disabled"
+            # the registered controllers arrived: the table names what each config ran
+            " && document.querySelector('#config-form select[name=controller]').options.length"
             " && document.querySelector('#rig-id').textContent.includes('sim')",
             timeout=20_000,
         )
