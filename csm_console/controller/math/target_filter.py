@@ -9,7 +9,10 @@ others go on fusing their measurements. The paper's B·u term with u = u̇* is
 ill-posed (its input is the state itself), so the process model is driven by white
 noise only. Beside the estimate, the filter tests whether its recent measurements show
 any motion at all (:func:`motion_weight`): a still target's velocity estimate is its
-measurement noise, which a controller should not feed forward.
+measurement noise, which a controller should not feed forward. The consistency test of
+its innovations, which moves its bands (``adapt``), is
+:class:`csm_console.controller.math.consistency.BandAdapter`; the tremor's search,
+:func:`csm_console.controller.math.tremor.follow_tremor`.
 """
 
 from __future__ import annotations
@@ -23,10 +26,10 @@ import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from numpy.typing import ArrayLike, NDArray
 
+from csm_console.controller.math.consistency import BandAdapter
 from csm_console.controller.math.track_tests import (
     NIS_FAST,
     NIS_RANGE,
-    NIS_STEP,
     NIS_WINDOW,
     STILL_MIN_FRAMES,
     STILL_WINDOW,
@@ -39,6 +42,7 @@ from csm_console.controller.math.tremor import (
     TREMOR_EVERY,
     TREMOR_PEAK_RATIO,
     TREMOR_WINDOW,
+    follow_tremor,
     tremor_amplitude,
     tremor_frequency,
     tremor_model,
@@ -254,17 +258,9 @@ class TargetVelocityFilter:
         if self.config.tremor_hz > 0:
             self._H[self.config.dim_smooth] = 1.0
         self._r = np.full(n_coords, self.config.measurement_noise_px**2)  # px², per coordinate
-        self._q_scale = 1.0  # the consistency test's multiple of the smooth motion's q
-        self._zeta_scale = 1.0  # … and of the tremor's damping (its band)
-        # Σ ν²/S and its count over the current long and fast windows, and the fully
-        # measured frames in each
-        self._nis = np.zeros(2)
-        self._nis_fast = np.zeros(2)
-        self._nis_frames = 0
-        # the whiteness test: each coordinate's last normalised innovation (NaN: none
-        # yet), and Σ ν̃_k ν̃_{k−1} with its count over the long window
-        self._last_nu = np.full(n_coords, math.nan)
-        self._lag = np.zeros(2)
+        # the consistency test's windows, and its multiples of the smooth motion's q and
+        # of the tremor's damping (its band)
+        self._bands = BandAdapter(n_coords)
         self._X: FloatArray | None = None  # states, shape (dim_x, n): one column each
         self._P = np.zeros((n_coords, d, d))  # covariances, one per coordinate
         self._t: float | None = None
@@ -311,7 +307,7 @@ class TargetVelocityFilter:
         consistency test's factor (``adapt``), widened while moving
         (``moving_process_noise``)."""
         cfg = self.config
-        q = cfg.process_noise * self._q_scale
+        q = cfg.process_noise * self._bands.q_scale
         searching = cfg.tremor_hz > 0 and cfg.tremor_band_hz is not None
         if cfg.moving_process_noise is None or not searching or self.tremor_found:
             return q
@@ -321,7 +317,7 @@ class TargetVelocityFilter:
     def tremor_damping(self) -> float:
         """The tremor oscillator's damping ratio now: the configured one times the
         consistency test's factor (``adapt``, once a tremor is found)."""
-        return self.config.tremor_damping * self._zeta_scale
+        return self.config.tremor_damping * self._bands.zeta_scale
 
     @property
     def measurement_noise_px(self) -> FloatArray:
@@ -358,13 +354,7 @@ class TargetVelocityFilter:
         self.tremor_px = self._assumed_tremor_px()
         self.tremor_found = False
         self._model_cache = None
-        self._q_scale = 1.0
-        self._zeta_scale = 1.0
-        self._restart_windows()
-
-    def _restart_windows(self) -> None:
-        self._nis, self._nis_fast, self._nis_frames = np.zeros(2), np.zeros(2), 0
-        self._lag = np.zeros(2)
+        self._bands.reset()
 
     def _init_filters(self, z: FloatArray, t: float) -> None:
         cfg = self.config
@@ -445,15 +435,7 @@ class TargetVelocityFilter:
             P[mask] = (
                 A @ Pm @ A.transpose(0, 2, 1) + r[:, None, None] * K[:, :, None] * K[:, None, :]
             )
-            terms = np.array([float(np.sum(nu * nu / S)), nu.size])
-            self._nis += terms
-            self._nis_fast += terms
-            normalised = nu / np.sqrt(S)
-            before = self._last_nu[mask]
-            paired = np.isfinite(before)
-            self._lag += [float(np.sum(normalised[paired] * before[paired])), paired.sum()]
-            self._last_nu[mask] = normalised
-            self._last_nu[~mask] = math.nan
+            self._bands.add(nu, S, mask)  # the consistency test's windows
             self._t_measured = np.where(mask, t, self._t_measured)
             self._frames += 1
         self._X, self._P = X, P
@@ -470,49 +452,14 @@ class TargetVelocityFilter:
         return self.estimate()
 
     def _adapt(self) -> None:
-        """The consistency tests: every NIS_FAST fully measured frames for innovations
-        too large (the motion changed: widen at once), every NIS_WINDOW frames both
-        ways (narrow only on a whole window's evidence). A step restarts both windows.
-
-        Which band moves (docs/math.md §5): a turn — a fast window's large innovations,
-        or innovations that keep their sign — widens the smooth band; small innovations
-        narrow it, and the tremor's band with it once a tremor is found (a tremor's
-        oscillator that is wider than the tremor makes S large whatever the smooth
-        band: narrowing the smooth band alone would not end the verdict, and would
-        run to its bound); large white innovations widen a narrowed tremor band first.
-        """
-        self._nis_frames += 1
-        verdict, turn = 0, False
-        if self._nis_frames % NIS_FAST == 0:
-            verdict = max(0, nis_test(float(self._nis_fast[0]), int(self._nis_fast[1])))
-            turn = verdict > 0
-            self._nis_fast = np.zeros(2)
-        if verdict == 0 and self._nis_frames >= NIS_WINDOW:
-            verdict = nis_test(float(self._nis[0]), int(self._nis[1]))
-            # innovations that keep their sign from frame to frame: the filter lags the
-            # motion, whatever their size says — widen, and never narrow then
-            if lag_test(float(self._lag[0]), int(self._lag[1])):
-                verdict, turn = 1, True
-            self._restart_windows()
-        if verdict < 0 and self.config.motion_test and self._moving < 0.5:
-            # a still target: its velocity is not fed forward, and a band narrowed on
-            # it would be slow to open when it starts to move
-            verdict = 0
-        if verdict == 0:
-            return
-        self._restart_windows()
-        if self.tremor_found and (verdict < 0 or not turn):
-            lo, hi = TREMOR_NIS_RANGE
-            zeta = min(hi, max(lo, self._zeta_scale * NIS_STEP**verdict))
-            if zeta != self._zeta_scale:
-                self._zeta_scale = zeta
-                self._model_cache = None  # the oscillator's F and Q change with it
-                if verdict > 0:
-                    return
-        lo, hi = NIS_RANGE
-        scale = min(hi, max(lo, self._q_scale * NIS_STEP**verdict))
-        if scale != self._q_scale:
-            self._q_scale = scale
+        """The consistency tests (:meth:`BandAdapter.step`), and the model's F and Q
+        again where a band moved."""
+        cfg = self.config
+        still = cfg.motion_test and self._moving < 0.5
+        zeta_moved, q_moved = self._bands.step(self.tremor_found, still)
+        if zeta_moved:
+            self._model_cache = None  # the oscillator's F and Q change with it
+        if q_moved:
             self._q_cache = None
 
     def _test_motion(self) -> None:
@@ -532,19 +479,18 @@ class TargetVelocityFilter:
         if len(self._history) < TREMOR_WINDOW // 2 or self._frames % TREMOR_EVERY:
             return
         times = np.array([h[0] for h in self._history])
-        hz, ratio = tremor_frequency(times, np.stack([h[1] for h in self._history]), band)
-        if ratio < TREMOR_PEAK_RATIO:
-            return
-        amplitude = self.config.tremor_px
-        if self.config.adapt:  # the tremor's size too, as the rest of the model
-            amplitude = tremor_amplitude(times, np.stack([h[1] for h in self._history]), hz)
-        moved = abs(hz - self.tremor_hz) > 0.05 or not self.tremor_found
-        if moved or abs(math.log(amplitude / self.tremor_px)) > math.log(1.25):
-            self.tremor_hz, self.tremor_px = hz, amplitude
+        z = np.stack([h[1] for h in self._history])
+        # with adapt, the tremor's size is measured too, as the rest of the model
+        size = None if self.config.adapt else self.config.tremor_px
+        found = follow_tremor(
+            times, z, band, self.tremor_hz, self.tremor_px, self.tremor_found, size
+        )
+        if found is not None:
+            self.tremor_hz, self.tremor_px = found
             self.tremor_found = True
-            self._zeta_scale = 1.0  # a new tremor: its band as configured until tested
+            self._bands.zeta_scale = 1.0  # a new tremor: its band as configured until tested
             self._model_cache = None  # the oscillator's F and Q change with it
-            self._restart_windows()  # a new model: new windows
+            self._bands.restart()  # a new model: new windows
 
     def _assumed_tremor_px(self) -> float:
         """The oscillator's amplitude before any tremor was found, px."""

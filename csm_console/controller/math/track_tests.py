@@ -4,7 +4,7 @@ its covariance says (:func:`nis_test`) and are they white (:func:`lag_test`).
 
 Pure functions on plain arrays;
 :class:`csm_console.controller.math.target_filter.TargetVelocityFilter` calls them and keeps their
-windows.
+windows (the consistency test's in :class:`csm_console.controller.math.consistency.BandAdapter`).
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ __all__ = [
     "TREMOR_EVERY",
     "TREMOR_PEAK_RATIO",
     "TREMOR_WINDOW",
+    "follow_tremor",
     "tremor_amplitude",
     "tremor_frequency",
     "tremor_model",
@@ -115,3 +116,38 @@ def tremor_frequency(
     if k in (0, len(freqs) - 1):  # rising into an edge: leakage of slower motion, no peak
         return float(freqs[k]), 0.0
     return float(freqs[k]), float(power[k] / max(float(np.median(power)), 1e-300))
+
+
+def follow_tremor(
+    t: ArrayLike,
+    z: ArrayLike,
+    band_hz: tuple[float, float],
+    hz: float,
+    amplitude_px: float,
+    found: bool,
+    size_px: float | None = None,
+) -> tuple[float, float] | None:
+    """Where a filter's tremor oscillator should move: the tremor of a track's recent
+    frames, when a clear peak (:data:`TREMOR_PEAK_RATIO`) stands out in ``band_hz``
+    (:func:`tremor_frequency`) and it is a new one — no tremor was ``found`` yet, it is
+    more than 0.05 Hz from the oscillator's, or its size is more than 1.25 times off.
+
+    Args:
+        t: frame times, shape (m,), s, increasing.
+        z: positions, shape (m, n), px.
+        band_hz: (low, high), Hz.
+        hz, amplitude_px: the oscillator's frequency (Hz) and amplitude (px) now.
+        found: the oscillator models a tremor found before.
+        size_px: the amplitude to model a found tremor with, px; None: the track's own
+            (:func:`tremor_amplitude` at the peak's frequency).
+    Returns:
+        (frequency, Hz; amplitude, px), or None: leave the oscillator as it is.
+    """
+    peak_hz, ratio = tremor_frequency(t, z, band_hz)
+    if ratio < TREMOR_PEAK_RATIO:
+        return None
+    amplitude = tremor_amplitude(t, z, peak_hz) if size_px is None else size_px
+    moved = abs(peak_hz - hz) > 0.05 or not found
+    if moved or abs(math.log(amplitude / amplitude_px)) > math.log(1.25):
+        return peak_hz, amplitude
+    return None
