@@ -193,6 +193,9 @@ class ControllerOptionInfo(BaseModel):
     description: str
     minimum: float | None = None
     maximum: float | None = None
+    replaces: list[str] = Field(
+        default_factory=list, description="the settings it makes unused while on"
+    )
 
 
 class ControllerSwitchInfo(BaseModel):
@@ -221,7 +224,10 @@ def controller_infos() -> list[ControllerInfo]:
             summary=kind.summary,
             configurable=kind.config is not None,
             derives_gains=kind.own_config is not None,
-            options=[ControllerOptionInfo(**vars(o)) for o in kind.options],
+            options=[
+                ControllerOptionInfo(**{**vars(o), "replaces": list(o.replaces)})
+                for o in kind.options
+            ],
             switches=[
                 ControllerSwitchInfo(
                     key=s.key, default=s.default, label=s.label, description=s.description

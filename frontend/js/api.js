@@ -280,6 +280,7 @@ function pickUnionBranch(items) {
  * @property {string} description  "<controller>: what it does"
  * @property {number | null} minimum
  * @property {number | null} maximum
+ * @property {string[]} replaces  the settings it makes unused while on (auto_gain: gain, the lead)
  *
  * @typedef {object} ControllerSwitch  one of a controller's switches (ControllerInfo.switches)
  * @property {string} key  its field in GET/PUT /api/config

@@ -132,9 +132,15 @@ export function refreshControls() {
 
 /** The fields every configurable controller has (ControlConfigBase), in the page. */
 const BASE_KEYS = ["controller", "gain", "kalman"];
-/** The fields a controller's own gains replace (its auto_gain option: the loop model's k
- * and lead); the registry does not name them, auto_gain's description does. */
-const OWN_GAIN_KEYS = ["gain", "feedforward_lead_s"];
+/** The settings any controller's auto_gain option makes unused while on (its
+ * `replaces`: the loop model's k and lead), each once: all of them are re-enabled when
+ * another controller is chosen. */
+function ownGainKeys(controllers) {
+  const keys = new Set();
+  for (const c of controllers)
+    for (const o of c.options) if (o.key === "auto_gain" && Array.isArray(o.replaces)) o.replaces.forEach((k) => keys.add(k));
+  return [...keys];
+}
 
 /** The unit a key's suffix names (feedforward_lead_s: s), shown beside its number field. */
 const UNITS = { _s: "s", _ms: "ms", _mm: "mm", _mm_s: "mm/s", _px: "px", _rad: "rad", _rad_s: "rad/s", _hz: "Hz" };
@@ -296,7 +302,7 @@ function refreshControllerOpts() {
   // the loop model sets them: disabled (readConfig still reads their values), and
   // enabled again with the switch off, unless the whole form is locked
   const locked = isMonitor() || !hasControl() || Boolean($("config-reason").textContent);
-  for (const key of OWN_GAIN_KEYS) {
+  for (const key of ownGainKeys(state.controllers)) {
     const input = el[key];
     if (!input) continue;
     input.title = title;

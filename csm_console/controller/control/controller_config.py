@@ -268,13 +268,16 @@ class Switch:
 @dataclass(frozen=True)
 class Option:
     """A console setting of a controller beside the gain: the :class:`ControllerConfig`
-    field ``key``, its ``default``, what it does, and a number's bounds."""
+    field ``key``, its ``default``, what it does, a number's bounds, and the console's
+    settings it makes unused while on (``replaces``: improved's ``auto_gain`` derives
+    ``gain`` and ``feedforward_lead_s`` from the loop model)."""
 
     key: str
     default: bool | float
     description: str
     minimum: float | None = None
     maximum: float | None = None
+    replaces: tuple[str, ...] = ()
 
 
 # improved's parts, each reverted to the paper's choice (the ablation study's order)
@@ -349,5 +352,6 @@ IMPROVED_OPTIONS: tuple[Option, ...] = (
         True,
         "improved: derive k, k_i and the lead from the pre-plan's identified loop "
         "(gain and feedforward_lead_s are then unused)",
+        replaces=("gain", "feedforward_lead_s"),
     ),
 )
