@@ -32,7 +32,7 @@ from mcap.records import Channel, Message, Metadata
 from csm_console.app.access import ControlLease
 from csm_console.app.edge import protect
 from csm_console.app.mcap_files import read_records
-from csm_console.app.recorder import TELEMETRY_TOPIC
+from csm_console.app.recording_file import TELEMETRY_TOPIC
 from csm_console.app.replay_servers import exit_with_parent
 from csm_console.app.routes import ws
 from csm_console.app.scene import SceneView
