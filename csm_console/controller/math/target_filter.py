@@ -24,8 +24,9 @@ from typing import Literal
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.consistency import BandAdapter
 from csm_console.controller.math.track_tests import (
     NIS_FAST,
@@ -69,7 +70,6 @@ __all__ = [
     "tremor_model",
 ]
 
-FloatArray = NDArray[np.float64]
 MotionModel = Literal["cv", "ca", "cj"]
 
 

@@ -71,7 +71,6 @@ __all__ = [
     "MarkerStatus",
 ]
 
-FloatArray = NDArray[np.float64]
 UInt8Array = NDArray[np.uint8]
 
 # Holes smaller than this (px², polygon area) are ignored as noise.
@@ -140,8 +139,9 @@ class MarkerDetector:
             disc_hint, ring_hint: last or predicted position of each marker, shape (2,),
                 px, or None. With a hint the marker is first searched in the window of
                 half-size ``window_half_px`` around it (the nearest match wins); if not
-                found there, or without a hint, in the full frame, where with a hint
-                the match nearest to it wins and without one a unique match is needed.
+                found there (unless ``full_frame_recovery`` is off: then LOST), or
+                without a hint, in the full frame, where with a hint the match
+                nearest to it wins and without one a unique match is needed.
 
         Returns:
             Both detections; a marker not found is LOST (never a guess).
@@ -239,6 +239,8 @@ class MarkerDetector:
                 fit = self._occluded_ring(blanked[0], box, hint, near, blanked[1])
                 if fit is not None:
                     return _detection(MarkerStatus.FOUND_WINDOW, fit, occluded=True), fit
+            if not cfg.full_frame_recovery:
+                return LOST, None  # not in its window: the caller recovers (no hint)
         for blank in [False] if kind == "disc" or not discs else [False, True]:
             frame = self._blanked(image, discs)[0] if blank else image
             best = _nearest(self._candidates(frame, (0, 0, W, H), kind, discs), hint)
