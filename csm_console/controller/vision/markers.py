@@ -74,6 +74,12 @@ class DetectorConfig:
         tail_px, tail_fraction: before that dilation the region grows, up to tail_px
             from the thresholded blob, through pixels brighter than background +
             tail_fraction·(threshold − background): the faint tails of motion blur.
+        full_frame_recovery: with a hint, a marker not found in its window is searched
+            in the full frame (the match nearest the hint wins). False: it is LOST, and
+            recovery is the caller's (it drops the hint): a marker that left the
+            window is then never read off a look-alike elsewhere in the frame (a
+            highlight, a second ring, a printed "o"; docs/vision.md). Default on (the
+            behaviour the reference trials pin).
 
     The radius of a blob is that of the circle with its contour's area, corrected by
     half a pixel for the contour running through the boundary pixels' centres.
@@ -96,6 +102,7 @@ class DetectorConfig:
     dilate_px: int = 1
     tail_px: int = 3
     tail_fraction: float = 0.2
+    full_frame_recovery: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.background) and 0.0 <= self.background < 255.0):
@@ -123,6 +130,10 @@ class DetectorConfig:
         if self.dilate_px < 0 or self.tail_px < 0:
             raise ValueError(
                 f"dilate_px and tail_px must be ≥ 0; got {self.dilate_px}, {self.tail_px}"
+            )
+        if not isinstance(self.full_frame_recovery, bool):
+            raise ValueError(
+                f"full_frame_recovery must be a bool; got {self.full_frame_recovery!r}"
             )
         if not (math.isfinite(self.tail_fraction) and 0.0 < self.tail_fraction < 1.0):
             raise ValueError(f"tail_fraction must be in (0, 1); got {self.tail_fraction}")
