@@ -57,7 +57,7 @@ from csm_console.controller.sim.render import (
 )
 from csm_console.controller.vision.baseline import GlobalThresholdDetector
 from csm_console.controller.vision.detector import MarkerDetector
-from csm_console.controller.vision.markers import FrameDetections
+from csm_console.controller.vision.markers import DetectorConfig, FrameDetections
 
 __all__ = [
     "DETECTORS",
@@ -72,9 +72,10 @@ __all__ = [
 
 WORKSPACE_LO = np.array([-125.0, -125.0, -450.0])
 WORKSPACE_HI = np.array([125.0, 125.0, -225.0])
-DETECTORS = ("detector", "baseline")
-"""``detector``: :class:`MarkerDetector` with its defaults; ``baseline``:
-:class:`GlobalThresholdDetector` (global threshold + centroid)."""
+DETECTORS = ("detector", "window_only", "baseline")
+"""``detector``: :class:`MarkerDetector` with its defaults; ``window_only``: the same
+with ``full_frame_recovery=False`` (a hinted marker not in its window is LOST);
+``baseline``: :class:`GlobalThresholdDetector` (global threshold + centroid)."""
 MARKERS = ("disc", "ring")
 FIELDS = (
     "detector",
@@ -108,7 +109,7 @@ class VisionBenchSpec:
             frames (``none``, severity 0) always run.
     """
 
-    frames: int = 400
+    frames: int = 1000
     seed: int = 0
     match_px: float = 2.0
     hint_sigma_px: float = 1.5
@@ -273,6 +274,7 @@ def _run_cell(args: tuple[VisionBenchSpec, str, int]) -> dict[str, Any]:
     ring_rng = np.random.default_rng([spec.seed, 3, index])
     detectors: dict[str, Callable[..., FrameDetections]] = {
         "detector": MarkerDetector().detect,
+        "window_only": MarkerDetector(DetectorConfig(full_frame_recovery=False)).detect,
         "baseline": GlobalThresholdDetector().detect,
     }
     tallies = {(d, m): _Tally() for d in DETECTORS for m in MARKERS}
@@ -482,7 +484,12 @@ def format_markdown(report: dict[str, Any], command: str, figure: str | None = N
         "- **detector**: `MarkerDetector()` with its defaults "
         "(csm_console/controller/vision/detector.py); **baseline**: a global threshold "
         "(the disc's 200, the ring's 95) and the centroid of the component nearest the "
-        "hint within the window (csm_console/controller/vision/baseline.py).",
+        "hint within the window (csm_console/controller/vision/baseline.py); "
+        "**window only**: the detector with `DetectorConfig(full_frame_recovery=False)`: "
+        "a hinted marker not found in its window is lost, where the default searches the "
+        "full frame and takes the match nearest the hint (the look-alike, if the marker "
+        "is not there). The option is off by default: the reference trials "
+        "(tests/controller/study/test_reference_trials.py) pin today's behaviour.",
         f"- With {spec['frames']} frames a cell, a found rate resolves "
         f"{100.0 / (spec['frames'] * 7 / 8):.2f} % and a false rate "
         f"{100.0 / spec['frames']:.2f} %: the 0.1 % false target is resolved only at "
@@ -532,18 +539,15 @@ def format_markdown(report: dict[str, Any], command: str, figure: str | None = N
         "(f found, r RMS, x false).",
         "",
         "| corruption | sev | marker | found | false | bias | RMS | targets "
-        "| baseline found | false | bias | RMS |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| window only found | false | baseline found | false | bias | RMS |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    base = {
-        (r["corruption"], r["severity"], r["marker"]): r
-        for r in report["rows"]
-        if r["detector"] == "baseline"
-    }
+    by = {(r["detector"], r["corruption"], r["severity"], r["marker"]): r for r in report["rows"]}
     for r in report["rows"]:
         if r["detector"] != "detector":
             continue
-        b = base[(r["corruption"], r["severity"], r["marker"])]
+        b = by[("baseline", r["corruption"], r["severity"], r["marker"])]
+        w = by[("window_only", r["corruption"], r["severity"], r["marker"])]
         checks = target_checks(r)
         missed = "".join(
             k for k, key in (("f", "found"), ("r", "rms"), ("x", "false")) if not checks[key]
@@ -551,7 +555,8 @@ def format_markdown(report: dict[str, Any], command: str, figure: str | None = N
         lines.append(
             f"| {r['corruption']} | {r['severity']} | {r['marker']} | {_pct(r['found_rate'])} | "
             f"{_pct(r['false_rate'])} | {_px(r['bias_px'])} | {_px(r['rms_px'])} | "
-            f"{'✗ ' + missed if missed else '✓'} | {_pct(b['found_rate'])} | "
+            f"{'✗ ' + missed if missed else '✓'} | {_pct(w['found_rate'])} | "
+            f"{_pct(w['false_rate'])} | {_pct(b['found_rate'])} | "
             f"{_pct(b['false_rate'])} | {_px(b['bias_px'])} | {_px(b['rms_px'])} |"
         )
     if figure:

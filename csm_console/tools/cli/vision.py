@@ -30,7 +30,7 @@ def add_vision_bench(sub: SubParsers) -> None:
         action="store_true",
         help=f"{QUICK_FRAMES} frames a cell instead of --frames (every cell still present)",
     )
-    bench.add_argument("--frames", type=int, default=400, help="frames per cell (default 400)")
+    bench.add_argument("--frames", type=int, default=1000, help="frames per cell (default 1000)")
     bench.add_argument(
         "--corruptions", help="comma-separated corruptions to run (default: all)", default=""
     )

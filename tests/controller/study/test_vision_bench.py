@@ -50,7 +50,7 @@ def test_every_cell_and_field(report: dict[str, Any]) -> None:
     rows = report["rows"]
     keys = {(r["detector"], r["corruption"], r["severity"], r["marker"]) for r in rows}
     expected = {(d, n, s, m) for d in DETECTORS for n, s in cells(TINY) for m in ("disc", "ring")}
-    assert keys == expected and len(rows) == len(expected) == 2 * 2 * (1 + 3 * 3)
+    assert keys == expected and len(rows) == len(expected) == 3 * 2 * (1 + 3 * 3)
     for r in rows:
         assert set(FIELDS) <= set(r)
         assert r["present"] + r["absent"] == TINY.frames
@@ -91,6 +91,15 @@ def test_the_baseline_is_worse_somewhere(report: dict[str, Any]) -> None:
         ):
             worse.append((n, s, m))
     assert worse, "the baseline is nowhere worse than the detector"
+    # without the full-frame recovery a marker that is not there is not read off the
+    # second ring elsewhere in the frame: fewer false reports, never more
+    rings = [(s, m) for s in SEVERITIES for m in ("disc", "ring")]
+    false = {
+        d: [by[(d, "second_ring", s, m)]["false_rate"] for s, m in rings]
+        for d in ("detector", "window_only")
+    }
+    assert all(w <= d for w, d in zip(false["window_only"], false["detector"], strict=True))
+    assert sum(false["window_only"]) < sum(false["detector"])
     # the motion blur's severities order the found rate (the longer kernel loses more)
     blur = [by[("detector", "motion_blur", s, "disc")]["found_rate"] for s in SEVERITIES]
     assert blur[0] >= blur[2]
@@ -154,7 +163,7 @@ def test_cli_writes_the_report(tmp_path: Path) -> None:
     argv += ["--json", str(out), "--md", str(md), "--figure", str(fig)]
     assert main(argv) == 0
     rows = json.loads(out.read_text())
-    assert len(rows) == 2 * 2 * 4
+    assert len(rows) == 3 * 2 * 4
     assert all(set(FIELDS) <= set(r) for r in rows)
     assert all(r["severity"] in (0, 1, 2, 3) for r in rows)
     assert fig.stat().st_size > 10_000
@@ -171,3 +180,46 @@ def test_albumentations_is_imported_only_by_the_benchmark() -> None:
         "assert 'albumentations' not in sys.modules\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_full_frame_recovery_off_keeps_a_lost_marker_lost() -> None:
+    """DetectorConfig(full_frame_recovery=False): a hinted marker not in its window is
+    LOST, where the default reads it off the full frame (here: the marker itself, far
+    from a stale hint)."""
+    from csm_console.controller.sim.camera_model import default_camera_pair
+    from csm_console.controller.sim.render import (
+        DISC,
+        RING,
+        CameraRenderer,
+        MarkerPose,
+        RenderConfig,
+        marker_normal_towards,
+    )
+    from csm_console.controller.vision.detector import (
+        DetectorConfig,
+        MarkerDetector,
+        MarkerStatus,
+    )
+
+    cam = default_camera_pair()[0]
+    ren = CameraRenderer(cam, RenderConfig(), rng=0)
+    at = np.array([0.0, 0.0, -330.0])
+    markers = [
+        MarkerPose(shape, at + dx, marker_normal_towards(at, [cam.position]))
+        for shape, dx in ((DISC, [-60.0, 0.0, 0.0]), (RING, [60.0, 0.0, 0.0]))
+    ]
+    image = ren.render(markers)
+    truth = [ren.true_centroid(m) for m in markers]
+    stale = [t + [0.0, 150.0] for t in truth]
+    default = MarkerDetector().detect(image, *stale)
+    assert default.disc.status is MarkerStatus.FOUND_FULL_FRAME
+    assert default.ring.status is MarkerStatus.FOUND_FULL_FRAME
+    off = MarkerDetector(DetectorConfig(full_frame_recovery=False))
+    lost = off.detect(image, *stale)
+    assert not lost.disc.found and not lost.ring.found
+    near = off.detect(image, *truth)  # in the window: found as before
+    assert near.disc.status is MarkerStatus.FOUND_WINDOW
+    np.testing.assert_array_equal(near.disc.uv, MarkerDetector().detect(image, *truth).disc.uv)
+    assert off.detect(image).disc.status is MarkerStatus.FOUND_FULL_FRAME  # no hint
+    with pytest.raises(ValueError):
+        DetectorConfig(full_frame_recovery="no")  # type: ignore[arg-type]
