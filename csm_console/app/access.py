@@ -73,10 +73,11 @@ Role = Literal["operator", "monitor"]
 LEASE_HEADER = "X-CSM-Lease"
 NO_LEASE = "you do not hold the control lease: acquire it (or take over)"
 MUTATING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
-# never rate limited: a stop must always get through
-UNLIMITED_PATHS = frozenset({"/api/stop"})
-# nor, with the live lease's token, its heartbeat: the lease must not expire for it
-HOLDER_UNLIMITED_PATHS = frozenset({"/api/session/heartbeat"})
+# never rate limited: a stop (and a jog's end) must always get through
+UNLIMITED_PATHS = frozenset({"/api/stop", "/api/jog/stop"})
+# nor, with the live lease's token, its heartbeat (the lease must not expire for it) and
+# a held jog's refreshes (10 a second: the jog must not end for it)
+HOLDER_UNLIMITED_PATHS = frozenset({"/api/session/heartbeat", "/api/jog"})
 # Sec-Fetch-Site values of a request a page of this console made, or a person typed
 SAME_SITE_FETCH = frozenset({"same-origin", "none"})
 

@@ -26,7 +26,17 @@ from csm_console.app.access import ControlLease, LeaseMonitor
 from csm_console.app.edge import protect
 from csm_console.app.recorder import Recorder
 from csm_console.app.replay_servers import ReplayServers
-from csm_console.app.routes import control, mjpeg, preplan, recording, session, status, trials, ws
+from csm_console.app.routes import (
+    control,
+    jog,
+    mjpeg,
+    preplan,
+    recording,
+    session,
+    status,
+    trials,
+    ws,
+)
 from csm_console.app.runtime import ConflictError, Runtime
 from csm_console.app.scene import SceneView
 from csm_console.app.settings import Settings
@@ -297,7 +307,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # body limits, Host (DNS rebinding), Origin and cross-site (CSRF), rate limits, streams
     protect(app, settings, lease)
     app.add_middleware(ServerErrors)  # outermost (added last): the guard's own bugs too
-    for module in (status, session, preplan, control, trials, recording, ws, mjpeg):
+    for module in (status, session, preplan, control, jog, trials, recording, ws, mjpeg):
         app.include_router(module.router)
 
     @app.exception_handler(ConflictError)

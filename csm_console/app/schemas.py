@@ -33,6 +33,9 @@ __all__ = [
     "ControlConfigBase",
     "ControlInfo",
     "ControllerInfo",
+    "DrivesRequest",
+    "JogRequest",
+    "JogStatus",
     "LeaseGranted",
     "LeaseRequest",
     "MarkerTarget",
@@ -98,6 +101,27 @@ class PreplanLoad(Strict):
         pattern=r"^[\w.-]+\.json$",
         description="a saved pre-plan's file name (default: newest)",
     )
+
+
+class JogRequest(Strict):
+    """Start or refresh a jog (``POST /api/jog``): the page sends it every 100 ms while the
+    button is held; without a refresh for 0.25 s the jog ends."""
+
+    axis: Literal["joint0", "joint1", "joint2", "x", "y", "z"] = Field(
+        description="a joint, or an axis of the nominal model's base frame"
+    )
+    direction: Literal[-1, 1] = Field(description="+1 or -1")
+    speed: float | None = Field(
+        None,
+        gt=0,
+        le=1000,
+        description="rad/s for a joint, mm/s for x / y / z (null: the default); capped at "
+        "the jog's ceiling (GET /api/status: jog.max_joint_speed_rad_s, max_speed_mm_s)",
+    )
+
+
+class DrivesRequest(Strict):
+    enabled: bool = Field(description="true: enable the drives; false: disable them")
 
 
 class LeaseRequest(Strict):
@@ -537,6 +561,31 @@ class StorageInfo(BaseModel):
     store_failed_writes: int = Field(description="failed transactions since the start")
 
 
+class JogStatus(BaseModel):
+    """The jog, the drives and the soft limits (``csm_console.app.runtime.jog_part``)."""
+
+    active: bool = Field(description="a jog is held")
+    axis: str | None = Field(description="the held jog's axis")
+    direction: int | None
+    speed: float | None = Field(description="the held jog's speed, in its unit")
+    unit: str | None = Field(description="rad/s (a joint) or mm/s (x, y, z)")
+    note: str = Field(description="why the last jog ended ('' if nothing to say)")
+    drives_enabled: bool = Field(description="the console enabled the drives")
+    can_home: bool = Field(description="the rig has endstops to home to")
+    homing: bool
+    soft_limits_rad: tuple[float, float] = Field(
+        description="the range a jog moves each joint in (the drives' range less the stop "
+        "margin), rad"
+    )
+    joint_limits_rad: tuple[float, float] = Field(description="the drives' joint range, rad")
+    slow_margin_rad: float = Field(description="closer to a limit than this, joints slow")
+    default_joint_speed_rad_s: float
+    max_joint_speed_rad_s: float
+    default_speed_mm_s: float
+    max_speed_mm_s: float
+    refresh_s: float = Field(description="a jog not refreshed for this long ends, s")
+
+
 class Status(BaseModel):
     role: Literal["operator", "monitor"]
     control: ControlInfo
@@ -572,6 +621,7 @@ class Status(BaseModel):
     storage: StorageInfo | None = Field(
         None, description="free space, growth and the trial store's health (null: unknown)"
     )
+    jog: JogStatus | None = Field(None, description="the jog, the drives and the soft limits")
 
 
 class Trial(BaseModel):

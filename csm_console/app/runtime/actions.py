@@ -10,7 +10,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["ACTIONS", "ActionState", "allowed", "refusals"]
+__all__ = [
+    "ACTIONS",
+    "HOMING_UNSUPPORTED",
+    "ActionState",
+    "allowed",
+    "idle_refusal",
+    "jog_refusal",
+    "refusals",
+]
 
 # every action the console's page offers (STOP is always allowed)
 ACTIONS = (
@@ -26,6 +34,10 @@ ACTIONS = (
     "track_stop",
     "trial_start",
     "trial_cancel",
+    "jog",
+    "drives_enable",
+    "drives_disable",
+    "home",
 )
 
 # what an idle-only action is called in its refusal ("cannot <verb>: …")
@@ -36,6 +48,13 @@ _VERBS = {
     "track_start": "start tracking",
     "trial_start": "start a trial",
 }
+
+
+# why "home" is refused on a rig without endstops
+HOMING_UNSUPPORTED = (
+    "this rig cannot home: it reports no endstops (the serial protocol v1 has no HOME "
+    "message); jog each joint to its reference instead"
+)
 
 
 @dataclass(frozen=True)
@@ -54,6 +73,10 @@ class ActionState:
         saved_preplans: how many saved pre-plans of this rig exist.
         storage_refusal: why a trial could not be stored now (the disk's free space, the
             trial store's last write), or None.
+        jogging: a jog is held (csm_console.app.runtime.jog_part).
+        homing: the rig homes its joints to their endstops.
+        can_home: the rig can home (it has endstops: ``controller.control.rig.Homing``).
+        drives_enabled: the console enabled the drives (and has not disabled them since).
     """
 
     fault: str | None = None
@@ -66,11 +89,32 @@ class ActionState:
     has_target: bool = False
     saved_preplans: int = 0
     storage_refusal: str | None = None
+    jogging: bool = False
+    homing: bool = False
+    can_home: bool = False
+    drives_enabled: bool = False
 
 
 def idle_refusal(state: ActionState, verb: str) -> str | None:
     """Why an action that needs an idle robot is refused now ("cannot <verb> …"), or
     None when the robot is idle."""
+    why = _busy_refusal(state, verb)
+    if why is None and state.jogging:
+        return f"cannot {verb} while jogging; release the jog first"
+    return why
+
+
+def jog_refusal(state: ActionState, verb: str = "jog") -> str | None:
+    """Why a jog (or homing: ``verb``) is refused now, or None: as :func:`idle_refusal`
+    (a jog already held is no refusal: a jog refreshes and replaces it), and the drives
+    must be on (a jog)."""
+    why = _busy_refusal(state, verb)
+    if why is None and verb == "jog" and not state.drives_enabled:
+        return "cannot jog: the drives are off; enable them first"
+    return why
+
+
+def _busy_refusal(state: ActionState, verb: str) -> str | None:
     if state.fault:
         return f"cannot {verb}: fault ({state.fault}); press Reset first"
     if state.stopped:
@@ -81,6 +125,8 @@ def idle_refusal(state: ActionState, verb: str) -> str | None:
         return f"cannot {verb} while trial {state.trial_id} runs"
     if state.tracking:
         return f"cannot {verb} while tracking; stop tracking first"
+    if state.homing:
+        return f"cannot {verb} while the joints home"
     return None
 
 
@@ -110,6 +156,16 @@ def refusals(state: ActionState) -> dict[str, str]:
         out["preplan_cancel"] = "no pre-plan is running"
     if state.trial_id is None:
         out["trial_cancel"] = "no trial is running"
+    if (why := jog_refusal(state)) is not None:
+        out["jog"] = why
+    if state.fault:
+        out["drives_enable"] = f"cannot enable the drives: fault ({state.fault}); Reset first"
+    elif state.stopped:
+        out["drives_enable"] = "cannot enable the drives: the robot is stopped; Reset first"
+    if not state.can_home:
+        out["home"] = HOMING_UNSUPPORTED
+    elif (why := idle_refusal(state, "home")) is not None:
+        out["home"] = why
     if state.ramping:
         out["reset"] = "the robot is still decelerating; wait for it to stop"
     return out

@@ -18,7 +18,9 @@ The runtime is composed of parts that share it as their host, each in its own mo
 - :attr:`Runtime.motion` (:mod:`~csm_console.app.runtime.motion_part`): tracking, stops,
   faults and the sent command;
 - :attr:`Runtime.cycle` (:mod:`~csm_console.app.runtime.cycle_part`): each cycle's state,
-  measurements and snapshot.
+  measurements and snapshot;
+- :attr:`Runtime.jog` (:mod:`~csm_console.app.runtime.jog_part`): the pendant's jog, the
+  drives' switch and homing.
 
 What is left here is what joins them: the rig and its lifecycle, the active controller
 and its configuration, the rules of the allowed actions, and the cycle itself.
@@ -40,6 +42,7 @@ from csm_console.app.rigs import RigSetup, WakeClock, build_rig
 from csm_console.app.runtime.actions import ActionState, idle_refusal
 from csm_console.app.runtime.cycle_part import CyclePart
 from csm_console.app.runtime.host import ConflictError, LoopHost
+from csm_console.app.runtime.jog_part import JogPart
 from csm_console.app.runtime.motion_part import MotionPart
 from csm_console.app.runtime.preplan_part import PreplanPart
 from csm_console.app.runtime.preplans import PreplanStore
@@ -60,7 +63,7 @@ from csm_console.controller.control.cycle import CycleResult, LoopState
 from csm_console.controller.control.loop import run_loop
 from csm_console.controller.control.preplan import PreplanRunner, PreplanSamples
 from csm_console.controller.control.registry import Controller
-from csm_console.controller.control.rig import CameraHealth, Observation
+from csm_console.controller.control.rig import CameraHealth, Homing, Observation
 from csm_console.controller.math.kinematics import DeltaGeometry, forward_kinematics
 from csm_console.controller.sim.scenes import Scene
 from csm_console.controller.study.trials import make_controller
@@ -167,6 +170,7 @@ class Runtime(LoopHost):
             ),
         )
         self.cycle = CyclePart(self)
+        self.jog = JogPart(self)
         if settings.autoload_preplan:
             self.preplan.autoload()
 
@@ -272,6 +276,10 @@ class Runtime(LoopHost):
             has_target=self.targets.target.mode != "none",
             saved_preplans=len(self.preplan.saved()),
             storage_refusal=self.trials.storage_refusal(),
+            jogging=self.jog.active,
+            homing=self.jog.homing(),
+            can_home=isinstance(self.rig, Homing),
+            drives_enabled=self.jog.drives_enabled,
         )
 
     def require_idle(self, action: str) -> None:
@@ -335,7 +343,12 @@ class Runtime(LoopHost):
         # the nominal end-effector, once per cycle: the safety filter and the snapshot
         finite = bool(np.all(np.isfinite(theta)))
         self.p_nom = forward_kinematics(theta, self.geom) if finite else np.full(3, np.nan)
-        q_dot = motion.command(result.q_dot, theta, self.p_nom)
+        wanted = result.q_dot
+        if (jog := self.jog.command(theta, self.p_nom)) is not None:
+            wanted = jog  # a held jog: the controller is idle (the jog's rules refuse it else)
+        elif self.jog.homing():
+            wanted = np.zeros(3)  # the device moves the joints to their endstops
+        q_dot = motion.command(wanted, theta, self.p_nom)
         # the pre-plan's identification fits, and the controller's Smith predictor
         # predicts from, the commands the drives were sent: the safety filter's
         if isinstance(stepper, PreplanRunner | CSMController):

@@ -2,7 +2,7 @@
 Reset, and the command that is sent (the supervisor's: within the safety limits, or a
 ramp to rest).
 
-Whatever moves the robot (tracking, a trial, a pre-plan) ends through
+Whatever moves the robot (tracking, a trial, a pre-plan, a jog) ends through
 :meth:`MotionPart.end_motion` or :meth:`MotionPart.stop`, so a stop reaches everything
 that runs: it ends a pre-plan and a trial too (kept and marked), then brings the robot
 to rest at the stop deceleration.
@@ -70,9 +70,9 @@ class MotionPart:
 
     @property
     def moving(self) -> bool:
-        """The robot is commanded to move: tracking, a trial or a pre-plan runs."""
+        """The robot is commanded to move: tracking, a trial, a pre-plan or a jog runs."""
         rt = self._rt
-        return self.tracking or rt.trials.running is not None or rt.preplan.running
+        return self.tracking or rt.trials.running is not None or rt.preplan.running or rt.jog.active
 
     def enable(self) -> None:
         """Enable the drives (the operator's start is the explicit enable).
@@ -84,8 +84,10 @@ class MotionPart:
             self._rt.setup.enable()
         except (ConnectionError, TimeoutError, RuntimeError) as exc:
             raise ConflictError(f"the robot's drives did not enable: {exc}") from None
+        self._rt.jog.drives_enabled = True
 
     def disable(self) -> None:
+        self._rt.jog.drives_enabled = False  # whether or not the drive acknowledges it
         try:
             self._rt.setup.disable()
         except (ConnectionError, TimeoutError, RuntimeError) as exc:
@@ -133,6 +135,7 @@ class MotionPart:
             rt.preplan.end()
         if rt.trials.running is not None:
             rt.trials.finish("cancelled", why)
+        rt.jog.release(f"stopped: {why}")
         self.end_motion()
 
     def halt_if_moving(self, reason: StopReason) -> bool:
@@ -152,6 +155,7 @@ class MotionPart:
             rt.trials.finish("failed", self.fault)
         if rt.preplan.running:
             rt.preplan.end()
+        rt.jog.release(f"fault: {self.fault}")
         self.end_motion()
 
     def reset(self) -> None:

@@ -10,6 +10,7 @@ from csm_console.app.runtime.noise import filter_status, noise_status
 from csm_console.app.schemas import (
     CameraInfo,
     ControlInfo,
+    JogStatus,
     LoopStatus,
     NoiseStatus,
     PreplanStatus,
@@ -101,4 +102,5 @@ def build_status(
         allowed=[a for a in ACTIONS if a not in refused],
         refused=refused,
         storage=rt.trials.storage_status(),
+        jog=JogStatus.model_validate(rt.jog.status()),
     )

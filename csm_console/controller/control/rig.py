@@ -12,6 +12,8 @@ What only some rigs can do is a small capability protocol of its own, checked wi
 - :class:`CameraHealth`: which cameras deliver frames;
 - :class:`Drives`: motor drives that are enabled and disabled;
 - :class:`DriveFaults`: drives that latch faults of their own and can be reset;
+- :class:`Homing`: joints that home to endstops of their own (none of this project's
+  rigs yet: the serial protocol v1 has no HOME message);
 - :class:`Closeable`: hardware to release;
 - :class:`ReportsStatus`: the hardware's counters (links, cameras);
 - :class:`SimulatedWorld`: a simulated world's scene and ground truth.
@@ -38,6 +40,7 @@ __all__ = [
     "DriveLimits",
     "Drives",
     "HasDriveLimits",
+    "Homing",
     "Observation",
     "ReportsStatus",
     "Rig",
@@ -120,6 +123,20 @@ class DriveFaults(Protocol):
 
     def reset_drives(self) -> None:
         """The operator's Reset on the drives (e.g. reboots a faulted servo)."""
+        ...
+
+
+@runtime_checkable
+class Homing(Protocol):
+    """A rig whose joints home to endstops of their own: the device moves each joint to
+    its endstop and sets its encoder's zero there (the console sends rest meanwhile)."""
+
+    def home(self) -> None:
+        """Start homing (returns at once; :meth:`homing` tells when it is done)."""
+        ...
+
+    def homing(self) -> bool:
+        """Homing runs."""
         ...
 
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from csm_console.app.runtime.actions import ACTIONS, ActionState, allowed, idle_refusal, refusals
 
-READY = ActionState(modelled=True, has_target=True, saved_preplans=1)
+READY = ActionState(
+    modelled=True, has_target=True, saved_preplans=1, drives_enabled=True, can_home=True
+)
 
 
 def test_an_idle_modelled_robot_with_a_target_may_do_all_but_cancel_and_stop_tracking() -> None:
@@ -67,3 +69,13 @@ def test_target_checks() -> None:
     check_in_images(np.array([[0.0, 0.0], [639.0, 479.0]]), (640, 480), "the target")
     with pytest.raises(InputError, match="outside a camera's image"):
         check_in_images(np.array([[0.0, 0.0], [640.0, 10.0]]), (640, 480), "the target")
+
+
+def test_a_jog_needs_the_drives_and_an_idle_robot_and_holds_the_idle_actions() -> None:
+    assert "drives are off" in refusals(ActionState())["jog"]
+    assert "tracking" in refusals(ActionState(tracking=True, drives_enabled=True))["jog"]
+    assert "pre-plan" in refusals(ActionState(preplan_running=True, drives_enabled=True))["jog"]
+    jogging = refusals(ActionState(modelled=True, jogging=True, drives_enabled=True))
+    assert "jog" not in jogging  # a held jog is refreshed
+    assert "jogging" in jogging["track_start"] and "jogging" in jogging["trial_start"]
+    assert "endstops" in refusals(ActionState())["home"]
