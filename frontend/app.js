@@ -2,7 +2,8 @@
 // the page's state and its topics (state.js), the status poll and telemetry socket that
 // write it (status.js), the panels that show it (panels.js), the control lease and role
 // (lease.js), the operator's controls (controls.js), the target clicks (target.js), the
-// camera views (camera.js), the live plots (plots.js) and the trials runner (trials.js).
+// camera views (camera.js), the live plots (plots.js), the trials runner (trials.js) and
+// the jog panel (jog.js: jog, drives, homing, soft limits).
 //
 // The modules subscribe to the page's state in the order they are initialised here,
 // which is the order a new status renders in: the lease (holder, lost), the panels
@@ -13,6 +14,7 @@
 
 import { hasControl } from "./js/api.js";
 import { initControls, refreshControls } from "./js/controls.js";
+import { initJog, refreshJog } from "./js/jog.js";
 import { applyRole, initLease, onLeaseChange, refreshControl, startControl } from "./js/lease.js";
 import { initMessages, showError, showInfo } from "./js/page.js";
 import { initPanels, showConnecting } from "./js/panels.js";
@@ -28,6 +30,7 @@ onLeaseChange(() => {
   for (const cam of state.cams) cam.setClickable(hasControl());
   trials.render();
   refreshControls();
+  refreshJog();
   refreshTargetHint();
 });
 initLease();
@@ -42,6 +45,7 @@ subscribe("role", () => trials.render());
 subscribe("controllers", (controllers) => trials.setControllers(controllers));
 initTarget();
 initControls({ onControlBack: () => trials.updateFormFields() });
+initJog(); // after the controls: its buttons' enabled state is its own
 initStatus();
 
 applyRole();

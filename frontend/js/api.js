@@ -324,7 +324,21 @@ function pickUnionBranch(items) {
  * @property {Object<string, string>} refused  why each other action is refused
  * @property {object | null} recording
  * @property {object | null} storage
+ * @property {JogStatus | null} [jog]  the jog, the drives and the soft limits
  * @property {object} [replay]  replay mode only: the recording's cursor
+ *
+ * @typedef {object} JogStatus  GET /api/status's jog (schemas.JogStatus)
+ * @property {boolean} active  a jog is held
+ * @property {string | null} axis
+ * @property {string} note  why the last jog ended
+ * @property {boolean} drives_enabled
+ * @property {boolean} can_home
+ * @property {boolean} homing
+ * @property {[number, number]} soft_limits_rad  the range a jog moves a joint in, rad
+ * @property {[number, number]} joint_limits_rad  the drives' range, rad
+ * @property {number} max_joint_speed_rad_s
+ * @property {number} max_speed_mm_s
+ * @property {number} refresh_s  a jog not refreshed for this long ends, s
  *
  * @typedef {object} Telemetry  one /ws/telemetry message (the fields the page reads)
  * @property {string} state
@@ -381,4 +395,11 @@ export function decodeTrialList(res) {
 /** The new trial's id in a POST /api/trials answer ({id}); null without one. */
 export function decodeTrialCreated(res) {
   return res && res.id !== undefined ? res.id : null;
+}
+
+/** The status's jog part (JogStatus) with its limits as numbers; null without one. */
+export function decodeJog(st) {
+  const j = isObject(st) && isObject(st.jog) ? st.jog : null;
+  if (!j || !Array.isArray(j.soft_limits_rad) || !Array.isArray(j.joint_limits_rad)) return null;
+  return { ...j, note: typeof j.note === "string" ? j.note : "" };
 }
