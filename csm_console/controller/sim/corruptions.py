@@ -23,8 +23,10 @@ run is reproducible.
 
 Ground truth is unchanged by design: the motion blur's kernel is centred and symmetric
 (``allow_shifted=False``, ``direction_range=(0, 0)``), so the marker's true image point
-stays the mean of its exposure, and every other transform leaves geometry alone (the
-down- and up-scaling uses OpenCV's pixel-centre convention: no shift).
+stays the mean of its exposure, and every other transform leaves geometry alone. The
+downscale's factors are ones whose round trip does not shift the image (≤ 0.01 px of
+bias measured at 0.75 and 0.5, 640 × 480 px): at 0.33, OpenCV's area resampling of a
+non-integer size moved it by ~0.66 px, for every detector alike, so severity 3 is 0.25.
 """
 
 from __future__ import annotations
@@ -180,7 +182,7 @@ CORRUPTIONS: tuple[Corruption, ...] = (
         "a lower-resolution sensor or binning (scale down, area; back up, bilinear)",
         {"scale_range": (0.75, 0.75), "interpolation_pair": _UPSCALE},
         {"scale_range": (0.5, 0.5), "interpolation_pair": _UPSCALE},
-        {"scale_range": (0.33, 0.33), "interpolation_pair": _UPSCALE},
+        {"scale_range": (0.25, 0.25), "interpolation_pair": _UPSCALE},
     ),
     _c(
         "coarse_dropout",

@@ -451,6 +451,41 @@ def _params(params: dict[str, Any]) -> str:
     return ", ".join(f"{k}={value(v)}" for k, v in params.items())
 
 
+# What the detector does where a corruption defeats it (its design, not a measurement:
+# the numbers beside each are the run's).
+_MECHANISMS = {
+    "motion_blur": "the kernel spreads the disc's light: its peak falls under the fixed "
+    "disc threshold (200) and the ring's band under 95 or across its hole, so the blob "
+    "fails the size, shape or hole tests and the marker reads LOST (never elsewhere)",
+    "defocus": "as motion blur, isotropic: the small disc's peak falls under 200 first",
+    "gauss_noise": "noise pixels above the ring's threshold (95) join its band or fill its "
+    "hole: the blob fails the hole test and the ring reads LOST",
+    "iso_noise": "as Gaussian noise, with salt-like bright pixels",
+    "brightness_contrast": "the thresholds are fixed grey levels: a darker exposure pulls "
+    "the disc under 200 and the ring under 95 (LOST); a brighter one lifts the background "
+    "towards or over 95: the ring merges with it (LOST)",
+    "gamma": "the tone curve moves the levels between the thresholds, rarely across them",
+    "jpeg": "block artefacts at the edges: a little RMS, no loss",
+    "shadow": "a shadow scales the light: a shadowed disc falls under 200, a ring under "
+    "95 (LOST); a shadow's edge across a marker pulls its intensity-weighted centroid "
+    "to the lit side (bias)",
+    "sun_flare": "the flare's halo lifts the background around a marker over the ring's "
+    "threshold: the ring merges with it (LOST), or its centroid takes the gradient (RMS)",
+    "downscale": "a quarter of the resolution spreads the small disc's light as defocus "
+    "does: its peak falls under 200 (LOST); what is found keeps ~0.2 px of RMS",
+    "coarse_dropout": "a hole across the ring's band opens its hole to the background: "
+    "no ring (LOST); a hole on the disc moves its centroid to the uncovered part (bias, "
+    "RMS); a large one splits it (false)",
+    "bright_blobs": "a highlight is a disc to the size and brightness tests: with the "
+    "disc absent, the full-frame recovery reports the highlight nearest the hint "
+    "(false); window_only does not, unless it lies in the window",
+    "second_ring": "with the ring absent, the full-frame recovery reports the other ring "
+    "(false); window_only reports it lost",
+    "printed_text": "a printed 'o', '0', '8' or 'e' is a ring to the shape tests when "
+    "large enough: with the ring absent the full-frame recovery reports it (false)",
+}
+
+
 def _cell_name(r: dict[str, Any]) -> str:
     return f"{r['corruption']} s{r['severity']} {r['marker']}"
 
@@ -532,6 +567,35 @@ def format_markdown(report: dict[str, Any], command: str, figure: str | None = N
         "",
         f"The detector misses a target in {len(failing)} of {s['detector']['cells']} cells"
         + (": " + ", ".join(_cell_name(r) for r in failing) + "." if failing else "."),
+        "",
+        "## Where the detector fails, and what it does there",
+        "",
+        "Per corruption, the detector's lowest found rate, highest false rate and highest "
+        "RMS over its severities and markers (window_only's false rate beside), and the "
+        "mechanism:",
+        "",
+    ]
+    for name in dict.fromkeys(r["corruption"] for r in report["rows"]):
+        if name == "none":
+            continue
+        mine = [
+            r for r in report["rows"] if r["detector"] == "detector" and r["corruption"] == name
+        ]
+        window = [
+            r for r in report["rows"] if r["detector"] == "window_only" and r["corruption"] == name
+        ]
+        if all(all(target_checks(r).values()) for r in mine):
+            continue
+        found = min((r["found_rate"] or 0.0) for r in mine)
+        false = max((r["false_rate"] or 0.0) for r in mine)
+        wfalse = max((r["false_rate"] or 0.0) for r in window)
+        rms = max((r["rms_px"] for r in mine if r["rms_px"] is not None), default=None)
+        lines.append(
+            f"- **{name}** (found ≥ {_pct(found)} %, false ≤ {_pct(false)} % "
+            f"(window_only {_pct(wfalse)} %), RMS ≤ {_px(rms)} px): "
+            f"{_MECHANISMS.get(name, '')}."
+        )
+    lines += [
         "",
         "## Results",
         "",
