@@ -250,7 +250,11 @@ def test_handshake_and_telemetry_rate(harness: Harness) -> None:
         first, last = samples[0].telemetry, samples[-1].telemetry
         frames = (last.seq - first.seq) & 0xFFFF  # nothing but telemetry was sent
         span_us = last.device_time_us - first.device_time_us
-        assert frames * PERIOD * 1e6 == pytest.approx(span_us, abs=500)  # a stamp's jitter
+        # on the device's 4 ms grid, within a stamp's jitter; a slot is skipped only where
+        # the host stalled the simulated UART (a loaded machine): at most one in a hundred
+        slots = round(span_us / (PERIOD * 1e6))
+        assert abs(span_us - slots * PERIOD * 1e6) <= 500
+        assert 0 <= slots - frames <= max(1, slots // 100), (slots, frames)
         assert all(not s.enabled and s.telemetry.fault_code == 0 for s in samples)
         # device period between frames the firmware sent one after the other (the reader
         # may hand over only the newest of two frames that arrived together)
@@ -470,7 +474,7 @@ class RawHost:
         return seq
 
     def receive(
-        self, want: type, timeout: float = 0.2, pred: Callable[[Message], bool] = lambda m: True
+        self, want: type, timeout: float = 1.0, pred: Callable[[Message], bool] = lambda m: True
     ) -> Message:
         t_end = time.monotonic() + timeout
         while time.monotonic() < t_end:

@@ -9,7 +9,9 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
@@ -67,9 +69,18 @@ def test_the_console_switches_and_the_ablations_revert_the_same_parts() -> None:
         assert reverted == s.off(own), s.key
 
 
-def test_make_controller_builds_every_registered_kind(sim_rig_and_preplan) -> None:  # type: ignore[no-untyped-def]
+@pytest.fixture
+def toy() -> Iterator[ModuleType]:
+    """The toy controller registered for one test (the registry is global to the
+    process: the other tests must not find it)."""
     import tests.controller.control.toy_controller as toy
 
+    toy.register()
+    yield toy
+    CONTROLLERS.unregister(toy.TOY)
+
+
+def test_make_controller_builds_every_registered_kind(sim_rig_and_preplan, toy) -> None:  # type: ignore[no-untyped-def]
     config, _, samples = sim_rig_and_preplan
     geom, period = config.nominal, config.period_s
     built = {
@@ -87,7 +98,8 @@ def test_make_controller_builds_every_registered_kind(sim_rig_and_preplan) -> No
 
 _FIND_THE_TOY = r"""
 import json, sys, tempfile, tomllib
-import tests.controller.control.toy_controller as toy  # registers it, before the rest
+import tests.controller.control.toy_controller as toy
+toy.register()  # as a controller's own module does on import: before the rest starts
 from fastapi.testclient import TestClient
 from csm_console.app.main import create_app
 from csm_console.app.schemas import ControlConfig
