@@ -23,6 +23,8 @@ const STATE_LABEL = {
   fault: "FAULT",
   stopping: "STOPPING",
   stopped: "STOPPED",
+  jogging: "JOGGING",
+  homing: "HOMING",
 };
 
 // ---------------------------------------------------------------- state badge

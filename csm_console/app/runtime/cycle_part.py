@@ -59,6 +59,11 @@ class CyclePart:
         run = rt.trials.running
         if run is not None and run.mover is not None:
             return "homing", f"trial {run.id}: moving to the start pose"
+        if (jogging := rt.jog.describe()) is not None:
+            limited = f" (limited: {', '.join(supervisor.limited)})" if supervisor.limited else ""
+            return "jogging", f"{jogging}{limited}"
+        if rt.jog.homing():
+            return "homing", "homing the joints to their endstops"
         state, message = str(result.state), result.message
         active = motion.tracking or run is not None
         if supervisor.stale:

@@ -141,6 +141,13 @@ class JogPart:
             "refresh_s": JOG_LEASE_S,
         }
 
+    def describe(self) -> str | None:
+        """The held jog for the operator ("jogging joint 0 + at 0.20 rad/s"), or None."""
+        held = self.held
+        if held is None:
+            return None
+        return f"jogging {_name(held.axis, held.direction)} at {held.speed:.2f} {held.unit}"
+
     # --- the operator's actions (on the loop thread) ----------------------------------------------
     def jog(self, axis: JogAxis, direction: int, speed: float | None = None) -> JogHold:
         """Start or refresh a jog (a new axis or direction replaces the held one).

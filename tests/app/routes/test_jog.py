@@ -78,6 +78,7 @@ def test_a_lost_lease_halts_a_jog(data_dir: Path) -> None:
             return r.status_code == 409
 
         wait_for(refresh, 5.0, interval=0.1)
-        st = status(client)
+        # the lease is released first, then the halt reaches the loop's next cycle
+        st = wait_for(lambda: (s := status(client))["stopped"] and s, 2.0)
         assert st["stopped"] and st["stop_reason"]["kind"] == "lease_expired", st
         assert not st["jog"]["active"]

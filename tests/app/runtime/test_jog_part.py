@@ -60,6 +60,8 @@ def test_a_jog_needs_the_drives_on_then_moves_its_joint_and_stops_on_release(
     moved = _theta(rt) - before
     assert moved[0] > 0.05 and abs(moved[1]) < 1e-3 and abs(moved[2]) < 1e-3
     assert rt.motion.moving and rt.jog.active
+    assert rt.snapshot is not None and rt.snapshot.state == "jogging"
+    assert rt.snapshot.message.startswith("jogging joint 0 + at 0.30 rad/s")
     # the supervisor's limits hold: never faster than the jog asked
     assert np.max(np.abs(rt.motion.supervisor.last_q_dot)) <= 0.3 + 1e-9
     assert rt.jog.release()
