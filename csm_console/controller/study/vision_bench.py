@@ -28,6 +28,7 @@ The targets (issue 34) are checked per cell by :func:`target_checks`.
 
 from __future__ import annotations
 
+import io
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -674,5 +675,18 @@ def write_tiles(report: dict[str, Any], path: Path) -> None:
         "truth: green +   detector: red ○   baseline: cyan ×   (no symbol: reported lost)",
         fontsize=12,
     )
-    fig.savefig(path, dpi=90)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, dpi=90, format="png")
     plt.close(fig)
+    _palette_png(buffer.getvalue(), path)
+
+
+def _palette_png(png: bytes, path: Path) -> None:
+    """``png`` written to ``path`` with a 128-colour palette (grey tiles and four marks;
+    maximum coverage keeps the marks' colours): a sixth of the bytes of RGBA."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(png)) as image:
+        rgb = image.convert("RGB")
+    palette = rgb.quantize(colors=128, method=Image.Quantize.MAXCOVERAGE)
+    palette.save(path, optimize=True)
