@@ -103,6 +103,12 @@ class PreplanLoad(Strict):
     )
 
 
+def _unit_direction(value: int) -> int:
+    if value == 0:
+        raise ValueError("must be +1 or -1")
+    return value
+
+
 class JogRequest(Strict):
     """Start or refresh a jog (``POST /api/jog``): the page sends it every 100 ms while the
     button is held; without a refresh for 0.25 s the jog ends."""
@@ -110,7 +116,10 @@ class JogRequest(Strict):
     axis: Literal["joint0", "joint1", "joint2", "x", "y", "z"] = Field(
         description="a joint, or an axis of the nominal model's base frame"
     )
-    direction: Literal[-1, 1] = Field(description="+1 or -1")
+    # a whole JSON number (strict int: not true, not 1.0), and not 0
+    direction: Annotated[int, AfterValidator(_unit_direction)] = Field(
+        description="+1 or -1", ge=-1, le=1
+    )
     speed: float | None = Field(
         None,
         gt=0,

@@ -12,6 +12,8 @@ from fastapi.testclient import TestClient
 from csm_console.app.main import create_app
 from tests.app.conftest import console_settings, operator_client, wait_for
 
+JSON = {"Content-Type": "application/json"}
+
 
 def status(client: TestClient) -> dict:
     r = client.get("/api/status")
@@ -33,12 +35,20 @@ def test_jog_routes_are_lease_gated_and_strict(client: TestClient) -> None:
         {"axis": "joint3", "direction": 1},
         {"axis": "x", "direction": 2},
         {"axis": "x", "direction": "1"},
+        {"axis": "x", "direction": True},
+        {"axis": "x", "direction": 1.0},
+        {"axis": "x", "direction": 0},
+        {"axis": "x", "direction": 1, "speed": True},
+        {"axis": "x"},
         {"axis": "x", "direction": 1, "speed": -1},
         {"axis": "x", "direction": 1, "speed": float("nan")},
         {"axis": "x", "direction": 1, "extra": 0},
     ):
-        r = client.post("/api/jog", content=json.dumps(bad))
+        r = client.post("/api/jog", content=json.dumps(bad), headers=JSON)
         assert r.status_code == 422, (bad, r.text)
+    # the same way, a good body is no 422 (refused: the drives are off)
+    good = json.dumps({"axis": "x", "direction": -1, "speed": 5})
+    assert client.post("/api/jog", content=good, headers=JSON).status_code == 409
     assert client.post("/api/drives", json={"enabled": "yes"}).status_code == 422
     st = status(client)
     assert not st["jog"]["active"] and not st["jog"]["drives_enabled"]
