@@ -51,13 +51,8 @@ def add_vision_bench(sub: SubParsers) -> None:
 
 
 def _vision_bench(args: argparse.Namespace) -> int:
-    from csm_console.controller.study.vision_bench import (
-        VisionBenchSpec,
-        format_markdown,
-        run_vision_bench,
-        summary,
-        write_tiles,
-    )
+    from csm_console.controller.study.vision_bench import VisionBenchSpec, run_vision_bench
+    from csm_console.controller.study.vision_report import format_markdown, summary, write_tiles
 
     names = tuple(n for n in args.corruptions.split(",") if n)
     try:

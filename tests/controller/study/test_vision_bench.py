@@ -29,11 +29,9 @@ from csm_console.controller.study.vision_bench import (
     FIELDS,
     VisionBenchSpec,
     cells,
-    format_markdown,
     run_vision_bench,
-    summary,
-    target_checks,
 )
+from csm_console.controller.study.vision_report import format_markdown, summary, target_checks
 from csm_console.tools.cli import main
 
 TINY = VisionBenchSpec(
