@@ -41,7 +41,9 @@ from schemathesis import GenerationMode  # noqa: E402
 EXAMPLES = int(os.environ.get("CSM_FUZZ_EXAMPLES", "15"))
 MUTATING = {"POST", "PUT", "PATCH", "DELETE"}
 # may succeed without the lease: the fuzzer's own lease (it never learns the token)
-GRANTED_WITHOUT_LEASE = {("POST", "/api/session/lease")}
+# granted to anyone: taking the lease, and ending a jog (like STOP, it can only bring the
+# robot to rest; the robot watch still checks that nothing moved)
+GRANTED_WITHOUT_LEASE = {("POST", "/api/session/lease"), ("POST", "/api/jog/stop")}
 # left out of the pass with the lease: they would unlatch the stop or drop the lease
 NOT_WITH_LEASE = {
     ("POST", "/api/reset"),

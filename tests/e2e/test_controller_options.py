@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 
-from csm_console.app.schemas import ControlConfig, controller_infos
+from csm_console.app.control_schemas import ControlConfig, controller_infos
 from tests.e2e.test_browser import CHROMIUM, CHROMIUM_ARGS, playwright_sync, server  # noqa: F401
 
 FORM = "#config-form"

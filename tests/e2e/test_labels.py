@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from csm_console.app.schemas import ControlConfig
+from csm_console.app.control_schemas import ControlConfig
 from tests.app.conftest import RIG_ID, save_preplan
 from tests.e2e.test_browser import CHROMIUM, CHROMIUM_ARGS, playwright_sync, server  # noqa: F401
 

@@ -9,16 +9,14 @@ import numpy as np
 from fastapi import APIRouter, Depends, Request
 
 from csm_console.app.access import LeaseHeader, require_control, require_operator
+from csm_console.app.control_schemas import ControlConfig, ControllerInfo, controller_infos
 from csm_console.app.deps import RuntimeDep
 from csm_console.app.schemas import (
     ActionResult,
     ClickTarget,
-    ControlConfig,
-    ControllerInfo,
     MarkerTarget,
     TargetInfo,
     TargetRequest,
-    controller_infos,
 )
 from csm_console.app.snapshot import StopReason
 

@@ -38,6 +38,7 @@ from typing import Literal
 
 import numpy as np
 
+from csm_console.app.control_schemas import ControlConfig
 from csm_console.app.rigs import RigSetup, WakeClock, build_rig
 from csm_console.app.runtime.actions import ActionState, idle_refusal
 from csm_console.app.runtime.cycle_part import CyclePart
@@ -52,7 +53,7 @@ from csm_console.app.runtime.target_part import TargetPart
 from csm_console.app.runtime.targets import TargetStatus
 from csm_console.app.runtime.trial_part import TrialPart
 from csm_console.app.runtime.trials import console_config, control_spec
-from csm_console.app.schemas import ControlConfig, ControlInfo, Status, ViserInfo
+from csm_console.app.schemas import ControlInfo, Status, ViserInfo
 from csm_console.app.settings import Settings
 from csm_console.app.storage import DiskMonitor
 from csm_console.app.store import TrialStore

@@ -9,7 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from csm_console.app.schemas import ControlConfig, TrialRequest
+from csm_console.app.control_schemas import ControlConfig
+from csm_console.app.schemas import TrialRequest
 from csm_console.app.snapshot import TrialProgress
 from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.catalog import CONTROLLERS

@@ -4,7 +4,7 @@ its own, with its name, its configuration, its factory, its options and its swit
 Everything that offers a choice of controller reads it: the trial model
 (``csm_console.controller.study.trials``: the one ``make_controller``), the bench's
 controllers and its ablation study, the sweep's controller names, the console's settings
-and its API schema (``csm_console.app.schemas.ControlConfig`` is generated from the
+and its API schema (``csm_console.app.control_schemas.ControlConfig`` is generated from the
 options and switches), and the console page (``GET /api/controllers``).
 
 Its switches and options are declared with :class:`Switch` and :class:`Option` (of

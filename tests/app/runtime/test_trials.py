@@ -8,13 +8,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from csm_console.app.control_schemas import ControlConfig
 from csm_console.app.runtime.trials import (
     TrialRun,
     console_config,
     control_spec,
     smoothness_metrics,
 )
-from csm_console.app.schemas import ControlConfig, TrialRequest
+from csm_console.app.schemas import TrialRequest
 from csm_console.controller.control.controllers import improved_config, paper_config
 from csm_console.controller.study.experiments import ABLATIONS, PAPER_FILTER
 from csm_console.controller.study.trials import OWN, TrialMonitor, controller_config

@@ -102,7 +102,7 @@ import tests.controller.control.toy_controller as toy
 toy.register()  # as a controller's own module does on import: before the rest starts
 from fastapi.testclient import TestClient
 from csm_console.app.main import create_app
-from csm_console.app.schemas import ControlConfig
+from csm_console.app.control_schemas import ControlConfig
 from csm_console.app.settings import Settings
 from csm_console.controller.math.kinematics import DeltaGeometry
 from csm_console.controller.study.bench import BenchOptions
