@@ -90,7 +90,7 @@ class ControllerKind:
         own_config: its own configuration, whose gains it derives itself (None: it
             has none; trials then run it at the protocol's gains).
         options: the settings the console offers for it beside k and the Kalman
-            switch; they apply only where ``auto_gain`` names a config field it uses.
+            switch, each a :class:`ControllerConfig` field set as the console chose.
         switches: its parts that can be reverted (the ablation study, the console).
     """
 
