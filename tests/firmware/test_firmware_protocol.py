@@ -26,13 +26,12 @@ import struct
 import subprocess
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
-import serial
 
 from csm_console.controller.hardware.protocol import (
     PROTOCOL_VERSION,
@@ -40,7 +39,6 @@ from csm_console.controller.hardware.protocol import (
     Disable,
     Enable,
     FaultCode,
-    FrameDecoder,
     Heartbeat,
     Hello,
     HelloAck,
@@ -52,7 +50,6 @@ from csm_console.controller.hardware.protocol import (
     Stop,
     Telemetry,
     VelocityCommand,
-    encode,
     frame_payload,
 )
 from csm_console.controller.hardware.serial_robot import (
@@ -62,6 +59,8 @@ from csm_console.controller.hardware.serial_robot import (
 )
 from csm_console.controller.sim.firmware import default_emulator
 from csm_console.controller.sim.firmware_servers import serve_pty
+from tests.controller.hardware.conftest import wait_for
+from tests.controller.hardware.serial_host import RawHost, collect, drive
 
 FIRMWARE = Path(__file__).resolve().parents[2] / "firmware"
 ELF = FIRMWARE / "build" / "csm-firmware.elf"
@@ -179,41 +178,6 @@ def robot(harness: Harness) -> Iterator[SerialRobot]:
     r.connect()
     yield r
     r.close()
-
-
-def wait_for(pred: Callable[[], bool], timeout: float, step: float = 0.002) -> float | None:
-    """Poll ``pred`` until true: the seconds it took, or None on timeout."""
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return time.monotonic() - t0
-        time.sleep(step)
-    return None
-
-
-def drive(robot: SerialRobot, q_dot: tuple[float, float, float], duration: float) -> float:
-    """Send ``q_dot`` at 100 Hz for ``duration`` s; returns the time of the last send."""
-    t_end = time.monotonic() + duration
-    t_last = time.monotonic()
-    while time.monotonic() < t_end:
-        robot.command(q_dot)
-        t_last = time.monotonic()
-        time.sleep(0.01)
-    return t_last
-
-
-def collect(robot: SerialRobot, duration: float) -> list[TelemetrySample]:
-    """Every telemetry sample received during ``duration`` s."""
-    out: list[TelemetrySample] = []
-    t_end = time.monotonic() + duration
-    last = robot.latest_telemetry()
-    seq = last.seq if last is not None else 0
-    while time.monotonic() < t_end:
-        s = robot.wait_telemetry(seq, timeout=0.05)
-        if s is not None:
-            out.append(s)
-            seq = s.seq
-    return out
 
 
 def latest(robot: SerialRobot) -> TelemetrySample:
@@ -458,38 +422,6 @@ def test_firmware_restarted_at_the_same_link_reconnects_disabled(
 
 
 # --- refusals: a bare client without SerialRobot's safety ------------------------------
-
-
-class RawHost:
-    """A bare protocol client on the pty."""
-
-    def __init__(self, path: str) -> None:
-        self.port = serial.serial_for_url(path, baudrate=1_000_000, timeout=0.01, write_timeout=0.1)
-        self.decoder = FrameDecoder()
-        self.seq = 0
-
-    def send(self, make: Callable[[int], Message]) -> int:
-        seq, self.seq = self.seq, self.seq + 1
-        self.port.write(encode(make(seq)))
-        return seq
-
-    def receive(
-        self, want: type, timeout: float = 1.0, pred: Callable[[Message], bool] = lambda m: True
-    ) -> Message:
-        t_end = time.monotonic() + timeout
-        while time.monotonic() < t_end:
-            for msg in self.decoder.feed(self.port.read(max(1, self.port.in_waiting))):
-                if isinstance(msg, want) and pred(msg):
-                    return msg
-        raise AssertionError(f"no {want.__name__} within {timeout} s")
-
-    def telemetry(self, pred: Callable[[Telemetry], bool] = lambda t: True) -> Telemetry:
-        t = self.receive(Telemetry, pred=lambda m: isinstance(m, Telemetry) and pred(m))
-        assert isinstance(t, Telemetry)
-        return t
-
-    def close(self) -> None:
-        self.port.close()
 
 
 def test_firmware_refuses_a_non_finite_command_and_faults(harness: Harness) -> None:

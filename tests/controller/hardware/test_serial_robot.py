@@ -15,7 +15,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -28,7 +28,6 @@ from csm_console.controller.hardware.protocol import (
     FrameDecoder,
     Hello,
     HelloAck,
-    Message,
     MsgType,
     Nack,
     NackReason,
@@ -41,12 +40,12 @@ from csm_console.controller.hardware.protocol import (
 from csm_console.controller.hardware.serial_robot import (
     CommandRejectedError,
     SerialRobot,
-    TelemetrySample,
 )
 from csm_console.controller.sim.firmware import FirmwareConfig, FirmwareEmulator, default_emulator
 from csm_console.controller.sim.firmware_servers import PtyServer, serve_pty, serve_tcp
 from csm_console.controller.sim.links import open_pty
 from tests.controller.hardware.conftest import wait_for
+from tests.controller.hardware.serial_host import RawHost, collect, drive
 
 PERIOD = 1.0 / FirmwareConfig().telemetry_hz
 SLACK = 0.025  # scheduling jitter allowed on a loaded 2-core machine, s
@@ -65,31 +64,6 @@ def robot(server: PtyServer) -> Iterator[SerialRobot]:
     r.connect()
     yield r
     r.close()
-
-
-def drive(robot: SerialRobot, q_dot: tuple[float, float, float], duration: float) -> float:
-    """Send ``q_dot`` at 100 Hz for ``duration`` s; returns the time of the last send."""
-    t_end = time.monotonic() + duration
-    t_last = time.monotonic()
-    while time.monotonic() < t_end:
-        robot.command(q_dot)
-        t_last = time.monotonic()
-        time.sleep(0.01)
-    return t_last
-
-
-def collect(robot: SerialRobot, duration: float) -> list[TelemetrySample]:
-    """Every telemetry sample received during ``duration`` s."""
-    out: list[TelemetrySample] = []
-    t_end = time.monotonic() + duration
-    last = robot.latest_telemetry()
-    seq = last.seq if last is not None else 0
-    while time.monotonic() < t_end:
-        s = robot.wait_telemetry(seq, timeout=0.05)
-        if s is not None:
-            out.append(s)
-            seq = s.seq
-    return out
 
 
 # --- handshake -----------------------------------------------------------------------
@@ -413,33 +387,6 @@ def test_driver_survives_garbage_on_the_line() -> None:
         stop.set()
         r.close()
         fw.close()
-
-
-class RawHost:
-    """A bare protocol client on the pty, without SerialRobot's safety."""
-
-    def __init__(self, path: str) -> None:
-        self.port = serial.serial_for_url(path, baudrate=1_000_000, timeout=0.01, write_timeout=0.1)
-        self.decoder = FrameDecoder()
-        self.seq = 0
-
-    def send(self, make: Callable[[int], Message]) -> int:
-        seq, self.seq = self.seq, self.seq + 1
-        self.port.write(encode(make(seq)))
-        return seq
-
-    def receive(
-        self, want: type, timeout: float = 0.2, pred: Callable[[Message], bool] = lambda m: True
-    ) -> Message:
-        t_end = time.monotonic() + timeout
-        while time.monotonic() < t_end:
-            for msg in self.decoder.feed(self.port.read(max(1, self.port.in_waiting))):
-                if isinstance(msg, want) and pred(msg):
-                    return msg
-        raise AssertionError(f"no {want.__name__} within {timeout} s")
-
-    def close(self) -> None:
-        self.port.close()
 
 
 def test_firmware_refuses_a_non_finite_command_and_faults(server: PtyServer) -> None:
