@@ -102,16 +102,10 @@ class ControllerKind:
     options: tuple[Option, ...] = ()
     switches: tuple[Switch, ...] = field(default=())
 
-    def switch(self, label: str) -> Switch:
-        """The switch of the ablation study named ``label``.
-
-        Raises:
-            KeyError: it has none of that name.
-        """
-        for s in self.switches:
-            if s.label == label:
-                return s
-        raise KeyError(f"{self.name} has no switch {label!r}")
+    def switch(self, label: str) -> Switch | None:
+        """The switch of the ablation study named ``label`` (None: it has none, as for
+        the study's "all switches on")."""
+        return next((s for s in self.switches if s.label == label), None)
 
     def console_config(self, k: float, values: dict[str, Any]) -> ControllerConfig | None:
         """The configuration of the console's choice: gain ``k`` (1/s), ``values`` the
@@ -120,8 +114,6 @@ class ControllerKind:
         if self.config is None:
             return None
         kalman = bool(values.get("kalman", True))
-        if not self.options and not self.switches:
-            return self.config(k, kalman)
         chosen = {o.key: values.get(o.key, o.default) for o in self.options}
         config = replace(self.config(k, kalman), **chosen)
         for s in self.switches:

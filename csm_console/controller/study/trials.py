@@ -138,9 +138,8 @@ def controller_config(spec: TrialSpec) -> ControllerConfig:
         config = kind.own_config(spec.kalman)
     else:
         config = kind.config(spec.gain, spec.kalman)
-    if spec.ablation and any(s.label == spec.ablation for s in kind.switches):
-        config = kind.switch(spec.ablation).off(config)
-    return config
+    switch = kind.switch(spec.ablation) if spec.ablation else None
+    return config if switch is None else switch.off(config)
 
 
 def make_controller(
