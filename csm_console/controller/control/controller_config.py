@@ -23,12 +23,19 @@ __all__ = [
     "IMPROVED_OPTIONS",
     "IMPROVED_SWITCHES",
     "PAPER_FILTER",
+    "STILL_STEP_RAD_S",
     "ControllerConfig",
     "Option",
     "Switch",
     "improved_config",
     "paper_config",
 ]
+
+
+# improved's largest planned change of a joint's command per cycle for a still target,
+# rad/s: a fifth under the smoothness target's 0.25 rad/s per cycle (docs/bench.md), the
+# room the servo's share and the filter's noise take on top of the plan
+STILL_STEP_RAD_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -99,10 +106,11 @@ class ControllerConfig:
             A still target does not get away: the approach trades a fraction of a
             second for a command without a jolt (docs/bench.md, the smoothness target
             of 0.25 rad/s per 48 ms cycle). Still is what the filter's motion test says
-            (its weight below ½); until it has decided, the target counts as moving —
-            a belt's intercept at the edge of reach cannot spare its first cycles.
-            Measured, not adopted (docs/bench.md): the test decides 0.4 s into an
-            approach, and limits that come late cannot stop in time.
+            (its weight below ½); until it has first decided (0.4 s), a plan sets off
+            at the drives' whole acceleration but brakes within this step
+            (``PlanBlend``): limits that came only with the decision could not stop an
+            arm already at speed, and a belt's intercept loses only the gentler braking
+            it has not yet begun.
     """
 
     name: str = "improved"
@@ -223,6 +231,7 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         predict=True,
         integral=True,
         planner=True,
+        still_step_rad_s=STILL_STEP_RAD_S,
     )
     return replace(base, **switches)  # type: ignore[arg-type]
 

@@ -39,6 +39,7 @@ from csm_console.controller.control.servo_model import ServoModel
 from csm_console.controller.control.tracking import DeadReckoning, MarkerTracker
 from csm_console.controller.math.camera_space import (
     ViewParameterEstimator,
+    csm_jacobian,
     project_views,
 )
 from csm_console.controller.math.control_law import compute_joint_velocity
@@ -64,17 +65,39 @@ __all__ = [
 
 
 def trusted_acceleration(
-    accel: FloatArray, accel_std: FloatArray | None, shrink: bool
+    accel: FloatArray, accel_std: FloatArray | None, J_csm: FloatArray, shrink: bool
 ) -> FloatArray:
     """The target's acceleration (shape (2N,), px/s²) as fed forward: with ``shrink``
-    (``ControllerConfig.shrink_acceleration``), each coordinate shrunk by its
-    signal-to-noise ratio, a²/(a² + σ_a²) (eq. F1; the minimum-MSE gain of an estimate
-    whose own spread is σ_a): a hand's turn is fed forward, a belt's acceleration noise,
-    which the feed-forward would extrapolate over the whole lead, is not."""
+    (``ControllerConfig.shrink_acceleration``), shrunk by its signal-to-noise ratio in
+    the Cartesian space where the command is formed — a hand's turn is fed forward, a
+    belt's acceleration noise, which the feed-forward would extrapolate over the whole
+    lead, is not.
+
+    The image accelerations map to a Cartesian one a_x = J⁺a (mm/s²), whose spread is
+    Σ = J⁺ diag(σ_a²) J⁺ᵀ (eq. F1); J⁺ amplifies the cameras' noise most along the
+    axis they see worst (their depth), so the shrinkage goes along Σ's principal axes
+    u_i (variance λ_i): c_i = u_iᵀ a_x becomes c_i · c_i²/(c_i² + λ_i) (eq. F2, the
+    minimum-MSE gain of an estimate whose own spread is √λ_i), and the result goes back
+    to the image as J a_x. Per image coordinate, the same gain would pass a noise that
+    J⁺ then multiplies into the depth axis.
+
+    Args:
+        accel: s̈*, shape (2N,), px/s².
+        accel_std: its 1σ per coordinate, shape (2N,), px/s² (None: not estimated; fed
+            forward as it is).
+        J_csm: the velocity CSM matrix at the platform, shape (2N, 3), px/mm.
+        shrink: shrink at all.
+    """
     if not shrink or accel_std is None:
         return accel
-    a2 = accel * accel
-    out: FloatArray = accel * a2 / np.maximum(a2 + accel_std * accel_std, 1e-12)  # (F1)
+    J_pinv = np.linalg.pinv(J_csm)  # (3, 2N)
+    a_x = J_pinv @ accel
+    sigma = (J_pinv * (accel_std * accel_std)) @ J_pinv.T  # (F1)
+    lam, U = np.linalg.eigh(sigma)
+    c = U.T @ a_x
+    c2 = c * c
+    gain = np.maximum(0.0, 1.0 - lam / np.maximum(c2, 1e-12))  # (F2)
+    out: FloatArray = J_csm @ (U @ (gain * c))
     return out
 
 
@@ -251,6 +274,7 @@ class CSMController:
                     * trusted_acceleration(
                         target.acceleration,
                         target.acceleration_std,
+                        csm_jacobian(self._Ps, p_nom, self._law.jacobian_mode),
                         self.config.shrink_acceleration,
                     ),
                 )

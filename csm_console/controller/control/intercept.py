@@ -56,11 +56,26 @@ __all__ = ["InterceptPlan", "InterceptPlanner", "JointLimits", "Landing"]
 
 @dataclass(frozen=True)
 class JointLimits:
-    """The planner's limits, the same for the three joints: rad/s, rad/s², rad/s³."""
+    """The planner's limits, the same for the three joints: rad/s, rad/s², rad/s³.
+
+    ``brake_accel`` (rad/s², None: ``max_accel``) bounds the acceleration against each
+    joint's travel to its goal, ``max_accel`` the acceleration along it: a joint then
+    sets off (or turns round) as fast as the drives allow and brakes gently."""
 
     max_speed: float
     max_accel: float
     max_jerk: float
+    brake_accel: float | None = None
+
+    def bounds(self, travel: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The (lowest, highest) acceleration per joint, shape (3,) each, rad/s², for
+        the joints' travel to their goals ``travel`` (shape (3,), rad; its sign)."""
+        brake = self.max_accel if self.brake_accel is None else self.brake_accel
+        forward = np.asarray(travel) >= 0.0
+        return (
+            np.where(forward, -brake, -self.max_accel),
+            np.where(forward, self.max_accel, brake),
+        )
 
 
 @dataclass(frozen=True)
@@ -259,11 +274,11 @@ class InterceptPlanner:
         inp, traj = self.inp, self.traj
         inp.current_position = [float(v) for v in theta]
         inp.current_velocity = [float(v) for v in omega]
-        inp.current_acceleration = [
-            float(np.clip(v, -limits.max_accel, limits.max_accel)) for v in accel
-        ]
+        a_lo, a_hi = limits.bounds(theta_now - theta)
+        inp.current_acceleration = [float(v) for v in np.clip(accel, a_lo, a_hi)]
         inp.max_velocity = [limits.max_speed] * 3
-        inp.max_acceleration = [limits.max_accel] * 3
+        inp.min_acceleration = [float(v) for v in a_lo]
+        inp.max_acceleration = [float(v) for v in a_hi]
         inp.max_jerk = [limits.max_jerk] * 3
         inp.target_acceleration = [0.0, 0.0, 0.0]
         duration = 0.0

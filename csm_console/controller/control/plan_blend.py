@@ -9,6 +9,8 @@ limits; :meth:`PlanBlend.follow_stillness` decides when a target counts as still
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from csm_console.controller.arrays import FloatArray
@@ -55,29 +57,47 @@ class PlanBlend:
         self.servo = servo
         self.period_s = period_s
         self.engaged = False  # the planner had a share of the last command
-        self.target_still = False  # the planner treats the target as still
+        self.decided = False  # the motion test has decided since the start
+        self.target_still = False  # … and the planner treats the target as still
         self.moving_frames = 0  # … and the frames in a row its motion test said moving
         self.last_gap: FloatArray | None = None  # last cycle's v − x_servo, mm/s
 
     def reset(self) -> None:
-        """A start: no plan engaged, the target not yet known to be still."""
+        """A start: no plan engaged, the target's motion not yet known."""
         self.engaged, self.last_gap = False, None
-        self.target_still, self.moving_frames = False, 0
+        self.decided, self.target_still, self.moving_frames = False, False, 0
 
     def follow_stillness(self, target: TrackedTarget | None) -> None:
-        """Whether the planner treats the target as still (its gentler limits): once
-        the filter's motion test says still (weight below ½), until it says moving for
-        STILL_RELEASE_FRAMES frames in a row. Not yet known: moving. A moment's motion
-        (the disc crossing the ring's edge close in) would otherwise swap the plan's
-        limits for a cycle or two, and every swap is a step of the command."""
-        if target is None:
+        """Whether the planner knows the target's motion yet, and treats it as still
+        (:meth:`_limits`).
+
+        Unknown from a start until the filter's motion test first decides (its first
+        STILL_MIN_FRAMES fully measured frames, 0.4 s); that decision holds either way.
+        After it, still once the test says still (weight below ½), moving again once it
+        says moving for STILL_RELEASE_FRAMES frames in a row: a moment's motion (the disc
+        crossing the ring's edge close in) would otherwise swap the plan's limits for a
+        cycle or two, and every swap is a step of the command."""
+        if target is None or not target.motion_known:
             return
-        if target.moving < 0.5:
+        still = target.moving < 0.5
+        if not self.decided:
+            self.decided, self.target_still = True, still
+        elif still:
             self.target_still, self.moving_frames = True, 0
         elif self.target_still:
             self.moving_frames += 1
             if self.moving_frames >= STILL_RELEASE_FRAMES:
                 self.target_still = False
+
+    def _limits(self) -> JointLimits:
+        """The plan's limits: a still target's gentle ones; one not yet known to be
+        still or moving sets off at the drives' whole acceleration but brakes gently
+        (limits that come after the motion test's decision could not stop an
+        arm already at speed, while a belt's intercept loses only the gentler braking
+        it has not yet begun); a moving target's, the drives' whole."""
+        if not self.decided:
+            return replace(self.limits, brake_accel=self.still_limits.max_accel)
+        return self.still_limits if self.target_still else self.limits
 
     def blend(
         self,
@@ -162,7 +182,7 @@ class PlanBlend:
                 p_c + x_err,
                 x_ff,
                 geom,
-                self.still_limits if self.target_still else self.limits,
+                self._limits(),
                 lead,
                 land=moving,
                 last_command=last_command,

@@ -72,14 +72,16 @@ def transfer_hidden(
 @dataclass(frozen=True)
 class TrackedTarget:
     """The target in every camera [u¹ v¹ u² v² …]: s* (px), ṡ* (px/s), s̈* (px/s²), the
-    evidence that it moves at all, in [0, 1] (the filter's motion test), and the
-    acceleration's 1σ (px/s², None: not estimated)."""
+    evidence that it moves at all, in [0, 1] (the filter's motion test), the
+    acceleration's 1σ (px/s², None: not estimated), and whether the motion test has
+    decided yet (``moving`` is 1 until it has)."""
 
     position: FloatArray
     velocity: FloatArray
     acceleration: FloatArray
     moving: float = 1.0
     acceleration_std: FloatArray | None = None
+    motion_known: bool = True
 
 
 class MarkerTracker:
@@ -201,7 +203,12 @@ class MarkerTracker:
         # filter's prediction stands in for the measurement.
         position = est.position if self.filtered_target else np.where(seen, ring, est.position)
         return TrackedTarget(
-            position, est.velocity, est.acceleration, est.moving, est.acceleration_std
+            position,
+            est.velocity,
+            est.acceleration,
+            est.moving,
+            est.acceleration_std,
+            est.motion_known,
         )
 
 

@@ -84,7 +84,9 @@ class BandAdapter:
         self._last_nu[mask] = normalised
         self._last_nu[~mask] = math.nan
 
-    def step(self, tremor_found: bool, still: bool) -> tuple[bool, bool]:
+    def step(
+        self, tremor_found: bool, still: bool, tremor_pending: bool = False
+    ) -> tuple[bool, bool]:
         """The consistency tests after a fully measured frame: every NIS_FAST of them for
         innovations too large (the motion changed: widen at once), every NIS_WINDOW both
         ways (narrow only on a whole window's evidence). A step restarts both windows.
@@ -96,9 +98,16 @@ class BandAdapter:
         band: narrowing the smooth band alone would not end the verdict, and would
         run to its bound); large white innovations widen a narrowed tremor band first.
 
+        While a tremor search has not yet had the frames to find one
+        (``tremor_pending``), innovations too large only are no evidence of a turn: an
+        unmodelled tremor makes them so, and a smooth band widened for it chases the
+        tremor — its acceleration, fed forward, reverses the command every cycle. Only
+        innovations that keep their sign widen the band then.
+
         Args:
             tremor_found: the filter models a tremor it found (its band takes part).
             still: the target is still (a verdict to narrow is then ignored).
+            tremor_pending: the filter's tremor search has not yet run.
         Returns:
             Whether the tremor's band moved (:attr:`zeta_scale`), and whether the
             smooth band did (:attr:`q_scale`).
@@ -106,11 +115,14 @@ class BandAdapter:
         self._nis_frames += 1
         verdict, turn = 0, False
         if self._nis_frames % NIS_FAST == 0:
-            verdict = max(0, nis_test(float(self._nis_fast[0]), int(self._nis_fast[1])))  # (N2)
-            turn = verdict > 0
+            if not tremor_pending:
+                verdict = max(0, nis_test(float(self._nis_fast[0]), int(self._nis_fast[1])))  # (N2)
+                turn = verdict > 0
             self._nis_fast = np.zeros(2)
         if verdict == 0 and self._nis_frames >= NIS_WINDOW:
             verdict = nis_test(float(self._nis[0]), int(self._nis[1]))  # (N2)
+            if tremor_pending:
+                verdict = min(verdict, 0)
             # innovations that keep their sign from frame to frame: the filter lags the
             # motion, whatever their size says — widen, and never narrow then
             if lag_test(float(self._lag[0]), int(self._lag[1])):  # (N4)

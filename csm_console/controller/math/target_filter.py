@@ -83,7 +83,15 @@ class TargetFilterConfig:
             same noise; docs/math.md §5).
         measurement_noise_px: standard deviation of a detected centroid, px.
         process_noise: variance of the white acceleration (cv, px²/s⁴), jerk (ca,
-            px²/s⁶) or snap (cj, px²/s⁸) in ``Q_discrete_white_noise``.
+            px²/s⁶) or snap (cj, px²/s⁸) in ``Q_discrete_white_noise``, stated at
+            ``measurement_noise_px``: a measurement noise identified for the rig
+            (:meth:`TargetVelocityFilter.set_measurement_noise`) scales it by the same
+            factor as the noise's variance, which keeps the ratio q/r and with it the
+            filter's gains and bandwidth as configured (a Kalman filter's gains depend
+            on that ratio only). Otherwise a ring identified at 0.008 px against the
+            configured 0.2 would make the smooth band 600 times wider: a filter that
+            passes everything up to the frame rate's Nyquist frequency, tremor
+            included, whose acceleration the controller feeds forward.
         moving_process_noise: the smooth motion's process noise while the tremor search
             (``tremor_hz`` and ``tremor_band_hz``) has found no tremor, in proportion to
             the motion test's evidence that the target moves: q = process_noise +
@@ -204,6 +212,8 @@ class TargetEstimate:
         moving: the evidence that the target moves, in [0, 1] (:func:`motion_weight`
             of the last :data:`STILL_WINDOW` fully measured frames; 1 until
             :data:`STILL_MIN_FRAMES` of them are in, and without ``motion_test``).
+        motion_known: the motion test has decided: :data:`STILL_MIN_FRAMES` fully
+            measured frames are in (always, without ``motion_test``: ``moving`` is 1).
         acceleration_std: 1σ of each acceleration, shape (n,), px/s² (zero for the
             constant-velocity model, whose acceleration is not estimated).
     """
@@ -218,6 +228,7 @@ class TargetEstimate:
     tremor: FloatArray
     moving: float = 1.0
     acceleration_std: FloatArray | None = None
+    motion_known: bool = True
 
 
 def _transition(dim_x: int, dt: float) -> FloatArray:
@@ -258,6 +269,7 @@ class TargetVelocityFilter:
         if self.config.tremor_hz > 0:
             self._H[self.config.dim_smooth] = 1.0
         self._r = np.full(n_coords, self.config.measurement_noise_px**2)  # px², per coordinate
+        self._noise_scale = 1.0  # the process noise's factor (set_measurement_noise)
         # the consistency test's windows, and its multiples of the smooth motion's q and
         # of the tremor's damping (its band)
         self._bands = BandAdapter(n_coords)
@@ -307,11 +319,12 @@ class TargetVelocityFilter:
         consistency test's factor (``adapt``), widened while moving
         (``moving_process_noise``)."""
         cfg = self.config
-        q = cfg.process_noise * self._bands.q_scale
+        q = cfg.process_noise * self._bands.q_scale * self._noise_scale
         searching = cfg.tremor_hz > 0 and cfg.tremor_band_hz is not None
         if cfg.moving_process_noise is None or not searching or self.tremor_found:
             return q
-        return q + self._moving * (cfg.moving_process_noise - cfg.process_noise)
+        widened = (cfg.moving_process_noise - cfg.process_noise) * self._noise_scale
+        return q + self._moving * widened
 
     @property
     def tremor_damping(self) -> float:
@@ -332,6 +345,8 @@ class TargetVelocityFilter:
         if not (np.all(np.isfinite(sigma)) and np.all(sigma > 0)):
             raise ValueError(f"measurement noise must be positive and finite; got {sigma_px!r}")
         self._r = sigma * sigma
+        # the process noise's factor: the variance's, identified over configured
+        self._noise_scale = float(np.mean(self._r)) / self.config.measurement_noise_px**2
 
     @property
     def t(self) -> float | None:
@@ -456,7 +471,14 @@ class TargetVelocityFilter:
         again where a band moved."""
         cfg = self.config
         still = cfg.motion_test and self._moving < 0.5
-        zeta_moved, q_moved = self._bands.step(self.tremor_found, still)
+        # the tremor search runs once TREMOR_WINDOW // 2 frames are in (_follow_tremor)
+        pending = (
+            cfg.tremor_hz > 0
+            and cfg.tremor_band_hz is not None
+            and not self.tremor_found
+            and len(self._history) < TREMOR_WINDOW // 2
+        )
+        zeta_moved, q_moved = self._bands.step(self.tremor_found, still, pending)
         if zeta_moved:
             self._model_cache = None  # the oscillator's F and Q change with it
         if q_moved:
@@ -530,4 +552,5 @@ class TargetVelocityFilter:
             tremor=tremor,
             moving=self._moving,
             acceleration_std=accel_std,
+            motion_known=not cfg.motion_test or len(self._history) >= STILL_MIN_FRAMES,
         )

@@ -85,6 +85,33 @@ def test_a_gap_the_limits_cannot_close_in_time_is_left_to_ruckig() -> None:
     assert np.abs(away.q_dot).max() <= SPEED + 1e-9
 
 
+def test_a_gentle_brake_sets_off_at_full_acceleration_and_brakes_within_its_limit() -> None:
+    """JointLimits.brake_accel bounds the acceleration against each joint's travel to
+    its goal, max_accel the acceleration along it (ruckig's asymmetric limits)."""
+    geom = DeltaGeometry()
+    brake = 4.0
+    full = JointLimits(SPEED, ACCEL, ACCEL / (TAU + 0.5 * T))
+    gentle = JointLimits(SPEED, ACCEL, ACCEL / (TAU + 0.5 * T), brake_accel=brake)
+    lo, hi = gentle.bounds(np.array([0.3, -0.2, 0.0]))
+    assert lo.tolist() == [-brake, -ACCEL, -brake] and hi.tolist() == [ACCEL, brake, ACCEL]
+    start = inverse_kinematics(np.array([-80.0, 40.0, -380.0]), geom)
+    target = np.array([60.0, -30.0, -420.0])
+    travel = inverse_kinematics(target, geom) - start
+    peaks = {}
+    for name, limits in (("full", full), ("gentle", gentle)):
+        planner = InterceptPlanner(None)
+        plan = planner.plan(start, np.zeros(3), np.zeros(3), target, np.zeros(3), geom, limits, TAU)
+        times = np.linspace(0.0, plan.duration_s, 400)
+        acc = np.array([planner.traj.at_time(t)[2] for t in times]) * np.sign(travel)
+        peaks[name] = (float(acc.max()), float(-acc.min()), plan.duration_s)
+    # along the travel the gentle plan sets off at (close to) the drives' acceleration
+    # (ruckig synchronises the joints, so the slowest alone may reach it); against it
+    # it brakes within its limit, and takes longer
+    assert peaks["gentle"][0] > 5 * brake
+    assert peaks["gentle"][1] <= brake + 1e-6 < peaks["full"][1]
+    assert peaks["gentle"][2] > peaks["full"][2]
+
+
 def test_bad_landing_settings_are_refused() -> None:
     with pytest.raises(ValueError, match="2 holds"):
         Landing(TAU, T, 1)

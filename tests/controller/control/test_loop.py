@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from csm_console.controller.control.clocks import VirtualClock
+from csm_console.controller.control.controller_config import STILL_STEP_RAD_S
 from csm_console.controller.control.controllers import CSMController, improved_config, paper_config
 from csm_console.controller.control.cycle import LoopState
 from csm_console.controller.control.loop import run_loop
@@ -66,15 +67,15 @@ def test_loop_converges_on_a_static_target(sim_rig_and_preplan, controller):
     assert result.states[-1] == "holding"
 
 
-def test_a_still_target_can_be_approached_without_a_jolt(sim_rig_and_preplan):
-    """With ``still_step_rad_s`` the planner plans for a target its filter says is still
-    within that step per cycle: after the first 0.5 s no joint's command changes by more
-    than the smoothness target (0.25 rad/s per cycle) at the 99th percentile; at the
-    drives' whole acceleration (improved's own setting) the braking step alone is
-    larger."""
+def test_a_still_target_is_approached_without_a_jolt(sim_rig_and_preplan):
+    """improved plans for a target that is still (or whose motion its filter has not
+    yet decided) within ``still_step_rad_s`` of braking per cycle: after the first
+    0.5 s no joint's command changes by more than the smoothness target (0.25 rad/s per
+    cycle) at the 99th percentile; at the drives' whole acceleration the braking step
+    alone is larger."""
     config, robot, samples = sim_rig_and_preplan
     metrics = {}
-    for name, overrides in (("gentle", (("still_step_rad_s", 0.2),)), ("full", ())):
+    for name, overrides in (("gentle", ()), ("full", (("still_step_rad_s", math.inf),))):
         spec = TrialSpec(
             "improved",
             "static",
@@ -87,9 +88,9 @@ def test_a_still_target_can_be_approached_without_a_jolt(sim_rig_and_preplan):
         metrics[name] = run_trial(spec, config, robot, samples).metrics
     print({k: (m["dq_p99_rad_s"], m["dq_max_rad_s"], m["error_mm"]) for k, m in metrics.items()})
     assert metrics["gentle"]["dq_p99_rad_s"] <= 0.25
-    assert metrics["full"]["dq_max_rad_s"] > metrics["gentle"]["dq_max_rad_s"]
+    assert metrics["full"]["dq_max_rad_s"] > 0.25 > metrics["gentle"]["dq_max_rad_s"]
     assert metrics["gentle"]["error_mm"] < 0.1 and metrics["gentle"]["completed"] == 1.0
-    assert improved_config().still_step_rad_s == math.inf
+    assert improved_config().still_step_rad_s == STILL_STEP_RAD_S
     with pytest.raises(ValueError, match="still_step_rad_s"):
         improved_config(still_step_rad_s=0.0)
 

@@ -145,6 +145,63 @@ def test_a_coherent_tremor_narrows_its_own_band_and_a_turn_is_followed():
     assert filt.tremor_damping == cfg.tremor_damping
 
 
+def test_large_innovations_before_the_tremor_search_has_run_widen_nothing():
+    """Until the tremor search has the frames it needs, innovations too large only may
+    be a tremor it has not yet found: the smooth band stays; innovations that keep
+    their sign (a turn, the whiteness test) still widen it."""
+    cfg = TargetFilterConfig(
+        model="ca",
+        measurement_noise_px=0.05,
+        process_noise=10.0,
+        tremor_hz=6.0,
+        tremor_band_hz=(3.0, 10.0),
+        adapt=True,
+    )
+    rng = np.random.default_rng(4)
+    n = 24  # fewer than the search needs (TREMOR_WINDOW // 2)
+    t = np.arange(n) * 0.048
+    line = np.stack([100 + 50 * t] * 2, axis=1)
+    # an 8 Hz tremor of 2 px, far above the 0.05 px noise
+    shaking = line + 2.0 * np.sin(2 * np.pi * 8.0 * t)[:, None] + 0.05 * rng.standard_normal((n, 2))
+    filt = TargetVelocityFilter(2, cfg)
+    _track(filt, shaking)
+    assert not filt.tremor_found and filt.process_noise == pytest.approx(cfg.process_noise)
+    # the same innovations with no tremor search: widened
+    no_search = TargetVelocityFilter(2, TargetFilterConfig(**{**cfg.__dict__, "tremor_hz": 0.0}))
+    _track(no_search, shaking)
+    assert no_search.process_noise > cfg.process_noise
+    # a turn before the search has run: the innovations keep their sign and widen it
+    turn = line + np.stack([np.zeros(n), np.where(t > t[4], 400 * (t - t[4]) ** 2, 0.0)], 1)
+    turning = TargetVelocityFilter(2, cfg)
+    _track(turning, turn + 0.05 * rng.standard_normal((n, 2)))
+    assert turning.process_noise > cfg.process_noise
+
+
+def test_an_identified_noise_scales_the_process_noise_with_it():
+    """q/r stays as configured (the filter's gains depend on it alone): a ring
+    identified 20 times quieter than configured does not make the band 400 times
+    wider."""
+    cfg = TargetFilterConfig(model="ca", measurement_noise_px=0.2, process_noise=1e4)
+    filt = TargetVelocityFilter(2, cfg)
+    filt.set_measurement_noise([0.01, 0.01])
+    assert filt.process_noise == pytest.approx(1e4 * (0.01 / 0.2) ** 2)
+    # the same track, measured with noise in proportion: the same gains, so errors in
+    # proportion once the priors are forgotten
+    rng = np.random.default_rng(5)
+    t = np.arange(60) * 0.048
+    track = np.stack([100 + 40 * t] * 2, axis=1)
+    unit = rng.standard_normal(track.shape)
+    loud = TargetVelocityFilter(2, cfg)
+    velocities = []
+    for f, sigma in ((loud, 0.2), (filt, 0.01)):
+        out = [f.update(track[k] + sigma * unit[k], 0.1 + t[k]).velocity for k in range(60)]
+        velocities.append((np.array(out) - 40) / sigma)
+    # the errors scale with the noise: 20 times smaller measured 20 times better
+    assert np.abs(velocities[1][-20:]).mean() == pytest.approx(
+        np.abs(velocities[0][-20:]).mean(), rel=0.2
+    )
+
+
 def test_identified_measurement_noise_is_used_and_bad_values_change_nothing():
     filt = TargetVelocityFilter(4, TargetFilterConfig(measurement_noise_px=0.2))
     filt.set_measurement_noise([0.01, 0.01, 0.02, 0.02])
