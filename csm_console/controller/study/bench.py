@@ -337,7 +337,8 @@ def _smoothness(results: Sequence[TrialResult]) -> dict[str, dict[str, float]]:
     protocol cell of the controller's own configuration (improved's derived gains, the paper's
     published gains with the filter): the mean over the cell's trials of each trial's
     mean |Δq̇|, the worst trial's p99 and RMS acceleration, the clipped cycles' share
-    of the worst trial, and a freehand stop's largest step. Cells: "static", "conveyor <speed>",
+    of the worst trial, a freehand stop's largest step, and the worst trial's p99 from
+    0.5 s on over the whole trial. Cells: "static", "conveyor <speed>",
     "freehand <path>"."""
     own = {"static": ("2.3", OWN), "conveyor": ("3.1", OWN), "freehand": ("2.7", OWN)}
     cells: dict[str, list[TrialResult]] = defaultdict(list)
@@ -366,6 +367,7 @@ def _smoothness(results: Sequence[TrialResult]) -> dict[str, dict[str, float]]:
             "clipped_cycles": float(clipped),
             "clipped_share": float(np.nanmax([x["clipped_share"] for x in m]) if clipped else 0.0),
             "stop_step_rad_s": float(max(stops)) if stops else math.nan,
+            "dq_p99_start_rad_s": float(np.nanmax([x["dq_p99_start_rad_s"] for x in m])),
             "trials": float(len(trials)),
         }
     return out

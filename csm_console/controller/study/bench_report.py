@@ -56,7 +56,9 @@ def _smoothness_table(ctrl: dict[str, Any]) -> list[str]:
         "trial's p99 / its share of cycles the safety filter's acceleration limit clips "
         "(a freehand path adds the largest step at the hand's stop). The window: the "
         "conveyor's second half, the freehand's second half of the motion and the stop "
-        "after it, a static trial from 0.5 s on.",
+        "after it, a static trial from 0.5 s on. After the semicolon, the worst trial's "
+        "p99 over the whole trial from 0.5 s on (the intercept and a hand's first "
+        "seconds, which the window leaves out).",
         "",
         "| cell | " + " | ".join(names) + " |",
         "|---|" + "---|" * len(names),
@@ -74,6 +76,8 @@ def _smoothness_table(ctrl: dict[str, Any]) -> list[str]:
             )
             if math.isfinite(m.get("stop_step_rad_s", math.nan)):
                 text += f" (stop {m['stop_step_rad_s']:.2f})"
+            if math.isfinite(m.get("dq_p99_start_rad_s", math.nan)):
+                text += f"; {m['dq_p99_start_rad_s']:.2f}"
             row.append(text)
         lines.append(f"| {cell} | " + " | ".join(row) + " |")
     lines.append("")

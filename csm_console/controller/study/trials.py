@@ -368,14 +368,23 @@ def smoothness_arrays(
         qddot_rms_rad_s2: RMS of eq. S2 over joints and cycles, rad/s²;
         clipped_cycles: how many cycles eq. S3 counts, and clipped_share their share;
         stop_step_rad_s: freehand: the largest |Δq̇| once the hand has stopped (NaN for
-        the other protocols). NaN throughout when the window has under two cycles.
+        the other protocols); dq_p99_start_rad_s: the p99 of |Δq̇| over the whole
+        trial from :data:`APPROACH_S` on, whatever the protocol's window (a conveyor's
+        intercept and a hand's first seconds, which the scored window leaves out).
+        NaN throughout when the window has under two cycles.
     """
     window = smoothness_window(protocol, t, moving_s)
     tt = np.asarray(t, float)[window]
     q = np.asarray(q_dot, float).reshape(len(t), 3)[window]
     nan = math.nan
     if len(tt) < 2:
-        keys = ("dq_mean_rad_s", "dq_p99_rad_s", "dq_max_rad_s", "qddot_rms_rad_s2")
+        keys = (
+            "dq_mean_rad_s",
+            "dq_p99_rad_s",
+            "dq_max_rad_s",
+            "qddot_rms_rad_s2",
+            "dq_p99_start_rad_s",
+        )
         return {
             **dict.fromkeys(keys, nan),
             "clipped_cycles": 0.0,
@@ -387,6 +396,8 @@ def smoothness_arrays(
     qddot = dq / dt[:, None]  # (S2)
     clipped = int(np.count_nonzero(dq.max(axis=1) > max_joint_accel * dt * (1 + 1e-9)))  # (S3)
     stopped = tt[1:] >= moving_s
+    start = smoothness_window("static", t)  # from APPROACH_S on
+    dq_start = np.abs(np.diff(np.asarray(q_dot, float).reshape(len(t), 3)[start], axis=0))
     return {
         "dq_mean_rad_s": float(dq.mean()),
         "dq_p99_rad_s": float(np.percentile(dq, 99)),
@@ -397,4 +408,5 @@ def smoothness_arrays(
         "stop_step_rad_s": float(dq[stopped].max())
         if protocol == "freehand" and stopped.any()
         else nan,
+        "dq_p99_start_rad_s": float(np.percentile(dq_start, 99)) if dq_start.size else nan,
     }

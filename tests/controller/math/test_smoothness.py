@@ -43,6 +43,9 @@ def test_a_chatter_in_the_first_half_of_a_conveyor_trial_is_not_scored():
     q[:40:2] = 1.0
     m = smoothness_arrays("conveyor", t, q, max_joint_accel=30.0)
     assert m["dq_mean_rad_s"] == 0.0 and m["clipped_cycles"] == 0
+    # … but the whole trial's figure from 0.5 s on sees it
+    assert m["dq_p99_start_rad_s"] == pytest.approx(1.0)
+    assert smoothness_arrays("conveyor", t, np.zeros((100, 3)), 30.0)["dq_p99_start_rad_s"] == 0
 
 
 def test_a_freehand_window_includes_the_stop_and_reports_its_step():
