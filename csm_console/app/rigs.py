@@ -22,9 +22,9 @@ from csm_console.controller.control.rig import (
     SimulatedWorld,
 )
 from csm_console.controller.control.safety import SafetyLimits
-from csm_console.controller.hardware.serial_rig import HardwareRig
+from csm_console.controller.hardware.serial_rig import HardwareRig, HomingDrive, HomingHardwareRig
 from csm_console.controller.math.kinematics import DeltaGeometry, as_point
-from csm_console.controller.sim.emulated_rig import EmulatedRig
+from csm_console.controller.sim.emulated_rig import EmulatedRig, HomingEmulatedRig
 from csm_console.controller.sim.links import open_pty
 from csm_console.controller.sim.rig import RigConfig, SimRig
 from csm_console.controller.sim.scenes import StaticScene
@@ -222,16 +222,22 @@ def _emulator(
     if driver.emulator is None:
         raise ValueError(f"[robot] kind = {driver.kind!r} has no emulator: use a hardware rig")
     emulator = driver.emulator.start(rigfile.robot, world.robot, clock.now)
-    master, slave = open_pty()
-    emulator.attach(master)
-    emulator.start()
-    robot = driver.open(rigfile.robot, slave)
+    if isinstance(emulator, devices.PortedDevice):  # the simavr harness: its own pty
+        emulator.start()
+        port = emulator.port
+    else:
+        master, port = open_pty()
+        emulator.attach(master)
+        emulator.start()
+    robot = driver.open(rigfile.robot, port)
     try:
         robot.connect()
     except Exception:
         emulator.close()
         raise
-    rig = EmulatedRig(world, emulator, robot, clock, status_key=driver.kind)
+    # drives that home themselves make a rig that homes (rig.Homing)
+    kind = HomingEmulatedRig if isinstance(robot, HomingDrive) else EmulatedRig
+    rig = kind(world, emulator, robot, clock, status_key=driver.kind)
     return RigSetup(
         rig=rig,
         rig_id=rigfile.rig.id or f"{driver.emulator.rig_id}-{name}",
@@ -255,7 +261,8 @@ def _hardware(rigfile: RigFile, clock: WakeClock, detector: DetectorConfig) -> R
     size = (rigfile.cameras[0].width, rigfile.cameras[0].height)
     period = rigfile.rig.period_s or 0.048
     exposure = rigfile.rig.exposure_s or 0.0
-    rig = HardwareRig(
+    kind = HomingHardwareRig if isinstance(robot, HomingDrive) else HardwareRig
+    rig = kind(
         robot,
         cameras,
         clock,

@@ -55,7 +55,11 @@ uint16_t fw_flags(const fw_t *fw)
         f |= FLAG_STOPPING;
     if (!fw->session)
         f |= FLAG_NO_SESSION;
-    return f;
+    if (fw->homing.phase != HOMING_IDLE)
+        f |= FLAG_HOMING;
+    if (fw->homed)
+        f |= FLAG_HOMED;
+    return f | FLAG_CAN_HOME;
 }
 
 /* --- sending ------------------------------------------------------------------------------ */
@@ -113,6 +117,7 @@ static void send_telemetry(fw_t *fw)
  * disable, latch the fault until ENABLE. */
 static void trip(fw_t *fw, uint16_t code)
 {
+    fw->homing.phase = HOMING_IDLE; /* a stop ends homing too, not homed */
     fw->enabled = false;
     fw->stopping = true;
     fw->fault = code;
@@ -177,6 +182,8 @@ static void on_enable(fw_t *fw, const msg_t *msg)
 static void on_disable(fw_t *fw, const msg_t *msg)
 {
     if (fw->enabled) { /* not a fault: decelerate, then the drives go off */
+        if (fw->homing.phase != HOMING_IDLE && fw->homing.by_host)
+            fw->homing.phase = HOMING_IDLE; /* homing ends, not homed */
         fw->enabled = false;
         fw->stopping = true;
         set_targets_zero(fw);
@@ -220,6 +227,15 @@ static bool command_into_limit(const fw_t *fw, const float q[3])
     return false;
 }
 
+/* Every endstop angle within its joint's range (the hard limits). */
+static bool endstops_in_range(const float endstop[3])
+{
+    for (uint8_t j = 0; j < 3; j++)
+        if (!(endstop[j] >= FW_HARD_LIMIT_LO_RAD && endstop[j] <= FW_HARD_LIMIT_HI_RAD))
+            return false;
+    return true;
+}
+
 static void on_velocity_command(fw_t *fw, const msg_t *msg)
 {
     velocity_command_t cmd;
@@ -234,6 +250,8 @@ static void on_velocity_command(fw_t *fw, const msg_t *msg)
             trip(fw, FAULT_NON_FINITE_COMMAND);
     } else if (!fw->enabled) {
         reason = NACK_NOT_ENABLED;
+    } else if (fw->homing.phase != HOMING_IDLE) {
+        reason = NACK_HOMING; /* the firmware moves the joints: nothing to apply */
     } else if (command_is_late(fw, &cmd, msg->seq, now)) {
         reason = NACK_LATE_COMMAND;
         fw->late_commands++;
@@ -255,6 +273,42 @@ static void on_velocity_command(fw_t *fw, const msg_t *msg)
     fw->last_cmd_host_us = cmd.host_time_us;
 }
 
+/* HOME: homing by the host, with the angle each joint's endstop stands for. Refused
+ * without a session, with an angle that is not finite or outside the joint's range, with
+ * the drives disabled (ENABLE first: homing moves the joints), and while a joint moves
+ * or homing runs. The watchdog stays on meanwhile (heartbeats keep it fed). */
+static void on_home(fw_t *fw, const msg_t *msg)
+{
+    float endstop[3];
+    bool finite;
+    proto_home(msg, endstop, &finite);
+    uint16_t reason = 0;
+    if (!fw->session) {
+        reason = NACK_NO_SESSION;
+    } else if (!finite) {
+        reason = NACK_NON_FINITE;
+    } else if (!endstops_in_range(endstop)) {
+        reason = NACK_BAD_VALUE;
+    } else if (!fw->enabled) {
+        reason = NACK_NOT_ENABLED;
+    } else if (fw->moving || fw->homing.phase != HOMING_IDLE) {
+        reason = NACK_STILL_MOVING;
+    }
+    if (reason != 0) {
+        fw->rejected_commands++;
+        send_nack(fw, msg, reason);
+        return;
+    }
+    float angle[3];
+    fw_angles(fw, angle);
+    set_targets_zero(fw);
+    homing_start(&fw->homing, angle, endstop, hal_micros());
+    fw->homing.by_host = true;
+    fw->homed = false;
+    fw->alive_us = hal_micros();
+    send_ack(fw, msg);
+}
+
 static void handle(fw_t *fw, const msg_t *msg)
 {
     switch (msg->type) {
@@ -270,6 +324,7 @@ static void handle(fw_t *fw, const msg_t *msg)
             fw->alive_us = hal_micros();
         break;
     case MSG_VELOCITY_COMMAND: on_velocity_command(fw, msg); break;
+    case MSG_HOME: on_home(fw, msg); break;
     default: /* a valid firmware → host message sent to the firmware */
         fw->rejected_commands++;
         send_nack(fw, msg, NACK_UNKNOWN_TYPE);
@@ -329,17 +384,19 @@ static void supervise(fw_t *fw, uint32_t now, const float angle[3])
             trip(fw, FAULT_WATCHDOG);
         else if (fw->command_live && us_diff(now, fw->command_us) > (int32_t)FW_COMMAND_TIMEOUT_US)
             set_targets_zero(fw); /* hold still, stay enabled */
-        if (fw->enabled && (limit_ahead(fw, angle) || endstop_hit(fw)))
+        /* homing runs past the soft limit to the endstop, which is what it looks for */
+        if (fw->enabled && fw->homing.phase == HOMING_IDLE && (limit_ahead(fw, angle) || endstop_hit(fw)))
             trip(fw, FAULT_JOINT_LIMIT);
     }
     if (fw->stopping && !fw->moving)
         fw->stopping = false;
 }
 
-/* Homing starts when the HOME button is pressed, at standstill with the drives disabled,
- * and runs while it is held; releasing the button aborts it (the joints ramp to zero,
- * not homed). Holding it after homing ends does not start another one. */
-static void run_homing(fw_t *fw, const float angle[3])
+/* Homing by the board starts when the HOME button is pressed, at standstill with the
+ * drives disabled, and runs while it is held; releasing the button aborts it (the joints
+ * ramp to zero, not homed). Holding it after homing ends does not start another one.
+ * Homing by the host (HOME, on_home) runs until it ends, a stop or DISABLE. */
+static void run_homing(fw_t *fw, uint32_t now, const float angle[3])
 {
     bool held = hal_home_button();
     bool pressed = held && !fw->home_was_held;
@@ -347,23 +404,25 @@ static void run_homing(fw_t *fw, const float angle[3])
     if (fw->homing.phase == HOMING_IDLE) {
         if (!pressed || fw->enabled || fw->stopping || !fw->at_rest)
             return;
-        homing_start(&fw->homing, angle);
+        const float endstop[3] = {FW_ENDSTOP_ANGLE_RAD, FW_ENDSTOP_ANGLE_RAD, FW_ENDSTOP_ANGLE_RAD};
+        homing_start(&fw->homing, angle, endstop, now);
+        fw->homing.by_host = false;
         fw->homed = false;
-    } else if (!held) {
+    } else if (!held && !fw->homing.by_host) {
         fw->homing.phase = HOMING_IDLE;
         set_targets_zero(fw);
         return;
     }
     uint8_t found = 0;
-    homing_status_t st = homing_tick(&fw->homing, angle, hal_endstops(), fw->target_rad_s, &found);
+    homing_status_t st = homing_tick(&fw->homing, angle, hal_endstops(), now, fw->target_rad_s, &found);
     for (uint8_t j = 0; j < 3; j++)
         if (found & (1u << j)) /* re-zero: this joint stands at its endstop now */
-            fw->zero_rad[j] += FW_ENDSTOP_ANGLE_RAD - angle[j];
+            fw->zero_rad[j] += fw->homing.endstop_rad[j] - angle[j];
     if (st == HOMING_DONE) {
         fw->homed = true;
         set_targets_zero(fw);
     } else if (st == HOMING_FAILED) {
-        trip(fw, FAULT_JOINT_LIMIT); /* no endstop within the travel: wiring or switch */
+        trip(fw, FAULT_HOMING); /* no endstop within the travel, a stuck one, too long */
     }
 }
 
@@ -408,7 +467,7 @@ static void tick(fw_t *fw, uint32_t now)
     float angle[3];
     fw_angles(fw, angle);
     supervise(fw, now, angle);
-    run_homing(fw, angle);
+    run_homing(fw, now, angle);
     ramp(fw, dt_s);
     update_drives(fw);
 }

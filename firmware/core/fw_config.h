@@ -47,7 +47,10 @@
  * margin override beyond the soft limit. */
 #define FW_ENDSTOP_ANGLE_RAD 1.70f
 #define FW_HOMING_SPEED_RAD_S 0.2f    /* seek and back-off speed */
-#define FW_HOMING_BACKOFF_RAD 1.55f   /* where each joint waits once homed */
+#define FW_HOMING_BACKOFF_DIST_RAD 0.15f /* each joint waits this far below its endstop
+                                           once homed: 1.55 rad at FW_ENDSTOP_ANGLE_RAD */
 #define FW_HOMING_MAX_TRAVEL_RAD 3.5f /* > the whole range (3.15): no endstop, fault */
+#define FW_HOMING_TIMEOUT_US 30000000ul /* homing takes at most this long: the travel at
+                                           the homing speed (17.5 s), the back-off, margin */
 
 #endif

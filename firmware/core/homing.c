@@ -4,12 +4,15 @@
 
 #define ALL_JOINTS 0x07u
 
-void homing_start(homing_t *h, const float angle_rad[3])
+void homing_start(homing_t *h, const float angle_rad[3], const float endstop_rad[3], uint32_t now_us)
 {
     h->phase = HOMING_SEEK;
     h->found = 0;
-    for (uint8_t j = 0; j < 3; j++)
+    h->start_us = now_us;
+    for (uint8_t j = 0; j < 3; j++) {
         h->start_rad[j] = angle_rad[j];
+        h->endstop_rad[j] = endstop_rad[j];
+    }
 }
 
 static homing_status_t homing_seek(homing_t *h, const float angle_rad[3], uint8_t endstops,
@@ -34,29 +37,34 @@ static homing_status_t homing_seek(homing_t *h, const float angle_rad[3], uint8_
     return HOMING_RUNNING;
 }
 
-static homing_status_t homing_backoff(const float angle_rad[3], float target_rad_s[3])
+static homing_status_t homing_backoff(const homing_t *h, const float angle_rad[3], uint8_t endstops,
+                                      float target_rad_s[3])
 {
     bool all_back = true;
     for (uint8_t j = 0; j < 3; j++) {
-        if (angle_rad[j] > FW_HOMING_BACKOFF_RAD) {
+        if (angle_rad[j] > h->endstop_rad[j] - FW_HOMING_BACKOFF_DIST_RAD) {
             target_rad_s[j] = -FW_HOMING_SPEED_RAD_S;
             all_back = false;
         } else {
             target_rad_s[j] = 0.0f;
         }
     }
-    return all_back ? HOMING_DONE : HOMING_RUNNING;
+    if (!all_back)
+        return HOMING_RUNNING;
+    return endstops ? HOMING_FAILED : HOMING_DONE; /* a switch that stays closed: stuck */
 }
 
-homing_status_t homing_tick(homing_t *h, const float angle_rad[3], uint8_t endstops,
+homing_status_t homing_tick(homing_t *h, const float angle_rad[3], uint8_t endstops, uint32_t now_us,
                             float target_rad_s[3], uint8_t *newly_found)
 {
     *newly_found = 0;
     homing_status_t st = HOMING_RUNNING;
-    if (h->phase == HOMING_SEEK)
+    if ((int32_t)(now_us - h->start_us) > (int32_t)FW_HOMING_TIMEOUT_US)
+        st = HOMING_FAILED;
+    else if (h->phase == HOMING_SEEK)
         st = homing_seek(h, angle_rad, endstops, target_rad_s, newly_found);
     else if (h->phase == HOMING_BACKOFF)
-        st = homing_backoff(angle_rad, target_rad_s);
+        st = homing_backoff(h, angle_rad, endstops, target_rad_s);
     if (st != HOMING_RUNNING)
         h->phase = HOMING_IDLE;
     return st;

@@ -14,6 +14,7 @@ int proto_body_len(uint8_t type)
     case MSG_STOP:
     case MSG_HEARTBEAT: return BODY_EMPTY;
     case MSG_VELOCITY_COMMAND: return BODY_VELOCITY_COMMAND;
+    case MSG_HOME: return BODY_HOME;
     case MSG_HELLO_ACK: return BODY_HELLO_ACK;
     case MSG_ACK: return BODY_ACK;
     case MSG_NACK: return BODY_NACK;
@@ -64,6 +65,17 @@ void proto_velocity_command(const msg_t *msg, velocity_command_t *out)
         memcpy(&out->q_dot[j], &bits, sizeof bits);
         if (!f32_bits_finite(bits))
             out->finite = false;
+    }
+}
+
+void proto_home(const msg_t *msg, float endstop_rad[PROTO_JOINTS], bool *finite)
+{
+    *finite = true;
+    for (uint8_t j = 0; j < PROTO_JOINTS; j++) {
+        uint32_t bits = get_u32(msg->body + 4 * j);
+        memcpy(&endstop_rad[j], &bits, sizeof bits);
+        if (!f32_bits_finite(bits))
+            *finite = false;
     }
 }
 

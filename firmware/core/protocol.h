@@ -1,5 +1,5 @@
-/* The serial protocol, version 1 (docs/serial-protocol.md): message types, codes, body
- * layouts and the frame codec. Little-endian, no padding; floats are IEEE-754 binary32
+/* The serial protocol, version 1 with the HOME capability (docs/serial-protocol.md):
+ * message types, codes, body layouts and the frame codec. Little-endian, no padding; floats are IEEE-754 binary32
  * (true for the ATmega2560's avr-gcc and for x86/ARM hosts). */
 #ifndef FW_PROTOCOL_H
 #define FW_PROTOCOL_H
@@ -24,6 +24,7 @@ enum msg_type {
     MSG_VELOCITY_COMMAND = 0x04,
     MSG_STOP = 0x05,
     MSG_HEARTBEAT = 0x06,
+    MSG_HOME = 0x07, /* capability CAN_HOME */
     MSG_HELLO_ACK = 0x81,
     MSG_ACK = 0x82,
     MSG_NACK = 0x83,
@@ -35,6 +36,7 @@ enum body_bytes {
     BODY_HELLO = 2,
     BODY_EMPTY = 0,
     BODY_VELOCITY_COMMAND = 16,
+    BODY_HOME = 12,
     BODY_HELLO_ACK = 23,
     BODY_ACK = 3,
     BODY_NACK = 5,
@@ -49,6 +51,9 @@ enum status_flag {
     FLAG_FAULT = 0x0010,
     FLAG_STOPPING = 0x0020,
     FLAG_NO_SESSION = 0x0040,
+    FLAG_HOMING = 0x0080,   /* homing runs (HOME or the HOME button) */
+    FLAG_HOMED = 0x0100,    /* the zero was set by homing since boot */
+    FLAG_CAN_HOME = 0x0200, /* capability: this firmware accepts HOME */
 };
 
 enum fault_code {
@@ -58,6 +63,7 @@ enum fault_code {
     FAULT_NON_FINITE_COMMAND = 3,
     FAULT_STOP_REQUESTED = 4,
     FAULT_RESET = 5,
+    FAULT_HOMING = 6, /* homing failed: no endstop, a stuck endstop, or too long */
 };
 
 enum nack_reason {
@@ -70,6 +76,8 @@ enum nack_reason {
     NACK_NO_SESSION = 7,
     NACK_STILL_MOVING = 8,
     NACK_JOINT_LIMIT = 9,
+    NACK_BAD_VALUE = 10, /* a value outside its range (HOME: an angle outside the joint's) */
+    NACK_HOMING = 11,    /* homing runs: the firmware moves the joints */
 };
 
 /* A decoded message: header and the raw body (decoded lazily by the getters below). */
@@ -112,6 +120,10 @@ void put_f32(uint8_t *p, float v);
 
 /* Body of a VELOCITY_COMMAND (msg->body_len must be BODY_VELOCITY_COMMAND). */
 void proto_velocity_command(const msg_t *msg, velocity_command_t *out);
+
+/* Body of a HOME: the encoder angle each joint is set to where its endstop triggers,
+ * rad; *finite false if one is NaN or ±Inf. */
+void proto_home(const msg_t *msg, float endstop_rad[PROTO_JOINTS], bool *finite);
 
 /* Body of a HELLO: the host's protocol version. */
 uint16_t proto_hello_version(const msg_t *msg);

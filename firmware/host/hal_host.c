@@ -50,7 +50,7 @@ void hal_drives_enable(bool on) { hal_host.drives_on = on; }
 
 uint8_t hal_endstops(void)
 {
-    uint8_t bits = 0;
+    uint8_t bits = hal_host.endstops_stuck;
     for (uint8_t j = 0; j < 3; j++)
         if (hal_host_true_angle(j) >= FW_ENDSTOP_ANGLE_RAD)
             bits |= (uint8_t)(1u << j);

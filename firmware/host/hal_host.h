@@ -19,6 +19,7 @@ typedef struct {
     bool drives_on;
     double true_offset_rad[3];  /* true angle = steps / FW_STEPS_PER_RAD + this */
     bool home_button;
+    uint8_t endstops_stuck;     /* bit j: joint j's endstop reads triggered wherever it is */
     double steps_while_off;     /* |steps| generated with the drives off (must stay 0) */
     hal_host_tx_fn tx;          /* where frames go (NULL: discarded) */
     uint32_t tx_room;           /* frames longer than this are refused (buffer full) */

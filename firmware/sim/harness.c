@@ -2,7 +2,7 @@
  * their endstops and a HOME button, simulated around the real ELF.
  *
  *   build/simavr-harness build/csm-firmware.elf [--link PATH] [--offset A,B,C]
- *       [--speed X] [--seconds S] [--home MS_FROM:MS_TO]
+ *       [--speed X] [--seconds S] [--home MS_FROM:MS_TO] [--angles] [--catch-up MS]
  *
  * It loads the ELF on an ATmega2560 at 16 MHz, bridges USART0 to a pty (libsimavrparts'
  * uart_pty) and prints "pty: /dev/pts/N" on stdout (and points the symbolic link PATH at
@@ -11,8 +11,19 @@
  * joint's angle (triggered at FW_ENDSTOP_ANGLE_RAD and above), holds the HOME button in a
  * window of simulated time, and times the step interrupt from its probe pin (PB7).
  *
+ * --angles: the joints' true angles on stdout every millisecond of simulated time, one
+ * line "angles T M A0 A1 A2" (T the simulated time, s; M the CLOCK_MONOTONIC time, s, it
+ * is paced to; rad), after a line "t0: M0" (the monotonic time simulated time 0 is paced
+ * to): what a simulated world needs to move its robot with the MCU's step output
+ * (csm_console/controller/sim/simavr.py).
+ *
  * Time: paced to the wall clock at --speed × real time (1 by default; 0 = as fast as it
- * can, to measure the headroom). On SIGINT/SIGTERM or after --seconds it prints its
+ * can, to measure the headroom). Behind the wall clock, it runs flat out until it has
+ * caught up; with --catch-up MS only while it is at most MS behind, and beyond that it
+ * drops the lag (the MCU's clock then runs late, never fast: flat out, the simulated
+ * firmware would see the host's commands come faster than they were sent, and its
+ * watchdog and stale-command checks would trip on the simulation's stall, not on the
+ * host's). On SIGINT/SIGTERM or after --seconds it prints its
  * figures on stderr: simulated and wall time, the speed it could have run at, the worst
  * step-interrupt time, and each joint's decoded angle and step count.
  *
@@ -231,6 +242,10 @@ typedef struct {
     double home_from_s, home_to_s; /* HOME held in [from, to) of simulated time */
     double slept_s;              /* wall time spent waiting for the clock */
     double worst_lag_s;          /* simulated clock behind speed × wall clock, worst */
+    int angles;                  /* print the joints' angles every pace (1 ms) */
+    double catch_up_s;           /* run flat out to catch up at most this far behind */
+    double dropped_s;            /* lag dropped beyond catch_up_s, s of wall time */
+    double anchor_s;             /* monotonic time simulated time 0 is paced to */
 } run_opts_t;
 
 static double sim_s(void) { return avr->cycle / (double)F_CPU_HZ; }
@@ -248,7 +263,7 @@ static void press_home_in_window(const run_opts_t *o)
 
 /* Runs the AVR until a signal, the time limit or a crash; keeps the simulated clock
  * within a millisecond of speed × the wall clock. */
-static int run_paced(run_opts_t *o, double t0_wall)
+static int run_paced(run_opts_t *o)
 {
     uint64_t next_pace = PACE_EVERY_CYCLES;
     while (!stop_requested) {
@@ -264,15 +279,25 @@ static int run_paced(run_opts_t *o, double t0_wall)
         if (o->seconds > 0 && sim_s() >= o->seconds)
             break;
         if (o->speed > 0) {
-            double ahead = sim_s() / o->speed - (wall_s() - t0_wall);
+            double ahead = sim_s() / o->speed - (wall_s() - o->anchor_s);
             if (-ahead > o->worst_lag_s && sim_s() > 0.1)
                 o->worst_lag_s = -ahead; /* the first 0.1 s holds the process start-up */
+            if (-ahead > o->catch_up_s) { /* drop the lag: run late, never fast */
+                o->dropped_s += -ahead;
+                o->anchor_s += -ahead;
+                ahead = 0.0;
+            }
             if (ahead > 2e-4) {
                 struct timespec ts = {0, (long)(ahead * 1e9)};
                 double before = wall_s();
                 nanosleep(&ts, NULL);
                 o->slept_s += wall_s() - before;
             }
+        }
+        if (o->angles) {
+            printf("angles %.6f %.6f %.7f %.7f %.7f\n", sim_s(), o->anchor_s + sim_s() / (o->speed > 0 ? o->speed : 1.0),
+                   joint_angle(&joints[0]), joint_angle(&joints[1]), joint_angle(&joints[2]));
+            fflush(stdout);
         }
     }
     return 0;
@@ -309,6 +334,7 @@ static void report(const run_opts_t *o, double wall)
     report_probe("turnaround, frame in to reply out", &turnaround);
     fprintf(stderr, "harness: worst lag behind %.2fx real time after the first 0.1 s: %.2f ms\n",
             o->speed, o->worst_lag_s * 1e3);
+    fprintf(stderr, "harness: lag dropped beyond the catch-up: %.2f ms\n", o->dropped_s * 1e3);
     for (int i = 0; i < 3; i++)
         fprintf(stderr, "harness: joint %d: angle %.6f rad, %ld steps, %ld while disabled\n", i,
                 joint_angle(&joints[i]), joints[i].steps, joints[i].steps_while_off);
@@ -335,6 +361,11 @@ static int parse_args(int argc, char **argv, const char **elf, const char **link
             o->home_from_s *= 1e-3;
             o->home_to_s *= 1e-3;
             i++;
+        } else if (!strcmp(a, "--angles")) {
+            o->angles = 1;
+        } else if (!strcmp(a, "--catch-up") && v) {
+            o->catch_up_s = atof(v) * 1e-3;
+            i++;
         } else if (a[0] != '-' && !*elf) {
             *elf = a;
         } else {
@@ -348,10 +379,10 @@ int main(int argc, char **argv)
 {
     const char *elf_path = NULL, *link = NULL;
     double offset[3] = {FW_POWER_ON_ANGLE_RAD, FW_POWER_ON_ANGLE_RAD, FW_POWER_ON_ANGLE_RAD};
-    run_opts_t opts = {1.0, 0.0, -1.0, -1.0, 0.0, 0.0};
+    run_opts_t opts = {1.0, 0.0, -1.0, -1.0, 0.0, 0.0, 0, 1e9, 0.0, 0.0};
     if (parse_args(argc, argv, &elf_path, &link, offset, &opts) != 0) {
         fprintf(stderr, "usage: %s FIRMWARE.elf [--link PATH] [--offset A,B,C] [--speed X] "
-                        "[--seconds S] [--home MS_FROM:MS_TO]\n", argv[0]);
+                        "[--seconds S] [--home MS_FROM:MS_TO] [--angles] [--catch-up MS]\n", argv[0]);
         return 2;
     }
     elf_firmware_t fw;
@@ -385,12 +416,15 @@ int main(int argc, char **argv)
     printf("pty: %s\n", pty.port[0].slavename);
     if (link)
         printf("link: %s\n", link);
+    double t0 = wall_s();
+    opts.anchor_s = t0;
+    if (opts.angles)
+        printf("t0: %.6f\n", t0);
     fflush(stdout);
 
     signal(SIGINT, on_signal);
     signal(SIGTERM, on_signal);
-    double t0 = wall_s();
-    int rc = run_paced(&opts, t0);
+    int rc = run_paced(&opts);
     report(&opts, wall_s() - t0);
     if (link)
         unlink(link);

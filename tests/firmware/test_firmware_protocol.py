@@ -6,8 +6,9 @@ watchdog's stop, STOP's latch and re-enable, heartbeats, non-finite and stale co
 the joint limit — plus what only the firmware has: the step output decoded by the
 harness agrees with the telemetry's step count, and homing finds the true angle.
 
-Built with ``make -C firmware all harness pty``. Without avr-gcc or simavr the module is
-skipped, except under CI=true, where it fails (.ci/run installs them).
+Built with ``make -C firmware all harness pty`` (tests/firmware/conftest.py). Without
+avr-gcc or simavr the module is skipped, except under CI=true, where it fails (.ci/run
+installs them).
 
 Differences from the emulator that these tests allow for, each explained where it
 appears: the firmware ramps at 30 rad/s² (the emulator's robot lags with τ = 40 ms on
@@ -19,8 +20,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
-import shutil
 import signal
 import struct
 import subprocess
@@ -75,30 +74,6 @@ SOFT_HI = 1.75 - 0.10  # upper soft limit, rad
 ENDSTOP = 1.70  # endstop angle, rad
 BACKOFF = 1.55  # where homing leaves the joints, rad
 FIRMWARE_VERSION = "csm-avr 0.1.0"
-
-
-def _missing_tools() -> list[str]:
-    missing = [tool for tool in ("make", "cc", "avr-gcc", "avr-objcopy") if not shutil.which(tool)]
-    if not Path("/usr/include/simavr/sim_avr.h").exists():
-        missing.append("libsimavr-dev (/usr/include/simavr)")
-    return missing
-
-
-@pytest.fixture(scope="module", autouse=True)
-def built() -> None:
-    """``make -C firmware all harness`` once per module."""
-    missing = _missing_tools()
-    if missing:
-        reason = f"the AVR toolchain or simavr is missing: {', '.join(missing)}"
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"{reason} (CI must install gcc-avr avr-libc simavr libsimavr-dev)")
-        pytest.skip(f"{reason} (apt-get install gcc-avr avr-libc simavr libsimavr-dev libelf-dev)")
-    subprocess.run(
-        ["make", "-C", str(FIRMWARE), "all", "harness", "pty"],
-        check=True,
-        capture_output=True,
-        timeout=300,
-    )
 
 
 @dataclass

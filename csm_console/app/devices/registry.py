@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Annotated, Any, Generic, Protocol, TypeVar, Union
+from typing import Annotated, Any, Generic, Protocol, TypeVar, Union, runtime_checkable
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 from typing_extensions import TypedDict
@@ -36,6 +36,7 @@ __all__ = [
     "CameraStatus",
     "Drive",
     "EmulatedDevice",
+    "PortedDevice",
     "Positive",
     "RobotDriver",
     "RobotEmulator",
@@ -167,6 +168,16 @@ class EmulatedDevice(_Emulator, Protocol):
     def start(self) -> object: ...
 
 
+@runtime_checkable
+class PortedDevice(_Emulator, Protocol):
+    """An emulator that opens its own port when started (the simavr harness's pty):
+    the driver connects to ``port`` instead of a pty the rig builder opens."""
+
+    port: str
+
+    def start(self) -> object: ...
+
+
 C = TypeVar("C", bound=CameraSection)
 R = TypeVar("R", bound=RobotSection)
 
@@ -204,12 +215,12 @@ class RobotEmulator(Generic[R]):
 
     Attributes:
         start: the emulator of a table, driving the world's robot on the rig's clock
-            (not yet attached to a link).
+            (not yet attached to a link, or one that opens its own port).
         status: the model of the emulator's ``status()``.
         rig_id: the rig id's prefix (``{rig_id}-{profile}-seed{seed}``).
     """
 
-    start: Callable[[R, SimRobot, Callable[[], float]], EmulatedDevice]
+    start: Callable[[R, SimRobot, Callable[[], float]], EmulatedDevice | PortedDevice]
     status: type[StatusModel]
     rig_id: str
 

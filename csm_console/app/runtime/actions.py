@@ -52,8 +52,8 @@ _VERBS = {
 
 # why "home" is refused on a rig without endstops
 HOMING_UNSUPPORTED = (
-    "this rig cannot home: it reports no endstops (the serial protocol v1 has no HOME "
-    "message); jog each joint to its reference instead"
+    "this rig cannot home: its drives have no endstops of their own (the simulated rig, "
+    "the Dynamixel servos); jog each joint to its reference instead"
 )
 
 

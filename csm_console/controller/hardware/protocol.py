@@ -15,18 +15,20 @@ anything that cannot be represented — in particular non-finite joint velocitie
 dropping every frame that fails COBS, length or CRC checks and resynchronising at the
 next 0x00.
 
-Length: about 640 lines, one wire protocol: its message types, their byte layouts and
-the codec stay together, so that a change to a message is made in one file.
+Length: about 630 lines, one wire protocol: its message types, their byte layouts and
+the codec stay together, so that a change to a message is made in one file (the CRC and
+COBS primitives are :mod:`csm_console.controller.hardware.cobs`).
 """
 
 from __future__ import annotations
 
-import binascii
 import math
 import struct
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from typing import Any, ClassVar, Final
+
+from csm_console.controller.hardware.cobs import cobs_decode, cobs_encode, crc16
 
 __all__ = [
     "MAX_FRAME_BYTES",
@@ -39,6 +41,7 @@ __all__ = [
     "Heartbeat",
     "Hello",
     "HelloAck",
+    "Home",
     "Message",
     "MsgType",
     "Nack",
@@ -87,6 +90,8 @@ class MsgType(IntEnum):
     VELOCITY_COMMAND = 0x04
     STOP = 0x05
     HEARTBEAT = 0x06
+    HOME = 0x07
+    """Capability :attr:`StatusFlags.CAN_HOME` (protocol version 1 with homing)."""
     HELLO_ACK = 0x81
     ACK = 0x82
     NACK = 0x83
@@ -110,6 +115,12 @@ class StatusFlags(IntFlag):
     """A category-1 stop is decelerating the joints."""
     NO_SESSION = 0x0040
     """No valid HELLO since the firmware (re)started: the host must handshake again."""
+    HOMING = 0x0080
+    """Homing runs (HOME, or the board's HOME button): the firmware moves the joints."""
+    HOMED = 0x0100
+    """The joints' zero was set by homing since the firmware started."""
+    CAN_HOME = 0x0200
+    """Capability: the firmware accepts HOME (set in every frame of a firmware that does)."""
 
 
 class FaultCode(IntEnum):
@@ -121,6 +132,7 @@ class FaultCode(IntEnum):
     NON_FINITE_COMMAND = 3
     STOP_REQUESTED = 4
     RESET = 5
+    HOMING = 6
 
     @property
     def text(self) -> str:
@@ -135,6 +147,10 @@ _FAULT_TEXT: Final = {
     FaultCode.NON_FINITE_COMMAND: "received a non-finite joint velocity",
     FaultCode.STOP_REQUESTED: "stopped by the host (STOP)",
     FaultCode.RESET: "firmware restarted",
+    FaultCode.HOMING: (
+        "homing failed: an endstop not found within the travel, one still triggered after "
+        "the back-off, or homing took too long"
+    ),
 }
 
 
@@ -150,6 +166,8 @@ class NackReason(IntEnum):
     NO_SESSION = 7
     STILL_MOVING = 8
     JOINT_LIMIT = 9
+    BAD_VALUE = 10
+    HOMING = 11
 
     @property
     def text(self) -> str:
@@ -165,8 +183,10 @@ _NACK_TEXT: Final = {
     NackReason.VERSION_MISMATCH: "protocol version mismatch",
     NackReason.LATE_COMMAND: "the command is stale or out of order",
     NackReason.NO_SESSION: "no HELLO since the firmware started",
-    NackReason.STILL_MOVING: "the joints are still decelerating",
+    NackReason.STILL_MOVING: "the joints are still moving (decelerating or homing)",
     NackReason.JOINT_LIMIT: "the command drives a joint further into its limit",
+    NackReason.BAD_VALUE: "a value is outside its range",
+    NackReason.HOMING: "homing runs: the firmware moves the joints",
 }
 
 
@@ -253,6 +273,22 @@ class Heartbeat:
 
 
 @dataclass(frozen=True)
+class Home:
+    """Host → firmware: home every joint to its endstop (capability
+    :attr:`StatusFlags.CAN_HOME`).
+
+    Attributes:
+        endstop_angles: the encoder angle each joint is set to where its endstop
+            triggers, 3× f32, rad (the rig's: the endstop's angle plus the encoder's
+            offset). Must be finite (``encode`` refuses anything else).
+    """
+
+    TYPE: ClassVar[MsgType] = MsgType.HOME
+    endstop_angles: tuple[float, float, float]
+    seq: int = 0
+
+
+@dataclass(frozen=True)
 class VelocityCommand:
     """Host → firmware: joint velocities to apply now.
 
@@ -332,6 +368,7 @@ Message = (
     | Disable
     | Stop
     | Heartbeat
+    | Home
     | VelocityCommand
     | Ack
     | Nack
@@ -345,6 +382,7 @@ _BODY: Final = {
     MsgType.DISABLE: struct.Struct("<"),
     MsgType.STOP: struct.Struct("<"),
     MsgType.HEARTBEAT: struct.Struct("<"),
+    MsgType.HOME: struct.Struct("<3f"),
     MsgType.VELOCITY_COMMAND: struct.Struct("<I3f"),
     MsgType.ACK: struct.Struct("<BH"),
     MsgType.NACK: struct.Struct("<BHH"),
@@ -367,16 +405,10 @@ def _fields(msg: Message) -> tuple[object, ...]:
             return (msg.protocol_version, msg.joint_count, msg.telemetry_hz, msg.watchdog_ms, raw)
         case Enable() | Disable() | Stop() | Heartbeat():
             return ()
+        case Home():
+            return _finite3(msg.endstop_angles, "endstop_angles")
         case VelocityCommand():
-            q = tuple(msg.q_dot)
-            if len(q) != 3:
-                raise ValueError(f"q_dot must hold 3 joint velocities; got {len(q)}")
-            for v in q:
-                if not (isinstance(v, int | float) and math.isfinite(v)):
-                    raise ValueError(f"q_dot must be finite; got {msg.q_dot!r}")
-                if abs(v) > 3.4e38:
-                    raise ValueError(f"q_dot overflows float32: {msg.q_dot!r}")
-            return (msg.host_time_us, *q)
+            return (msg.host_time_us, *_finite3(msg.q_dot, "q_dot"))
         case Ack():
             return (msg.acked_type, msg.acked_seq)
         case Nack():
@@ -395,6 +427,19 @@ def _fields(msg: Message) -> tuple[object, ...]:
                 msg.rx_errors,
             )
     raise TypeError(f"not a protocol message: {msg!r}")  # pragma: no cover
+
+
+def _finite3(values: tuple[float, float, float], name: str) -> tuple[float, ...]:
+    """Three finite float32-representable numbers (a body's 3×f32)."""
+    v = tuple(values)
+    if len(v) != 3:
+        raise ValueError(f"{name} must hold 3 values; got {len(v)}")
+    for x in v:
+        if not (isinstance(x, int | float) and math.isfinite(x)):
+            raise ValueError(f"{name} must be finite; got {values!r}")
+        if abs(x) > 3.4e38:
+            raise ValueError(f"{name} overflows float32: {values!r}")
+    return v
 
 
 def _build(kind: MsgType, seq: int, v: tuple[Any, ...]) -> Message:
@@ -416,6 +461,8 @@ def _build(kind: MsgType, seq: int, v: tuple[Any, ...]) -> Message:
             return Stop(seq=seq)
         case MsgType.HEARTBEAT:
             return Heartbeat(seq=seq)
+        case MsgType.HOME:
+            return Home((v[0], v[1], v[2]), seq=seq)
         case MsgType.VELOCITY_COMMAND:
             # Non-finite values are passed through: the firmware must see them to refuse.
             return VelocityCommand(v[0], (v[1], v[2], v[3]), seq=seq)
@@ -438,67 +485,6 @@ def _build(kind: MsgType, seq: int, v: tuple[Any, ...]) -> Message:
                 seq=seq,
             )
     raise ProtocolError(f"unknown message type {kind}")  # pragma: no cover
-
-
-# --- CRC and COBS ----------------------------------------------------------------------
-
-
-def crc16(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE of ``data``: poly 0x1021, init 0xFFFF, MSB first, no final XOR.
-
-    ``crc16(b"123456789") == 0x29B1``.
-    """
-    return binascii.crc_hqx(data, 0xFFFF)
-
-
-def cobs_encode(data: bytes) -> bytes:
-    """Consistent Overhead Byte Stuffing: ``data`` without any 0x00 byte.
-
-    The output is ``len(data) + 1 + len(data) // 254`` bytes at most (delimiter not
-    included). Matches the reference vectors of Cheshire & Baker (1999).
-    """
-    out = bytearray()
-    i, n = 0, len(data)
-    while True:
-        j = i
-        while j < n and j - i < 254 and data[j] != 0:
-            j += 1
-        if j - i == 254:  # a full block: no implied zero after it
-            out.append(0xFF)
-            out += data[i:j]
-            i = j
-            if i == n:
-                break
-            continue
-        out.append(j - i + 1)
-        out += data[i:j]
-        if j == n:
-            break
-        i = j + 1  # skip the zero the code byte stands for
-    return bytes(out)
-
-
-def cobs_decode(data: bytes) -> bytes:
-    """Inverse of :func:`cobs_encode`; raises ValueError on a malformed block."""
-    if not data:
-        raise ValueError("empty COBS frame")
-    out = bytearray()
-    i, n = 0, len(data)
-    while i < n:
-        code = data[i]
-        if code == 0:
-            raise ValueError(f"zero byte inside a COBS frame at {i}")
-        end = i + code
-        if end > n:
-            raise ValueError(f"COBS block at {i} runs {end - n} bytes past the frame")
-        block = data[i + 1 : end]
-        if 0 in block:
-            raise ValueError("zero byte inside a COBS block")
-        out += block
-        i = end
-        if code != 0xFF and i < n:
-            out.append(0)
-    return bytes(out)
 
 
 # --- messages ⇄ frames -----------------------------------------------------------------

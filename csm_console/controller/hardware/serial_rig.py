@@ -25,7 +25,14 @@ from csm_console.controller.control.clocks import RealClock
 from csm_console.controller.control.rig import DriveLimits, Observation
 from csm_console.controller.hardware.camera import Camera
 
-__all__ = ["FaultingDrive", "HardwareRig", "JointDrive"]
+__all__ = [
+    "FaultingDrive",
+    "HardwareRig",
+    "HomingDrive",
+    "HomingHardwareRig",
+    "HomingRig",
+    "JointDrive",
+]
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +75,18 @@ class FaultingDrive(Protocol):
     def fault(self) -> str | None: ...
 
     def reset(self) -> None: ...
+
+
+@runtime_checkable
+class HomingDrive(Protocol):
+    """Drives that home to endstops of their own (``SerialRobot``: the firmware's HOME)."""
+
+    @property
+    def homing(self) -> bool: ...
+
+    def home(self) -> None: ...
+
+    def heartbeat(self) -> bool: ...
 
 
 class _SerialRobotRig:
@@ -171,6 +190,31 @@ class _SerialRobotRig:
         return {self.status_key: self.robot.status()}
 
 
+class HomingRig(_SerialRobotRig):
+    """A rig whose drives home themselves (:class:`HomingDrive`):
+    :class:`csm_console.controller.control.rig.Homing`. While they home, the loop's
+    commands (rest) go out as heartbeats: the firmware moves the joints and refuses
+    velocity commands, but its watchdog still wants to hear from the host."""
+
+    robot: Any  # a JointDrive that is a HomingDrive too
+
+    def home(self) -> None:
+        """Start homing (returns once the drives have accepted it)."""
+        self.robot.home()
+
+    def homing(self) -> bool:
+        return bool(self.robot.homing)
+
+    def command(self, q_dot: ArrayLike, t_effective: float) -> None:
+        if self.robot.connected and self.robot.homing:
+            q = np.asarray(q_dot, dtype=np.float64)
+            if q.shape != (3,) or not np.all(np.isfinite(q)):
+                raise ValueError(f"joint velocity command must be 3 finite numbers; got {q!r}")
+            self.robot.heartbeat()
+            return
+        super().command(q_dot, t_effective)
+
+
 class HardwareRig(_SerialRobotRig):
     """A real robot over serial and real cameras.
 
@@ -240,3 +284,7 @@ class HardwareRig(_SerialRobotRig):
         for cam in self.cameras:
             cam.close()
         self.robot.close()
+
+
+class HomingHardwareRig(HomingRig, HardwareRig):
+    """:class:`HardwareRig` on drives that home themselves (:class:`HomingDrive`)."""

@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from numpy.typing import ArrayLike
 
 from csm_console.controller.hardware.protocol import (
@@ -28,6 +29,7 @@ from csm_console.controller.hardware.protocol import (
     Enable,
     Heartbeat,
     HelloAck,
+    Home,
     Message,
     Nack,
     StatusFlags,
@@ -44,7 +46,17 @@ from csm_console.controller.hardware.serial_link import (
     _close_quietly,
 )
 
-__all__ = ["CommandRejectedError", "LinkDownError", "SerialRobot", "TelemetrySample"]
+__all__ = [
+    "DEFAULT_ENDSTOP_ANGLES_RAD",
+    "CommandRejectedError",
+    "LinkDownError",
+    "SerialRobot",
+    "TelemetrySample",
+]
+
+DEFAULT_ENDSTOP_ANGLES_RAD = (1.70, 1.70, 1.70)
+"""The encoder angle each joint is set to where its endstop triggers, by default: the
+firmware's endstop angle (firmware/core/fw_config.h ``FW_ENDSTOP_ANGLE_RAD``), rad."""
 
 
 class SerialRobot(SerialLink):
@@ -64,10 +76,26 @@ class SerialRobot(SerialLink):
         late_threshold_s: telemetry arriving this much later than the fastest one seen
             (device clock offset removed) counts as a late frame, s.
         serial_factory: opens the port (tests); default ``serial.serial_for_url``.
+        endstop_angles_rad: what :meth:`home` sends: the encoder angle each joint is set
+            to where its endstop triggers, shape (3,), rad (the rig's endstop angle plus
+            its encoder's offset).
 
     Thread safety: every public method may be called from any thread; the reader
     thread is the only one that reads from the port or opens and closes it.
     """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        endstop_angles_rad: ArrayLike = DEFAULT_ENDSTOP_ANGLES_RAD,
+        **link: Any,
+    ) -> None:
+        angles = np.asarray(endstop_angles_rad, dtype=np.float64)
+        if angles.shape != (3,) or not np.all(np.isfinite(angles)):
+            raise ValueError(f"endstop_angles_rad must be 3 finite angles; got {angles!r}")
+        super().__init__(url, **link)
+        self.endstop_angles_rad = (float(angles[0]), float(angles[1]), float(angles[2]))
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -137,6 +165,40 @@ class SerialRobot(SerialLink):
         until ACKed. Not a certified emergency stop."""
         self._request(Stop, "STOP")
 
+    def home(self) -> None:
+        """Home every joint to its endstop (HOME with :attr:`endstop_angles_rad`); the
+        firmware moves the joints and sets their zero, the host keeps its watchdog fed
+        with :meth:`heartbeat` meanwhile (:attr:`homing`). Blocks until the ACK and the
+        telemetry after it.
+
+        Raises:
+            RuntimeError: the firmware cannot home (no CAN_HOME flag in its telemetry).
+            LinkDownError: not connected.
+            CommandRejectedError: the firmware refused (disabled, moving, …).
+            TimeoutError: no reply within ``reply_timeout_s``.
+        """
+        if not self.connected:
+            raise LinkDownError(f"cannot send HOME: link to {self.url!r} is down")
+        if not self._flag(StatusFlags.CAN_HOME):  # or no telemetry of this session yet
+            self.wait_telemetry(timeout=self.reply_timeout_s)
+        if not self._flag(StatusFlags.CAN_HOME):
+            raise RuntimeError(
+                f"the firmware at {self.url!r} cannot home: its telemetry has no CAN_HOME "
+                "flag (protocol 1 without HOME; docs/serial-protocol.md)"
+            )
+        angles = self.endstop_angles_rad
+        self._request(lambda seq: Home(angles, seq=seq), "HOME")
+
+    @property
+    def homing(self) -> bool:
+        """The newest telemetry of this session says homing runs."""
+        return self._flag(StatusFlags.HOMING)
+
+    @property
+    def homed(self) -> bool:
+        """The joints' zero was set by homing since the firmware started."""
+        return self._flag(StatusFlags.HOMED)
+
     def command(self, q_dot: ArrayLike) -> bool:
         """Send joint velocities (shape (3,), rad/s, finite) to apply now.
 
@@ -176,13 +238,17 @@ class SerialRobot(SerialLink):
     def enabled(self) -> bool:
         """The firmware's ENABLED flag in the newest telemetry (False when the link is
         down)."""
+        return self._flag(StatusFlags.ENABLED)
+
+    def _flag(self, flag: StatusFlags) -> bool:
+        """``flag`` in the newest telemetry of this session (False when the link is down)."""
         with self._lock:
             latest = self._latest
-            return (
+            return bool(
                 self._session
                 and latest is not None
                 and latest.host_time_s >= self._session_t
-                and latest.enabled
+                and latest.flags & flag
             )
 
     def wait_telemetry(
@@ -218,6 +284,9 @@ class SerialRobot(SerialLink):
                 "connected": self._session,
                 "port_open": self._port is not None,
                 "enabled": self.enabled,
+                "homing": self.homing,
+                "homed": self.homed,
+                "endstop_angles_rad": list(self.endstop_angles_rad),
                 "flags": [f.name for f in StatusFlags if t is not None and t.flags & f],
                 "fault": fault,
                 "fault_code": code,

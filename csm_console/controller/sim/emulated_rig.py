@@ -22,12 +22,12 @@ from numpy.typing import ArrayLike
 from csm_console.controller.arrays import FloatArray
 from csm_console.controller.control.clocks import RealClock
 from csm_console.controller.control.rig import Observation
-from csm_console.controller.hardware.serial_rig import JointDrive, _SerialRobotRig
+from csm_console.controller.hardware.serial_rig import HomingRig, JointDrive, _SerialRobotRig
 from csm_console.controller.sim.rig import SimRig, Truth
 from csm_console.controller.sim.robot import SimRobot
 from csm_console.controller.sim.scenes import Scene
 
-__all__ = ["EmulatedRig", "RobotEmulator"]
+__all__ = ["EmulatedRig", "HomingEmulatedRig", "RobotEmulator"]
 
 
 class RobotEmulator(Protocol):
@@ -122,3 +122,8 @@ class EmulatedRig(_SerialRobotRig):
         self._stop_at_close()
         self.robot.close()
         self.emulator.close()
+
+
+class HomingEmulatedRig(HomingRig, EmulatedRig):
+    """:class:`EmulatedRig` whose drives home themselves (the firmware emulator's and the
+    firmware's HOME): :class:`csm_console.controller.control.rig.Homing`."""

@@ -1,8 +1,9 @@
 """What the emulated firmware enforces on its own, whatever the host does, and how it
 answers (:class:`FirmwareRules`): each message handled (HELLO, ENABLE, DISABLE, STOP,
-HEARTBEAT, VELOCITY_COMMAND: refused when disabled, stale, reordered, non-finite or into
-a joint's margin), the command watchdog and timeout, the joint-limit margins, the
-category-1 stop, and the frames it sends (ACK, NACK, TELEMETRY).
+HEARTBEAT, HOME, VELOCITY_COMMAND: refused when disabled, homing, stale, reordered,
+non-finite or into a joint's margin), the command watchdog and timeout, the joint-limit
+margins, the category-1 stop, and the frames it sends (ACK, NACK, TELEMETRY). Homing
+itself is :mod:`csm_console.controller.sim.firmware_homing`.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from csm_console.controller.hardware.protocol import (
     Heartbeat,
     Hello,
     HelloAck,
+    Home,
     Message,
     Nack,
     NackReason,
@@ -28,14 +30,14 @@ from csm_console.controller.hardware.protocol import (
     encode,
     seq_diff,
 )
-from csm_console.controller.sim.firmware_state import FirmwareState
+from csm_console.controller.sim.firmware_homing import FirmwareHoming
 
 __all__ = ["FirmwareRules"]
 
 _U32 = 1 << 32
 
 
-class FirmwareRules(FirmwareState):
+class FirmwareRules(FirmwareHoming):
     """The firmware's protocol handling and safety rules (module docstring), run by the
     emulator's loop with ``lock`` held."""
 
@@ -52,7 +54,7 @@ class FirmwareRules(FirmwareState):
 
     def _telemetry(self, t: float) -> bytes:
         r = self.robot
-        enc = r.encoders_at(r.t)
+        enc = self._encoders()
         om = r.omega
         self.telemetry_sent += 1
         return self._frame(
@@ -71,13 +73,10 @@ class FirmwareRules(FirmwareState):
             )
         )
 
-    def _apply(self, q_dot: tuple[float, float, float], t: float) -> None:
-        if q_dot != self._command:
-            self._command = q_dot
-            self.robot.command(q_dot, t)
-
     def _trip(self, code: FaultCode, t: float) -> None:
-        """Category-1 stop: command zero (the dynamics decelerate), disable, latch."""
+        """Category-1 stop: command zero (the dynamics decelerate), disable, latch; it
+        ends homing too, not homed."""
+        self._homing = None
         self._enabled = False
         self._stopping = True
         self._fault = code
@@ -111,7 +110,7 @@ class FirmwareRules(FirmwareState):
             case Enable():
                 if not self._session:
                     return self._nack(msg, NackReason.NO_SESSION)
-                if self._moving():
+                if self._moving() or self._homing is not None:
                     return self._nack(msg, NackReason.STILL_MOVING)
                 self._enabled = True
                 self._stopping = False
@@ -122,6 +121,7 @@ class FirmwareRules(FirmwareState):
                 return self._ack(msg)
             case Disable():
                 if self._enabled:
+                    self._homing = None  # ends homing, not homed
                     self._enabled = False
                     self._stopping = True
                     self._apply((0.0, 0.0, 0.0), t)
@@ -135,6 +135,13 @@ class FirmwareRules(FirmwareState):
                 return None
             case VelocityCommand():
                 return self._velocity_command(msg, t)
+            case Home():
+                refusal = self._home_refusal(msg)
+                if refusal is not None:
+                    self.rejected_commands += 1
+                    return self._nack(msg, refusal)
+                self._start_homing(msg, t)
+                return self._ack(msg)
             case _:  # a firmware → host message sent to the firmware
                 self.rejected_commands += 1
                 return self._nack(msg, NackReason.UNKNOWN_TYPE)
@@ -150,6 +157,8 @@ class FirmwareRules(FirmwareState):
                 self._trip(FaultCode.NON_FINITE_COMMAND, t)
         elif not self._enabled:
             reason = NackReason.NOT_ENABLED
+        elif self._homing is not None:
+            reason = NackReason.HOMING  # the firmware moves the joints
         elif self._is_late(msg, t):
             reason = NackReason.LATE_COMMAND
             self.late_commands += 1
@@ -203,10 +212,14 @@ class FirmwareRules(FirmwareState):
         if self._enabled:
             if t - self._t_alive > cfg.watchdog_s:
                 self._trip(FaultCode.WATCHDOG, t)
-            elif t - self._t_command > cfg.command_timeout_s:
+            elif self._homing is None and t - self._t_command > cfg.command_timeout_s:
                 self._apply((0.0, 0.0, 0.0), t)  # hold: no fresh command
-            if self._enabled and self._limit_ahead():
+            # homing runs past the soft limit to the endstop, which is what it looks for
+            if self._enabled and self._homing is None and self._limit_ahead():
                 self._trip(FaultCode.JOINT_LIMIT, t)
+            fault = self._homing_tick(t) if self._enabled else None
+            if fault is not None:
+                self._trip(fault, t)
         if self._stopping and not self._moving():
             self._stopping = False
 

@@ -42,6 +42,14 @@ class FirmwareConfig:
         standstill_rad_s: joints slower than this count as stopped, rad/s.
         tick_s: control tick, s (the emulator sleeps at most this long).
         firmware_version: reported in HELLO_ACK (≤ 16 UTF-8 bytes).
+        endstop_rad: the true joint angle at which each joint's endstop triggers, rad
+            (the firmware's ``FW_ENDSTOP_ANGLE_RAD``: between the soft and the hard
+            limit).
+        homing_speed_rad_s: homing's seek and back-off speed, rad/s.
+        homing_backoff_rad: how far below its endstop a homed joint waits, rad.
+        homing_max_travel_rad: homing fails when a joint travels this far without
+            finding its endstop, rad.
+        homing_timeout_s: homing fails when it takes longer, s.
     """
 
     telemetry_hz: float = 250.0
@@ -53,6 +61,11 @@ class FirmwareConfig:
     standstill_rad_s: float = 0.01
     tick_s: float = 0.001
     firmware_version: str = "csm-emu 0.1.0"
+    endstop_rad: float = 1.70
+    homing_speed_rad_s: float = 0.2
+    homing_backoff_rad: float = 0.15
+    homing_max_travel_rad: float = 3.5
+    homing_timeout_s: float = 30.0
 
     def __post_init__(self) -> None:
         require_numbers(
@@ -64,6 +77,10 @@ class FirmwareConfig:
                 "max_command_age_s",
                 "standstill_rad_s",
                 "tick_s",
+                "homing_speed_rad_s",
+                "homing_backoff_rad",
+                "homing_max_travel_rad",
+                "homing_timeout_s",
             ),
             non_negative=("clock_drift_allowance", "limit_margin_rad"),
         )
@@ -114,6 +131,14 @@ class FirmwareState(EmulatedDevice):
         self._delay_us: float | None = None  # best (smallest) host→firmware stamp offset
         self._t_delay = t
         self._next_telemetry = t
+        # homing (csm_console.controller.sim.firmware_homing)
+        self._homing: str | None = None  # None, "seek" or "backoff"
+        self._homed = False
+        self._zero = [0.0, 0.0, 0.0]  # added to the encoders by homing, rad
+        self._home_endstop = (0.0, 0.0, 0.0)  # the host's encoder angles at the endstops
+        self._home_start = (0.0, 0.0, 0.0)  # true angles where the seek started, rad
+        self._home_t0 = t
+        self._found: set[int] = set()
         self.rejected_commands = 0
         self.late_commands = 0
         self.accepted_commands = 0
@@ -148,7 +173,17 @@ class FirmwareState(EmulatedDevice):
                 f |= StatusFlags.STOPPING
             if not self._session:
                 f |= StatusFlags.NO_SESSION
-            return f
+            if self._homing is not None:
+                f |= StatusFlags.HOMING
+            if self._homed:
+                f |= StatusFlags.HOMED
+            return f | StatusFlags.CAN_HOME
+
+    def _apply(self, q_dot: tuple[float, float, float], t: float) -> None:
+        """Command the robot's joints from ``t`` (rad/s), if the command changed."""
+        if q_dot != self._command:
+            self._command = q_dot
+            self.robot.command(q_dot, t)
 
     def _moving(self) -> bool:
         return bool(np.max(np.abs(self.robot.omega)) > self.config.standstill_rad_s)

@@ -204,6 +204,42 @@ class SimRobot:
             self._history_theta.append(tuple(self._theta))
         self._trim_history(keep_s=1.0)
 
+    def place(self, theta: ArrayLike) -> None:
+        """Stand the joints at ``theta`` (shape (3,), rad, true angles) from the start
+        on: a robot switched on with its joints there. Only before anything moved it.
+
+        Raises:
+            ValueError: not 3 finite angles, or the robot has moved already.
+        """
+        th = _angles(theta)
+        if self.t != self.t_start or len(self._history_t) != 1:
+            raise ValueError("SimRobot.place: the robot has moved already")
+        self._theta, self._omega = th, [0.0, 0.0, 0.0]
+        self._history_theta = [tuple(th)]
+
+    def record(self, t: float, theta: ArrayLike) -> bool:
+        """The joints' true angles ``theta`` (shape (3,), rad) at time ``t`` (s) as
+        something outside this model moved them (a simulated board's step output): they
+        become the robot's state and history, the velocity the difference from the
+        previous record. The model's own dynamics and commands are not used meanwhile.
+        Returns False (nothing recorded) for a time not after the last one.
+
+        Raises:
+            ValueError: not 3 finite angles, or a time that is not finite.
+        """
+        th = _angles(theta)
+        if not math.isfinite(t):
+            raise ValueError(f"SimRobot.record: time must be finite; got {t!r}")
+        if t <= self.t:
+            return False
+        dt = t - self.t
+        self._omega = [(a - b) / dt for a, b in zip(th, self._theta, strict=True)]
+        self._theta, self.t = th, float(t)
+        self._history_t.append(self.t)
+        self._history_theta.append(tuple(th))
+        self._trim_history(keep_s=1.0)
+        return True
+
     @property
     def theta(self) -> FloatArray:
         """True joint angles now, shape (3,), rad."""
@@ -248,3 +284,11 @@ class SimRobot:
             reading = np.round(reading / step) * step
         out: FloatArray = reading
         return out
+
+
+def _angles(theta: ArrayLike) -> list[float]:
+    """Three finite joint angles as floats, rad."""
+    th = np.asarray(theta, dtype=np.float64)
+    if th.shape != (3,) or not np.all(np.isfinite(th)):
+        raise ValueError(f"joint angles must be 3 finite numbers; got {th!r}")
+    return [float(v) for v in th]

@@ -19,6 +19,7 @@ from csm_console.controller.hardware.protocol import (
     Heartbeat,
     Hello,
     HelloAck,
+    Home,
     Message,
     MsgType,
     Nack,
@@ -122,6 +123,7 @@ messages: st.SearchStrategy[Message] = st.one_of(
     st.builds(Stop, seq=u16),
     st.builds(Heartbeat, seq=u16),
     st.builds(VelocityCommand, host_time_us=u32, q_dot=f32x3, seq=u16),
+    st.builds(Home, endstop_angles=f32x3, seq=u16),
     st.builds(Ack, acked_type=u8, acked_seq=u16, seq=u16),
     st.builds(Nack, acked_type=u8, acked_seq=u16, reason=u16, seq=u16),
     st.builds(
@@ -160,6 +162,7 @@ def test_every_message_type_is_covered() -> None:
         Stop(),
         Heartbeat(),
         VelocityCommand(0, (0.0, 0.0, 0.0)),
+        Home((1.7, 1.7, 1.7)),
         Ack(2, 0),
         Nack(4, 0, 1),
         Telemetry(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0, 0, 0),
@@ -173,6 +176,19 @@ def test_every_message_type_is_covered() -> None:
 def test_non_finite_velocity_cannot_be_encoded(bad: float) -> None:
     with pytest.raises(ValueError):
         encode(VelocityCommand(0, (0.0, bad, 0.0)))
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e39])
+def test_a_non_finite_endstop_angle_cannot_be_encoded(bad: float) -> None:
+    with pytest.raises(ValueError, match="endstop_angles"):
+        encode(Home((1.7, bad, 1.7)))
+    with pytest.raises(ValueError, match="3 values"):
+        encode(Home((1.7, 1.7)))  # type: ignore[arg-type]
+
+
+def test_home_is_twelve_bytes_of_three_float32s() -> None:
+    payload = encode_payload(Home((1.5, -0.25, 1.75), seq=7))
+    assert payload == struct.pack("<BH3f", 0x07, 7, 1.5, -0.25, 1.75)
 
 
 @pytest.mark.parametrize(

@@ -380,7 +380,7 @@ def test_driver_survives_garbage_on_the_line() -> None:
         assert len(samples) > 20
         for s in samples:  # the robot stands still: every accepted frame says so
             assert np.array_equal(s.encoders, e0) and np.all(s.velocities == 0.0)
-            assert s.telemetry.flags in (0,) and s.telemetry.fault_code == 0
+            assert s.telemetry.flags == StatusFlags.CAN_HOME and s.telemetry.fault_code == 0
         t_us = [s.telemetry.device_time_us for s in samples]
         assert all(b > a for a, b in itertools.pairwise(t_us))
     finally:
