@@ -3,7 +3,10 @@ trial in the simulated world whose robot moves with the step output of the firmw
 run on simavr's ATmega2560, reached through the real SerialRobot on the harness's pty.
 
 Skipped without the AVR toolchain, except under CI=true, where it fails
-(tests/firmware/conftest.py)."""
+(tests/firmware/conftest.py). The simulated MCU must keep real time for the trial to
+mean anything (a firmware running at half speed moves the robot at half the commanded
+speed): on a host too loaded for it the test is skipped with the lag it measured, except
+under CI=true, where that fails too."""
 
 from __future__ import annotations
 
@@ -13,14 +16,14 @@ import numpy as np
 
 from csm_console.app.main import create_app
 from tests.app.conftest import console_settings, operator_client, save_preplan, wait_for
+from tests.firmware.conftest import MCUWatch
 
 RIG_FILE = Path(__file__).resolve().parents[2] / "docs" / "rig-avr.toml"
 RIG_ID = "avr-paper-seed0"
-# Tracked means within this RMS error over the belt, mm. The same trial on the simulated
-# rig gives 0.3–0.8 mm; the AVR rig a few mm (docs/firmware.md: a stepper without the
-# servo's lag, and a simulated MCU that falls behind real time on a loaded host). A robot
-# that did not follow the belt (a watchdog trip, a firmware fault) is 200 mm off.
-TRACKED_RMS_MM = 15.0
+# Tracked means within this RMS error over the belt, mm (docs/firmware.md gives what was
+# measured: the same trial on the simulated rig gives 0.3–0.8 mm). A robot that did not
+# follow the belt (a watchdog trip, a firmware fault) is 200 mm off.
+TRACKED_RMS_MM = 10.0
 
 
 def status(client):
@@ -42,6 +45,7 @@ def test_a_conveyor_trial_on_the_avr_rig_tracks_the_belt(
         )
         assert harness["harness"] == "simavr" and harness["running"]
         before = harness["samples"]
+        watch = MCUWatch(lambda: status(client)["rig"]["hardware"]["emulator"])
 
         r = client.post("/api/trials", json={"protocol": "conveyor", "speed_mm_s": 70.0, "seed": 0})
         assert r.status_code == 202, r.text
@@ -54,5 +58,7 @@ def test_a_conveyor_trial_on_the_avr_rig_tracks_the_belt(
         assert avr["fault"] is None and avr["enabled"], avr  # no watchdog, no limit
         assert avr["crc_errors"] <= 1 and avr["reconnects"] == 0, avr
         assert harness["running"] and harness["samples"] > before + 2000, harness
+        print(f"  the MCU fell behind real time by {100 * watch.share():.0f} % of the trial")
+        watch.check(f"rms {trial['metrics']['rms_mm']:.1f} mm")
         rms = trial["metrics"]["rms_mm"]
         assert np.isfinite(rms) and rms < TRACKED_RMS_MM, trial["metrics"]

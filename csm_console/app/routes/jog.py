@@ -49,6 +49,7 @@ def drives(body: DrivesRequest, runtime: RuntimeDep) -> ActionResult:
 
 @router.post("/home", dependencies=operator)
 def home(runtime: RuntimeDep) -> ActionResult:
-    """Home the joints to their endstops, on a rig that has them; 409 on the others (the
-    serial protocol v1 has no HOME message)."""
+    """Home the joints to their endstops, on a rig whose drives home themselves (the
+    serial firmware's HOME); 409 on the others, and when the drives refuse (off, moving,
+    a firmware without the HOME capability), with the reason."""
     return ActionResult(detail=runtime.call(runtime.jog.home))

@@ -218,9 +218,9 @@ class JogPart:
         """Home the joints to their endstops, on a rig that can (:class:`Homing`).
 
         Raises:
-            ConflictError: the rig cannot home (the serial protocol v1 has no HOME
-                message: the simulated rig, the emulator and serial hardware), or the
-                robot is not idle.
+            ConflictError: the rig cannot home (the simulated rig, the Dynamixel
+                servos), the robot is not idle, or the drives refused (the firmware
+                wants the drives enabled; a firmware without the HOME capability).
         """
         rt = self._rt
         rig = rt.rig

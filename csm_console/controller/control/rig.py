@@ -12,8 +12,8 @@ What only some rigs can do is a small capability protocol of its own, checked wi
 - :class:`CameraHealth`: which cameras deliver frames;
 - :class:`Drives`: motor drives that are enabled and disabled;
 - :class:`DriveFaults`: drives that latch faults of their own and can be reset;
-- :class:`Homing`: joints that home to endstops of their own (none of this project's
-  rigs yet: the serial protocol v1 has no HOME message);
+- :class:`Homing`: joints that home to endstops of their own (the serial firmware's
+  rigs: HOME, docs/serial-protocol.md);
 - :class:`Closeable`: hardware to release;
 - :class:`ReportsStatus`: the hardware's counters (links, cameras);
 - :class:`SimulatedWorld`: a simulated world's scene and ground truth.
