@@ -173,6 +173,24 @@ class SerialLink(RobotLink[TelemetrySample]):
         self.commands_rejected = 0
         self.last_nack: Nack | None = None
 
+    # -- reading ------------------------------------------------------------------------
+
+    def wait_telemetry(
+        self, after_seq: int | None = None, timeout: float = 0.1
+    ) -> TelemetrySample | None:
+        """Wait for a telemetry sample with ``seq > after_seq`` (host-side count; None:
+        newer than the newest now). Returns it, or None on timeout."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            if after_seq is None:
+                after_seq = self._rx_count
+            while self._latest is None or self._latest.seq <= after_seq:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._latest
+
     # -- writing ------------------------------------------------------------------------
 
     def _send(self, make: Callable[[int], Message], *, need_session: bool) -> int | None:

@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike
 from csm_console.controller.hardware.protocol import (
     Disable,
     Enable,
+    FaultCode,
     Heartbeat,
     HelloAck,
     Home,
@@ -199,6 +200,31 @@ class SerialRobot(SerialLink):
         """The joints' zero was set by homing since the firmware started."""
         return self._flag(StatusFlags.HOMED)
 
+    def fault(self) -> str | None:
+        """A fault the firmware latched by itself (its watchdog, a joint limit, a
+        non-finite command, a restart, a failed homing), from this session's newest
+        telemetry; None without one, and for the host's own STOP
+        (:class:`~csm_console.controller.hardware.serial_rig.FaultingDrive`)."""
+        if not self._flag(StatusFlags.FAULT):
+            return None
+        sample = self.latest_telemetry()
+        code = sample.telemetry.fault_code if sample is not None else FaultCode.NONE
+        if code in (FaultCode.NONE, FaultCode.STOP_REQUESTED):
+            return None
+        return f"the firmware stopped the robot: {fault_text(code)}"
+
+    def reset(self) -> None:
+        """Clear the firmware's latch without moving: ENABLE (at standstill; a zero
+        command) then DISABLE. Nothing is sent without a latched fault.
+
+        Raises:
+            LinkDownError, CommandRejectedError, TimeoutError: as :meth:`enable`.
+        """
+        if self.fault() is None:
+            return
+        self.enable()
+        self.disable()
+
     def command(self, q_dot: ArrayLike) -> bool:
         """Send joint velocities (shape (3,), rad/s, finite) to apply now.
 
@@ -250,22 +276,6 @@ class SerialRobot(SerialLink):
                 and latest.host_time_s >= self._session_t
                 and latest.flags & flag
             )
-
-    def wait_telemetry(
-        self, after_seq: int | None = None, timeout: float = 0.1
-    ) -> TelemetrySample | None:
-        """Wait for a telemetry sample with ``seq > after_seq`` (host-side count; None:
-        newer than the newest now). Returns it, or None on timeout."""
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            if after_seq is None:
-                after_seq = self._rx_count
-            while self._latest is None or self._latest.seq <= after_seq:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(left)
-            return self._latest
 
     def status(self) -> dict[str, Any]:
         """Link and firmware state and counters (a fresh dict, JSON-serialisable)."""

@@ -141,3 +141,28 @@ def test_bad_endstop_angles_are_refused_before_anything_is_sent() -> None:
         SerialRobot("loop://", endstop_angles_rad=(1.7, float("nan"), 1.7))
     with pytest.raises(ValueError, match="endstop_angles_rad"):
         SerialRobot("loop://", endstop_angles_rad=(1.7, 1.7))
+
+
+def test_a_fault_the_firmware_latched_by_itself_is_reset_without_moving(
+    server: PtyServer,
+) -> None:
+    robot = SerialRobot(server.slave_path)
+    robot.connect()
+    try:
+        robot.enable()
+        assert robot.fault() is None
+        robot.stop()  # the host's own STOP: no drive fault
+        assert robot.fault() is None
+        robot.enable()
+        em = server.emulator
+        with em.lock:
+            em._trip(FaultCode.WATCHDOG, em.now())
+        assert wait_for(lambda: robot.fault() is not None, 1.0) is not None
+        assert "watchdog" in str(robot.fault())
+        theta = em.robot.theta
+        robot.reset()  # ENABLE, then DISABLE: the latch cleared, nothing moved
+        assert robot.fault() is None and not robot.enabled
+        assert robot.status()["fault_code"] == FaultCode.NONE
+        np.testing.assert_allclose(em.robot.theta, theta, atol=1e-6)
+    finally:
+        robot.close()
