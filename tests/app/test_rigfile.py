@@ -21,6 +21,9 @@ def test_the_shipped_rig_files_are_valid() -> None:
     assert real.robot.port == "/dev/ttyUSB0" and real.geometry.L2 == 400.0
     emulator = load_rig_file(DOCS / "rig-emulator.toml")
     assert emulator.rig.kind == "emulator" and emulator.sim["robot_seed"] == 0
+    avr = load_rig_file(DOCS / "rig-avr.toml")
+    assert avr.rig.kind == "emulator" and avr.robot.kind == "avr"
+    assert avr.robot.endstop_angles_rad == (1.70, 1.70, 1.70)  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize(
@@ -38,6 +41,9 @@ def test_the_shipped_rig_files_are_valid() -> None:
         ("not toml ][", "cannot read"),
         ("[sim.dynamics]\nmax_speed = nan\n", "sim.dynamics.max_speed"),
         ("[dynamics]\nmax_speed = 2.0\n", "go under [sim]"),
+        ("[robot]\nendstop_angles_rad = [1.7, 1.8, 1.7]\n", "endstop_angles_rad"),
+        ("[robot]\nendstop_angles_rad = [1.7, nan, 1.7]\n", "endstop_angles_rad"),
+        ('[robot]\nkind = "avr"\nwatchdog_s = 0.2\n', "watchdog_s"),
     ],
 )
 def test_bad_rig_files(tmp_path: Path, text: str, message: str) -> None:

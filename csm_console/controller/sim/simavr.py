@@ -202,11 +202,11 @@ class SimavrFirmware:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=5)
-            if proc.stdout is not None:
-                proc.stdout.close()
-        if self._thread is not None:
+        if self._thread is not None:  # it reads to the end of the harness's output
             self._thread.join(timeout=2.0)
             self._thread = None
+        if proc is not None and proc.stdout is not None:
+            proc.stdout.close()
         if self._stderr is not None:
             self._stderr.seek(0)
             self.report = self._stderr.read()

@@ -126,3 +126,23 @@ def test_freehand_paths_stay_in_the_workspace_move_then_hold(path):
     speed = np.linalg.norm(np.diff(X[moving], axis=0), axis=1) / 0.01
     assert 40.0 < np.median(speed) < 110.0
     assert scene.hold_s == 3.0
+
+
+def test_a_robot_moved_from_outside_keeps_its_history() -> None:
+    """SimRobot.place and .record: a robot whose joints something else moves (the AVR
+    rig's simulated board) renders and reports what was recorded."""
+    from csm_console.controller.sim.rig import RigConfig, SimRig
+    from csm_console.controller.sim.robot import SimRobot
+
+    config = RigConfig()
+    robot = SimRobot(SimRig.draw_robot(config, 0), config.dynamics, config.home())
+    robot.place([0.1, 0.2, 0.3])
+    np.testing.assert_allclose(robot.angles_at(0.0)[0], [0.1, 0.2, 0.3])
+    assert robot.record(0.01, [0.11, 0.2, 0.29])
+    assert not robot.record(0.01, [0.5, 0.5, 0.5])  # not after the last: nothing
+    np.testing.assert_allclose(robot.angles_at(0.005)[0], [0.105, 0.2, 0.295])
+    np.testing.assert_allclose(robot.omega, [1.0, 0.0, -1.0])
+    with pytest.raises(ValueError, match="finite"):
+        robot.record(0.02, [0.1, float("nan"), 0.3])
+    with pytest.raises(ValueError, match="moved already"):
+        robot.place([0.0, 0.0, 0.0])
