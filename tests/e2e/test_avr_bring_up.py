@@ -48,7 +48,7 @@ def _wait(predicate, what: str, timeout: float = 5.0) -> None:
 def test_drives_jog_home_and_drives_off_on_the_avr_rig(server, shots: Path) -> None:  # noqa: F811
     url, app = server
     rt = app.state.runtime
-    watch = MCUWatch(rt.setup.rig.emulator.status)
+    watch = MCUWatch(rt.setup.rig.emulator.status, rt.setup.rig.robot)
     try:
         _bring_up(url, app, shots)
     except (AssertionError, playwright_sync.Error):

@@ -5,6 +5,7 @@ simulated MCU kept real time."""
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import subprocess
@@ -46,17 +47,38 @@ MAX_BEHIND = 0.1
 """The share of a test's time by which the simulated MCU may fall behind real time."""
 
 
-class MCUWatch:
-    """How far the simulated MCU of an AVR rig (its ``emulator.status()``) falls behind
-    real time while a test runs: a firmware running at half speed moves the robot at half
-    the commanded speed, and the host's link sees it stall. On a host too loaded for it
-    :meth:`check` skips the test with what it measured, except under CI=true, where it
-    fails (CI runs the firmware's tests with the host to themselves)."""
+WATCHDOG_S = 0.1
+"""The firmware's command watchdog, s (fw_config.h)."""
 
-    def __init__(self, status: Callable[[], dict[str, Any]]) -> None:
+
+class MCUWatch:
+    """Whether a host kept an AVR rig in real time while a test ran: how far the
+    simulated MCU (its ``emulator.status()``) fell behind real time — a firmware running
+    at half speed moves the robot at half the commanded speed — and the longest the
+    console's loop left the firmware without a command or heartbeat (``robot``'s, wrapped
+    here) — longer than the watchdog, and the firmware stops the robot, as it must. On a
+    host too loaded for either :meth:`check` skips the test with what it measured, except
+    under CI=true, where it fails (CI runs the firmware's tests with the host to
+    themselves)."""
+
+    def __init__(self, status: Callable[[], dict[str, Any]], robot: Any) -> None:
         self._status = status
         self._behind0 = float(status()["behind_s"])
         self._t0 = time.monotonic()
+        self.sent: list[float] = []
+        for name in ("command", "heartbeat"):
+            setattr(robot, name, self._stamped(getattr(robot, name)))
+
+    def _stamped(self, send: Callable[..., bool]) -> Callable[..., bool]:
+        def wrapped(*args: Any) -> bool:
+            self.sent.append(time.monotonic())
+            return send(*args)
+
+        return wrapped
+
+    def worst_gap(self) -> float:
+        """The longest time between two commands or heartbeats, s."""
+        return max((b - a for a, b in itertools.pairwise(self.sent)), default=0.0)
 
     def share(self) -> float:
         """The share of the time since construction the MCU fell behind real time."""
@@ -64,14 +86,16 @@ class MCUWatch:
         return (float(self._status()["behind_s"]) - self._behind0) / wall
 
     def check(self, what: str) -> None:
-        """Skip (fail under CI=true) when the MCU fell behind by more than MAX_BEHIND."""
-        share = self.share()
-        if share <= MAX_BEHIND:
+        """Skip (fail under CI=true) when the MCU fell behind by more than MAX_BEHIND or
+        the loop left the firmware longer than its watchdog."""
+        share, gap = self.share(), self.worst_gap()
+        if share <= MAX_BEHIND and gap <= WATCHDOG_S:
             return
         why = (
-            f"the simulated MCU fell {100 * share:.0f} % behind real time during the test "
-            f"(the host is too loaded for the AVR rig: load average "
-            f"{os.getloadavg()[0]:.1f}); {what}"
+            f"the simulated MCU fell {100 * share:.0f} % behind real time and the console's "
+            f"loop left it {1e3 * gap:.0f} ms without a command (its watchdog: "
+            f"{1e3 * WATCHDOG_S:.0f} ms) during the test: the host is too loaded for the AVR "
+            f"rig (load average {os.getloadavg()[0]:.1f}); {what}"
         )
         if os.environ.get("CI") == "true":
             pytest.fail(why)

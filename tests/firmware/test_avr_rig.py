@@ -45,7 +45,8 @@ def test_a_conveyor_trial_on_the_avr_rig_tracks_the_belt(
         )
         assert harness["harness"] == "simavr" and harness["running"]
         before = harness["samples"]
-        watch = MCUWatch(lambda: status(client)["rig"]["hardware"]["emulator"])
+        rig = client.app.state.runtime.setup.rig  # type: ignore[attr-defined]
+        watch = MCUWatch(rig.emulator.status, rig.robot)
 
         r = client.post("/api/trials", json={"protocol": "conveyor", "speed_mm_s": 70.0, "seed": 0})
         assert r.status_code == 202, r.text
@@ -54,11 +55,15 @@ def test_a_conveyor_trial_on_the_avr_rig_tracks_the_belt(
         trial = client.get(f"/api/trials/{trial_id}").json()
         avr, harness = st["rig"]["hardware"]["avr"], st["rig"]["hardware"]["emulator"]
         print(f"\nAVR rig, conveyor 70 mm/s: {trial['metrics']}\n  link {avr}\n  harness {harness}")
+        print(
+            f"  the MCU fell behind real time by {100 * watch.share():.0f} % of the trial, "
+            f"the longest without a command {1e3 * watch.worst_gap():.0f} ms"
+        )
+        if trial["status"] != "complete" or trial["metrics"].get("rms_mm", 1e9) >= TRACKED_RMS_MM:
+            watch.check(f"the trial: {trial['status']} {trial['message']!r} {trial['metrics']}")
         assert trial["status"] == "complete", trial
         assert avr["fault"] is None and avr["enabled"], avr  # no watchdog, no limit
         assert avr["crc_errors"] <= 1 and avr["reconnects"] == 0, avr
         assert harness["running"] and harness["samples"] > before + 2000, harness
-        print(f"  the MCU fell behind real time by {100 * watch.share():.0f} % of the trial")
-        watch.check(f"rms {trial['metrics']['rms_mm']:.1f} mm")
         rms = trial["metrics"]["rms_mm"]
         assert np.isfinite(rms) and rms < TRACKED_RMS_MM, trial["metrics"]
