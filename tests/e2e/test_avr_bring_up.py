@@ -51,8 +51,8 @@ def test_drives_jog_home_and_drives_off_on_the_avr_rig(server, shots: Path) -> N
     watch = MCUWatch(rt.setup.rig.emulator.status, rt.setup.rig.robot)
     try:
         _bring_up(url, app, shots)
-    except (AssertionError, playwright_sync.Error):
-        watch.check("the bring-up failed (its error above)")
+    except (AssertionError, playwright_sync.Error) as exc:
+        watch.check(f"the bring-up failed: {str(exc)[:400]}")
         raise
 
 
