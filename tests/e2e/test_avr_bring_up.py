@@ -26,6 +26,9 @@ from tests.firmware.conftest import (
     built,  # noqa: F401 (builds the firmware, or skips)
 )
 
+# the pre-plan of the session, the console on the simulated board and its homing or trial
+pytestmark = pytest.mark.timeout(300)
+
 RIG_FILE = Path(__file__).resolve().parents[2] / "docs" / "rig-avr.toml"
 PLUS = "[data-testid=jog-joint0-plus]"
 ENDSTOP = 1.70  # the rig file's endstop angle (the firmware's default), rad

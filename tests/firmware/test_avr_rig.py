@@ -13,10 +13,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from csm_console.app.main import create_app
 from tests.app.conftest import console_settings, operator_client, save_preplan, wait_for
 from tests.firmware.conftest import MCUWatch
+
+# the pre-plan of the session, the console on the simulated board and its homing or trial
+pytestmark = pytest.mark.timeout(300)
 
 RIG_FILE = Path(__file__).resolve().parents[2] / "docs" / "rig-avr.toml"
 RIG_ID = "avr-paper-seed0"
