@@ -106,7 +106,8 @@ def _bring_up(url: str, app, shots: Path) -> None:  # noqa: F811
             "() => document.querySelector('#jog-answer').textContent.includes('homing')",
             timeout=5000,
         )
-        assert page.is_disabled(PLUS)  # no jog while homing
+        # no jog while homing (the buttons follow the status the page polls)
+        page.wait_for_function(f"() => document.querySelector('{PLUS}').disabled", timeout=5000)
         page.screenshot(path=str(shots / "avr-3-homing.png"))
         _wait(lambda: not rt.jog.homing(), "homing did not end", 90.0)
         st = robot.status()
