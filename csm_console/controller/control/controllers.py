@@ -76,10 +76,11 @@ def trusted_acceleration(
     The image accelerations map to a Cartesian one a_x = J⁺a (mm/s²), whose spread is
     Σ = J⁺ diag(σ_a²) J⁺ᵀ (eq. F1); J⁺ amplifies the cameras' noise most along the
     axis they see worst (their depth), so the shrinkage goes along Σ's principal axes
-    u_i (variance λ_i): c_i = u_iᵀ a_x becomes c_i · c_i²/(c_i² + λ_i) (eq. F2, the
-    minimum-MSE gain of an estimate whose own spread is √λ_i), and the result goes back
-    to the image as J a_x. Per image coordinate, the same gain would pass a noise that
-    J⁺ then multiplies into the depth axis.
+    u_i (variance λ_i): c_i = u_iᵀ a_x becomes c_i · (1 − λ_i/c_i²)₊ (eq. F2: c_i² − λ_i
+    is the unbiased estimate of the component's own power, and the gain its share; a
+    component within its noise is not fed forward at all), and the result goes back to
+    the image as J a_x. Per image coordinate, the same gain would pass a noise that J⁺
+    then multiplies into the depth axis.
 
     Args:
         accel: s̈*, shape (2N,), px/s².

@@ -316,8 +316,8 @@ class TargetVelocityFilter:
     @property
     def process_noise(self) -> float:
         """The smooth motion's process noise now: the configured one, times the
-        consistency test's factor (``adapt``), widened while moving
-        (``moving_process_noise``)."""
+        consistency test's factor (``adapt``) and the identified noise's (eq. Q1,
+        :meth:`set_measurement_noise`), widened while moving (``moving_process_noise``)."""
         cfg = self.config
         q = cfg.process_noise * self._bands.q_scale * self._noise_scale
         searching = cfg.tremor_hz > 0 and cfg.tremor_band_hz is not None
@@ -345,7 +345,7 @@ class TargetVelocityFilter:
         if not (np.all(np.isfinite(sigma)) and np.all(sigma > 0)):
             raise ValueError(f"measurement noise must be positive and finite; got {sigma_px!r}")
         self._r = sigma * sigma
-        # the process noise's factor: the variance's, identified over configured
+        # the process noise's factor: the variance's, identified over configured (Q1)
         self._noise_scale = float(np.mean(self._r)) / self.config.measurement_noise_px**2
 
     @property
