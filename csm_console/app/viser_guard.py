@@ -11,6 +11,13 @@ constructor returns once the server is bound, so the hook is in place for its li
 
 A refused request gets 400 (a foreign Host) or 403 (a WebSocket from a foreign
 Origin) before viser sees it.
+
+Every page viser serves also says ``Origin-Agent-Cluster: ?1``. The console's page embeds
+it in an iframe, and viser's port is another origin of the same site, so Chromium would
+otherwise run it in the page's own process. It would share the page's main thread and
+compositor, and each of its software-WebGL frames would hold the camera views back (a
+3 fps page while the cameras send 20). An origin-keyed agent cluster gets a process of
+its own.
 """
 
 from __future__ import annotations
@@ -29,12 +36,14 @@ from websockets.http11 import Request, Response
 from csm_console.app.access import host_allowed, origin_allowed
 from csm_console.app.settings import Settings
 
-__all__ = ["refusal", "viser_host_check"]
+__all__ = ["ISOLATION_HEADER", "refusal", "viser_host_check"]
 
 log = logging.getLogger(__name__)
 _patching = threading.Lock()  # one ViserServer starts at a time under the hook
 
 ProcessRequest = Callable[[ServerConnection, Request], Any]
+# viser's pages in an origin-keyed agent cluster: a process of their own (module docstring)
+ISOLATION_HEADER = ("Origin-Agent-Cluster", "?1")
 
 
 def refusal(connection: ServerConnection, request: Request, settings: Settings) -> Response | None:
@@ -56,7 +65,8 @@ def refusal(connection: ServerConnection, request: Request, settings: Settings) 
 @contextmanager
 def viser_host_check(settings: Settings) -> Iterator[None]:
     """While the block runs, every ``websockets`` server started in this process (the
-    ``ViserServer`` constructed in it) checks :func:`refusal` before its own hook."""
+    ``ViserServer`` constructed in it) checks :func:`refusal` before its own hook, and
+    marks what it answers with :data:`ISOLATION_HEADER`."""
     original = websockets.asyncio.server.serve
 
     def serve(*args: Any, process_request: ProcessRequest | None = None, **kwargs: Any) -> Any:
@@ -64,7 +74,10 @@ def viser_host_check(settings: Settings) -> Iterator[None]:
             refused = refusal(connection, request, settings)
             if refused is not None or process_request is None:
                 return refused
-            return process_request(connection, request)
+            response = process_request(connection, request)
+            if isinstance(response, Response):  # a page or a file viser serves
+                response.headers[ISOLATION_HEADER[0]] = ISOLATION_HEADER[1]
+            return response
 
         return original(*args, process_request=checked, **kwargs)
 

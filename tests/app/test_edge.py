@@ -148,6 +148,8 @@ def test_the_viser_port_refuses_a_foreign_host(data_dir: Path) -> None:
             url = c.get(f"{base}/api/status").json()["viser"]["url"]
             page = c.get(url)
             assert page.status_code == 200 and b"<html" in page.content.lower()
+            # its own process in the browser, not the console page's (viser_guard)
+            assert page.headers["Origin-Agent-Cluster"] == "?1"
             r = c.get(url, headers={"Host": "evil.example"})
             assert r.status_code == 400 and b"<html" not in r.content.lower()
             port = int(url.rsplit(":", 1)[1])
