@@ -125,8 +125,9 @@ def run(n_clients: int = 10, seconds: float = 20.0) -> BenchResult:
 
 
 @contextmanager
-def _console() -> Iterator[str]:
-    """A console subprocess (simulated rig, fresh data folder, viser on): its host:port."""
+def _console(extra_env: dict[str, str] | None = None) -> Iterator[str]:
+    """A console subprocess (simulated rig, fresh data folder, viser on): its host:port.
+    ``extra_env`` adds settings (``CSM_…``) to its environment."""
     port, viser_port = _free_port(), _free_port()
     with tempfile.TemporaryDirectory(prefix="csm-bench-") as data:
         env = {
@@ -134,6 +135,7 @@ def _console() -> Iterator[str]:
             "CSM_VISER_PORT": str(viser_port),
             "OPENBLAS_NUM_THREADS": "1",
             "CSM_LEASE_TIMEOUT_S": "3600",  # the bench holds control without heartbeats
+            **(extra_env or {}),
         }
         cmd = [
             sys.executable,

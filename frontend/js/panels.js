@@ -2,10 +2,10 @@
 // banner, the pre-plan progress and info, the target filter, the 3D view's frame, the
 // storage and connection banners, the intercept plan, the camera panels built from
 // status.rig.cameras (with their sockets), the live plots and the replay bar.
-// What it owns: the camera panels' sockets, the live plots, the replay bar, the 3D
+// What it owns: the camera panels (each with its stream), the live plots, the replay bar, the 3D
 // view's URL shown. It writes the page's state only through js/state.js's setters.
 
-import { isMonitor, ReconnectingSocket } from "./api.js";
+import { isMonitor } from "./api.js";
 import { CameraView, createCameraPanel } from "./camera.js";
 import { $, clock, num, showError } from "./page.js";
 import { LivePlots } from "./plots.js";
@@ -343,7 +343,6 @@ function setSteps(sum) {
 
 // ---------------------------------------------------------------- cameras
 
-const sockets = [];
 let plots = null; // the live plots, built with the camera panels
 
 /** The camera panels, their sockets and the live plots, once, for the rig's cameras. */
@@ -353,21 +352,10 @@ function ensureCameras(rigCameras) {
   container.style.setProperty("--n-cams", String(rigCameras.length <= 3 ? rigCameras.length : Math.ceil(rigCameras.length / 2)));
   const cams = rigCameras.map((info, i) => {
     createCameraPanel(container, i, info);
-    return new CameraView(i, { onClick: onCameraClick });
+    // each view has its own stream (js/camera.js: drawn in a worker)
+    return new CameraView(i, { onClick: onCameraClick, onStatus: (on) => setCamConnected(i, on) });
   });
   plots = new LivePlots({ windowS: 20, nCameras: cams.length, onSteps: setSteps });
-  for (const cam of cams) {
-    sockets.push(
-      new ReconnectingSocket(`/ws/camera/${cam.index}`, {
-        binary: true,
-        onMessage: (buf) => cam.handleMessage(buf),
-        onStatus: (on) => {
-          cam.setConnected(on);
-          setCamConnected(cam.index, on);
-        },
-      }),
-    );
-  }
   // the role's look (js/lease.js) covers the new panels
   setCams(cams);
 }
@@ -464,7 +452,7 @@ export function initPanels() {
   subscribe("connection", onConnection);
   // a monitor's sockets reconnect as a monitor's
   subscribe("role", () => {
-    for (const s of sockets) s.restart();
+    for (const cam of state.cams) cam.restart();
   });
   setInterval(refreshBanner, 1000);
 }

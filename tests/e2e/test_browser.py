@@ -381,12 +381,14 @@ def test_three_cameras_from_the_browser(server, shots: Path) -> None:
         page.wait_for_timeout(1000)
         page.screenshot(path=str(shots / "3cams-2-tracking.png"))
 
-        # the fps badge is the cameras' own rate: never above the loop's (a loaded machine
-        # makes the loop overrun, so it may be below)
+        # the cameras' own rate (the badge's tooltip): never above the loop's (a loaded
+        # machine makes the loop overrun, so it may be below); the badge: what is drawn
         rate = 1.0 / runtime.period_s
         for c in range(3):
-            fps = float(page.get_attribute(f"#cam{c}-fps", "data-fps") or "nan")
+            fps = float(page.get_attribute(f"#cam{c}-fps", "data-camera-fps") or "nan")
             assert 0 < fps < 1.05 * rate, (c, fps, rate)
+            drawn = float(page.get_attribute(f"#cam{c}-fps", "data-fps") or "nan")
+            assert 0 < drawn < 1.05 * rate, (c, drawn, rate)
         browser.close()
     assert not errors, errors
 
@@ -401,7 +403,7 @@ def test_the_fps_badge_counts_captures_not_arrivals(server) -> None:
         page.goto(url)
         fps = page.evaluate(
             """async () => {
-                const { sourceFps } = await import('/js/camera.js');
+                const { sourceFps } = await import('/js/camera-render.js');
                 const period = 1 / 20.8;
                 const burst = Array.from(
                     { length: 50 }, (_, i) => ({ seq: 100 + i, t: 1e9 + i * period }));

@@ -102,8 +102,10 @@ def test_the_labels_say_what_runs(server, sim_rig_and_preplan) -> None:  # noqa:
         assert c["controller"] == "improved own gains KF", c  # stored before gain_run
         assert c["rig"] == "sim-paper-seed0-3cams" and "other-rig" in c["rig_class"], c
 
-        # the epipolar legend is the colour camera.js draws the line in
-        drawn = re.search(r'epi: "#([0-9a-f]{6})"', (FRONTEND / "js" / "camera.js").read_text())
+        # the epipolar legend is the colour camera-render.js draws the line in
+        drawn = re.search(
+            r'epi: "#([0-9a-f]{6})"', (FRONTEND / "js" / "camera-render.js").read_text()
+        )
         assert drawn is not None
         rgb = tuple(int(drawn.group(1)[i : i + 2], 16) for i in (0, 2, 4))
         legend = page.evaluate(

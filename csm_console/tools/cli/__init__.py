@@ -6,7 +6,7 @@ them and calls into ``controller`` or ``app`` (importing what it needs when it r
 that ``csm-console --help`` stays fast):
 
 - ``serving``: ``serve``, ``replay``, ``settings-reference``;
-- ``bench``: ``bench``, ``bench-console``, ``bench-faults``, ``bench-dynamixel``;
+- ``bench``: ``bench``, ``bench-console``, ``bench-page``, ``bench-faults``, ``bench-dynamixel``;
 - ``sweep``: ``sweep``, ``sweep-report``;
 - ``devices``: ``emulate-firmware``, ``emulate-dynamixel``;
 - ``study``: ``demo``, ``reach``, ``draw-rigs``;

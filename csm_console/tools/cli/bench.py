@@ -13,7 +13,13 @@ from typing import Any
 
 from csm_console.tools.cli.common import SubParsers, simulated_world
 
-__all__ = ["add_bench", "add_bench_console", "add_bench_dynamixel", "add_bench_faults"]
+__all__ = [
+    "add_bench",
+    "add_bench_console",
+    "add_bench_dynamixel",
+    "add_bench_faults",
+    "add_bench_page",
+]
 
 
 def add_bench(sub: SubParsers) -> None:
@@ -66,6 +72,17 @@ def add_bench_console(sub: SubParsers) -> None:
     )
     fan.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     fan.set_defaults(func=_bench_console)
+
+
+def add_bench_page(sub: SubParsers) -> None:
+    """``bench-page``: the camera frames the console's page draws, in headless Chromium."""
+    page = sub.add_parser(
+        "bench-page",
+        help="measure the camera frames the console's page draws a second (headless Chromium)",
+    )
+    page.add_argument("--seconds", type=float, default=20.0, help="length of the measurement")
+    page.add_argument("--json", metavar="PATH", help="write the figures as JSON")
+    page.set_defaults(func=_bench_page)
 
 
 def add_bench_faults(sub: SubParsers) -> None:
@@ -182,6 +199,23 @@ def _bench_console(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(vars(result), indent=2))
     return 0
+
+
+def _bench_page(args: argparse.Namespace) -> int:
+    from csm_console.tools.bench_page import format_report, run
+
+    if not args.seconds > 0:
+        print(f"csm-console bench-page: --seconds must be > 0, got {args.seconds}", file=sys.stderr)
+        return 2
+    try:
+        result = run(seconds=args.seconds)
+    except RuntimeError as exc:
+        print(f"csm-console bench-page: {exc}", file=sys.stderr)
+        return 2
+    print(format_report(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps({**vars(result), "met": result.met}, indent=2))
+    return 0 if result.met else 1
 
 
 def _bench_faults(args: argparse.Namespace) -> int:

@@ -12,6 +12,7 @@ from csm_console.tools.cli.bench import (
     add_bench_console,
     add_bench_dynamixel,
     add_bench_faults,
+    add_bench_page,
 )
 from csm_console.tools.cli.devices import add_emulate_dynamixel, add_emulate_firmware
 from csm_console.tools.cli.serving import add_replay, add_serve, add_settings_reference
@@ -40,6 +41,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_replay(sub)
     add_bench_console(sub)
     add_bench_faults(sub)
+    add_bench_page(sub)
     add_emulate_firmware(sub)
     add_emulate_dynamixel(sub)
     add_reach(sub)
