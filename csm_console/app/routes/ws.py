@@ -5,6 +5,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+from collections.abc import Coroutine
+from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
@@ -33,6 +35,30 @@ async def _lease_heartbeats(ws: WebSocket, lease: ControlLease) -> None:
             lease.heartbeat(message["lease"][:128])
 
 
+async def _until_closed(ws: WebSocket) -> None:
+    """Return when the client closes the socket, or the server does at its shutdown (a
+    camera's client sends nothing: its messages are dropped)."""
+    while (await ws.receive())["type"] != "websocket.disconnect":
+        pass
+
+
+async def _serve_until_gone(*coroutines: Coroutine[Any, Any, None]) -> None:
+    """Run a socket's coroutines until the first ends (the client went, or the server
+    closed the socket at its shutdown), then cancel the others. A stream's sender waits
+    for the next frame, or on a slow client's full buffer; without its reader it would
+    learn of the close only at its next send, or be cancelled by the server's graceful
+    shutdown timeout, with a traceback."""
+    tasks = [asyncio.create_task(c) for c in coroutines]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError, *GONE):
+                await task
+
+
 async def _send_telemetry(ws: WebSocket, publisher: Publisher) -> None:
     seq = 0
     while True:
@@ -45,18 +71,18 @@ async def _send_telemetry(ws: WebSocket, publisher: Publisher) -> None:
 async def telemetry(ws: WebSocket) -> None:
     publisher: Publisher = ws.app.state.publisher
     await ws.accept()
-    tasks = [
-        asyncio.create_task(_send_telemetry(ws, publisher)),
-        asyncio.create_task(_lease_heartbeats(ws, ws.app.state.lease)),
-    ]
-    try:
-        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        for task in tasks:
-            task.cancel()
-        for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, *GONE):
-                await task
+    await _serve_until_gone(
+        _send_telemetry(ws, publisher), _lease_heartbeats(ws, ws.app.state.lease)
+    )
+
+
+async def _send_frames(ws: WebSocket, publisher: Publisher, camera: int) -> None:
+    slot = publisher.cameras[camera]
+    seq = 0
+    while True:
+        seq, (captured_at, payload) = await slot.next(seq)
+        await ws.send_bytes(payload)
+        publisher.stats.record(f"camera{camera}", captured_at)
 
 
 @router.websocket("/ws/camera/{camera}")
@@ -66,12 +92,4 @@ async def camera(ws: WebSocket, camera: int) -> None:
         await ws.close(code=1008, reason=f"no camera {camera}")
         return
     await ws.accept()
-    slot = publisher.cameras[camera]
-    seq = 0
-    try:
-        while True:
-            seq, (captured_at, payload) = await slot.next(seq)
-            await ws.send_bytes(payload)
-            publisher.stats.record(f"camera{camera}", captured_at)
-    except GONE:
-        pass
+    await _serve_until_gone(_send_frames(ws, publisher, camera), _until_closed(ws))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from csm_console.tools.cli.common import SubParsers
 
@@ -105,8 +106,29 @@ def _serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     rig = settings.rig_file or "the simulated rig"
     print(f"csm-console: http://{settings.host}:{settings.port} on {rig}", flush=True)
-    uvicorn.Server(server_config(create_app(settings), settings)).run()
-    return 0
+    return _run_until_stopped(uvicorn.Server(server_config(create_app(settings), settings)))
+
+
+def _run_until_stopped(server: Any) -> int:
+    """Run a uvicorn ``server`` until it is stopped; the exit status: 130 after Ctrl-C
+    (SIGINT), 0 otherwise.
+
+    uvicorn shuts down gracefully on Ctrl-C, then raises the signal again, which asyncio
+    turns into a ``KeyboardInterrupt`` traceback: the shutdown went well, so it is not
+    printed. What the console built is left to the OS: the interpreter's final garbage
+    collection of it took 1.5–4 s on a loaded machine, after the service had already
+    stopped.
+    """
+    import gc
+
+    try:
+        server.run()
+        code = 0
+    except KeyboardInterrupt:
+        code = 130
+    sys.stdout.flush()
+    gc.freeze()  # the interpreter's last collection skips what is frozen
+    return code
 
 
 def _settings_reference(args: argparse.Namespace) -> int:
@@ -140,5 +162,4 @@ def _replay(args: argparse.Namespace) -> int:
         print(f"csm-console replay: {exc}", file=sys.stderr)
         return 2
     print(f"csm-console replay: http://{settings.host}:{settings.port} playing {path}", flush=True)
-    uvicorn.Server(server_config(app, settings)).run()
-    return 0
+    return _run_until_stopped(uvicorn.Server(server_config(app, settings)))
