@@ -265,7 +265,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.runtime = runtime
         app.state.publisher = publisher
         app.state.recorder = recorder
-        app.state.replays = ReplayServers(settings.host)
+        app.state.replays = ReplayServers(
+            settings.host, viser=settings.viser, viser_port=settings.viser_port
+        )
         app.state.viser_url = None
         app.state.scene = None
         runtime.start()

@@ -1,6 +1,8 @@
 """The live console's replay servers: one ``csm-console replay`` child process at a time
-(:class:`ReplayServers`), and the lifeline that ends a child with its console
-(:func:`exit_with_parent`, called in the child by ``csm_console.tools.replay``).
+(:class:`ReplayServers`), the lifeline that ends a child with its console
+(:func:`exit_with_parent`) and the watch that ends it once no page has watched it for a
+while (:func:`exit_when_unwatched`: its tab was closed), both called in the child by
+``csm_console.tools.replay``.
 
 The replay server itself (the read-only app over a recording) is a tool,
 ``csm_console.tools.replay``; the service only starts it as a separate process, so it
@@ -19,10 +21,19 @@ import tempfile
 import threading
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-__all__ = ["LIFELINE_ENV", "ReplayServers", "exit_with_parent"]
+__all__ = [
+    "LIFELINE_ENV",
+    "UNWATCHED_EXIT_S",
+    "ReplayServers",
+    "exit_when_unwatched",
+    "exit_with_parent",
+]
+
+UNWATCHED_EXIT_S = 30.0  # a child no page watches (its tab closed) ends after this, s
 
 log = logging.getLogger(__name__)
 
@@ -35,13 +46,38 @@ class ReplayServers:
     Each child holds the read end of a pipe whose write end only this process holds
     (:data:`LIFELINE_ENV`): when this process ends, however it ends (kill -9 included),
     the child reads end-of-file and shuts down (:func:`exit_with_parent`), so no replay
-    server outlives the console and keeps its port."""
+    server outlives the console and keeps its port. A child also ends once no page has
+    watched it for ``unwatched_exit_s`` (its tab was closed: :func:`exit_when_unwatched`).
 
-    def __init__(self, host: str) -> None:
+    Args:
+        host: the interface the children bind (the console's).
+        viser: whether a child draws the 3D view; ``viser_port`` the port it tries first
+            (the console's own: it moves on to the next free one).
+        unwatched_exit_s: > 0, s.
+    """
+
+    def __init__(
+        self,
+        host: str,
+        *,
+        viser: bool = False,
+        viser_port: int = 8080,
+        unwatched_exit_s: float = UNWATCHED_EXIT_S,
+    ) -> None:
+        if not unwatched_exit_s > 0:
+            raise ValueError(f"unwatched_exit_s must be > 0, got {unwatched_exit_s}")
         self.host = host
+        self.viser = viser
+        self.viser_port = viser_port
+        self.unwatched_exit_s = unwatched_exit_s
         self._proc: subprocess.Popen[bytes] | None = None
         self._lifeline: int | None = None  # the pipe's write end (this process only)
         self._lock = threading.Lock()
+
+    @property
+    def running(self) -> bool:
+        """Whether a replay server started here is still running."""
+        return self._proc is not None and self._proc.poll() is None
 
     @property
     def pid(self) -> int | None:
@@ -62,6 +98,8 @@ class ReplayServers:
                 port = int(s.getsockname()[1])
             cmd = [sys.executable, "-m", "csm_console.tools.cli", "replay", str(path)]
             cmd += ["--host", self.host, "--port", str(port)]
+            cmd += ["--viser-port", str(self.viser_port)] if self.viser else ["--no-viser"]
+            cmd += ["--exit-unwatched", str(self.unwatched_exit_s)]
             errors = tempfile.TemporaryFile()  # what a child that fails to start says
             read_end, self._lifeline = os.pipe()
             try:
@@ -143,5 +181,30 @@ def exit_with_parent(grace_s: float = 5.0) -> threading.Thread | None:
         os._exit(0)
 
     thread = threading.Thread(target=watch, name="replay-lifeline", daemon=True)
+    thread.start()
+    return thread
+
+
+def exit_when_unwatched(
+    viewers: Callable[[], int], idle_s: float, closing: threading.Event
+) -> threading.Thread:
+    """End this replay server (SIGTERM to itself: uvicorn shuts down gracefully) once
+    ``viewers()`` (the pages watching: their telemetry sockets) has been 0 for
+    ``idle_s`` s, from the start on (a tab never opened) or since the last page went.
+    ``closing`` set: stop watching."""
+    if not idle_s > 0:
+        raise ValueError(f"idle_s must be > 0, got {idle_s}")
+
+    def watch() -> None:
+        seen = time.monotonic()
+        while not closing.wait(min(0.25, idle_s / 4)):
+            if viewers() > 0:
+                seen = time.monotonic()
+            elif time.monotonic() - seen > idle_s:
+                log.warning("replay: no page has watched for %.0f s; exiting", idle_s)
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+
+    thread = threading.Thread(target=watch, name="replay-unwatched", daemon=True)
     thread.start()
     return thread

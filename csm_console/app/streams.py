@@ -183,9 +183,12 @@ class Streams:
         telemetry: the latest ``/ws/telemetry`` message, (captured_at, JSON text).
         cameras: per camera, the latest ``/ws/camera/{i}`` message, (captured_at, bytes).
         stats: what was sent, and how late.
+        viewers: the telemetry sockets open now (every page has one; changed on the
+            event loop only).
     """
 
     def __init__(self, n_cameras: int) -> None:
+        self.viewers = 0
         self.telemetry: Latest[tuple[float, str]] = Latest()
         self.cameras: list[Latest[tuple[float, bytes]]] = [Latest() for _ in range(n_cameras)]
         self.stats = StreamStats()

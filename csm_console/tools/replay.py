@@ -33,7 +33,7 @@ from csm_console.app.access import ControlLease
 from csm_console.app.edge import protect
 from csm_console.app.mcap_files import read_records
 from csm_console.app.recording_file import TELEMETRY_TOPIC
-from csm_console.app.replay_servers import exit_with_parent
+from csm_console.app.replay_servers import exit_when_unwatched, exit_with_parent
 from csm_console.app.routes import ws
 from csm_console.app.scene import SceneView
 from csm_console.app.schemas import ReplayControl
@@ -407,9 +407,15 @@ def _status(player: Player, settings: Settings, viser_url: str | None) -> dict[s
     }
 
 
-def create_replay_app(path: Path, settings: Settings | None = None) -> FastAPI:
-    """The read-only console playing ``path`` (an MCAP file of :mod:`csm_console.app.recorder`)."""
+def create_replay_app(
+    path: Path, settings: Settings | None = None, *, exit_unwatched_s: float | None = None
+) -> FastAPI:
+    """The read-only console playing ``path`` (an MCAP file of :mod:`csm_console.app.recorder`).
+    ``exit_unwatched_s``: end the server once no page has watched it for that long, s
+    (None: never)."""
     settings = settings or Settings(viser=False)
+    if exit_unwatched_s is not None and not exit_unwatched_s > 0:
+        raise ValueError(f"exit_unwatched_s must be > 0, got {exit_unwatched_s}")
     recording = Recording.load(path)  # a bad file fails here, before serving
 
     @asynccontextmanager
@@ -423,6 +429,8 @@ def create_replay_app(path: Path, settings: Settings | None = None) -> FastAPI:
         player.start()
         scene = None
         closing = threading.Event()
+        if exit_unwatched_s is not None:  # the Replay button's child: its tab may close
+            exit_when_unwatched(lambda: player.viewers, exit_unwatched_s, closing)
         if settings.viser:
             with viser_host_check(settings):
                 scene = SceneView(

@@ -133,6 +133,18 @@ function confirmLost() {
 /** Resume this tab's lease after a reload, else acquire one (never as a monitor). */
 export async function startControl() {
   if (isMonitor()) return;
+  // a replay (csm-console replay, the Replay button) moves nothing and has no lease to
+  // give: its page is a monitor from the start, and never asks for one (a 403)
+  try {
+    const st = await api("GET", "/api/status");
+    if (st && st.replay) {
+      setMonitor(true);
+      applyRole();
+      return;
+    }
+  } catch {
+    /* the server is not up yet: the poll says so; the lease is asked for as usual */
+  }
   control.name = leaseName();
   const saved = sessionStorage.getItem(LEASE_KEY);
   if (saved) {

@@ -63,10 +63,17 @@ def shots(tmp_path: Path) -> Path:
 
 def test_a_replay_is_scrubbed_in_the_browser(replay_url: str, shots: Path) -> None:
     errors: list[str] = []
+    console_errors: list[str] = []
+    lease_requests: list[str] = []
     with playwright_sync.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": 1600, "height": 1000})
         page.on("pageerror", lambda exc: errors.append(str(exc)))
+        page.on("console", lambda m: console_errors.append(m.text) if m.type == "error" else None)
+        page.on(
+            "request",
+            lambda r: lease_requests.append(r.url) if "/api/session/" in r.url else None,
+        )
         page.goto(replay_url)
         bar = page.get_by_test_id("replay-bar")
         bar.wait_for(state="visible", timeout=10_000)
@@ -111,6 +118,9 @@ def test_a_replay_is_scrubbed_in_the_browser(replay_url: str, shots: Path) -> No
         page.screenshot(path=str(shots / "replay-3-played.png"))
         browser.close()
     assert not errors, errors
+    # a replay's page is a monitor from the start: it never asks for the lease (a 403)
+    assert not lease_requests, lease_requests
+    assert not console_errors, console_errors
 
 
 def test_the_record_button_records_free_tracking(server, shots: Path) -> None:  # noqa: F811

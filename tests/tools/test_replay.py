@@ -163,3 +163,36 @@ def test_the_replay_button_serves_a_recorded_trial(client: TestClient) -> None:
         urllib.request.urlopen(req, timeout=5)
     assert refused.value.code == 403
     assert client.post("/api/trials/999/replay").status_code == 404
+
+
+def test_a_replay_child_ends_once_its_tab_closed_and_takes_the_consoles_viser_port(
+    recording: Path,
+) -> None:
+    """The Replay button's child: its 3D view starts at the console's viser port (not
+    8080), and it ends once no page has watched it for ``unwatched_exit_s``."""
+    import time
+    import urllib.request
+
+    from websockets.sync.client import connect
+
+    from csm_console.app.replay_servers import ReplayServers
+    from tests.app.conftest import free_port
+
+    with pytest.raises(ValueError, match="unwatched_exit_s must be > 0"):
+        ReplayServers("127.0.0.1", unwatched_exit_s=0.0)
+    viser_port = free_port()
+    servers = ReplayServers("127.0.0.1", viser=True, viser_port=viser_port, unwatched_exit_s=2.0)
+    try:
+        port = servers.open(recording)
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/status", timeout=5) as r:
+            url = json.loads(r.read())["viser"]["url"]
+        assert viser_port <= int(url.rsplit(":", 1)[1]) < viser_port + 20, url
+        # a page watches it (its telemetry socket; paused: nothing is sent) for longer
+        # than the limit: it stays
+        with connect(f"ws://127.0.0.1:{port}/ws/telemetry"):
+            time.sleep(4.0)
+            assert servers.running
+        # the tab closed: it ends by itself
+        wait_for(lambda: not servers.running, timeout=30)
+    finally:
+        servers.close()

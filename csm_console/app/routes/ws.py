@@ -11,7 +11,7 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from csm_console.app.access import ControlLease
-from csm_console.app.streams import Publisher
+from csm_console.app.streams import Publisher, Streams
 
 router = APIRouter(tags=["streams"])
 # what a send to a client that went away raises, depending on the server
@@ -59,7 +59,7 @@ async def _serve_until_gone(*coroutines: Coroutine[Any, Any, None]) -> None:
                 await task
 
 
-async def _send_telemetry(ws: WebSocket, publisher: Publisher) -> None:
+async def _send_telemetry(ws: WebSocket, publisher: Streams) -> None:
     seq = 0
     while True:
         seq, (captured_at, text) = await publisher.telemetry.next(seq)
@@ -69,14 +69,18 @@ async def _send_telemetry(ws: WebSocket, publisher: Publisher) -> None:
 
 @router.websocket("/ws/telemetry")
 async def telemetry(ws: WebSocket) -> None:
-    publisher: Publisher = ws.app.state.publisher
+    publisher: Streams = ws.app.state.publisher
     await ws.accept()
-    await _serve_until_gone(
-        _send_telemetry(ws, publisher), _lease_heartbeats(ws, ws.app.state.lease)
-    )
+    publisher.viewers += 1
+    try:
+        await _serve_until_gone(
+            _send_telemetry(ws, publisher), _lease_heartbeats(ws, ws.app.state.lease)
+        )
+    finally:
+        publisher.viewers -= 1
 
 
-async def _send_frames(ws: WebSocket, publisher: Publisher, camera: int) -> None:
+async def _send_frames(ws: WebSocket, publisher: Streams, camera: int) -> None:
     slot = publisher.cameras[camera]
     seq = 0
     while True:

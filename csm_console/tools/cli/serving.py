@@ -52,8 +52,18 @@ def add_replay(sub: SubParsers) -> None:
     replay.add_argument("file", metavar="FILE.mcap", help="a trial's or free tracking's recording")
     replay.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
     replay.add_argument("--port", type=int, default=8000, help="port (default 8000)")
-    replay.add_argument("--viser-port", type=int, default=8080, help="the 3D view's port")
+    replay.add_argument(
+        "--viser-port",
+        type=int,
+        help="the 3D view's port (default: the viser_port setting, CSM_VISER_PORT; 8080)",
+    )
     replay.add_argument("--no-viser", action="store_true", help="no 3D view")
+    replay.add_argument(
+        "--exit-unwatched",
+        type=float,
+        metavar="S",
+        help="end once no page has watched for S seconds (the console's Replay button)",
+    )
     replay.set_defaults(func=_replay)
 
 
@@ -149,15 +159,22 @@ def _replay(args: argparse.Namespace) -> int:
     if not path.is_file():
         print(f"csm-console replay: no such file: {path}", file=sys.stderr)
         return 2
+    if args.exit_unwatched is not None and not args.exit_unwatched > 0:
+        print(
+            f"csm-console replay: --exit-unwatched must be > 0, got {args.exit_unwatched}",
+            file=sys.stderr,
+        )
+        return 2
+    viser_port = {} if args.viser_port is None else {"viser_port": args.viser_port}
     settings = Settings(
         host=args.host,
         port=args.port,
         viser=not args.no_viser,
-        viser_port=args.viser_port,
         autoload_preplan=False,
+        **viser_port,  # else the setting's (CSM_VISER_PORT)
     )
     try:
-        app = create_replay_app(path, settings)
+        app = create_replay_app(path, settings, exit_unwatched_s=args.exit_unwatched)
     except ValueError as exc:
         print(f"csm-console replay: {exc}", file=sys.stderr)
         return 2
