@@ -122,9 +122,12 @@ class SceneView:
         self._frustums: list[viser.CameraFrustumHandle] = []
         self._preplan: viser.PointCloudHandle | None = None
         self._closed = False
-        # dark like the console; the panel collapsible so the robot gets the space
+        # dark like the console; the panel docked and minimized to its rail: open, it
+        # covered half of the console's small 3D view (the operator opens it for the
+        # gizmo's button)
         self._server.gui.configure_theme(control_width="small", dark_mode=True, show_logo=False)
         self._server.gui.main_panel.dock_right()
+        self._server.gui.main_panel.minimize()
         with self._server.atomic():
             self._robot = RobotScene(self._server.scene, geom)
             lo, hi = geom.workspace_bounds()

@@ -30,6 +30,7 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.records import Channel, Message, Metadata
 
 from csm_console.app.access import ControlLease
+from csm_console.app.control_schemas import controller_infos
 from csm_console.app.edge import protect
 from csm_console.app.mcap_files import read_records
 from csm_console.app.recording_file import TELEMETRY_TOPIC
@@ -493,6 +494,11 @@ def create_replay_app(
     @app.get("/api/trials", tags=["replay"])
     def no_trials() -> list[dict[str, Any]]:
         return []
+
+    @app.get("/api/controllers", tags=["replay"])
+    def controllers() -> list[dict[str, Any]]:
+        """The registered controllers (the page's settings form, shown read-only)."""
+        return [info.model_dump() for info in controller_infos()]
 
     @app.get("/api/paper-results", tags=["replay"])
     def paper_results() -> dict[str, Any]:

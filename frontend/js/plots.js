@@ -141,6 +141,35 @@ function stepSummary(dq, clip, clipped, windowS) {
   };
 }
 
+/** The loop's states in which it servos onto a target: the only cycles whose errors the
+ * plots draw. Outside them (idle, a pre-plan, homing, jogging, a stop) an error is that
+ * of a target the robot is not moving to: after a trial, the target back on its stand,
+ * some 100 px and mm away, which would read as a divergence. Those cycles are gaps. */
+export const SERVOING = new Set(["approaching", "holding", "tracking", "lost"]);
+
+/**
+ * One telemetry message as a row of the plots: t, |e| per camera (px), the 3D errors
+ * true and VMS (mm), the command's step |Δq̇|, its clip threshold and the clipped step
+ * (rad/s). The errors are null (a gap) where the loop does not servo (SERVOING); the
+ * command's steps are drawn whatever the state. Null: a message without a time.
+ */
+export function plotRow(tel, nCameras) {
+  const t = tel.t;
+  if (!Number.isFinite(t)) return null;
+  const servoing = SERVOING.has(tel.state);
+  const cams = Array.isArray(tel.cameras) ? tel.cameras : [];
+  const en = (i) => (servoing && cams[i] && Number.isFinite(cams[i].e_norm) ? cams[i].e_norm : null);
+  const e3 = tel.err_3d_mm || {};
+  const num = (v) => (Number.isFinite(v) ? v : null);
+  const mm = (v) => (servoing ? pos(num(v)) : null);
+  const es = Array.from({ length: nCameras }, (_, c) => pos(en(c)));
+  // the step of the sent command (absent in recordings made before it was sent)
+  const dq = num(tel.dq_rad_s);
+  const clip = num(tel.dq_clip_rad_s);
+  const clipped = tel.accel_limited === true && dq !== null ? pos(dq) : null;
+  return [t, ...es, mm(e3.true), mm(e3.vms), dq, clip, clipped];
+}
+
 export class LivePlots {
   constructor({ windowS = 20, capacity = 4096, nCameras = 2, onSteps = null } = {}) {
     this.windowS = windowS;
@@ -240,20 +269,12 @@ export class LivePlots {
   }
 
   push(tel) {
-    const t = tel.t;
-    if (!Number.isFinite(t)) return;
+    const row = plotRow(tel, this.nCameras);
+    if (!row) return;
+    const t = row[0];
     if (this.lastT !== null && t < this.lastT - 1) this.ring.clear(); // clock restarted
     this.lastT = t;
-    const cams = Array.isArray(tel.cameras) ? tel.cameras : [];
-    const en = (i) => (cams[i] && Number.isFinite(cams[i].e_norm) ? cams[i].e_norm : null);
-    const e3 = tel.err_3d_mm || {};
-    const num = (v) => (Number.isFinite(v) ? v : null);
-    const es = Array.from({ length: this.nCameras }, (_, c) => pos(en(c)));
-    // the step of the sent command (absent in recordings made before it was sent)
-    const dq = num(tel.dq_rad_s);
-    const clip = num(tel.dq_clip_rad_s);
-    const clipped = tel.accel_limited === true && dq !== null ? pos(dq) : null;
-    this.ring.push([t, ...es, pos(num(e3.true)), pos(num(e3.vms)), dq, clip, clipped]);
+    this.ring.push(row);
     this.dirty = true;
   }
 

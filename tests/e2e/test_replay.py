@@ -118,7 +118,8 @@ def test_a_replay_is_scrubbed_in_the_browser(replay_url: str, shots: Path) -> No
         page.screenshot(path=str(shots / "replay-3-played.png"))
         browser.close()
     assert not errors, errors
-    # a replay's page is a monitor from the start: it never asks for the lease (a 403)
+    # a replay's page is a monitor from the start: it never asks for the lease (a 403),
+    # and finds what it reads (the registered controllers: a 404, asked again and again)
     assert not lease_requests, lease_requests
     assert not console_errors, console_errors
 

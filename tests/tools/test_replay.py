@@ -15,6 +15,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from csm_console.app import rigs
+from csm_console.app.control_schemas import controller_infos
 from csm_console.tools.replay import create_replay_app
 from tests.app.conftest import console_settings, wait_for
 from tests.app.routes.test_recording import record_trial
@@ -40,6 +41,10 @@ def test_replay_is_read_only_and_seeks(
         assert st["role"] == "monitor" and st["rig"]["kind"] == "replay"
         n = st["replay"]["count"]
         assert n >= 10 and st["replay"]["index"] == 0 and not st["replay"]["playing"]
+        # what the page reads is there (a 404 it would ask again and again)
+        assert [x["name"] for x in c.get("/api/controllers").json()] == [
+            x.name for x in controller_infos()
+        ]
         for method, path, body in [
             ("POST", "/api/session/lease", {"name": "x"}),
             ("POST", "/api/target", {"point_mm": [0, 0, -380]}),
