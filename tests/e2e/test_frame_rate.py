@@ -41,9 +41,13 @@ def test_the_badge_shows_the_frames_drawn(server, tmp_path: Path) -> None:  # no
             timeout=10_000,
         )
         first = page.evaluate(_BADGES)
-        shot0 = page.locator("#cam0").screenshot(path=str(tmp_path / "cam0-a.png"))
+        box = page.locator("#cam0").bounding_box()
+        assert box is not None
+        # (a page screenshot of the canvas's box: an element's waits for it to be stable,
+        # which a loaded machine's 3D view can hold up beyond the timeout)
+        shot0 = page.screenshot(clip=box, timeout=60_000, path=str(tmp_path / "cam0-a.png"))
         page.wait_for_timeout(1500)
-        shot1 = page.locator("#cam0").screenshot(path=str(tmp_path / "cam0-b.png"))
+        shot1 = page.screenshot(clip=box, timeout=60_000, path=str(tmp_path / "cam0-b.png"))
         last = page.evaluate(_BADGES)
         for a, b in zip(first, last, strict=True):
             assert b["drawing"] == "worker", b  # off the main thread

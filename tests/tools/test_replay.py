@@ -188,7 +188,7 @@ def test_a_replay_child_ends_once_its_tab_closed_and_takes_the_consoles_viser_po
     viser_port = free_port()
     servers = ReplayServers("127.0.0.1", viser=True, viser_port=viser_port, unwatched_exit_s=2.0)
     try:
-        port = servers.open(recording)
+        port = servers.open(recording, timeout_s=90.0)  # a loaded machine starts it slowly
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/status", timeout=5) as r:
             url = json.loads(r.read())["viser"]["url"]
         assert viser_port <= int(url.rsplit(":", 1)[1]) < viser_port + 20, url
