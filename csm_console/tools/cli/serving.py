@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from csm_console.tools.cli.common import SubParsers
 
@@ -51,8 +52,18 @@ def add_replay(sub: SubParsers) -> None:
     replay.add_argument("file", metavar="FILE.mcap", help="a trial's or free tracking's recording")
     replay.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
     replay.add_argument("--port", type=int, default=8000, help="port (default 8000)")
-    replay.add_argument("--viser-port", type=int, default=8080, help="the 3D view's port")
+    replay.add_argument(
+        "--viser-port",
+        type=int,
+        help="the 3D view's port (default: the viser_port setting, CSM_VISER_PORT; 8080)",
+    )
     replay.add_argument("--no-viser", action="store_true", help="no 3D view")
+    replay.add_argument(
+        "--exit-unwatched",
+        type=float,
+        metavar="S",
+        help="end once no page has watched for S seconds (the console's Replay button)",
+    )
     replay.set_defaults(func=_replay)
 
 
@@ -105,8 +116,29 @@ def _serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     rig = settings.rig_file or "the simulated rig"
     print(f"csm-console: http://{settings.host}:{settings.port} on {rig}", flush=True)
-    uvicorn.Server(server_config(create_app(settings), settings)).run()
-    return 0
+    return _run_until_stopped(uvicorn.Server(server_config(create_app(settings), settings)))
+
+
+def _run_until_stopped(server: Any) -> int:
+    """Run a uvicorn ``server`` until it is stopped; the exit status: 130 after Ctrl-C
+    (SIGINT), 0 otherwise.
+
+    uvicorn shuts down gracefully on Ctrl-C, then raises the signal again, which asyncio
+    turns into a ``KeyboardInterrupt`` traceback: the shutdown went well, so it is not
+    printed. What the console built is left to the OS: the interpreter's final garbage
+    collection of it took 1.5–4 s on a loaded machine, after the service had already
+    stopped.
+    """
+    import gc
+
+    try:
+        server.run()
+        code = 0
+    except KeyboardInterrupt:
+        code = 130
+    sys.stdout.flush()
+    gc.freeze()  # the interpreter's last collection skips what is frozen
+    return code
 
 
 def _settings_reference(args: argparse.Namespace) -> int:
@@ -127,18 +159,24 @@ def _replay(args: argparse.Namespace) -> int:
     if not path.is_file():
         print(f"csm-console replay: no such file: {path}", file=sys.stderr)
         return 2
+    if args.exit_unwatched is not None and not args.exit_unwatched > 0:
+        print(
+            f"csm-console replay: --exit-unwatched must be > 0, got {args.exit_unwatched}",
+            file=sys.stderr,
+        )
+        return 2
+    viser_port = {} if args.viser_port is None else {"viser_port": args.viser_port}
     settings = Settings(
         host=args.host,
         port=args.port,
         viser=not args.no_viser,
-        viser_port=args.viser_port,
         autoload_preplan=False,
+        **viser_port,  # else the setting's (CSM_VISER_PORT)
     )
     try:
-        app = create_replay_app(path, settings)
+        app = create_replay_app(path, settings, exit_unwatched_s=args.exit_unwatched)
     except ValueError as exc:
         print(f"csm-console replay: {exc}", file=sys.stderr)
         return 2
     print(f"csm-console replay: http://{settings.host}:{settings.port} playing {path}", flush=True)
-    uvicorn.Server(server_config(app, settings)).run()
-    return 0
+    return _run_until_stopped(uvicorn.Server(server_config(app, settings)))
