@@ -68,7 +68,8 @@ from csm_console.controller.control.rig import CameraHealth, Homing, Observation
 from csm_console.controller.math.kinematics import DeltaGeometry, forward_kinematics
 from csm_console.controller.sim.scenes import Scene
 from csm_console.controller.study.trials import make_controller
-from csm_console.controller.vision.detector import DetectorConfig, MarkerDetector
+from csm_console.controller.vision.adaptive import make_detector
+from csm_console.controller.vision.detector import DetectorConfig
 
 __all__ = ["ConflictError", "Runtime", "TargetStatus"]
 
@@ -79,7 +80,7 @@ class _DetectOnly:
     """The loop's controller before a pre-plan exists: detect the markers, never move."""
 
     def __init__(self, n_cameras: int, detector: DetectorConfig) -> None:
-        self.detectors = [MarkerDetector(detector) for _ in range(n_cameras)]
+        self.detectors = [make_detector(detector) for _ in range(n_cameras)]
         self._hints: list[tuple[FloatArray | None, FloatArray | None]] = [(None, None)] * n_cameras
 
     def step(self, obs: Observation) -> CycleResult:

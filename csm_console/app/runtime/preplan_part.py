@@ -26,7 +26,7 @@ from csm_console.controller.control.preplan import (
     serpentine,
 )
 from csm_console.controller.math.validation import InputError
-from csm_console.controller.vision.detector import MarkerDetector
+from csm_console.controller.vision.adaptive import make_detector
 
 if TYPE_CHECKING:  # the part is composed by the runtime, which it does not import
     from csm_console.app.runtime.core import Runtime
@@ -74,7 +74,7 @@ class PreplanPart:
         self.runner = PreplanRunner(
             rt.geom,
             serpentine(grid),
-            MarkerDetector(rt.setup.detector),
+            make_detector(rt.setup.detector),
             n_cameras=rt.n_cameras,
             period_s=rt.period_s,
             max_joint_speed=rt.setup.safety.max_joint_speed,

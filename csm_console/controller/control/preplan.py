@@ -30,6 +30,7 @@ from csm_console.controller.math.kinematics import (
 )
 from csm_console.controller.math.noise import MIN_HOLD_FRAMES, NoiseModel, identify_noise
 from csm_console.controller.vision.detector import FrameDetections, MarkerDetector
+from csm_console.controller.vision.markers import FrameDetector
 
 __all__ = [
     "IdentificationLog",
@@ -257,7 +258,7 @@ class PreplanRunner:
         self,
         geom: DeltaGeometry,
         poses: ArrayLike,
-        detector: MarkerDetector | None = None,
+        detector: FrameDetector | None = None,
         *,
         n_cameras: int = 2,
         period_s: float = 0.048,

@@ -19,7 +19,8 @@ from numpy.typing import ArrayLike, NDArray
 from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.camera_space import project, triangulate
 from csm_console.controller.math.target_filter import TargetFilterConfig, TargetVelocityFilter
-from csm_console.controller.vision.detector import DetectorConfig, FrameDetections, MarkerDetector
+from csm_console.controller.vision.adaptive import make_detector
+from csm_console.controller.vision.detector import DetectorConfig, FrameDetections
 
 __all__ = [
     "DeadReckoning",
@@ -104,7 +105,7 @@ class MarkerTracker:
         filtered_target: bool,
     ) -> None:
         self.n_cams = n_cams
-        self.detectors = [MarkerDetector(detector) for _ in range(n_cams)]
+        self.detectors = [make_detector(detector) for _ in range(n_cams)]
         self.filter = TargetVelocityFilter(2 * n_cams, target_filter)
         self.coast_s = coast_s
         self.filtered_target = filtered_target

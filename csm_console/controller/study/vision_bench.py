@@ -53,6 +53,7 @@ from csm_console.controller.sim.render import (
     RenderConfig,
     marker_normal_towards,
 )
+from csm_console.controller.vision.adaptive import make_detector
 from csm_console.controller.vision.baseline import GlobalThresholdDetector
 from csm_console.controller.vision.detector import MarkerDetector
 from csm_console.controller.vision.markers import DetectorConfig, FrameDetections
@@ -68,10 +69,14 @@ __all__ = [
 
 WORKSPACE_LO = np.array([-125.0, -125.0, -450.0])
 WORKSPACE_HI = np.array([125.0, 125.0, -225.0])
-DETECTORS = ("detector", "window_only", "baseline")
-"""``detector``: :class:`MarkerDetector` with its defaults; ``window_only``: the same
-with ``full_frame_recovery=False`` (a hinted marker not in its window is LOST);
-``baseline``: :class:`GlobalThresholdDetector` (global threshold + centroid)."""
+DETECTORS = ("adaptive", "detector", "window_only", "baseline")
+"""``adaptive``: :class:`AdaptiveDetector` (local levels, a relaxed blob search and a
+gate on the distance from the hint; ``DetectorConfig(adaptive=True,
+full_frame_recovery=False)``: the recovery of a marker lost in its window is the
+tracker's); ``detector``: :class:`MarkerDetector` with its
+defaults; ``window_only``: the same with ``full_frame_recovery=False`` (a hinted marker
+not in its window is LOST); ``baseline``: :class:`GlobalThresholdDetector` (global
+threshold + centroid)."""
 MARKERS = ("disc", "ring")
 FIELDS = (
     "detector",
@@ -269,6 +274,7 @@ def _run_cell(args: tuple[VisionBenchSpec, str, int]) -> dict[str, Any]:
     )
     ring_rng = np.random.default_rng([spec.seed, 3, index])
     detectors: dict[str, Callable[..., FrameDetections]] = {
+        "adaptive": make_detector(DetectorConfig(adaptive=True, full_frame_recovery=False)).detect,
         "detector": MarkerDetector().detect,
         "window_only": MarkerDetector(DetectorConfig(full_frame_recovery=False)).detect,
         "baseline": GlobalThresholdDetector().detect,

@@ -134,8 +134,91 @@ _MECHANISMS = {
 }
 
 
+# What the adaptive detector does where a corruption still defeats it (its design and
+# what the example frames show; the numbers beside each are the run's).
+_ADAPTIVE_MECHANISMS = {
+    "motion_blur": "at 15 px the ring is two lobes beside a smeared hole and the disc a "
+    "streak: the relaxed search (a quarter of the contrast for the ring) takes the "
+    "blob; where a lobe falls apart from the other, or the streak's blob leaves the "
+    "window, it reads LOST",
+    "defocus": "the small disc's peak is spread below the relaxed search's least area",
+    "gauss_noise": "σ = 20 on a contrast of 110: even blurred, noise pixels break the "
+    "ring's band or fill its hole; the centroid keeps ~0.15 px of RMS",
+    "iso_noise": "as Gaussian noise, with hot pixels (the support gate refuses a lone one)",
+    "brightness_contrast": "the darkest draws leave the ring ~30 levels over a "
+    "background clipped at 0, the brightest saturate ring and disc alike",
+    "shadow": "a shadow's edge across a marker: one part at the lit level, one at the "
+    "shadow's; the window's levels serve one of them, the other falls under the cut: "
+    "the marker is cut (not symmetric: LOST) or its centroid pulled to the lit side "
+    "(RMS); a marker wholly in a shadow is found (the local levels)",
+    "sun_flare": "the halo's circles are steps, not the plane that the tilt removal "
+    "takes out: a step across the ring pulls its centroid (RMS) or cuts it (LOST)",
+    "downscale": "a quarter of the resolution spreads the small disc as defocus does; "
+    "what is found keeps ~0.2 px of RMS",
+    "coarse_dropout": "a hole across the ring's band opens its hole and leaves a C, not "
+    "symmetric: LOST; a hole on the disc leaves a smaller blob whose centroid moved "
+    "(RMS; false where it moved over 2 px and the rest still looks whole)",
+    "bright_blobs": "a highlight within 8 px of the hint is the disc to every test",
+    "second_ring": "a second ring within 8 px of the hint is the ring to every test",
+    "printed_text": "a printed 'o' within 8 px of the hint is the ring to every test",
+}
+
+# The table's history: cells meeting every target, of 86, per change (seed 0).
+_HISTORY = [
+    "Cells meeting every target (of 86), seed 0, per change of the detector "
+    "(`csm-console vision-bench --frames N`):",
+    "",
+    "| change | frames | adaptive | detector | window_only | baseline |",
+    "|---|---|---|---|---|---|",
+    "| the fixed detector (bf14fc2) | 1000 | — | 47 | 56 | 11 |",
+    "| adaptive: the fixed search, then on the window's own levels, then a relaxed blob "
+    "search; 8 px gate | 200 | 69 | 48 | 57 | 12 |",
+    "| the blurred ring cut at a quarter of its contrast (its two lobes joined); the "
+    "relaxed blob symmetric; the noise σ from neighbours' differences (a shadow's edge "
+    "inflated the MAD); the background's tilt taken out | 200 | 69 | 48 | 57 | 12 |",
+    "| the fixed search first only where the window's levels are nominal; every report "
+    "symmetric about its centre | 200 | 69 | 48 | 57 | 12 |",
+]
+
+
 def _cell_name(r: dict[str, Any]) -> str:
     return f"{r['corruption']} s{r['severity']} {r['marker']}"
+
+
+def _missed(row: dict[str, Any]) -> str:
+    """✓, or ✗ and the missed targets' letters (f found, r RMS, x false)."""
+    checks = target_checks(row)
+    missed = "".join(
+        k for k, key in (("f", "found"), ("r", "rms"), ("x", "false")) if not checks[key]
+    )
+    return "✗ " + missed if missed else "✓"
+
+
+def _failures(
+    report: dict[str, Any], detector: str, beside: str, field: str, mechanisms: dict[str, str]
+) -> list[str]:
+    """One line per corruption where ``detector`` misses a target: its worst found,
+    false and RMS figures, ``beside``'s worst ``field`` ("found" or "false") and the
+    mechanism."""
+    lines = []
+    for name in dict.fromkeys(r["corruption"] for r in report["rows"]):
+        if name == "none":
+            continue
+        mine = [r for r in report["rows"] if r["detector"] == detector and r["corruption"] == name]
+        other = [r for r in report["rows"] if r["detector"] == beside and r["corruption"] == name]
+        if all(all(target_checks(r).values()) for r in mine):
+            continue
+        found = min((r["found_rate"] or 0.0) for r in mine)
+        false = max((r["false_rate"] or 0.0) for r in mine)
+        rms = max((r["rms_px"] for r in mine if r["rms_px"] is not None), default=None)
+        if field == "found":
+            theirs = f"{beside} ≥ {_pct(min((r['found_rate'] or 0.0) for r in other))} %"
+            text = f"found ≥ {_pct(found)} % ({theirs}), false ≤ {_pct(false)} %"
+        else:
+            theirs = f"{beside} {_pct(max((r['false_rate'] or 0.0) for r in other))} %"
+            text = f"found ≥ {_pct(found)} %, false ≤ {_pct(false)} % ({theirs})"
+        lines.append(f"- **{name}** ({text}, RMS ≤ {_px(rms)} px): {mechanisms.get(name, '')}.")
+    return lines
 
 
 def format_markdown(report: dict[str, Any], command: str, figure: str | None = None) -> str:
@@ -164,6 +247,16 @@ def format_markdown(report: dict[str, Any], command: str, figure: str | None = N
         "the frames with the marker; **false**: reported farther than that, or reported "
         "while absent, of all frames; **bias**: the norm of the mean error vector of the "
         "found reports; **RMS**: the root mean square of their errors (px).",
+        "- **adaptive**: `DetectorConfig(adaptive=True, full_frame_recovery=False)` "
+        "(csm_console/controller/vision/adaptive.py): the fixed thresholds first where the "
+        "window's levels are the nominal ones, else the window mapped onto its own "
+        "levels (median background, the peak near the hint, the background's tilt "
+        "taken out, a Gaussian blur under heavy noise) and searched with the same shape "
+        "tests, then a relaxed blob search (a blurred disc's streak, a blurred ring "
+        "without its hole, centred by the blob's intensity-weighted centroid if "
+        "symmetric); every report gated: within 8 px of the hint, symmetric about its "
+        "centre, and a window where nothing stands out of the noise holds no marker. "
+        "Off by default (the reference trials pin the fixed detector).",
         "- **detector**: `MarkerDetector()` with its defaults "
         "(csm_console/controller/vision/detector.py); **baseline**: a global threshold "
         "(the disc's 200, the ring's 95) and the centroid of the component nearest the "
@@ -210,67 +303,58 @@ def format_markdown(report: dict[str, Any], command: str, figure: str | None = N
             f"{s[d]['all']} | {_cell_name(w)} ({_pct(w['found_rate'])} %, "
             f"{_pct(w['false_rate'])} %, {_px(w['rms_px'])} px) |"
         )
-    failing = s["detector"]["failing"]
+    for d, label in (("adaptive", "The adaptive detector"), ("detector", "The fixed detector")):
+        failing = s[d]["failing"]
+        lines += [
+            "",
+            f"{label} misses a target in {len(failing)} of {s[d]['cells']} cells"
+            + (": " + ", ".join(_cell_name(r) for r in failing) + "." if failing else "."),
+        ]
     lines += [
         "",
-        f"The detector misses a target in {len(failing)} of {s['detector']['cells']} cells"
-        + (": " + ", ".join(_cell_name(r) for r in failing) + "." if failing else "."),
+        "## Where the adaptive detector still fails, and what it does there",
         "",
-        "## Where the detector fails, and what it does there",
+        "Per corruption, its lowest found rate, highest false rate and highest RMS over "
+        "its severities and markers (the fixed detector's found rate beside), and the "
+        "mechanism:",
+        "",
+        *_failures(report, "adaptive", "detector", "found", _ADAPTIVE_MECHANISMS),
+        "",
+        "## Where the fixed detector fails, and what it does there",
         "",
         "Per corruption, the detector's lowest found rate, highest false rate and highest "
         "RMS over its severities and markers (window_only's false rate beside), and the "
         "mechanism:",
         "",
+        *_failures(report, "detector", "window_only", "false", _MECHANISMS),
     ]
-    for name in dict.fromkeys(r["corruption"] for r in report["rows"]):
-        if name == "none":
-            continue
-        mine = [
-            r for r in report["rows"] if r["detector"] == "detector" and r["corruption"] == name
-        ]
-        window = [
-            r for r in report["rows"] if r["detector"] == "window_only" and r["corruption"] == name
-        ]
-        if all(all(target_checks(r).values()) for r in mine):
-            continue
-        found = min((r["found_rate"] or 0.0) for r in mine)
-        false = max((r["false_rate"] or 0.0) for r in mine)
-        wfalse = max((r["false_rate"] or 0.0) for r in window)
-        rms = max((r["rms_px"] for r in mine if r["rms_px"] is not None), default=None)
-        lines.append(
-            f"- **{name}** (found ≥ {_pct(found)} %, false ≤ {_pct(false)} % "
-            f"(window_only {_pct(wfalse)} %), RMS ≤ {_px(rms)} px): "
-            f"{_MECHANISMS.get(name, '')}."
-        )
     lines += [
         "",
         "## Results",
         "",
-        "found and false in %, bias and RMS in px; ✗ marks the detector's missed targets "
+        "found and false in %, bias and RMS in px; ✗ marks a detector's missed targets "
         "(f found, r RMS, x false).",
         "",
-        "| corruption | sev | marker | found | false | bias | RMS | targets "
-        "| window only found | false | baseline found | false | bias | RMS |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| corruption | sev | marker | adaptive found | false | bias | RMS | targets "
+        "| detector found | false | RMS | targets | window only found | false "
+        "| baseline found | false | RMS |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     by = {(r["detector"], r["corruption"], r["severity"], r["marker"]): r for r in report["rows"]}
     for r in report["rows"]:
-        if r["detector"] != "detector":
+        if r["detector"] != "adaptive":
             continue
-        b = by[("baseline", r["corruption"], r["severity"], r["marker"])]
-        w = by[("window_only", r["corruption"], r["severity"], r["marker"])]
-        checks = target_checks(r)
-        missed = "".join(
-            k for k, key in (("f", "found"), ("r", "rms"), ("x", "false")) if not checks[key]
-        )
+        key = (r["corruption"], r["severity"], r["marker"])
+        f, w, b = (by[(d, *key)] for d in ("detector", "window_only", "baseline"))
         lines.append(
             f"| {r['corruption']} | {r['severity']} | {r['marker']} | {_pct(r['found_rate'])} | "
             f"{_pct(r['false_rate'])} | {_px(r['bias_px'])} | {_px(r['rms_px'])} | "
-            f"{'✗ ' + missed if missed else '✓'} | {_pct(w['found_rate'])} | "
+            f"{_missed(r)} | {_pct(f['found_rate'])} | {_pct(f['false_rate'])} | "
+            f"{_px(f['rms_px'])} | {_missed(f)} | {_pct(w['found_rate'])} | "
             f"{_pct(w['false_rate'])} | {_pct(b['found_rate'])} | "
-            f"{_pct(b['false_rate'])} | {_px(b['bias_px'])} | {_px(b['rms_px'])} |"
+            f"{_pct(b['false_rate'])} | {_px(b['rms_px'])} |"
         )
+    lines += ["", "## History", "", *_HISTORY]
     if figure:
         lines += [
             "",
@@ -278,7 +362,8 @@ def format_markdown(report: dict[str, Any], command: str, figure: str | None = N
             "",
             "One frame per corruption and severity (the first with both markers where the "
             "corruption shows in the crop around them): the truth (green +), the "
-            "detector's reports (red ○) and the baseline's (cyan ×).",
+            "adaptive detector's reports (yellow □), the fixed detector's (red ○) and the "
+            "baseline's (cyan ×).",
             "",
             f"![examples]({figure})",
         ]
@@ -311,6 +396,7 @@ def write_tiles(report: dict[str, Any], path: Path) -> None:
                 tu, tv = tile["truth"][m]
                 ax.plot(tu, tv, "+", color="lime", ms=12, mew=1.2)
                 for d, style in (
+                    ("adaptive", dict(marker="s", mfc="none", color="yellow", ms=20, mew=1.5)),
                     ("detector", dict(marker="o", mfc="none", color="red", ms=16, mew=1.5)),
                     ("baseline", dict(marker="x", color="cyan", ms=8, mew=1.5)),
                 ):
@@ -319,7 +405,8 @@ def write_tiles(report: dict[str, Any], path: Path) -> None:
                         ax.plot(uv[0], uv[1], linestyle="none", **style)
             ax.set_title("clean (severity 0)" if name == "none" else f"{name}  s{sev}", fontsize=12)
     fig.suptitle(
-        "truth: green +   detector: red ○   baseline: cyan ×   (no symbol: reported lost)",
+        "truth: green +   adaptive: yellow □   detector: red ○   baseline: cyan ×   "
+        "(no symbol: reported lost)",
         fontsize=12,
     )
     buffer = io.BytesIO()

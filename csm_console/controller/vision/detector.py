@@ -166,6 +166,32 @@ class MarkerDetector:
         ring = self._find("ring", image, hints["ring"], discs)
         return FrameDetections(disc=disc[0], ring=ring[0])
 
+    def find_marker(
+        self,
+        kind: str,
+        image: NDArray[np.uint8],
+        hint: ArrayLike | None,
+        discs: Sequence[MarkerDetection] = (),
+    ) -> MarkerDetection:
+        """One marker, as :meth:`detect` finds it: ``kind`` "disc" or "ring" in
+        ``image`` (2-D uint8, ``image[v, u]``) around ``hint`` (shape (2,), px, or None);
+        for the ring, ``discs`` are the discs found in the same image (blanked where
+        they may cover it). For detectors built on this one
+        (:mod:`csm_console.controller.vision.adaptive`): the same search, on an image
+        of their own making."""
+        if kind not in ("disc", "ring"):
+            raise ValueError(f"kind must be 'disc' or 'ring'; got {kind!r}")
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
+            raise ValueError("image must be a 2-D uint8 array")
+        if image.shape[0] < 3 or image.shape[1] < 3:
+            raise ValueError(f"image is too small: {image.shape}")
+        found = [
+            _Candidate("disc", (float(d.uv[0]), float(d.uv[1])), d.area_px)
+            for d in discs
+            if d.uv is not None
+        ]
+        return self._find(kind, image, _hint(hint, "hint"), found)[0]
+
     def _window(
         self, image: UInt8Array, hint: tuple[float, float]
     ) -> tuple[int, int, int, int] | None:

@@ -13,8 +13,10 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from csm_console.controller.arrays import FloatArray
 
@@ -22,6 +24,7 @@ __all__ = [
     "LOST",
     "DetectorConfig",
     "FrameDetections",
+    "FrameDetector",
     "MarkerDetection",
     "MarkerStatus",
 ]
@@ -80,6 +83,12 @@ class DetectorConfig:
             window is then never read off a look-alike elsewhere in the frame (a
             highlight, a second ring, a printed "o"; docs/vision.md). Default on (the
             behaviour the reference trials pin).
+        adaptive: detect with :class:`csm_console.controller.vision.adaptive.AdaptiveDetector`
+            (local levels in the search window, a relaxed search for blurred markers, a
+            gate on the distance from the hint; docs/vision.md) instead of the fixed
+            thresholds alone; built by
+            :func:`csm_console.controller.vision.adaptive.make_detector`. Default off
+            (the reference trials pin the fixed detector).
 
     The radius of a blob is that of the circle with its contour's area, corrected by
     half a pixel for the contour running through the boundary pixels' centres.
@@ -103,6 +112,7 @@ class DetectorConfig:
     tail_px: int = 3
     tail_fraction: float = 0.2
     full_frame_recovery: bool = True
+    adaptive: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.background) and 0.0 <= self.background < 255.0):
@@ -131,10 +141,9 @@ class DetectorConfig:
             raise ValueError(
                 f"dilate_px and tail_px must be ≥ 0; got {self.dilate_px}, {self.tail_px}"
             )
-        if not isinstance(self.full_frame_recovery, bool):
-            raise ValueError(
-                f"full_frame_recovery must be a bool; got {self.full_frame_recovery!r}"
-            )
+        for name in ("full_frame_recovery", "adaptive"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool; got {getattr(self, name)!r}")
         if not (math.isfinite(self.tail_fraction) and 0.0 < self.tail_fraction < 1.0):
             raise ValueError(f"tail_fraction must be in (0, 1); got {self.tail_fraction}")
         _check_range(self.disc_radius_px, "disc_radius_px")
@@ -209,3 +218,15 @@ class FrameDetections:
 
     disc: MarkerDetection
     ring: MarkerDetection
+
+
+class FrameDetector(Protocol):
+    """What the tracking loop needs of a detector: both markers in one grey frame
+    (``image`` (H, W) uint8; each hint shape (2,), px, or None)."""
+
+    def detect(
+        self,
+        image: NDArray[np.uint8],
+        disc_hint: ArrayLike | None = None,
+        ring_hint: ArrayLike | None = None,
+    ) -> FrameDetections: ...

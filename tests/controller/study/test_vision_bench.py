@@ -48,7 +48,7 @@ def test_every_cell_and_field(report: dict[str, Any]) -> None:
     rows = report["rows"]
     keys = {(r["detector"], r["corruption"], r["severity"], r["marker"]) for r in rows}
     expected = {(d, n, s, m) for d in DETECTORS for n, s in cells(TINY) for m in ("disc", "ring")}
-    assert keys == expected and len(rows) == len(expected) == 3 * 2 * (1 + 3 * 3)
+    assert keys == expected and len(rows) == len(expected) == len(DETECTORS) * 2 * (1 + 3 * 3)
     for r in rows:
         assert set(FIELDS) <= set(r)
         assert r["present"] + r["absent"] == TINY.frames
@@ -161,7 +161,7 @@ def test_cli_writes_the_report(tmp_path: Path) -> None:
     argv += ["--json", str(out), "--md", str(md), "--figure", str(fig)]
     assert main(argv) == 0
     rows = json.loads(out.read_text())
-    assert len(rows) == 3 * 2 * 4
+    assert len(rows) == len(DETECTORS) * 2 * 4
     assert all(set(FIELDS) <= set(r) for r in rows)
     assert all(r["severity"] in (0, 1, 2, 3) for r in rows)
     assert fig.stat().st_size > 10_000
