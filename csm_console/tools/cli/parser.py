@@ -17,7 +17,7 @@ from csm_console.tools.cli.devices import add_emulate_dynamixel, add_emulate_fir
 from csm_console.tools.cli.serving import add_replay, add_serve, add_settings_reference
 from csm_console.tools.cli.study import add_demo, add_draw_rigs, add_reach
 from csm_console.tools.cli.sweep import add_sweep, add_sweep_report
-from csm_console.tools.cli.vision import add_vision_bench
+from csm_console.tools.cli.vision import add_markers, add_vision_bench
 
 __all__ = ["main"]
 
@@ -46,6 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_draw_rigs(sub)
     add_bench_dynamixel(sub)
     add_vision_bench(sub)
+    add_markers(sub)
     argv = list(sys.argv[1:] if argv is None else argv)
     args, rest = parser.parse_known_args(argv)
     args.argv = argv  # for the bench report's provenance

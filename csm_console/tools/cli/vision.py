@@ -1,5 +1,6 @@
-"""The vision benchmark's command: ``vision-bench`` (the marker detector and a baseline on
-rendered frames under real cameras' corruptions; docs/vision.md)."""
+"""The vision commands: ``vision-bench`` (the marker detector and a baseline on rendered
+frames under real cameras' corruptions; docs/vision.md) and ``markers`` (the printable
+marker sheet)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from pathlib import Path
 
 from csm_console.tools.cli.common import SubParsers
 
-__all__ = ["add_vision_bench"]
+__all__ = ["add_markers", "add_vision_bench"]
 
 QUICK_FRAMES = 48
 
@@ -48,6 +49,46 @@ def add_vision_bench(sub: SubParsers) -> None:
         help="the example tiles (default docs/figures/vision-bench-tiles.png; '' for none)",
     )
     bench.set_defaults(func=_vision_bench)
+
+
+def add_markers(sub: SubParsers) -> None:
+    """``markers``: the disc and the ring at true scale, with a scale bar."""
+    markers = sub.add_parser(
+        "markers",
+        help="write the printable markers (disc and ring at true scale, a scale bar): "
+        "PDF, SVG or PNG by the file's suffix",
+    )
+    markers.add_argument(
+        "--rig", metavar="RIG.toml", help="take the sizes from the rig file's [markers]"
+    )
+    markers.add_argument("--out", metavar="PATH", default="markers.pdf", help="default markers.pdf")
+    markers.set_defaults(func=_markers)
+
+
+def _markers(args: argparse.Namespace) -> int:
+    from csm_console.tools.marker_sheet import MarkerSizes, write_marker_sheet
+
+    title = "csm-console markers"
+    sizes = MarkerSizes()
+    try:
+        if args.rig:
+            from csm_console.app.rigfile import load_rig_file
+
+            m = load_rig_file(Path(args.rig)).markers
+            sizes = MarkerSizes(
+                m.disc_diameter_mm, m.ring_outer_diameter_mm, m.ring_inner_diameter_mm
+            )
+            title = f"csm-console markers: {Path(args.rig).name}"
+        write_marker_sheet(Path(args.out), sizes, title)
+    except ValueError as exc:
+        print(f"markers: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"{args.out}: disc Ø {sizes.disc_diameter_mm:g} mm, ring Ø "
+        f"{sizes.ring_outer_diameter_mm:g}/{sizes.ring_inner_diameter_mm:g} mm "
+        "(print at 100 %; check the 100 mm scale bar)"
+    )
+    return 0
 
 
 def _vision_bench(args: argparse.Namespace) -> int:
