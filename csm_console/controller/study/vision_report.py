@@ -178,6 +178,10 @@ _HISTORY = [
     "inflated the MAD); the background's tilt taken out | 200 | 69 | 48 | 57 | 12 |",
     "| the fixed search first only where the window's levels are nominal; every report "
     "symmetric about its centre | 200 | 69 | 48 | 57 | 12 |",
+    "| a Gaussian blur under heavy noise; a window where fewer pixels than the smallest "
+    "marker's stand out holds none (ISO noise's hot pixels) | 200 | 71 | 48 | 57 | 12 |",
+    "| retried blurred, then with its shading divided out (a grey-level opening: a "
+    "shadow's edge across the marker) | 200 | 72 | 48 | 57 | 12 |",
 ]
 
 

@@ -65,6 +65,7 @@ __all__ = [
     "make_detector",
     "normalise",
     "relaxed_blob",
+    "shade_corrected",
     "smooth",
     "symmetric",
     "window_levels",
@@ -82,6 +83,9 @@ _SYMMETRY_PX = 1.0
 # its background (grey levels), its peak (a fraction of the contrast), the rise of its
 # background's plane across the marker (grey levels)
 _NOMINAL_BACKGROUND, _NOMINAL_PEAK, _NOMINAL_TILT = 5.0, 0.12, 4.0
+# the shading's structuring element (shade_corrected): wider than the largest disc
+# (Ø 14 px) and ring band (12 px), px
+_SHADING_PX = 17
 
 
 @dataclass(frozen=True)
@@ -222,6 +226,34 @@ def smooth(
     sigma = levels.sigma / (2.0 * math.sqrt(math.pi))
     return out, WindowLevels(
         levels.background, sigma, levels.peak if peak is None else peak, levels.tilt
+    )
+
+
+def shade_corrected(
+    grey: NDArray[np.float32],
+    hint: tuple[float, float],
+    radius_px: float,
+    levels: WindowLevels,
+    size_px: int,
+) -> tuple[NDArray[np.float32], WindowLevels]:
+    """``grey`` ((h, w), float32) with its shading divided out, and its levels after
+    that: a shadow multiplies the light, marker and background alike.
+
+    The shading B is the grey-level opening of ``grey`` (3 × 3 mean) by an ellipse of
+    ``size_px``, wider than a marker's disc or band: it takes the marker out and keeps
+    a shadow's straight edge where it is. The result is ``levels.background`` ·
+    (1 + (grey − B) / max(B, 4, 2σ)): the background at ``levels.background`` on either
+    side of the edge, the marker at the same multiple of it; the peak is measured again
+    within ``radius_px`` of ``hint`` (window px)."""
+    mean3 = cv2.blur(grey, (3, 3), borderType=cv2.BORDER_REPLICATE)
+    se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size_px, size_px))
+    shading = cv2.morphologyEx(mean3, cv2.MORPH_OPEN, se, borderType=cv2.BORDER_REPLICATE)
+    floor = np.float32(max(4.0, 2.0 * levels.sigma))
+    ratio = (grey - shading) / np.maximum(shading, floor)
+    out: NDArray[np.float32] = (np.float32(levels.background) * (1.0 + ratio)).astype(np.float32)
+    peak = _peak(out, hint, radius_px)
+    return out, WindowLevels(
+        levels.background, levels.sigma, levels.peak if peak is None else peak, levels.tilt
     )
 
 
@@ -516,14 +548,30 @@ class AdaptiveDetector:
         )
         if nominal and as_seen.found:
             return as_seen
-        # 2. local levels
-        if levels.contrast < cfg.smooth_snr * levels.sigma:
+        # 2. local levels: the window as it is (blurred under heavy noise), blurred,
+        # then with its shading divided out (a shadow's edge across the marker)
+        smoothed = levels.contrast < cfg.smooth_snr * levels.sigma
+        if smoothed:
             flat, levels = smooth(flat, local, peak_r, levels)
         norm = normalise(flat, levels, base.background, level)
-        found = self._window.find_marker(kind, norm, local, shifted)
-        found = self._checked(found, norm, cut, h, (u0, v0), local=True)
-        if found.found or as_seen.found or not cfg.relaxed:
-            return found if found.found else as_seen
+        for k in range(3):
+            if k == 1 and smoothed:
+                continue
+            if k == 0:
+                view = norm
+            else:
+                grey, lv = (
+                    smooth(flat, local, peak_r, levels)
+                    if k == 1
+                    else shade_corrected(flat, local, peak_r, levels, _SHADING_PX)
+                )
+                view = normalise(grey, lv, base.background, level)
+            found = self._window.find_marker(kind, view, local, shifted)
+            found = self._checked(found, view, cut, h, (u0, v0), local=True)
+            if found.found:
+                return found
+        if as_seen.found or not cfg.relaxed:
+            return as_seen
         # 3. relaxed
         if blank:
             for u, v, r in blank:
