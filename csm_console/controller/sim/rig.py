@@ -18,6 +18,7 @@ from csm_console.controller.control.rig import Observation
 from csm_console.controller.math.kinematics import DeltaGeometry, as_point
 from csm_console.controller.math.limits import DriveLimits
 from csm_console.controller.sim.camera_model import PinholeCamera
+from csm_console.controller.sim.corruptions import SEVERITIES, FrameCorruptor, corruption_names
 from csm_console.controller.sim.mujoco_params import MujocoParams
 from csm_console.controller.sim.render import (
     CameraRenderer,
@@ -65,6 +66,11 @@ class RigConfig:
             optional ``mujoco`` extra). Build either with
             :func:`csm_console.controller.sim.world.make_world`.
         mujoco: the MuJoCo world's masses, drives and solver (used by engine "mujoco").
+        corruption: (name, severity) of a real camera's corruption applied to every
+            rendered frame (:mod:`csm_console.controller.sim.corruptions`: the vision
+            benchmark's, docs/vision.md; ``bench --corrupt NAME:SEVERITY``), or None.
+            The own engine only; not ``second_ring`` (a scene element the vision
+            benchmark renders itself). Needs albumentations for its transforms.
     """
 
     nominal: DeltaGeometry = field(default_factory=DeltaGeometry)
@@ -88,6 +94,7 @@ class RigConfig:
     home_mm: tuple[float, float, float] | None = None
     engine: str = "own"
     mujoco: MujocoParams = field(default_factory=MujocoParams)
+    corruption: tuple[str, int] | None = None
 
     def __post_init__(self) -> None:
         if self.engine not in ENGINES:
@@ -102,6 +109,21 @@ class RigConfig:
             raise ValueError("RigConfig.exposure_samples must be ≥ 1")
         if len(self.camera_offsets) < 2:
             raise ValueError("the rig needs at least 2 cameras")
+        if self.corruption is not None:
+            try:
+                name, severity = self.corruption
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"RigConfig.corruption must be (name, severity); got {self.corruption!r}"
+                ) from None
+            known = [n for n in corruption_names() if n != "second_ring"]
+            if name not in known or severity not in SEVERITIES:
+                raise ValueError(
+                    f"RigConfig.corruption: a name of {', '.join(known)} and a severity of "
+                    f"{SEVERITIES}; got {self.corruption!r}"
+                )
+            if self.engine != "own":
+                raise ValueError("RigConfig.corruption: the own engine's frames only")
 
     @property
     def drive_limits(self) -> DriveLimits:
@@ -179,6 +201,15 @@ class SimRig:
             CameraRenderer(cam, config.render, rng=np.random.default_rng(rng.integers(2**63)))
             for cam in self.cameras
         ]
+        # drawn after the renderers' seeds: without a corruption nothing changes
+        self._corruptors = (
+            None
+            if config.corruption is None
+            else [
+                FrameCorruptor(*config.corruption, seed=int(rng.integers(2**31)))
+                for _ in self.cameras
+            ]
+        )
         cam_positions = np.array([cam.position for cam in self.cameras])
         centre = np.asarray(config.nominal.workspace_center)
         # Both markers are mounted facing the cameras; a Delta platform only translates.
@@ -254,7 +285,26 @@ class SimRig:
         if self.target_visible:
             markers.append(MarkerPose(cfg.ring, self.target_at(times), self.marker_normal))
         frames = tuple(r.render(markers) for r in self.renderers)
+        if self._corruptors is not None:
+            frames = self._corrupted(frames, markers)
         return frames, float(times[0]) + 0.5 * cfg.exposure_s
+
+    def _corrupted(
+        self, frames: tuple[NDArray[np.uint8], ...], markers: list[MarkerPose]
+    ) -> tuple[NDArray[np.uint8], ...]:
+        """``frames`` through the configured corruption, each given the markers' true
+        image points and outer radii (px) at their mean positions over the exposure."""
+        assert self._corruptors is not None
+        out = []
+        for cam, frame, corrupt in zip(self.cameras, frames, self._corruptors, strict=True):
+            points = []
+            for m in markers:
+                at = np.atleast_2d(m.centers_mm).mean(axis=0)
+                depth = float((at - np.asarray(cam.position)) @ cam.rotation[2])
+                radius = cam.focal_px * 0.5 * m.shape.outer_diameter_mm / max(depth, 1.0)
+                points.append((cam.project(at), radius))
+            out.append(corrupt(frame, points))
+        return tuple(out)
 
     def truth_at(self, t: float) -> Truth:
         return Truth(t=t, end_effector=self.robot.positions_at(t)[0], target=self.target_at(t)[0])

@@ -22,7 +22,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -47,6 +47,7 @@ from csm_console.controller.study.experiments import (
     run_trial,
     with_overrides,
 )
+from csm_console.controller.vision.markers import DetectorConfig
 
 __all__ = [
     "BenchOptions",
@@ -72,6 +73,9 @@ class BenchOptions:
     ablation: bool = False
     # what ran the bench, for the report's provenance (None: this process's sys.argv)
     command: tuple[str, ...] | None = None
+    # the trials' detector: DetectorConfig(adaptive=True) (docs/vision.md) instead of the
+    # fixed thresholds
+    adaptive_detector: bool = False
 
 
 # --- provenance: what produced a report ------------------------------------------------
@@ -261,9 +265,13 @@ def write_trials(results: Sequence[TrialResult], path: Path, report: dict[str, A
 
 
 def _trial_worker(
-    spec: TrialSpec, rig_config: RigConfig, robot: TrueRobot, preplan: Any
+    spec: TrialSpec,
+    rig_config: RigConfig,
+    robot: TrueRobot,
+    preplan: Any,
+    detector: DetectorConfig | None = None,
 ) -> TrialResult:
-    return run_trial(spec, rig_config, robot, preplan)
+    return run_trial(spec, rig_config, robot, preplan, detector)
 
 
 def _stats(values: Sequence[float]) -> dict[str, float]:
@@ -445,9 +453,12 @@ def run_bench(
     geom = rig_config.nominal
     robot = SimRig.draw_robot(rig_config, options.seed)
     open_loop = robot.open_loop_errors(geom, preplan_grid(geom))
+    # the pre-plan (the calibration, done once, in good light) on clean frames: a
+    # corruption (--corrupt) acts on the trials
     preplan, preplan_cycles = run_preplan(
-        rig_config, robot, options.seed, rig_id=f"sim-seed{options.seed}"
+        replace(rig_config, corruption=None), robot, options.seed, rig_id=f"sim-seed{options.seed}"
     )
+    detector = DetectorConfig(adaptive=True) if options.adaptive_detector else None
     specs = protocol_trials(options.controllers, geom, options.seed, quick=options.quick)
     if options.ablation:
         specs += ablation_trials(geom, options.seed)
@@ -456,7 +467,7 @@ def run_bench(
     done = 0
     if workers == 1:
         for spec in specs:
-            results.append(run_trial(spec, rig_config, robot, preplan))
+            results.append(run_trial(spec, rig_config, robot, preplan, detector))
             done += 1
             if progress:
                 progress(done, len(specs))
@@ -464,7 +475,9 @@ def run_bench(
         # the platform's default start method (spawn on Windows and macOS): the workers
         # get everything they need as arguments, nothing from a forked parent
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(_trial_worker, s, rig_config, robot, preplan) for s in specs]
+            futures = [
+                pool.submit(_trial_worker, s, rig_config, robot, preplan, detector) for s in specs
+            ]
             for fut in as_completed(futures):
                 results.append(fut.result())
                 done += 1
@@ -487,6 +500,7 @@ def run_bench(
         "rig": rig_record(rig_config),
         # the world the trials ran on: "own" or "mujoco <version>" (docs/mujoco.md)
         "engine": engine_name(rig_config),
+        "detector": "adaptive" if options.adaptive_detector else "fixed",
         "wall_s": time.perf_counter() - t0,
         "workers": workers,
         "period_ms": 1e3 * rig_config.period_s,

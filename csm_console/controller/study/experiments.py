@@ -45,6 +45,7 @@ from csm_console.controller.study.trials import (
     smoothness_arrays,
     vms_error,
 )
+from csm_console.controller.vision.markers import DetectorConfig
 
 __all__ = [
     "ABLATIONS",
@@ -265,14 +266,21 @@ def run_preplan(
 
 
 def run_trial(
-    spec: TrialSpec, rig_config: RigConfig, true_robot: TrueRobot, preplan: PreplanSamples
+    spec: TrialSpec,
+    rig_config: RigConfig,
+    true_robot: TrueRobot,
+    preplan: PreplanSamples,
+    detector: DetectorConfig | None = None,
 ) -> TrialResult:
     """Run one trial under a virtual clock and score it (the trial model of
-    csm_console.controller.study.trials: its scene, controller, stop and hold rules and score)."""
+    csm_console.controller.study.trials: its scene, controller, stop and hold rules and score);
+    ``detector``: the marker detector's settings (None: the defaults)."""
     geom = rig_config.nominal
     scene, max_s = scene_for(spec)
     rig = make_world(rig_config, true_robot=true_robot, noise_seed=spec.seed, scene=scene)
-    controller = make_controller(spec, geom, preplan, rig_config.period_s, rig.drive_limits)
+    controller = make_controller(
+        spec, geom, preplan, rig_config.period_s, rig.drive_limits, detector=detector
+    )
     controller.track_marker()
     controller.start()
     monitor = TrialMonitor(spec.protocol, max_s)

@@ -43,6 +43,19 @@ def add_bench(sub: SubParsers) -> None:
         action="store_true",
         help="also run improved with each of its switches reverted in turn (25 trials each)",
     )
+    bench.add_argument(
+        "--corrupt",
+        metavar="NAME:SEVERITY",
+        help="corrupt every rendered frame as a real camera does (the vision benchmark's "
+        "corruptions, docs/vision.md; e.g. motion_blur:2; needs albumentations)",
+    )
+    bench.add_argument(
+        "--detector",
+        choices=("fixed", "adaptive"),
+        default="fixed",
+        help="the marker detector: fixed thresholds (default) or adaptive "
+        "(DetectorConfig.adaptive, docs/vision.md)",
+    )
     bench.add_argument("--json", metavar="PATH", help="write the report as JSON")
     bench.add_argument("--md", metavar="PATH", help="write the tables as Markdown")
     bench.add_argument(
@@ -112,6 +125,8 @@ def _bench(args: argparse.Namespace) -> int:
         return 2
     try:
         profile, overrides = simulated_world(args)
+        if args.corrupt:
+            overrides = {**(overrides or {}), "corruption": _corruption(args.corrupt)}
     except ValueError as exc:
         print(f"csm-console bench: {exc}", file=sys.stderr)
         return 2
@@ -124,6 +139,7 @@ def _bench(args: argparse.Namespace) -> int:
         workers=args.workers,
         ablation=args.ablation,
         command=("csm-console", *args.argv),
+        adaptive_detector=args.detector == "adaptive",
     )
     bar = _progress_bar()
     try:
@@ -145,6 +161,15 @@ def _bench(args: argparse.Namespace) -> int:
         for path in write_figures(results, Path(args.figures), report.get("ablation")):
             print(f"figure: {path}")
     return 0
+
+
+def _corruption(text: str) -> list[Any]:
+    """``NAME:SEVERITY`` as the rig override ``[name, severity]`` (checked by
+    ``RigConfig``)."""
+    name, sep, severity = text.partition(":")
+    if not sep or not severity.strip().isdigit():
+        raise ValueError(f"--corrupt takes NAME:SEVERITY (e.g. motion_blur:2); got {text!r}")
+    return [name.strip(), int(severity)]
 
 
 def _progress_bar() -> Callable[[int, int], None]:
