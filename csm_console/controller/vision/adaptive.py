@@ -1,38 +1,45 @@
 """A marker detector that reads the grey levels where it looks, and gates what it reports
-(issue 34, docs/vision.md): the fixed-threshold search of :class:`MarkerDetector` first,
-then the same search on the window normalised to its own levels, then a relaxed blob
-search for what blur leaves of a marker; every report gated by its distance from the hint.
+(issue 34, docs/vision.md): the fixed-threshold search of :class:`MarkerDetector` where
+the window's levels are the nominal ones, else the same search on the window mapped
+onto its own levels, then a relaxed blob search for what blur leaves of a marker;
+every report gated.
 
-Stages, per marker with a hint (the disc first, then the ring, the found disc blanked):
+Per marker with a hint (the disc first, then the ring, the found disc blanked), in the
+window of half-size ``window_half_px`` around the hint:
 
-1. **as seen**: :meth:`MarkerDetector.find_marker` in the window with the fixed
-   thresholds (on a clean frame the fixed detector's report, to the bit);
-2. **local levels** (:func:`window_levels`, :func:`normalise`): the window (half-size
-   ``window_half_px``) mapped affinely so that its background (the window's median)
-   reads as the configured background and the marker's peak (the brightest 3 × 3 mean
-   within ``peak_radius_px`` of the hint, found discs blanked) as the marker's level
-   (``disc_level``, ``ring_level``), after the tilt of the background around the marker
-   is taken out (:func:`flatten`: a flare's halo), then searched as in 1: exposure, gain,
-   gamma and a shadow over the whole marker change the levels, not the shape; where the
-   noise is heavy (contrast under ``smooth_snr`` σ) the window is blurred first
-   (:func:`smooth`);
+- **levels** (:func:`window_levels`, :func:`flatten`): the background (the window's
+  median), the noise σ (from neighbouring pixels' differences), the marker's peak (the
+  brightest 3 × 3 mean within ``peak_radius_px`` of the hint, found discs blanked), and
+  the tilt of the background around the marker, taken out (a flare's halo, a gradient);
+1. **as seen**: :meth:`MarkerDetector.find_marker` with the fixed thresholds. Where the
+   levels are nominal (background, peak and tilt near the configured ones: a clean
+   frame) its report stands (the fixed detector's, to the bit); elsewhere it is kept
+   only in case 2 fails;
+2. **local levels** (:func:`normalise`): the flattened window mapped affinely so that
+   its background reads as the configured background and its peak as the marker's
+   level (``disc_level``, ``ring_level``), and searched as in 1 (exposure, gain, gamma
+   and a shadow over the whole marker change the levels, not the shape); blurred first
+   where the noise is heavy (contrast under ``smooth_snr`` σ, :func:`smooth`), else
+   retried blurred; then retried with its shading divided out (:func:`shade_corrected`:
+   a shadow's edge across the marker);
 3. **relaxed** (:func:`relaxed_blob`): in the normalised window, the component of pixels
-   above half the marker's contrast nearest the hint, of the marker's size and with an
-   aspect up to ``relaxed_aspect`` (motion blur streaks a disc and fills a ring's hole),
-   centred by the intensity-weighted centroid of the component grown by ``tail_px``
-   (a centred blur kernel leaves that centroid on the marker's centre).
+   above a cut (half the disc's contrast, a quarter of the ring's) nearest the hint, of
+   the marker's size and with an aspect up to ``relaxed_aspect`` (motion blur streaks a
+   disc, fills a ring's hole and splits its band into two lobes), centred by the
+   intensity-weighted centroid of the component grown by ``tail_px`` (a centred blur
+   kernel leaves that centroid on the marker's centre).
 
 Gates: a window whose peak stands less than max(``min_contrast``, ``min_snr`` · σ) above
-its background (σ from the median absolute difference of neighbouring pixels), or where
-fewer pixels than the smallest marker's stand above half that contrast (a hot pixel),
-holds no marker (noise is never stretched into one); a report
-farther than ``gate_px`` from the hint is rejected at every stage, so that a look-alike
-in the window (a highlight, a second ring, a printed "o") does not pass for an absent
-marker (it reads LOST). Without a hint, or not found in the window while the base
-settings' ``full_frame_recovery`` is on: the full-frame search of :class:`MarkerDetector`
-for a unique match (never the match nearest the hint, which is a look-alike when the
-marker is not there). :func:`make_detector` builds this detector or the fixed one from
-a :class:`DetectorConfig` (its ``adaptive``).
+its background, or where fewer pixels than the smallest marker's stand above half that
+contrast (a hot pixel), holds no marker (noise is never stretched into one); a report
+farther than ``gate_px`` from the hint, or not symmetric about its centre
+(:func:`symmetric`: a marker cut by a shadow's or an occluder's edge), is rejected at
+every stage, so that a look-alike in the window (a highlight, a second ring, a printed
+"o") does not pass for an absent marker (it reads LOST). Without a hint, or not found in
+the window while the base settings' ``full_frame_recovery`` is on: the full-frame search
+of :class:`MarkerDetector` for a unique match (never the match nearest the hint, which
+is a look-alike when the marker is not there). :func:`make_detector` builds this
+detector or the fixed one from a :class:`DetectorConfig` (its ``adaptive``).
 
 Pixel convention (OpenCV's): ``image[v, u]`` is centred on the image point (u, v).
 """
@@ -531,7 +538,14 @@ class AdaptiveDetector:
         levels = window_levels(crop, local, peak_r, blank)
         if levels.contrast < max(cfg.min_contrast, cfg.min_snr * levels.sigma):
             return LOST  # nothing stands out of the noise here
-        flat, levels = flatten(crop, local, radii[1] + 8.0, levels)
+        # the levels' stages see the window without the found disc (painted with the
+        # background): the ring's peak, tilt and shading are the ring's own
+        masked = crop
+        if blank:
+            masked = crop.copy()
+            for u, v, r in blank:
+                cv2.circle(masked, (round(u), round(v)), math.ceil(r), round(levels.background), -1)
+        flat, levels = flatten(masked, local, radii[1] + 8.0, levels)
         if levels.contrast < max(cfg.min_contrast, cfg.min_snr * levels.sigma):
             return LOST
         if _support(flat, local, peak_r, levels) < _min_support(base, ring):

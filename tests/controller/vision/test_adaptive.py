@@ -245,3 +245,27 @@ def test_bad_input_raises() -> None:
         detector.detect(np.zeros((100, 100), np.uint8), [np.nan, 1.0])
     with pytest.raises(ValueError):
         MarkerDetector().find_marker("cross", np.zeros((10, 10), np.uint8), None)
+
+
+def test_the_disc_over_the_ring_as_the_fixed_detector_finds_it() -> None:
+    """Tracking's own case: the disc in the ring's hole or over its band (0–17 mm off
+    its centre). The adaptive detector reports both within 0.35 px, as the fixed one
+    does (its gates do not refuse an occluded or a crowded ring)."""
+    q = np.array([30.0, -20.0, -380.0])
+    ring = MarkerPose(RING, q, marker_normal_towards(q, POSITIONS))
+    e1 = np.cross(ring.normal, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(ring.normal, e1)
+    detector = AdaptiveDetector()
+    for i, cam in enumerate(CAMERAS):
+        ren = CameraRenderer(cam, RenderConfig(), rng=i)
+        tr = ren.true_centroid(ring)
+        for angle in np.linspace(0.0, 2.0 * np.pi, 5, endpoint=False):
+            for rho in (0.0, 1.0, 3.0, 6.0, 9.0, 12.0, 17.0):
+                at = q + rho * (np.cos(angle) * e1 + np.sin(angle) * e2)
+                disc = MarkerPose(DISC, at, ring.normal)
+                td = ren.true_centroid(disc)
+                found = detector.detect(ren.render([disc, ring]), td, tr)
+                assert found.disc.uv is not None and found.ring.uv is not None, (rho, angle)
+                assert np.hypot(*(found.disc.uv - td)) < 0.35, (rho, angle)
+                assert np.hypot(*(found.ring.uv - tr)) < 0.35, (rho, angle)
