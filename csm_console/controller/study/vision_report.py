@@ -260,7 +260,10 @@ def format_markdown(report: dict[str, Any], command: str, figure: str | None = N
         "without its hole, centred by the blob's intensity-weighted centroid if "
         "symmetric); every report gated: within 8 px of the hint, symmetric about its "
         "centre, and a window where nothing stands out of the noise holds no marker. "
-        "Off by default (the reference trials pin the fixed detector).",
+        "Off by default: it changes the controller's trials on clean frames as well "
+        "(docs/bench.md, 'Corrupted frames and the adaptive detector'), and the "
+        "reference trials pin the fixed detector; a rig file switches it on "
+        "(`[detector] adaptive = true`).",
         "- **detector**: `MarkerDetector()` with its defaults "
         "(csm_console/controller/vision/detector.py); **baseline**: a global threshold "
         "(the disc's 200, the ring's 95) and the centroid of the component nearest the "

@@ -269,3 +269,15 @@ def test_the_disc_over_the_ring_as_the_fixed_detector_finds_it() -> None:
                 assert found.disc.uv is not None and found.ring.uv is not None, (rho, angle)
                 assert np.hypot(*(found.disc.uv - td)) < 0.35, (rho, angle)
                 assert np.hypot(*(found.ring.uv - tr)) < 0.35, (rho, angle)
+
+
+def test_the_tracker_builds_the_detector_its_config_asks_for() -> None:
+    from csm_console.controller.control.tracking import MarkerTracker
+    from csm_console.controller.math.target_filter import TargetFilterConfig
+
+    def tracker(cfg: DetectorConfig) -> MarkerTracker:
+        return MarkerTracker(2, cfg, TargetFilterConfig(), coast_s=0.5, filtered_target=False)
+
+    assert all(isinstance(d, MarkerDetector) for d in tracker(DetectorConfig()).detectors)
+    adaptive = tracker(DetectorConfig(adaptive=True)).detectors
+    assert all(isinstance(d, AdaptiveDetector) for d in adaptive)
