@@ -199,8 +199,9 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
     constant-acceleration target filter with the hand's tremor modelled apart (servoing
     onto the filter's smooth estimate, its velocity fed forward only while the target
     is seen to move), the loop identified by
-    the pre-plan, gains derived from it, latency predicted away, integral action and a
-    limit-aware intercept planner. ``k`` and ``feedforward_lead_s`` serve only when
+    the pre-plan, gains derived from it, latency predicted away and a limit-aware
+    intercept planner. Integral action (``integral``) is an option, off: measured on
+    the smoothness matrix, it cost more cells than it won (docs/robustness.md). ``k`` and ``feedforward_lead_s`` serve only when
     ``auto_gain`` is switched off. ``switches`` override any ControllerConfig field
     (e.g. ``planner=False``)."""
     base = ControllerConfig(
@@ -229,7 +230,6 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
         identify=True,
         auto_gain=True,
         predict=True,
-        integral=True,
         planner=True,
         still_step_rad_s=STILL_STEP_RAD_S,
     )
@@ -338,12 +338,6 @@ IMPROVED_SWITCHES: tuple[Switch, ...] = (
         description="improved: act on the error predicted for when the command acts "
         "(the servo model: a Smith predictor)",
     ),
-    Switch(
-        "no integral action",
-        lambda c: replace(c, integral=False),
-        "integral",
-        description="improved: integral action on the error",
-    ),
     Switch("no landing (ruckig to the end)", lambda c: replace(c, landing_holds=0)),
     Switch(
         "no intercept planner",
@@ -356,6 +350,12 @@ IMPROVED_SWITCHES: tuple[Switch, ...] = (
 
 IMPROVED_OPTIONS: tuple[Option, ...] = (
     Option("feedforward_lead_s", 0.07, "improved: s̈* lead", minimum=0.0, maximum=0.5),
+    Option(
+        "integral",
+        False,
+        "improved: integral action on the error (off: on the smoothness matrix it made "
+        "53 of 147 cells worse and 7 better, docs/robustness.md)",
+    ),
     Option(
         "auto_gain",
         True,

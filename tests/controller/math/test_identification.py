@@ -279,7 +279,7 @@ def test_step_approach_has_no_overshoot_off_the_speed_limit(
     assert along.max() < 2.0
 
 
-def _belt_offset(config: object, robot: object, samples: PreplanSamples, ablation: str) -> float:
+def _belt_offset(config: object, robot: object, samples: PreplanSamples, integral: bool) -> float:
     """Mean along-belt offset (mm) over the last 2 s of a 10 s belt without ripple."""
     from csm_console.controller.control.clocks import VirtualClock
     from csm_console.controller.control.loop import run_loop
@@ -290,7 +290,14 @@ def _belt_offset(config: object, robot: object, samples: PreplanSamples, ablatio
     scene = ConveyorScene(speed=10.0, ripple=0.0, x_start=-50.0, x_end=50.0)
     rig = SimRig(cfg, true_robot=robot, noise_seed=21, scene=scene)  # type: ignore[arg-type]
     spec = TrialSpec(
-        "improved", "conveyor", 21, 0.0, "own", kalman=False, speed=10.0, ablation=ablation
+        "improved",
+        "conveyor",
+        21,
+        0.0,
+        "own",
+        kalman=False,
+        speed=10.0,
+        overrides=(("integral", integral),),
     )
     ctrl = make_controller(
         spec,
@@ -330,8 +337,8 @@ def test_integral_action_removes_the_steady_offset_on_a_constant_belt(
     acts; a larger one is the planner's);
     the integral action takes it away."""
     config, robot, samples = laggy_preplan
-    with_integral = _belt_offset(config, robot, samples, "")
-    without = _belt_offset(config, robot, samples, "no integral action")
+    with_integral = _belt_offset(config, robot, samples, True)  # improved's option, off
+    without = _belt_offset(config, robot, samples, False)
     print(f"steady along-belt offset: {with_integral:+.3f} mm with, {without:+.3f} mm without")
     assert abs(without) > 0.8  # ≈ v / k
     assert abs(with_integral) < 0.2 * abs(without)
