@@ -201,8 +201,8 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
     is seen to move), the loop identified by
     the pre-plan, gains derived from it, latency predicted away and a limit-aware
     intercept planner. Integral action (``integral``) is an option, off: measured on
-    the smoothness matrix, it cost more cells than it won (docs/robustness.md). ``k`` and ``feedforward_lead_s`` serve only when
-    ``auto_gain`` is switched off. ``switches`` override any ControllerConfig field
+    the smoothness matrix, it cost more cells than it won (docs/robustness.md). ``k``
+    and ``feedforward_lead_s`` serve only when ``auto_gain`` is switched off. ``switches`` override any ControllerConfig field
     (e.g. ``planner=False``)."""
     base = ControllerConfig(
         name="improved",
