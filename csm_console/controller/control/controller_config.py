@@ -195,14 +195,14 @@ def paper_config(k: float = 2.3, *, kalman: bool = True) -> ControllerConfig:
 
 
 def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) -> ControllerConfig:
-    """Our best: exact J_csm (docs/math.md §3), continuous servoing instead of the stop rule, a
-    constant-acceleration target filter with the hand's tremor modelled apart (servoing
-    onto the filter's smooth estimate, its velocity fed forward only while the target
-    is seen to move), the loop identified by
-    the pre-plan, gains derived from it, latency predicted away and a limit-aware
-    intercept planner. Integral action (``integral``) is an option, off: measured on
-    the smoothness matrix, it cost more cells than it won (docs/robustness.md). ``k``
-    and ``feedforward_lead_s`` serve only when ``auto_gain`` is switched off. ``switches`` override any ControllerConfig field
+    """Our best: exact J_csm (docs/math.md §3), continuous servoing instead of the stop
+    rule, a constant-acceleration target filter with the hand's tremor modelled apart
+    (servoing onto the filter's smooth estimate, its velocity fed forward only while the
+    target is seen to move), the loop identified by the pre-plan, gains derived from it,
+    latency predicted away and a limit-aware intercept planner. Integral action
+    (``integral``) is an option, off: measured on the smoothness matrix, it cost more
+    cells than it won (docs/robustness.md). ``k`` and ``feedforward_lead_s`` serve only
+    when ``auto_gain`` is switched off. ``switches`` override any ControllerConfig field
     (e.g. ``planner=False``)."""
     base = ControllerConfig(
         name="improved",
