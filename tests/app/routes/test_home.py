@@ -50,8 +50,11 @@ def test_home_on_the_emulator_rig(tmp_path: Path) -> None:
         assert client.post("/api/drives", json={"enabled": True}).status_code == 200
         r = client.post("/api/home")
         assert r.status_code == 200, r.text
-        st = wait_for(lambda: (s := status(client))["jog"]["homing"] and s, 2)
-        assert st["state"] == "homing" and "jog" in st["refused"]
+        # the loop's state follows the homing flag at its next cycle
+        st = wait_for(
+            lambda: (s := status(client))["jog"]["homing"] and s["state"] == "homing" and s, 2
+        )
+        assert "jog" in st["refused"]
         assert client.post("/api/home").status_code == 409  # once
         st = wait_for(lambda: not (s := status(client))["jog"]["homing"] and s, 30, 0.1)
         serial = st["rig"]["hardware"]["serial"]
