@@ -13,10 +13,10 @@ F_CPU := 16000000UL
 
 CORE_SRC := core/cobs.c core/crc16.c core/protocol.c core/framer.c core/homing.c core/fw.c
 AVR_SRC := $(CORE_SRC) avr/hal_avr.c avr/main_avr.c
-TEST_SRC := $(CORE_SRC) host/hal_host.c tests/test_fw.c
+TEST_SRC := $(CORE_SRC) host/hal_host.c tests/fw_harness.c tests/test_fw.c tests/test_fw_homing.c
 HARNESS_SRC := sim/harness.c
 PTY_SRC := $(CORE_SRC) host/hal_host.c host/main_pty.c
-HEADERS := $(wildcard core/*.h avr/*.h host/*.h)
+HEADERS := $(wildcard core/*.h avr/*.h host/*.h tests/*.h)
 
 WARN := -Wall -Wextra -Wshadow -Wstrict-prototypes -Wmissing-prototypes -Werror
 
