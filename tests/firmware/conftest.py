@@ -56,7 +56,8 @@ class MCUWatch:
     simulated MCU (its ``emulator.status()``) fell behind real time — a firmware running
     at half speed moves the robot at half the commanded speed — and the longest the
     console's loop left the firmware without a command or heartbeat (``robot``'s, wrapped
-    here) — longer than the watchdog, and the firmware stops the robot, as it must. On a
+    here) — longer than the watchdog and the driver's bridge of a late loop
+    (``watchdog_bridge_s``), and the firmware stops the robot, as it must. On a
     host too loaded for either :meth:`check` skips the test with what it measured, except
     under CI=true, where it fails (CI runs the firmware's tests with the host to
     themselves)."""
@@ -65,6 +66,7 @@ class MCUWatch:
         self._status = status
         self._behind0 = float(status()["behind_s"])
         self._t0 = time.monotonic()
+        self.longest_silence_s = WATCHDOG_S + float(getattr(robot, "watchdog_bridge_s", 0.0))
         self.sent: list[float] = []
         for name in ("command", "heartbeat"):
             setattr(robot, name, self._stamped(getattr(robot, name)))
@@ -87,14 +89,15 @@ class MCUWatch:
 
     def check(self, what: str) -> None:
         """Skip (fail under CI=true) when the MCU fell behind by more than MAX_BEHIND or
-        the loop left the firmware longer than its watchdog."""
+        the loop left the firmware longer than its watchdog and the driver's bridge."""
         share, gap = self.share(), self.worst_gap()
-        if share <= MAX_BEHIND and gap <= WATCHDOG_S:
+        if share <= MAX_BEHIND and gap <= self.longest_silence_s:
             return
         why = (
             f"the simulated MCU fell {100 * share:.0f} % behind real time and the console's "
-            f"loop left it {1e3 * gap:.0f} ms without a command (its watchdog: "
-            f"{1e3 * WATCHDOG_S:.0f} ms) during the test: the host is too loaded for the AVR "
+            f"loop left it {1e3 * gap:.0f} ms without a command (its watchdog and the "
+            f"driver's bridge: {1e3 * self.longest_silence_s:.0f} ms) during the test: the "
+            "host is too loaded for the AVR "
             f"rig (load average {os.getloadavg()[0]:.1f}); {what}"
         )
         if os.environ.get("CI") == "true":

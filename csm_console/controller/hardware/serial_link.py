@@ -26,6 +26,7 @@ from csm_console.controller.hardware.protocol import (
     PROTOCOL_VERSION,
     Ack,
     FrameDecoder,
+    Heartbeat,
     Hello,
     HelloAck,
     Message,
@@ -123,6 +124,7 @@ class SerialLink(RobotLink[TelemetrySample]):
         handshake_timeout_s: float = 0.5,
         reply_timeout_s: float = 0.25,
         late_threshold_s: float = 0.02,
+        watchdog_bridge_s: float = 0.0,
         serial_factory: Callable[..., Any] | None = None,
     ) -> None:
         super().__init__(url, threading.RLock())  # the state below
@@ -134,6 +136,7 @@ class SerialLink(RobotLink[TelemetrySample]):
         self.handshake_timeout_s = handshake_timeout_s
         self.reply_timeout_s = reply_timeout_s
         self.late_threshold_s = late_threshold_s
+        self.watchdog_bridge_s = watchdog_bridge_s
         require_numbers(
             self,
             positive=(
@@ -145,6 +148,7 @@ class SerialLink(RobotLink[TelemetrySample]):
                 "reply_timeout_s",
                 "late_threshold_s",
             ),
+            non_negative=("watchdog_bridge_s",),
         )
         self._open_port = serial_factory or _serial_for_url
 
@@ -162,6 +166,9 @@ class SerialLink(RobotLink[TelemetrySample]):
         self._replies: dict[int, tuple[Ack | Nack, int]] = {}  # acked seq → (reply, rx count)
         self._rx_count = 0
         self._last_rx = -math.inf  # monotonic time of the last message received
+        self._last_tx = -math.inf  # … of the last frame written
+        self._last_caller_tx = -math.inf  # … of the last one a caller (not the bridge) sent
+        self.bridge_heartbeats = 0
         self._last_fw_seq: int | None = None
         self._best_delay: float | None = None  # min(host_rx − device_time), s
         self._fault: str | None = None
@@ -193,9 +200,12 @@ class SerialLink(RobotLink[TelemetrySample]):
 
     # -- writing ------------------------------------------------------------------------
 
-    def _send(self, make: Callable[[int], Message], *, need_session: bool) -> int | None:
+    def _send(
+        self, make: Callable[[int], Message], *, need_session: bool, caller: bool = True
+    ) -> int | None:
         """Encode ``make(seq)`` with the next sequence number and write it. Returns the
-        sequence number used, or None if the link is down (nothing written)."""
+        sequence number used, or None if the link is down (nothing written). ``caller``:
+        sent for a caller of the driver (the control loop), not by the link itself."""
         with self._write_lock:
             with self._lock:
                 port = self._port
@@ -213,7 +223,32 @@ class SerialLink(RobotLink[TelemetrySample]):
                     if self._link_error is None:
                         self._link_error = f"write failed: {exc}"
                 return None
+            now = time.monotonic()
+            with self._lock:
+                self._last_tx = now
+                if caller:
+                    self._last_caller_tx = now
             return seq
+
+    def _bridge(self, now: float) -> None:
+        """Bridge the caller's silence (reader thread): a HEARTBEAT once half the
+        firmware's watchdog passed without a frame, while the caller's last one is at
+        most ``watchdog_bridge_s`` old. A control loop on a loaded, non-real-time host
+        that runs a cycle late keeps the drives enabled (its last command still expires
+        after the firmware's command lifetime: the robot holds still meanwhile); a loop
+        silent for longer — hung, or dead — lets the watchdog trip, as it must."""
+        if self.watchdog_bridge_s <= 0:
+            return
+        with self._lock:
+            ack = self._hello_ack
+            if not self._session or ack is None:
+                return
+            due = now - self._last_tx > 0.5e-3 * ack.watchdog_ms
+            bridged = now - self._last_caller_tx <= self.watchdog_bridge_s
+        if due and bridged:
+            if self._send(lambda s: Heartbeat(seq=s), need_session=True, caller=False) is not None:
+                with self._lock:
+                    self.bridge_heartbeats += 1
 
     # -- the reader thread -------------------------------------------------------------
 
@@ -295,7 +330,11 @@ class SerialLink(RobotLink[TelemetrySample]):
                     continue
                 if now - hello_at > 0.05:  # (re)send HELLO every 50 ms
                     hello_at = now
-                    self._send(lambda s: Hello(PROTOCOL_VERSION, seq=s), need_session=False)
+                    self._send(
+                        lambda s: Hello(PROTOCOL_VERSION, seq=s), need_session=False, caller=False
+                    )
+                continue
+            self._bridge(now)
         with self._lock:
             port, self._port = self._port, None
             self._session = False

@@ -76,6 +76,12 @@ class SerialRobot(SerialLink):
             for the ACK, s.
         late_threshold_s: telemetry arriving this much later than the fastest one seen
             (device clock offset removed) counts as a late frame, s.
+        watchdog_bridge_s: how long the link may bridge the caller's silence with
+            HEARTBEATs of its own, s: a control loop late by up to this long keeps the
+            drives enabled (its last command expires after the firmware's command
+            lifetime, so the robot holds still meanwhile); a longer silence lets the
+            firmware's watchdog trip. 0 (the default): never — the protocol's watchdog
+            as it is, what its tests measure; the console's rigs bridge 0.5 s.
         serial_factory: opens the port (tests); default ``serial.serial_for_url``.
         endstop_angles_rad: what :meth:`home` sends: the encoder angle each joint is set
             to where its endstop triggers, shape (3,), rad (the rig's endstop angle plus
@@ -307,6 +313,7 @@ class SerialRobot(SerialLink):
                 "bad_messages": self._decoder.bad_messages,
                 "dropped_frames": self.dropped_frames,
                 "late_frames": self.late_frames,
+                "bridge_heartbeats": self.bridge_heartbeats,
                 "reconnects": self.reconnects,
                 "firmware_resets": self.firmware_resets,
                 "commands_sent": self.commands_sent,

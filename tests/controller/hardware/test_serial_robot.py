@@ -226,6 +226,38 @@ def test_heartbeats_keep_it_enabled_but_hold_still(robot: SerialRobot) -> None:
     assert np.max(np.abs(s.velocities)) < 0.02  # the command expired after 100 ms
 
 
+def test_the_bridge_spans_a_late_loop_but_not_a_dead_one(server: PtyServer) -> None:
+    """watchdog_bridge_s: a loop 0.3 s late (a loaded host) keeps the drives enabled,
+    the robot holding still once its command expired; a loop silent for good lets the
+    watchdog trip about bridge + watchdog after its last command."""
+    bridge = 0.4
+    robot = SerialRobot(server.slave_path, watchdog_bridge_s=bridge)
+    robot.connect()
+    try:
+        robot.enable()
+        drive(robot, (0.5, 0.5, 0.5), 0.1)
+        time.sleep(0.3)  # three watchdogs without a command of the loop's
+        s = robot.wait_telemetry(timeout=0.1)
+        assert s is not None and s.enabled and not s.flags & StatusFlags.WATCHDOG_TRIPPED
+        assert np.max(np.abs(s.velocities)) < 0.02  # the command expired after 100 ms
+        assert robot.status()["bridge_heartbeats"] >= 4
+        t_last = drive(robot, (0.5, 0.5, 0.5), 0.1)
+        s = wait_for(lambda: not robot.enabled, bridge + 0.5)
+        assert s is not None, "the watchdog did not trip after the bridge"
+        t_trip = server.emulator.trips[-1][0] - server.emulator._t_command
+        assert server.emulator.trips[-1][1] is FaultCode.WATCHDOG
+        assert time.monotonic() - t_last >= bridge
+        assert bridge <= t_trip <= bridge + 0.1 + 0.1 + SLACK, t_trip
+    finally:
+        robot.close()
+
+
+def test_a_bridge_must_be_a_finite_time() -> None:
+    for bad in (-0.1, math.nan):
+        with pytest.raises(ValueError, match="watchdog_bridge_s"):
+            SerialRobot("loop://", watchdog_bridge_s=bad)
+
+
 # --- restarts, reconnection, link loss -----------------------------------------------
 
 

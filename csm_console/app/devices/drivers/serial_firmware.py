@@ -52,6 +52,13 @@ class FirmwareSection(RobotSection):
         description="homing: the encoder angle each joint is set to where its endstop "
         "triggers (the endstop's angle plus the encoder's offset), rad",
     )
+    watchdog_bridge_s: float = Field(
+        0.5,
+        ge=0.0,
+        le=2.0,
+        description="the driver feeds the firmware's watchdog while the control loop is "
+        "at most this late (a loaded host; its command still expires); 0: never, s",
+    )
 
     def check(self) -> None:
         lo, hi = self.joint_limits_rad
@@ -106,6 +113,9 @@ class SerialRobotStatus(StatusModel):
     bad_messages: int
     dropped_frames: int
     late_frames: int
+    bridge_heartbeats: int = Field(
+        description="heartbeats the driver sent while the control loop ran late"
+    )
     reconnects: int
     firmware_resets: int
     commands_sent: int
@@ -160,6 +170,7 @@ def _open(section: FirmwareSection, url: str) -> Drive:
         url,
         baudrate=section.baudrate,
         link_timeout_s=section.link_timeout_s,
+        watchdog_bridge_s=section.watchdog_bridge_s,
         endstop_angles_rad=section.endstop_angles_rad,
     )
 
