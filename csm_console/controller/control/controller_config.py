@@ -197,8 +197,9 @@ def paper_config(k: float = 2.3, *, kalman: bool = True) -> ControllerConfig:
 def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) -> ControllerConfig:
     """Our best: exact J_csm (docs/math.md §3), continuous servoing instead of the stop
     rule, a constant-acceleration target filter with the hand's tremor modelled apart
-    (servoing onto the filter's smooth estimate, its velocity fed forward only while the
-    target is seen to move), the loop identified by the pre-plan, gains derived from it,
+    and a still mode beside it (servoing onto the filter's smooth estimate, its velocity
+    fed forward only while the target is seen to move), the loop identified by the
+    pre-plan, gains derived from it,
     latency predicted away and a limit-aware intercept planner. Integral action
     (``integral``) is an option, off: measured on the smoothness matrix, it cost more
     cells than it won (docs/robustness.md). ``k`` and ``feedforward_lead_s`` serve only
@@ -221,6 +222,7 @@ def improved_config(k: float = 2.3, *, kalman: bool = True, **switches: object) 
             tremor_band_hz=(3.0, 10.0),
             motion_test=True,
             adapt=True,
+            stop_model=True,
         ),
         identified_noise=True,
         shrink_acceleration=True,
@@ -315,6 +317,7 @@ IMPROVED_SWITCHES: tuple[Switch, ...] = (
         lambda c: replace(_filter(c, tremor_hz=0.0), filtered_target=False),
     ),
     Switch("no still-target gate", lambda c: _filter(c, motion_test=False)),
+    Switch("no still mode (IMM)", lambda c: _filter(c, stop_model=False)),
     Switch("no consistency test (fixed band)", lambda c: _filter(c, adapt=False)),
     Switch("noise not identified", lambda c: replace(c, identified_noise=False)),
     Switch("acceleration fed forward whole", lambda c: replace(c, shrink_acceleration=False)),

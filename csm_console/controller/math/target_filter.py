@@ -28,6 +28,13 @@ from numpy.typing import ArrayLike
 
 from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.consistency import BandAdapter
+from csm_console.controller.math.imm import (
+    combine,
+    log_likelihood,
+    mix,
+    mode_probabilities,
+    switch_matrix,
+)
 from csm_console.controller.math.track_tests import (
     NIS_FAST,
     NIS_RANGE,
@@ -149,6 +156,8 @@ class TargetFilterConfig:
     tremor_band_hz: tuple[float, float] | None = None
     motion_test: bool = False
     adapt: bool = False
+    stop_model: bool = False
+    mode_switch_per_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.model not in ("cv", "ca", "cj"):
@@ -168,6 +177,7 @@ class TargetFilterConfig:
             ),
             non_negative=("tremor_hz",),
         )
+        require_numbers(self, positive=("mode_switch_per_s",))
         if self.moving_process_noise is not None:
             require_numbers(self, positive=("moving_process_noise",))
         band = self.tremor_band_hz
@@ -275,6 +285,11 @@ class TargetVelocityFilter:
         self._bands = BandAdapter(n_coords)
         self._X: FloatArray | None = None  # states, shape (dim_x, n): one column each
         self._P = np.zeros((n_coords, d, d))  # covariances, one per coordinate
+        # stop_model: the still mode's states and covariances, and the modes'
+        # probabilities (moving, still); _X and _P are the moving mode's
+        self._Xs: FloatArray | None = None
+        self._Ps = np.zeros((n_coords, d, d))
+        self._mu = np.array([0.5, 0.5])
         self._t: float | None = None
         self._t_measured: FloatArray | None = None  # last measurement, s, shape (n,)
         self._frames = 0
@@ -359,7 +374,8 @@ class TargetVelocityFilter:
 
     def reset(self) -> None:
         """Forget the state; the next measurement re-initialises the filters."""
-        self._X = None
+        self._X = self._Xs = None
+        self._mu = np.array([0.5, 0.5])
         self._t = None
         self._t_measured = None
         self._frames = 0
@@ -385,6 +401,8 @@ class TargetVelocityFilter:
             a = self.tremor_px
             prior += [0.5 * a * a, 0.5 * (a * 2.0 * math.pi * self.tremor_hz) ** 2]
         self._P = np.broadcast_to(np.diag(prior), (self.n_coords, cfg.dim_x, cfg.dim_x)).copy()
+        if cfg.stop_model:
+            self._Xs, self._Ps = self._X.copy(), self._P * self._still_mask()
         self._t = t
         self._t_measured = np.full(self.n_coords, t)
         self._frames = 1
@@ -431,28 +449,38 @@ class TargetVelocityFilter:
             self._init_filters(z, t)
             return self.estimate()
         assert self._t is not None and self._t_measured is not None
-        F, Q = self._model(t - self._t)
+        dt = t - self._t
+        F, Q = self._model(dt)
+        X, P = self._X, self._P
+        stop = self._Xs is not None
+        if stop:  # the modes interact: each restarts from its mixture (I1–I2)
+            assert self._Xs is not None
+            (X, Xs), (P, Ps), c = mix(
+                self._mu,
+                switch_matrix(self.config.mode_switch_per_s, dt),
+                [X, self._Xs],
+                [P, self._Ps],
+            )
+            keep = self._still_mask()
+            Fs, Qs = F * keep, Q * keep  # the still mode: u stays, u̇ = ü = 0
+            Xs, Ps = Fs @ Xs, Fs @ Ps @ Fs.T + Qs
         # x = Fx; P = FPF' + Q, every coordinate (the measured Δt, not the nominal period)
-        X = F @ self._X
-        P = F @ self._P @ F.T + Q
+        X = F @ X
+        P = F @ P @ F.T + Q
         self._t = t
         if z is not None and mask is not None:
-            # the measured coordinates: K = PH'/(HPH' + R), x += K(z − Hx),
-            # P = (I−KH)P(I−KH)' + KRK' (Joseph form), R = σ²
-            H, r = self._H, self._r[mask]
-            Pm = P[mask]  # (m, d, d)
-            PH = Pm @ H  # (m, d)
-            S = PH @ H + r  # (m,)
-            K = PH / S[:, None]  # (m, d)
-            nu = z[mask] - H @ X[:, mask]  # the innovations, px
-            X[:, mask] += K.T * nu
-            A = np.eye(self.config.dim_x) - K[:, :, None] * H[None, None, :]
-            P[mask] = (
-                A @ Pm @ A.transpose(0, 2, 1) + r[:, None, None] * K[:, :, None] * K[:, None, :]
-            )
+            X, P, nu, S = self._fuse(X, P, z, mask)
             self._bands.add(nu, S, mask)  # the consistency test's windows
+            if stop:
+                Xs, Ps, nu_s, S_s = self._fuse(Xs, Ps, z, mask)
+                log_l = np.array([log_likelihood(nu, S), log_likelihood(nu_s, S_s)])
+                self._mu = mode_probabilities(c, log_l)  # (I3–I4)
             self._t_measured = np.where(mask, t, self._t_measured)
             self._frames += 1
+        elif stop:
+            self._mu = c
+        if stop:
+            self._Xs, self._Ps = Xs, Ps
         self._X, self._P = X, P
         if z is not None and mask is not None and mask.all():
             cfg = self.config
@@ -465,6 +493,39 @@ class TargetVelocityFilter:
             if cfg.adapt:
                 self._adapt()
         return self.estimate()
+
+    def _fuse(
+        self, X: FloatArray, P: FloatArray, z: FloatArray, mask: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Fuse the measured coordinates into predicted states and covariances (shapes
+        (d, n) and (n, d, d), updated copies): K = PH'/(HPH' + R), x += K(z − Hx),
+        P = (I−KH)P(I−KH)' + KRK' (Joseph form), R = σ². Returns (X, P, the innovations
+        ν, px, and their variances S, px², shape (m,) each)."""
+        X, P = X.copy(), P.copy()
+        H, r = self._H, self._r[mask]
+        Pm = P[mask]  # (m, d, d)
+        PH = Pm @ H  # (m, d)
+        S = PH @ H + r  # (m,)
+        K = PH / S[:, None]  # (m, d)
+        nu = z[mask] - H @ X[:, mask]  # the innovations, px
+        X[:, mask] += K.T * nu
+        A = np.eye(self.config.dim_x) - K[:, :, None] * H[None, None, :]
+        P[mask] = A @ Pm @ A.transpose(0, 2, 1) + r[:, None, None] * K[:, :, None] * K[:, None, :]
+        return X, P, nu, S
+
+    def _still_mask(self) -> FloatArray:
+        """1 where the still mode keeps a state's entry, 0 where it zeroes it: of the
+        smooth motion only the position, the tremor's states all; shape (d, d)."""
+        d, ds = self.config.dim_x, self.config.dim_smooth
+        keep = np.ones(d)
+        keep[1:ds] = 0.0
+        out: FloatArray = np.outer(keep, keep)
+        return out
+
+    @property
+    def still_probability(self) -> float:
+        """The still mode's probability (``stop_model``; 0 without it)."""
+        return float(self._mu[1]) if self._Xs is not None else 0.0
 
     def _adapt(self) -> None:
         """The consistency tests (:meth:`BandAdapter.step`), and the model's F and Q
@@ -530,17 +591,20 @@ class TargetVelocityFilter:
             raise ValueError(f"can only extrapolate forward from t={self._t}; got {t!r}")
         cfg = self.config
         ds = cfg.dim_smooth
+        X, P = self._X, self._P
+        if self._Xs is not None:  # the modes' mixture (I5)
+            X, P = combine(self._mu, [X, self._Xs], [P, self._Ps])
         # the smooth motion, carried forward (the tremor's phase is not predicted)
         F = _transition(ds, t_eval - self._t)
-        x = F @ self._X[:ds]
-        var = np.einsum("i,nij,j->n", F[0], self._P[:, :ds, :ds], F[0])
+        x = F @ X[:ds]
+        var = np.einsum("i,nij,j->n", F[0], P[:, :ds, :ds], F[0])
         accel = x[2].copy() if ds >= 3 else np.zeros(self.n_coords)
         if ds >= 3:
             Fa = F[2]  # the acceleration's row of the transition
-            accel_std = np.sqrt(np.einsum("i,nij,j->n", Fa, self._P[:, :ds, :ds], Fa))
+            accel_std = np.sqrt(np.einsum("i,nij,j->n", Fa, P[:, :ds, :ds], Fa))
         else:
             accel_std = np.zeros(self.n_coords)
-        tremor = self._X[ds].copy() if cfg.tremor_hz > 0 else np.zeros(self.n_coords)
+        tremor = X[ds].copy() if cfg.tremor_hz > 0 else np.zeros(self.n_coords)
         return TargetEstimate(
             t=t_eval,
             position=x[0].copy(),

@@ -1,0 +1,94 @@
+"""Two motion modes of one target, moving and still, in an interacting-multiple-model
+filter (docs/math.md §5, eqs. I1–I5).
+
+A constant-acceleration filter meets a hand's dead stop as a step of its velocity: a
+third-order model's estimate overshoots it, swinging through zero to the opposite sign
+before it settles (on the default rig, +64 mm/s to −61 mm/s within 0.1 s of the stop),
+and a controller that feeds that velocity forward rings with it. A second model of the
+same state in which the target does not move (velocity and acceleration zero) explains
+the frames after a stop at once; the interacting-multiple-model filter (Blom and
+Bar-Shalom 1988) weighs the two by how well each predicted the frames, and mixes their
+states every frame, so that the moving model restarts from the still one's state instead
+of ringing.
+
+Pure functions on the per-coordinate arrays of
+:class:`csm_console.controller.math.target_filter.TargetVelocityFilter`: states X of
+shape (d, n) (one column per image coordinate), covariances P of shape (n, d, d). The
+mode probabilities μ are shared by the n coordinates: a target stops as a whole.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from csm_console.controller.arrays import FloatArray
+
+__all__ = ["combine", "log_likelihood", "mix", "mode_probabilities", "switch_matrix"]
+
+
+def switch_matrix(rate_per_s: float, dt: float) -> FloatArray:
+    """The modes' transition matrix over a frame of dt (s): Π_ij, the probability of mode
+    j after a frame in mode i, for switches that come at ``rate_per_s`` (1/s) either
+    way (a Poisson process: 1 − exp(−rate·dt)), shape (2, 2)."""
+    p = 1.0 - math.exp(-rate_per_s * max(dt, 0.0))
+    return np.array([[1.0 - p, p], [p, 1.0 - p]])
+
+
+def mix(
+    mu: FloatArray, switch: FloatArray, X: list[FloatArray], P: list[FloatArray]
+) -> tuple[list[FloatArray], list[FloatArray], FloatArray]:
+    """The IMM's interaction: each mode's filter restarts from its mixture of every mode's
+    state.
+
+    Args:
+        mu: the modes' probabilities after the last frame, shape (m,).
+        switch: Π, shape (m, m) (:func:`switch_matrix`).
+        X: each mode's states, shape (d, n) each.
+        P: each mode's covariances, shape (n, d, d) each.
+    Returns:
+        (the mixed states, the mixed covariances, the predicted mode probabilities c,
+        shape (m,)).
+    """
+    c = switch.T @ mu  # c_j = Σ_i Π_ij μ_i                                  (I1)
+    weights = switch * mu[:, None] / np.maximum(c[None, :], 1e-300)  # μ_i|j    (I1)
+    X0, P0 = [], []
+    for j in range(len(X)):
+        x = sum(weights[i, j] * X[i] for i in range(len(X)))  # x0_j           (I2)
+        p = np.zeros_like(P[j])
+        for i in range(len(X)):
+            dx = (X[i] - x).T  # (n, d)
+            p += weights[i, j] * (P[i] + dx[:, :, None] * dx[:, None, :])  #   (I2)
+        X0.append(x)
+        P0.append(p)
+    return X0, P0, c
+
+
+def log_likelihood(nu: FloatArray, S: FloatArray) -> float:
+    """log N(ν; 0, S) of one frame's innovations: the measured coordinates' ν (px) with
+    their variances S (px²), shape (m,) each, independent.                      (I3)"""
+    return float(-0.5 * np.sum(nu * nu / S + np.log(2.0 * math.pi * S)))
+
+
+def mode_probabilities(c: FloatArray, log_l: FloatArray, floor: float = 1e-6) -> FloatArray:
+    """The modes' probabilities after a frame: μ_j ∝ Λ_j c_j (I4), in log space (the
+    identified noise is a hundredth of a pixel, so a likelihood under- or overflows),
+    each kept at least ``floor`` so that a mode can always come back."""
+    log_post = np.log(np.maximum(c, 1e-300)) + log_l
+    w = np.exp(log_post - np.max(log_post))
+    out: FloatArray = floor + (1.0 - floor * w.size) * w / np.sum(w)
+    return out
+
+
+def combine(
+    mu: FloatArray, X: list[FloatArray], P: list[FloatArray]
+) -> tuple[FloatArray, FloatArray]:
+    """The target's estimate: the modes' states weighed by their probabilities, and the
+    covariance with their spread, shapes (d, n) and (n, d, d).                  (I5)"""
+    x = sum(m * xi for m, xi in zip(mu, X, strict=True))
+    p = np.zeros_like(P[0])
+    for m, xi, pi in zip(mu, X, P, strict=True):
+        dx = (xi - x).T
+        p += m * (pi + dx[:, :, None] * dx[:, None, :])
+    return x, p
