@@ -217,6 +217,37 @@ def test_frames_are_8bit_grey_with_both_markers_detectable() -> None:
         assert np.linalg.norm(found.ring.uv - uv_t) < 0.5
 
 
+@pytest.mark.timeout(300)
+def test_windowed_frames_equal_full_frame_renders() -> None:
+    """The markers' pass in boxes around the markers gives the frames of the pass over
+    the whole render (noise off): moving fast (the blur widens the boxes), the target
+    hidden, and the target on the disc (the two boxes merge; the depth test decides)."""
+    rig = _rig()
+    rig.imager.read_noise = 0.0
+    rig.command([2.0, -2.0, 1.5], 0.0)
+    rig.advance_to(0.3)
+    cases = []
+    for t in (0.05, 0.15, 0.25):
+        times = rig.exposure_times(t)
+        qpos = [rig.robot.qpos_at(float(s)) for s in times]
+        targets = [row * 1e-3 for row in rig.target_at(times)]
+        cases.append((qpos, targets))
+        cases.append((qpos, [None] * len(times)))
+    on_disc = [1e-3 * rig.truth_at(float(s)).end_effector for s in times]
+    cases.append((qpos, on_disc))
+    merged = 0
+    for qpos, targets in cases:
+        boxes = rig.imager.marker_boxes(qpos, targets)
+        merged += sum(len(b) == 1 for b in boxes)
+        rig.imager.windowed = False
+        full = rig.imager.frames(qpos, targets)
+        rig.imager.windowed = True
+        windowed = rig.imager.frames(qpos, targets)
+        for a, b in zip(full, windowed, strict=True):
+            assert int(np.max(np.abs(a.astype(int) - b.astype(int)))) <= 1
+    assert merged >= 2 * 3 + 2  # hidden target: the disc's box alone; on the disc: merged
+
+
 def test_model_is_the_true_robot() -> None:
     tr = SimRig.draw_robot(CFG, 4)
     model, _ = build_model(CFG, tr, MujocoParams())

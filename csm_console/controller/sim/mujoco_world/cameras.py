@@ -8,14 +8,19 @@ Per frame and camera:
   and the two markers at each of the exposure's instants in a pass of their own, unlit,
   the disc in the blue channel and the ring in the green, so that each channel is that
   marker's coverage of the pixel (MuJoCo's depth test lets the disc hide the ring);
+- the markers' pass renders only boxes around the markers
+  (:mod:`csm_console.controller.sim.mujoco_world.windows`: each marker's bounding sphere
+  projected at every instant of the exposure, overlapping boxes merged), each box with
+  the frustum of its part of the frame, so that its pixels are the full frame's pixels;
 - exposure blur: the coverages are averaged over the instants;
 - the frame is the scene's render where no marker covers it and each marker's grey level
   where it does: I = B·(1 − a_disc − a_ring) + L_disc·a_disc + L_ring·a_ring (the
-  scene does not move, so its render is reused; a pass of the markers alone costs a
-  fraction of a pass of the whole textured scene on a software rasteriser);
+  scene does not move, so its render is reused);
 - lens: radial distortion k1 applied by remapping (``cv2.remap``, bilinear) from the
-  pinhole render: each output pixel takes the render at its undistorted position;
-- sensor: Gaussian read noise, rounding and clipping to 8-bit grey.
+  pinhole render: each output pixel takes the render at its undistorted position. The
+  remap is linear, so the frame through the lens is the scene's (remapped once) plus
+  each box's I − B remapped into the output pixels that read the box;
+- sensor: Gaussian read noise, rounding and clipping to 8-bit grey, over the whole frame.
 
 Pixel convention: the output follows the project's (OpenCV's): ``image[v, u]`` is
 centred on the image point (u, v) and the principal point is (width/2, height/2), so a
@@ -40,10 +45,19 @@ from csm_console.controller.sim.mujoco_world.mjcf import (
     SITE_GROUP,
     STRUCTURE_GROUP,
 )
+from csm_console.controller.sim.mujoco_world.windows import (
+    Box,
+    footprint_box,
+    lens_box,
+    merge_boxes,
+    sphere_corners,
+)
 
 __all__ = ["MujocoCameras", "distortion_maps"]
 
 UInt8Array = NDArray[np.uint8]
+_HIDDEN_M = (0.0, 0.0, 10.0)
+"""Where a hidden target goes: far above the cameras' views."""
 
 
 def distortion_maps(cam: PinholeCamera, margin_px: int) -> tuple[NDArray[np.float32], ...]:
@@ -63,6 +77,64 @@ def distortion_maps(cam: PinholeCamera, margin_px: int) -> tuple[NDArray[np.floa
     return map_x, map_y
 
 
+class _Offscreen:
+    """An EGL context and MuJoCo's multisampled offscreen buffer (the model's
+    ``offwidth`` × ``offheight``) that renders a box of a fixed camera's view."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.model = model
+        vis = model.vis.global_
+        self.gl: mujoco.GLContext | None = mujoco.GLContext(int(vis.offwidth), int(vis.offheight))
+        self.gl.make_current()
+        self.context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.context)
+        self.scene = mujoco.MjvScene(model, maxgeom=1000)
+        self._frustum = (0.0, 0.0, 0.0)  # the camera's (bottom, top, centre) at near
+
+    def close(self) -> None:
+        if self.gl is not None:
+            self.gl.make_current()
+            self.context.free()
+            self.gl.free()
+            self.gl = None
+
+    def update(self, data: mujoco.MjData, camera: int, option: mujoco.MjvOption) -> None:
+        """MuJoCo's scene of ``data`` seen by the model's camera ``camera``."""
+        cam = mujoco.MjvCamera()
+        cam.type = mujoco.mjtCamera.mjCAMERA_FIXED.value
+        cam.fixedcamid = camera
+        mujoco.mjv_updateScene(
+            self.model, data, option, None, cam, mujoco.mjtCatBit.mjCAT_ALL.value, self.scene
+        )
+        c = self.scene.camera[0]
+        self._frustum = (float(c.frustum_bottom), float(c.frustum_top), float(c.frustum_center))
+
+    def render(self, box: Box, size: tuple[int, int]) -> UInt8Array:
+        """RGB of the pixels ``box`` of the last updated scene's render of ``size``
+        (height, width), shape (rows, cols, 3), rows from the top. A box smaller than
+        the render gets the part of the camera's frustum that it covers, so that its
+        pixels are the whole render's: OpenGL fits the frustum's width to the viewport's
+        aspect, and the pixels are square."""
+        r0, r1, c0, c1 = box
+        h, w = size
+        rows, cols = r1 - r0, c1 - c0
+        if (rows, cols) != (h, w):
+            bottom, top, centre = self._frustum
+            s = (top - bottom) / h  # a pixel at the near plane
+            low = bottom + (h - r1) * s  # OpenGL's rows count from the bottom
+            for c in self.scene.camera:
+                c.frustum_bottom = low
+                c.frustum_top = low + rows * s
+                c.frustum_center = centre + (c0 + 0.5 * cols - 0.5 * w) * s
+        assert self.gl is not None, "render after close"
+        self.gl.make_current()
+        rect = mujoco.MjrRect(0, 0, cols, rows)
+        mujoco.mjr_render(rect, self.scene, self.context)
+        out = np.empty((rows, cols, 3), dtype=np.uint8)
+        mujoco.mjr_readPixels(out, None, rect, self.context)
+        return np.flipud(out)
+
+
 class MujocoCameras:
     """Frames of the MuJoCo world's cameras ``cam0``, ``cam1``, … of the model.
 
@@ -72,6 +144,9 @@ class MujocoCameras:
         read_noise: Gaussian read noise, grey levels.
         rng: the read noise's generator.
         disc_level, ring_level: the grey level of a fully covered pixel of each marker.
+
+    ``windowed`` (default True) renders the markers' pass in boxes around the markers;
+    False renders it over whole frames (the reference the tests compare with).
     """
 
     def __init__(
@@ -88,12 +163,11 @@ class MujocoCameras:
         self.cameras = tuple(cameras)
         self.read_noise = float(read_noise)
         self.rng = rng
+        self.windowed = True
         self.data = mujoco.MjData(model)
         m = RENDER_MARGIN_PX
-        self._renderers = [
-            mujoco.Renderer(model, height=c.height + 2 * m, width=c.width + 2 * m)
-            for c in self.cameras
-        ]
+        self._sizes = [(c.height + 2 * m, c.width + 2 * m) for c in self.cameras]
+        self._offscreen = _Offscreen(model)
         self._maps = [distortion_maps(c, m) for c in self.cameras]
         self.levels = (float(disc_level), float(ring_level))
         self._markers = mujoco.MjvOption()  # the markers' pass: only their group
@@ -105,54 +179,103 @@ class MujocoCameras:
         self._scene.geomgroup[STRUCTURE_GROUP] = 0
         self._scene.sitegroup[:] = 0
         assert SITE_GROUP not in (0, MARKER_GROUP)
+        self._camera_ids = [int(model.camera(f"cam{k}").id) for k in range(len(self.cameras))]
         self._target_mocap = int(model.body_mocapid[model.body("target").id])
+        self._marker_geoms = [
+            int(g) for g in np.flatnonzero(model.geom_group == MARKER_GROUP)
+        ]  # the disc and the ring
         self._background = [self._render_scene(k) for k in range(len(self.cameras))]
+        self._background_lens = [self.undistorted(b, k) for k, b in enumerate(self._background)]
 
     def close(self) -> None:
-        for r in self._renderers:
-            r.close()
-        self._renderers = []
+        self._offscreen.close()
 
     def _render_scene(self, k: int) -> FloatArray:
         """Camera ``k``'s render of the still scene (lit), grey, with the margin."""
         m, d = self.model, self.data
         mujoco.mj_kinematics(m, d)
         mujoco.mj_camlight(m, d)
-        renderer = self._renderers[k]
-        renderer.update_scene(d, camera=f"cam{k}", scene_option=self._scene)
-        out: FloatArray = renderer.render()[:, :, 0].astype(np.float64)
+        h, w = self._sizes[k]
+        self._offscreen.update(d, self._camera_ids[k], self._scene)
+        out: FloatArray = self._offscreen.render((0, h, 0, w), (h, w))[:, :, 0].astype(np.float64)
         return out
+
+    def _pose(self, q: FloatArray, target_m: FloatArray | None) -> None:
+        d = self.data
+        d.qpos[:] = q
+        d.mocap_pos[self._target_mocap] = _HIDDEN_M if target_m is None else target_m
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_camlight(self.model, d)
+
+    def marker_boxes(
+        self, qpos: Sequence[FloatArray], target_m: Sequence[FloatArray | None]
+    ) -> list[list[Box]]:
+        """Per camera, the boxes of its render (with the margin) that hold every pixel
+        the markers touch over the exposure's states (see :meth:`coverages`): each
+        marker's bounding sphere (MuJoCo's ``geom_rbound``) at every instant, merged
+        where they overlap."""
+        m, d = self.model, self.data
+        centres: dict[int, list[FloatArray]] = {g: [] for g in self._marker_geoms}
+        for q, tgt in zip(qpos, target_m, strict=True):
+            self._pose(q, tgt)
+            for g in self._marker_geoms:
+                centres[g].append(d.geom_xpos[g].copy())
+        near = float(m.vis.map.znear * m.stat.extent)
+        out: list[list[Box]] = []
+        for k, size in enumerate(self._sizes):
+            boxes = []
+            for g, c in centres.items():
+                box = footprint_box(
+                    sphere_corners(np.asarray(c), float(m.geom_rbound[g])),
+                    d.cam_xpos[self._camera_ids[k]],
+                    d.cam_xmat[self._camera_ids[k]],
+                    fovy_deg=float(m.cam_fovy[self._camera_ids[k]]),
+                    size=size,
+                    near_m=near,
+                )
+                if box is not None:
+                    boxes.append(box)
+            out.append(merge_boxes(boxes))
+        return out
+
+    def _marker_pass(
+        self,
+        qpos: Sequence[FloatArray],
+        target_m: Sequence[FloatArray | None],
+        boxes: Sequence[Sequence[Box]],
+    ) -> list[list[tuple[Box, FloatArray, FloatArray]]]:
+        """Per camera and box of ``boxes``, the disc's and the ring's coverage of each
+        pixel of the box, in [0, 1], averaged over the exposure's states."""
+        m = self.model
+        acc = [[np.zeros((b[1] - b[0], b[3] - b[2], 2)) for b in bs] for bs in boxes]
+        active = m.light_active.copy()
+        m.light_active[:] = 0  # the markers' pass is unlit: a channel is a coverage
+        try:
+            for q, tgt in zip(qpos, target_m, strict=True):
+                self._pose(q, tgt)
+                for k, bs in enumerate(boxes):
+                    if not bs:
+                        continue
+                    self._offscreen.update(self.data, self._camera_ids[k], self._markers)
+                    for j, box in enumerate(bs):
+                        acc[k][j] += self._offscreen.render(box, self._sizes[k])[:, :, 1:3]
+        finally:
+            m.light_active[:] = active
+        scale = 1.0 / (255.0 * len(qpos))
+        return [
+            [(box, a[:, :, 1] * scale, a[:, :, 0] * scale) for box, a in zip(bs, ak, strict=True)]
+            for bs, ak in zip(boxes, acc, strict=True)
+        ]
 
     def coverages(
         self, qpos: Sequence[FloatArray], target_m: Sequence[FloatArray | None]
     ) -> list[tuple[FloatArray, FloatArray]]:
         """Per camera, the disc's and the ring's coverage of each rendered pixel (with
         the margin), in [0, 1], averaged over the states ``qpos`` (each shape (nq,))
-        with the target at ``target_m`` (each shape (3,), m, base frame; None hides it)."""
-        m, d = self.model, self.data
-        out: list[tuple[FloatArray, FloatArray]] = []
-        active = m.light_active.copy()
-        m.light_active[:] = 0  # the markers' pass is unlit: a channel is a coverage
-        try:
-            for k, renderer in enumerate(self._renderers):
-                acc: NDArray[np.float64] | None = None  # the sum over the exposure
-                for q, tgt in zip(qpos, target_m, strict=True):
-                    d.qpos[:] = q
-                    if tgt is None:
-                        d.mocap_pos[self._target_mocap] = (0.0, 0.0, 10.0)  # out of view
-                    else:
-                        d.mocap_pos[self._target_mocap] = tgt
-                    mujoco.mj_kinematics(m, d)
-                    mujoco.mj_camlight(m, d)
-                    renderer.update_scene(d, camera=f"cam{k}", scene_option=self._markers)
-                    img = renderer.render()[:, :, 1:3].astype(np.float64)
-                    acc = img if acc is None else acc + img
-                assert acc is not None
-                scale = 1.0 / (255.0 * len(qpos))
-                out.append((acc[:, :, 1] * scale, acc[:, :, 0] * scale))
-        finally:
-            m.light_active[:] = active
-        return out
+        with the target at ``target_m`` (each shape (3,), m, base frame; None hides it):
+        the markers' pass over the whole render."""
+        whole = [[(0, h, 0, w)] for h, w in self._sizes]
+        return [(cov[0][1], cov[0][2]) for cov in self._marker_pass(qpos, target_m, whole)]
 
     def pinhole_renders(
         self, qpos: Sequence[FloatArray], target_m: Sequence[FloatArray | None]
@@ -168,19 +291,49 @@ class MujocoCameras:
             out.append(B * (1.0 - a_disc - a_ring) + L_disc * a_disc + L_ring * a_ring)
         return out
 
+    def lens_images(
+        self, qpos: Sequence[FloatArray], target_m: Sequence[FloatArray | None]
+    ) -> list[NDArray[np.float32]]:
+        """The exposure's images through the lens (float, no noise), each shape
+        (height, width): the scene's through the lens plus, for each box of
+        :meth:`marker_boxes`, the markers' I − B remapped into the output pixels that
+        read the box (the remap is linear; I − B is zero outside the boxes)."""
+        L_disc, L_ring = self.levels
+        boxes = self.marker_boxes(qpos, target_m)
+        out = [b.copy() for b in self._background_lens]
+        for k, windows in enumerate(self._marker_pass(qpos, target_m, boxes)):
+            map_x, map_y = self._maps[k]
+            for box, a_disc, a_ring in windows:
+                r0, r1, c0, c1 = box
+                B = self._background[k][r0:r1, c0:c1]
+                delta = (a_disc * (L_disc - B) + a_ring * (L_ring - B)).astype(np.float32)
+                lens = lens_box(box, self.cameras[k], RENDER_MARGIN_PX)
+                if lens is None:
+                    continue
+                o0, o1, p0, p1 = lens
+                out[k][o0:o1, p0:p1] += cv2.remap(
+                    delta,
+                    map_x[o0:o1, p0:p1] - np.float32(c0),  # exact: the maps are < 2¹⁴ px
+                    map_y[o0:o1, p0:p1] - np.float32(r0),
+                    cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_CONSTANT,
+                    borderValue=0.0,
+                )
+        return out
+
     def frames(
         self, qpos: Sequence[FloatArray], target_m: Sequence[FloatArray | None]
     ) -> tuple[UInt8Array, ...]:
         """8-bit grey frames of an exposure over the states ``qpos`` (see
-        :meth:`pinhole_renders`), each shape (height, width)."""
+        :meth:`pinhole_renders`), each shape (height, width): the markers' pass in
+        boxes (:meth:`lens_images`) or, with ``windowed`` False, over whole renders."""
+        if self.windowed:
+            lens = self.lens_images(qpos, target_m)
+        else:
+            renders = self.pinhole_renders(qpos, target_m)
+            lens = [self.undistorted(r, k) for k, r in enumerate(renders)]
         out = []
-        for render, (map_x, map_y) in zip(
-            self.pinhole_renders(qpos, target_m), self._maps, strict=True
-        ):
-            img = np.asarray(
-                cv2.remap(render.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR),
-                dtype=np.float32,
-            )
+        for img in lens:
             if self.read_noise > 0:
                 noise = self.rng.normal(0.0, self.read_noise, img.shape)
                 img = img + noise.astype(np.float32)
