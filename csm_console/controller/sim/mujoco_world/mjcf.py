@@ -23,6 +23,11 @@ geometry with its errors) and the true cameras
 - the end-effector disc (a thin cylinder at the platform's centre, site ``ee``) and the
   target ring (an annulus mesh on a mocap body, site ``target``), both facing the
   cameras; a textured background wall and a table; one light;
+- MuJoCo's tessellation of the disc (a cylinder): 64 slices, its silhouette; 2 stacks
+  (one ring per cap): stacks only subdivide the flat caps and the side into smaller
+  flat pieces with the same outline, which leaves every covered multisample as it is,
+  and MuJoCo's default 16 costs a software rasteriser 10× the triangles (the frames
+  are the same, measured in docs/mujoco.md);
 - the robot's structure in geom group 3, which the cameras do not render (phase 1: the
   detector sees the markers on the textured background, as in the project's own
   renderer); the scene (wall, table) in group 0, the markers in group 1.
@@ -237,7 +242,7 @@ def build_mjcf(
     <flag contact="disable"/>
   </option>
   <visual>
-    <quality shadowsize="0" offsamples="{int(offsamples)}" numslices="64"/>
+    <quality shadowsize="0" offsamples="{int(offsamples)}" numslices="64" numstacks="2"/>
     <global offwidth="{width}" offheight="{height}"/>
     <headlight active="0" ambient="0 0 0" diffuse="0 0 0" specular="0 0 0"/>
     <map znear="0.01" zfar="50"/>
