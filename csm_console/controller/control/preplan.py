@@ -248,6 +248,15 @@ class PreplanRunner:
     and off by more than ``tolerance_rad``, then, once it stands still, a sample: the
     nominal FK of the encoder reading and the disc detected in every camera.
 
+    A correction acts a period after it was sent (the loop's latency): the next one
+    waits for it. A robot that stands still off the goal once a correction has acted is
+    held by static friction (a drive's velocity loop holds a joint anywhere within its
+    friction band of the commanded position, and each further small correction winds
+    the loop up until the joint breaks away by a fraction of a mrad): where it stands
+    within ``stuck_tolerance_rad`` of the pose, it is sampled there (a sample records
+    where the robot is, not the goal; the tolerance only keeps the samples spread over
+    the grid).
+
     Poses where the disc is not detected in every camera (or that time out) are skipped
     and counted. At every ``noise_every``-th pose the robot holds still for
     ``noise_frames`` frames in all, whose centroids of the disc (and of the target ring,
@@ -266,6 +275,7 @@ class PreplanRunner:
         joint_gain: float = 3.0,
         max_joint_speed: float,
         tolerance_rad: float = 3e-3,
+        stuck_tolerance_rad: float = 1e-2,
         max_cycles_per_pose: int = 60,
         identify: bool = True,
         noise_every: int = 24,
@@ -284,6 +294,9 @@ class PreplanRunner:
         self.joint_gain = joint_gain
         self.max_joint_speed = max_joint_speed
         self.tolerance_rad = tolerance_rad
+        # ≈ 2 mm at the platform for 200 mm arms: a tenth of the grid's spacing
+        self.stuck_tolerance_rad = stuck_tolerance_rad
+        self._since_correction: int | None = None  # cycles since this pose's last correction
         self.period_s = period_s
         self.cruise_speed = cruise_speed
         self._move = np.zeros(3)
@@ -339,6 +352,15 @@ class PreplanRunner:
         self._cycles_here += 1
         near = np.max(np.abs(err)) < self.tolerance_rad
         still = self._last_theta is not None and np.max(np.abs(theta - self._last_theta)) < 1e-5
+        # still after a correction acted: friction holds the robot (the class docstring)
+        if self._since_correction is not None:
+            self._since_correction += 1
+        stuck = (
+            self._since_correction is not None
+            and self._since_correction >= 2
+            and still
+            and np.max(np.abs(err)) < self.stuck_tolerance_rad
+        )
         self._last_theta = theta
         q_dot = zero
         if self._move_left == 0 and self._cycles_here == 1 and not near:
@@ -350,7 +372,7 @@ class PreplanRunner:
         if self._move_left > 0:
             self._move_left -= 1
             q_dot = self._move
-        elif self._hold or (near and still):
+        elif self._hold or ((near or stuck) and still):
             if not self._hold and not (self._sample(theta, dets) and self._holding_here()):
                 self._next_pose()  # sampled (or skipped, not seen): no hold here
             else:
@@ -362,8 +384,11 @@ class PreplanRunner:
             self.skipped += 1
             self.index += 1
             self._cycles_here = 0
-        elif not near and still:
+            self._since_correction = None
+        elif not near and still and (self._since_correction is None or self._since_correction >= 2):
+            # a correction; the next waits for it to act (one period: the loop's latency)
             q_dot, _ = saturate(self.joint_gain * err, self.max_joint_speed)
+            self._since_correction = 0
         s = (
             np.concatenate([d.disc.uv for d in dets if d.disc.uv is not None])
             if all(d.disc.uv is not None for d in dets)
@@ -387,6 +412,7 @@ class PreplanRunner:
         self._hold = []
         self.index += 1
         self._cycles_here = 0
+        self._since_correction = None
 
     def _holding_here(self) -> bool:
         """This pose is one where the robot holds still for the noise's frames."""
