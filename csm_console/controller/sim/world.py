@@ -14,7 +14,7 @@ from csm_console.controller.sim.scenes import Scene
 if TYPE_CHECKING:  # the optional extra is imported only when a rig asks for it
     from csm_console.controller.sim.mujoco_world.rig import MujocoRig
 
-__all__ = ["engine_name", "make_world"]
+__all__ = ["engine_name", "make_world", "worker_start_method"]
 
 
 def make_world(
@@ -53,3 +53,11 @@ def engine_name(config: RigConfig) -> str:
 
         return engine_version()
     return "own"
+
+
+def worker_start_method(config: RigConfig) -> str | None:
+    """How worker processes that build this world must start: ``"spawn"`` for MuJoCo's
+    (its EGL renderer, Mesa's llvmpipe, keeps threads that a fork does not copy: a forked
+    worker waits for them for ever when it makes its own context, as the bench's did
+    after the pre-plan had rendered in the parent), None for the platform's default."""
+    return "spawn" if config.engine == "mujoco" else None

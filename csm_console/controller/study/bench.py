@@ -33,7 +33,7 @@ from csm_console.controller.control.catalog import CONTROLLERS
 from csm_console.controller.control.preplan import preplan_grid
 from csm_console.controller.sim.rig import RigConfig, SimRig
 from csm_console.controller.sim.robot import TrueRobot
-from csm_console.controller.sim.world import engine_name
+from csm_console.controller.sim.world import engine_name, worker_start_method
 from csm_console.controller.study.experiments import (
     ABLATIONS,
     ALL_ON,
@@ -476,7 +476,9 @@ def run_bench(
     else:
         # the platform's default start method (spawn on Windows and macOS): the workers
         # get everything they need as arguments, nothing from a forked parent
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        method = worker_start_method(rig_config)
+        context = multiprocessing.get_context(method) if method else None
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             futures = [
                 pool.submit(_trial_worker, s, rig_config, robot, preplan, detector) for s in specs
             ]
