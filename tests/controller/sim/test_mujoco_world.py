@@ -8,6 +8,7 @@ missing ``mujoco`` fails them (.ci/run installs it and Mesa's EGL).
 
 from __future__ import annotations
 
+import gc
 import importlib
 import math
 import os
@@ -246,6 +247,26 @@ def test_windowed_frames_equal_full_frame_renders() -> None:
         for a, b in zip(full, windowed, strict=True):
             assert int(np.max(np.abs(a.astype(int) - b.astype(int)))) <= 1
     assert merged >= 2 * 3 + 2  # hidden target: the disc's box alone; on the disc: merged
+
+
+def test_a_collected_world_leaves_the_other_worlds_renders_alone() -> None:
+    """Each world's cameras have their own GL context; freeing one world's MuJoCo
+    context while another's was current deleted that one's buffers and display lists
+    (the same ids), and its marker pass rendered something else."""
+    first, second = _rig(), _rig()
+    q = second.robot.data.qpos.copy()
+    before = [disc.copy() for disc, _ in second.imager.coverages([q], [None])]
+    del first
+    gc.collect()
+    after = [disc for disc, _ in second.imager.coverages([q], [None])]
+    assert all(np.array_equal(a, b) for a, b in zip(before, after, strict=True))
+    third = _rig()
+    del second
+    gc.collect()
+    assert all(
+        np.array_equal(a, b)
+        for a, (b, _) in zip(before, third.imager.coverages([q], [None]), strict=True)
+    )
 
 
 def test_model_is_the_true_robot() -> None:

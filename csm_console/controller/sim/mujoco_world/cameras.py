@@ -77,6 +77,16 @@ def distortion_maps(cam: PinholeCamera, margin_px: int) -> tuple[NDArray[np.floa
     return map_x, map_y
 
 
+class _OwnedGLContext(mujoco.GLContext):  # type: ignore[misc]
+    """A GL context freed only by its :class:`_Offscreen` (after MuJoCo's context in it):
+    the garbage collector may finalise the two in any order, and MuJoCo's context,
+    freed while another world's GL context is current, deletes that world's buffers
+    and display lists (ids are per context: the same numbers)."""
+
+    def __del__(self) -> None:
+        pass
+
+
 class _Offscreen:
     """An EGL context and MuJoCo's multisampled offscreen buffer (the model's
     ``offwidth`` × ``offheight``) that renders a box of a fixed camera's view."""
@@ -84,7 +94,9 @@ class _Offscreen:
     def __init__(self, model: mujoco.MjModel) -> None:
         self.model = model
         vis = model.vis.global_
-        self.gl: mujoco.GLContext | None = mujoco.GLContext(int(vis.offwidth), int(vis.offheight))
+        self.gl: _OwnedGLContext | None = None
+        self.context: mujoco.MjrContext | None = None
+        self.gl = _OwnedGLContext(int(vis.offwidth), int(vis.offheight))
         self.gl.make_current()
         self.context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.context)
@@ -92,11 +104,18 @@ class _Offscreen:
         self._frustum = (0.0, 0.0, 0.0)  # the camera's (bottom, top, centre) at near
 
     def close(self) -> None:
+        """Free MuJoCo's context in this GL context, then the GL context (the one that
+        was current stays current)."""
         if self.gl is not None:
-            self.gl.make_current()
-            self.context.free()
+            if self.context is not None:
+                with self.gl.as_current():
+                    self.context.free()
+                self.context = None
             self.gl.free()
             self.gl = None
+
+    def __del__(self) -> None:
+        self.close()
 
     def update(self, data: mujoco.MjData, camera: int, option: mujoco.MjvOption) -> None:
         """MuJoCo's scene of ``data`` seen by the model's camera ``camera``."""
@@ -126,7 +145,7 @@ class _Offscreen:
                 c.frustum_bottom = low
                 c.frustum_top = low + rows * s
                 c.frustum_center = centre + (c0 + 0.5 * cols - 0.5 * w) * s
-        assert self.gl is not None, "render after close"
+        assert self.gl is not None and self.context is not None, "render after close"
         self.gl.make_current()
         rect = mujoco.MjrRect(0, 0, cols, rows)
         mujoco.mjr_render(rect, self.scene, self.context)

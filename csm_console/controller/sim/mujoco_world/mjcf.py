@@ -23,11 +23,11 @@ geometry with its errors) and the true cameras
 - the end-effector disc (a thin cylinder at the platform's centre, site ``ee``) and the
   target ring (an annulus mesh on a mocap body, site ``target``), both facing the
   cameras; a textured background wall and a table; one light;
-- MuJoCo's tessellation of the disc (a cylinder): 64 slices, its silhouette; 2 stacks
+- MuJoCo's tessellation of the disc (a cylinder): 64 slices, its outline; 2 stacks
   (one ring per cap): stacks only subdivide the flat caps and the side into smaller
-  flat pieces with the same outline, which leaves every covered multisample as it is,
-  and MuJoCo's default 16 costs a software rasteriser 10× the triangles (the frames
-  are the same, measured in docs/mujoco.md);
+  flat pieces with the same outline, and MuJoCo's default 16 costs a software
+  rasteriser 10× the triangles (the rasteriser's rounding of the other tessellation
+  flips one multisample in about 80 renders: docs/mujoco.md);
 - the robot's structure in geom group 3, which the cameras do not render (phase 1: the
   detector sees the markers on the textured background, as in the project's own
   renderer); the scene (wall, table) in group 0, the markers in group 1.
