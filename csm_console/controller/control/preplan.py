@@ -294,7 +294,7 @@ class PreplanRunner:
         self.joint_gain = joint_gain
         self.max_joint_speed = max_joint_speed
         self.tolerance_rad = tolerance_rad
-        # ≈ 2 mm at the platform for 200 mm arms: a tenth of the grid's spacing
+        # ≈ 2 mm at the platform for 200 mm arms: under a tenth of the grid's spacing
         self.stuck_tolerance_rad = stuck_tolerance_rad
         self._since_correction: int | None = None  # cycles since this pose's last correction
         self.period_s = period_s
