@@ -154,9 +154,10 @@ def sim_world_config(rigfile: RigFile, settings: Settings) -> tuple[RigConfig, i
 
 def require_console_engine(config: RigConfig) -> None:
     """Refuse a simulated world the console cannot run: the MuJoCo world is the bench's
-    and the sweep's for now (its frames take about 130 ms of rendering per 48 ms cycle,
-    docs/mujoco.md), and a console that ran the project's own world in its place would
-    show something else than the rig file says.
+    and the sweep's for now (the console does not build it yet: its frames took about
+    130 ms of rendering per 48 ms cycle, about 16 ms since its markers' pass renders
+    boxes, docs/mujoco.md), and a console that ran the project's own world in its place
+    would show something else than the rig file says.
 
     Raises:
         ValueError: ``config.engine`` is not the project's own world.
