@@ -7,9 +7,12 @@ before it settles (on the default rig, +64 mm/s to −61 mm/s within 0.1 s of th
 and a controller that feeds that velocity forward rings with it. A second model of the
 same state in which the target does not move (velocity and acceleration zero) explains
 the frames after a stop at once; the interacting-multiple-model filter (Blom and
-Bar-Shalom 1988) weighs the two by how well each predicted the frames, and mixes their
-states every frame, so that the moving model restarts from the still one's state instead
-of ringing.
+Bar-Shalom 1988) weighs the two by how well each predicted the frames, and the estimate
+is their mixture, so that the moving model's ringing is weighed out. The still mode
+restarts each frame from its mixture of both modes' states (I2); the moving mode keeps
+its own (the caller's choice, docs/math.md §5: restarted from the still mode at a
+zig-zag's corner, where the hand passes through rest, it lost the acceleration that the
+turn needed).
 
 Pure functions on the per-coordinate arrays of
 :class:`csm_console.controller.math.target_filter.TargetVelocityFilter`: states X of
@@ -25,7 +28,18 @@ import numpy as np
 
 from csm_console.controller.arrays import FloatArray
 
-__all__ = ["combine", "log_likelihood", "mix", "mode_probabilities", "switch_matrix"]
+__all__ = [
+    "CONSISTENCY_FRAMES",
+    "combine",
+    "consistency",
+    "log_likelihood",
+    "mix",
+    "mode_probabilities",
+    "switch_matrix",
+]
+
+CONSISTENCY_FRAMES = 8
+"""The frames over which the motion model's consistency κ is averaged (I3')."""
 
 
 def switch_matrix(rate_per_s: float, dt: float) -> FloatArray:
@@ -39,8 +53,8 @@ def switch_matrix(rate_per_s: float, dt: float) -> FloatArray:
 def mix(
     mu: FloatArray, switch: FloatArray, X: list[FloatArray], P: list[FloatArray]
 ) -> tuple[list[FloatArray], list[FloatArray], FloatArray]:
-    """The IMM's interaction: each mode's filter restarts from its mixture of every mode's
-    state.
+    """The IMM's interaction: each mode's filter may restart from its mixture of every
+    mode's state.
 
     Args:
         mu: the modes' probabilities after the last frame, shape (m,).
@@ -65,10 +79,30 @@ def mix(
     return X0, P0, c
 
 
-def log_likelihood(nu: FloatArray, S: FloatArray) -> float:
-    """log N(ν; 0, S) of one frame's innovations: the measured coordinates' ν (px) with
-    their variances S (px²), shape (m,) each, independent.                      (I3)"""
-    return float(-0.5 * np.sum(nu * nu / S + np.log(2.0 * math.pi * S)))
+def log_likelihood(nu: FloatArray, S: FloatArray, kappa: float = 1.0) -> float:
+    """log N(ν; 0, κS) of one frame's innovations: the measured coordinates' ν (px) with
+    their variances S (px²), shape (m,) each, independent, S scaled by the filter's
+    measured consistency κ ≥ 1 (:func:`consistency`).                        (I3, I3')"""
+    s = kappa * S
+    return float(-0.5 * np.sum(nu * nu / s + np.log(2.0 * math.pi * s)))
+
+
+def consistency(kappa: float, nu: FloatArray, S: FloatArray) -> float:
+    """The motion model's consistency after a frame: the running mean, over about
+    :data:`CONSISTENCY_FRAMES` frames, of its normalised innovation squared per
+    coordinate, Σ ν²/S / m, at least 1.                                          (I3')
+
+    The modes' likelihoods are ratios of how well each predicted a frame, and with a
+    motion model whose innovations run ten times its σ (a hand's tremor not yet found)
+    one frame in which "the hand stands still" was less wrong gave the still mode a
+    ratio of e⁶⁷: it took over a moving hand every few frames, the feed-forward went to
+    zero, and the arm shook at the drives' acceleration limit. Measured against the
+    innovations' actual size, κS, such a frame moves μ by a little, while a stop after
+    consistent tracking (κ ≈ 1) still decides within a frame or two. The caller uses the
+    κ from before the frame, so that a stop's own innovations do not blunt its test."""
+    beta = 1.0 / CONSISTENCY_FRAMES
+    nis = float(np.sum(nu * nu / S)) / max(nu.size, 1)
+    return max(1.0, (1.0 - beta) * kappa + beta * nis)
 
 
 def mode_probabilities(c: FloatArray, log_l: FloatArray, floor: float = 1e-6) -> FloatArray:

@@ -30,6 +30,7 @@ from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.consistency import BandAdapter
 from csm_console.controller.math.imm import (
     combine,
+    consistency,
     log_likelihood,
     mix,
     mode_probabilities,
@@ -290,6 +291,7 @@ class TargetVelocityFilter:
         self._Xs: FloatArray | None = None
         self._Ps = np.zeros((n_coords, d, d))
         self._mu = np.array([0.5, 0.5])
+        self._kappa = 1.0  # the motion model's measured consistency (imm.consistency)
         self._t: float | None = None
         self._t_measured: FloatArray | None = None  # last measurement, s, shape (n,)
         self._frames = 0
@@ -375,7 +377,7 @@ class TargetVelocityFilter:
     def reset(self) -> None:
         """Forget the state; the next measurement re-initialises the filters."""
         self._X = self._Xs = None
-        self._mu = np.array([0.5, 0.5])
+        self._mu, self._kappa = np.array([0.5, 0.5]), 1.0
         self._t = None
         self._t_measured = None
         self._frames = 0
@@ -453,9 +455,9 @@ class TargetVelocityFilter:
         F, Q = self._model(dt)
         X, P = self._X, self._P
         stop = self._Xs is not None
-        if stop:  # the modes interact: each restarts from its mixture (I1–I2)
+        if stop:  # the still mode restarts from its mixture (I1–I2), the motion's not
             assert self._Xs is not None
-            (X, Xs), (P, Ps), c = mix(
+            (_, Xs), (_, Ps), c = mix(
                 self._mu,
                 switch_matrix(self.config.mode_switch_per_s, dt),
                 [X, self._Xs],
@@ -473,8 +475,10 @@ class TargetVelocityFilter:
             self._bands.add(nu, S, mask)  # the consistency test's windows
             if stop:
                 Xs, Ps, nu_s, S_s = self._fuse(Xs, Ps, z, mask)
-                log_l = np.array([log_likelihood(nu, S), log_likelihood(nu_s, S_s)])
+                k = self._kappa
+                log_l = np.array([log_likelihood(nu, S, k), log_likelihood(nu_s, S_s, k)])
                 self._mu = mode_probabilities(c, log_l)  # (I3–I4)
+                self._kappa = consistency(k, nu, S)
             self._t_measured = np.where(mask, t, self._t_measured)
             self._frames += 1
         elif stop:

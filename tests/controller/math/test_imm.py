@@ -4,15 +4,19 @@ Run with ``-s`` for the measured overshoot."""
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from csm_console.controller.control.controller_config import improved_config
+from csm_console.controller.math import target_filter
 from csm_console.controller.math.imm import (
     combine,
+    consistency,
     log_likelihood,
     mix,
     mode_probabilities,
@@ -20,6 +24,7 @@ from csm_console.controller.math.imm import (
 )
 from csm_console.controller.math.target_filter import TargetFilterConfig, TargetVelocityFilter
 
+FRAMES = Path(__file__).parent / "data" / "hand_circle_frames.json"
 PERIOD = 0.048
 NOISE_PX = 0.01  # the identified ring noise of the default rig, about
 
@@ -124,3 +129,58 @@ def test_a_moving_target_is_left_to_the_motion_model_and_a_still_one_to_the_stil
     assert est is not None and np.max(np.abs(est.velocity)) < 0.5
     plain = _filter(False)
     assert plain.still_probability == 0.0
+
+
+def _replay(kappa_on: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[float, float]:
+    """The recorded frames through improved's filter: the still mode's largest
+    probability while the hand moves (before 6.9 s) and its least once it has stopped
+    (after 7.4 s)."""
+    doc = json.loads(FRAMES.read_text())
+    if not kappa_on:
+        monkeypatch.setattr(target_filter, "consistency", lambda kappa, nu, S: 1.0)
+    f = TargetVelocityFilter(4, improved_config().target_filter)
+    f.set_measurement_noise(doc["noise_px"])
+    moving, stopped = 0.0, 1.0
+    for z, t in doc["frames"]:
+        f.update(np.asarray(z), t)
+        if 0.5 < t < 6.9:
+            moving = max(moving, f.still_probability)
+        elif t > 7.4:
+            stopped = min(stopped, f.still_probability)
+    return moving, stopped
+
+
+def test_an_inconsistent_motion_model_does_not_hand_a_moving_hand_to_the_still_mode(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A hand's circle recorded from a trial (its ring's coordinates in both cameras):
+    from its tremor's discovery on, the motion model's innovations ran eleven of its σ,
+    and a frame in which "it stands still" was less wrong handed the moving hand to the
+    still mode (e⁶⁷ in one frame) every few frames; the feed-forward went to zero and the
+    arm shook at the drives' limit (7.9 mm RMS on the smoothness matrix's default cell).
+    Measured against κS the still mode stays out while the hand moves and takes over
+    once it has stopped."""
+    moving, stopped = _replay(True, monkeypatch)
+    print(
+        f"\nthe still mode while the hand moves, at most {moving:.3g}; once stopped, "
+        f"at least {stopped:.3f}"
+    )
+    assert moving < 0.2 and stopped > 0.8
+    moving_raw, _ = _replay(False, monkeypatch)
+    print(f"the same likelihoods against S alone: at most {moving_raw:.3g} while it moves")
+    assert moving_raw > 0.9  # what κ is there for
+
+
+def test_consistency_is_a_running_mean_of_the_nis_per_coordinate_at_least_one() -> None:
+    S = np.full(4, 0.01)
+    assert consistency(1.0, np.full(4, 0.05), S) == 1.0  # within its σ: 1
+    k = 1.0
+    for _ in range(200):
+        k = consistency(k, np.full(4, 1.0), S)  # ten σ per coordinate: NIS 100
+    assert k == pytest.approx(100.0, rel=1e-3)
+    # against κS a ten-σ frame of the motion model loses to a seven-σ one of the still
+    # mode by a little, not by e⁶⁷
+    move, still = np.full(4, 10.0 * 0.1), np.full(4, 7.0 * 0.1)
+    gap = log_likelihood(still, S) - log_likelihood(move, S)
+    assert gap == pytest.approx(0.5 * 4 * (100 - 49))
+    assert log_likelihood(still, S, 60.0) - log_likelihood(move, S, 60.0) == pytest.approx(gap / 60)
