@@ -23,6 +23,7 @@ mode probabilities μ are shared by the n coordinates: a target stops as a whole
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -30,6 +31,7 @@ from csm_console.controller.arrays import FloatArray
 
 __all__ = [
     "CONSISTENCY_FRAMES",
+    "StillMode",
     "combine",
     "consistency",
     "log_likelihood",
@@ -126,3 +128,75 @@ def combine(
         dx = (xi - x).T
         p += m * (pi + dx[:, :, None] * dx[:, None, :])
     return x, p
+
+
+Update = Callable[[FloatArray, FloatArray], tuple[FloatArray, FloatArray, FloatArray, FloatArray]]
+"""Fuses a frame into predicted (X, P); returns (X, P, the innovations ν, their S)."""
+
+
+class StillMode:
+    """The still mode beside a target filter's motion model, and the modes'
+    probabilities μ = (moving, still).
+
+    Args:
+        dim_x: states per coordinate.
+        dim_smooth: of them, the smooth motion's (position first); the rest, the
+            tremor's, evolve in the still mode as in the motion model.
+        rate_per_s: how often the target switches between moving and still, 1/s (I1).
+    """
+
+    def __init__(self, dim_x: int, dim_smooth: int, rate_per_s: float) -> None:
+        keep = np.ones(dim_x)
+        keep[1:dim_smooth] = 0.0  # of the smooth motion, only the position stays
+        self.keep: FloatArray = np.outer(keep, keep)  # (d, d)
+        self.rate_per_s = rate_per_s
+        self.X: FloatArray | None = None  # states, shape (d, n)
+        self.P: FloatArray | None = None  # covariances, shape (n, d, d)
+        self.mu = np.array([0.5, 0.5])
+        self.kappa = 1.0  # the motion model's consistency (:func:`consistency`)
+        self._c = self.mu  # μ predicted for the coming frame (I1)
+
+    def reset(self) -> None:
+        self.X = self.P = None
+        self.mu, self.kappa = np.array([0.5, 0.5]), 1.0
+
+    def start(self, X: FloatArray, P: FloatArray) -> None:
+        """Start from the motion model's first state (its velocity dropped)."""
+        self.X, self.P = X * self.keep[0][:, None], P * self.keep
+
+    @property
+    def probability(self) -> float:
+        """The still mode's probability now."""
+        return float(self.mu[1])
+
+    def predict(
+        self, X: FloatArray, P: FloatArray, F: FloatArray, Q: FloatArray, dt: float
+    ) -> None:
+        """Restart from the mixture of both modes (I1–I2; the motion model, X and P,
+        keeps its own state) and predict over dt (s) with the motion model's F and Q
+        less the smooth motion's velocity and higher terms."""
+        assert self.X is not None and self.P is not None
+        (_, Xs), (_, Ps), self._c = mix(
+            self.mu, switch_matrix(self.rate_per_s, dt), [X, self.X], [P, self.P]
+        )
+        Fs, Qs = F * self.keep, Q * self.keep
+        self.X, self.P = Fs @ Xs, Fs @ Ps @ Fs.T + Qs
+
+    def fuse(self, update: Update, nu: FloatArray, S: FloatArray) -> None:
+        """Fuse the frame (``update``) and weigh the modes by it (I3–I4): ``nu`` and
+        ``S`` are the motion model's innovations and their variances, px and px²."""
+        assert self.X is not None and self.P is not None
+        self.X, self.P, nu_s, S_s = update(self.X, self.P)
+        k = self.kappa
+        log_l = np.array([log_likelihood(nu, S, k), log_likelihood(nu_s, S_s, k)])
+        self.mu = mode_probabilities(self._c, log_l)
+        self.kappa = consistency(k, nu, S)
+
+    def coast(self) -> None:
+        """A frame without a measurement: μ as predicted."""
+        self.mu = self._c
+
+    def combined(self, X: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The estimate of both modes, with the motion model's X and P (I5)."""
+        assert self.X is not None and self.P is not None
+        return combine(self.mu, [X, self.X], [P, self.P])

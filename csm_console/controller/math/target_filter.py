@@ -28,14 +28,7 @@ from numpy.typing import ArrayLike
 
 from csm_console.controller.arrays import FloatArray
 from csm_console.controller.math.consistency import BandAdapter
-from csm_console.controller.math.imm import (
-    combine,
-    consistency,
-    log_likelihood,
-    mix,
-    mode_probabilities,
-    switch_matrix,
-)
+from csm_console.controller.math.imm import StillMode
 from csm_console.controller.math.track_tests import (
     NIS_FAST,
     NIS_RANGE,
@@ -254,6 +247,75 @@ def _transition(dim_x: int, dt: float) -> FloatArray:
     )
 
 
+def _model_matrices(
+    cfg: TargetFilterConfig, tremor: tuple[float, float, float], dt: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """F, the smooth motion's Q for a unit process noise and the tremor's Q over dt (s),
+    shape (d, d) each, with the tremor oscillator at (Hz, damping ratio, amplitude px)."""
+    d, ds = cfg.dim_x, cfg.dim_smooth
+    F, Q_tremor = np.zeros((d, d)), np.zeros((d, d))
+    F[:ds, :ds] = _transition(ds, dt)
+    if cfg.tremor_hz > 0:
+        F[ds:, ds:], Q_tremor[ds:, ds:] = tremor_model(*tremor, dt)
+    return F, Q_discrete_white_noise(ds, dt=dt, var=1.0), Q_tremor
+
+
+def _prior(
+    cfg: TargetFilterConfig, r_max: float, tremor_px: float, tremor_hz: float
+) -> list[float]:
+    """The prior variances of one coordinate's states at its first frame (the position at
+    the largest measurement noise r_max, px²)."""
+    prior = [
+        r_max,
+        cfg.initial_velocity_std**2,
+        cfg.initial_acceleration_std**2,
+        cfg.initial_jerk_std**2,
+    ][: cfg.dim_smooth]
+    if cfg.tremor_hz > 0:
+        a = tremor_px
+        prior += [0.5 * a * a, 0.5 * (a * 2.0 * math.pi * tremor_hz) ** 2]
+    return prior
+
+
+def _carried(
+    X: FloatArray, P: FloatArray, dt: float
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The smooth motion's states (shape (ds, n)) and covariances (shape (n, ds, ds))
+    carried dt (s) forward (the tremor's phase is not predicted): the states, shape
+    (ds, n), each position's variance, and each acceleration with its 1σ, shape (n,)
+    each (zero for the constant-velocity model)."""
+    ds, n = X.shape
+    F = _transition(ds, dt)
+    x = F @ X
+    var = np.einsum("i,nij,j->n", F[0], P, F[0])
+    if ds < 3:
+        return x, var, np.zeros(n), np.zeros(n)
+    Fa = F[2]  # the acceleration's row of the transition
+    accel_std = np.sqrt(np.einsum("i,nij,j->n", Fa, P, Fa))
+    return x, var, x[2].copy(), accel_std
+
+
+def joseph_update(
+    X: FloatArray, P: FloatArray, z: FloatArray, mask: FloatArray, H: FloatArray, r: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Fuse the coordinates ``mask`` measures (z, px, shape (n,)) into predicted states
+    and covariances X, P (shapes (d, n) and (n, d, d); updated copies are returned) with
+    the measurement row H (shape (d,)) and noise variances r (px², shape (n,)):
+    K = PH'/(HPH' + R), x += K(z − Hx), P = (I−KH)P(I−KH)' + KRK' (Joseph form).
+    Returns (X, P, the innovations ν, px, and their variances S, px², shape (m,) each)."""
+    X, P = X.copy(), P.copy()
+    rm = r[mask]
+    Pm = P[mask]  # (m, d, d)
+    PH = Pm @ H  # (m, d)
+    S = PH @ H + rm  # (m,)
+    K = PH / S[:, None]  # (m, d)
+    nu = z[mask] - H @ X[:, mask]  # the innovations, px
+    X[:, mask] += K.T * nu
+    A = np.eye(H.size) - K[:, :, None] * H[None, None, :]
+    P[mask] = A @ Pm @ A.transpose(0, 2, 1) + rm[:, None, None] * K[:, :, None] * K[:, None, :]
+    return X, P, nu, S
+
+
 class TargetVelocityFilter:
     """Kalman filters for the n camera coordinates of a target (n = 2 per camera).
 
@@ -286,12 +348,8 @@ class TargetVelocityFilter:
         self._bands = BandAdapter(n_coords)
         self._X: FloatArray | None = None  # states, shape (dim_x, n): one column each
         self._P = np.zeros((n_coords, d, d))  # covariances, one per coordinate
-        # stop_model: the still mode's states and covariances, and the modes'
-        # probabilities (moving, still); _X and _P are the moving mode's
-        self._Xs: FloatArray | None = None
-        self._Ps = np.zeros((n_coords, d, d))
-        self._mu = np.array([0.5, 0.5])
-        self._kappa = 1.0  # the motion model's measured consistency (imm.consistency)
+        c = self.config  # stop_model: the still mode beside the motion model (_X, _P)
+        self._still = StillMode(d, c.dim_smooth, c.mode_switch_per_s) if c.stop_model else None
         self._t: float | None = None
         self._t_measured: FloatArray | None = None  # last measurement, s, shape (n,)
         self._frames = 0
@@ -313,14 +371,8 @@ class TargetVelocityFilter:
         cfg = self.config
         ds = cfg.dim_smooth
         if self._model_cache is None or self._model_cache[0] != key:
-            d = cfg.dim_x
-            F, Q_tremor = np.zeros((d, d)), np.zeros((d, d))
-            F[:ds, :ds] = _transition(ds, key)
-            if cfg.tremor_hz > 0:
-                F[ds:, ds:], Q_tremor[ds:, ds:] = tremor_model(
-                    self.tremor_hz, self.tremor_damping, self.tremor_px, key
-                )
-            self._model_cache = (key, F, Q_discrete_white_noise(ds, dt=key, var=1.0), Q_tremor)
+            tremor = (self.tremor_hz, self.tremor_damping, self.tremor_px)
+            self._model_cache = (key, *_model_matrices(cfg, tremor, key))
             self._q_cache = None
         _, F, Q_unit, Q_tremor = self._model_cache
         q = self.process_noise
@@ -376,8 +428,9 @@ class TargetVelocityFilter:
 
     def reset(self) -> None:
         """Forget the state; the next measurement re-initialises the filters."""
-        self._X = self._Xs = None
-        self._mu, self._kappa = np.array([0.5, 0.5]), 1.0
+        self._X = None
+        if self._still is not None:
+            self._still.reset()
         self._t = None
         self._t_measured = None
         self._frames = 0
@@ -393,18 +446,10 @@ class TargetVelocityFilter:
         cfg = self.config
         self._X = np.zeros((cfg.dim_x, self.n_coords))
         self._X[0] = z
-        prior = [
-            float(np.max(self._r)),
-            cfg.initial_velocity_std**2,
-            cfg.initial_acceleration_std**2,
-            cfg.initial_jerk_std**2,
-        ][: cfg.dim_smooth]
-        if cfg.tremor_hz > 0:
-            a = self.tremor_px
-            prior += [0.5 * a * a, 0.5 * (a * 2.0 * math.pi * self.tremor_hz) ** 2]
+        prior = _prior(cfg, float(np.max(self._r)), self.tremor_px, self.tremor_hz)
         self._P = np.broadcast_to(np.diag(prior), (self.n_coords, cfg.dim_x, cfg.dim_x)).copy()
-        if cfg.stop_model:
-            self._Xs, self._Ps = self._X.copy(), self._P * self._still_mask()
+        if self._still is not None:
+            self._still.start(self._X, self._P)
         self._t = t
         self._t_measured = np.full(self.n_coords, t)
         self._frames = 1
@@ -454,37 +499,22 @@ class TargetVelocityFilter:
         dt = t - self._t
         F, Q = self._model(dt)
         X, P = self._X, self._P
-        stop = self._Xs is not None
-        if stop:  # the still mode restarts from its mixture (I1–I2), the motion's not
-            assert self._Xs is not None
-            (_, Xs), (_, Ps), c = mix(
-                self._mu,
-                switch_matrix(self.config.mode_switch_per_s, dt),
-                [X, self._Xs],
-                [P, self._Ps],
-            )
-            keep = self._still_mask()
-            Fs, Qs = F * keep, Q * keep  # the still mode: u stays, u̇ = ü = 0
-            Xs, Ps = Fs @ Xs, Fs @ Ps @ Fs.T + Qs
+        if self._still is not None:  # the still mode restarts from its mixture (I1–I2)
+            self._still.predict(X, P, F, Q, dt)
         # x = Fx; P = FPF' + Q, every coordinate (the measured Δt, not the nominal period)
         X = F @ X
         P = F @ P @ F.T + Q
         self._t = t
         if z is not None and mask is not None:
-            X, P, nu, S = self._fuse(X, P, z, mask)
+            measured = z, mask, self._H, self._r
+            X, P, nu, S = joseph_update(X, P, *measured)
             self._bands.add(nu, S, mask)  # the consistency test's windows
-            if stop:
-                Xs, Ps, nu_s, S_s = self._fuse(Xs, Ps, z, mask)
-                k = self._kappa
-                log_l = np.array([log_likelihood(nu, S, k), log_likelihood(nu_s, S_s, k)])
-                self._mu = mode_probabilities(c, log_l)  # (I3–I4)
-                self._kappa = consistency(k, nu, S)
+            if self._still is not None:  # (I3–I4)
+                self._still.fuse(lambda Xs, Ps: joseph_update(Xs, Ps, *measured), nu, S)
             self._t_measured = np.where(mask, t, self._t_measured)
             self._frames += 1
-        elif stop:
-            self._mu = c
-        if stop:
-            self._Xs, self._Ps = Xs, Ps
+        elif self._still is not None:
+            self._still.coast()
         self._X, self._P = X, P
         if z is not None and mask is not None and mask.all():
             cfg = self.config
@@ -498,38 +528,10 @@ class TargetVelocityFilter:
                 self._adapt()
         return self.estimate()
 
-    def _fuse(
-        self, X: FloatArray, P: FloatArray, z: FloatArray, mask: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Fuse the measured coordinates into predicted states and covariances (shapes
-        (d, n) and (n, d, d), updated copies): K = PH'/(HPH' + R), x += K(z − Hx),
-        P = (I−KH)P(I−KH)' + KRK' (Joseph form), R = σ². Returns (X, P, the innovations
-        ν, px, and their variances S, px², shape (m,) each)."""
-        X, P = X.copy(), P.copy()
-        H, r = self._H, self._r[mask]
-        Pm = P[mask]  # (m, d, d)
-        PH = Pm @ H  # (m, d)
-        S = PH @ H + r  # (m,)
-        K = PH / S[:, None]  # (m, d)
-        nu = z[mask] - H @ X[:, mask]  # the innovations, px
-        X[:, mask] += K.T * nu
-        A = np.eye(self.config.dim_x) - K[:, :, None] * H[None, None, :]
-        P[mask] = A @ Pm @ A.transpose(0, 2, 1) + r[:, None, None] * K[:, :, None] * K[:, None, :]
-        return X, P, nu, S
-
-    def _still_mask(self) -> FloatArray:
-        """1 where the still mode keeps a state's entry, 0 where it zeroes it: of the
-        smooth motion only the position, the tremor's states all; shape (d, d)."""
-        d, ds = self.config.dim_x, self.config.dim_smooth
-        keep = np.ones(d)
-        keep[1:ds] = 0.0
-        out: FloatArray = np.outer(keep, keep)
-        return out
-
     @property
     def still_probability(self) -> float:
         """The still mode's probability (``stop_model``; 0 without it)."""
-        return float(self._mu[1]) if self._Xs is not None else 0.0
+        return self._still.probability if self._still is not None else 0.0
 
     def _adapt(self) -> None:
         """The consistency tests (:meth:`BandAdapter.step`), and the model's F and Q
@@ -596,18 +598,9 @@ class TargetVelocityFilter:
         cfg = self.config
         ds = cfg.dim_smooth
         X, P = self._X, self._P
-        if self._Xs is not None:  # the modes' mixture (I5)
-            X, P = combine(self._mu, [X, self._Xs], [P, self._Ps])
-        # the smooth motion, carried forward (the tremor's phase is not predicted)
-        F = _transition(ds, t_eval - self._t)
-        x = F @ X[:ds]
-        var = np.einsum("i,nij,j->n", F[0], P[:, :ds, :ds], F[0])
-        accel = x[2].copy() if ds >= 3 else np.zeros(self.n_coords)
-        if ds >= 3:
-            Fa = F[2]  # the acceleration's row of the transition
-            accel_std = np.sqrt(np.einsum("i,nij,j->n", Fa, P[:, :ds, :ds], Fa))
-        else:
-            accel_std = np.zeros(self.n_coords)
+        if self._still is not None:  # the modes' mixture (I5)
+            X, P = self._still.combined(X, P)
+        x, var, accel, accel_std = _carried(X[:ds], P[:, :ds, :ds], t_eval - self._t)
         tremor = X[ds].copy() if cfg.tremor_hz > 0 else np.zeros(self.n_coords)
         return TargetEstimate(
             t=t_eval,

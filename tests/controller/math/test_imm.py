@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from csm_console.controller.control.controller_config import improved_config
-from csm_console.controller.math import target_filter
+from csm_console.controller.math import imm
 from csm_console.controller.math.imm import (
     combine,
     consistency,
@@ -137,7 +137,7 @@ def _replay(kappa_on: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[float, flo
     (after 7.4 s)."""
     doc = json.loads(FRAMES.read_text())
     if not kappa_on:
-        monkeypatch.setattr(target_filter, "consistency", lambda kappa, nu, S: 1.0)
+        monkeypatch.setattr(imm, "consistency", lambda kappa, nu, S: 1.0)
     f = TargetVelocityFilter(4, improved_config().target_filter)
     f.set_measurement_noise(doc["noise_px"])
     moving, stopped = 0.0, 1.0
