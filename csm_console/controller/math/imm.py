@@ -15,9 +15,11 @@ zig-zag's corner, where the hand passes through rest, it lost the acceleration t
 turn needed).
 
 Pure functions on the per-coordinate arrays of
-:class:`csm_console.controller.math.target_filter.TargetVelocityFilter`: states X of
-shape (d, n) (one column per image coordinate), covariances P of shape (n, d, d). The
-mode probabilities μ are shared by the n coordinates: a target stops as a whole.
+:class:`csm_console.controller.math.target_filter.TargetVelocityFilter` — states X of
+shape (d, n) (one column per image coordinate), covariances P of shape (n, d, d) — and
+:class:`StillMode`, the still mode's state and the modes' probabilities μ, which the
+filter keeps beside its motion model. μ is shared by the n coordinates: a target stops
+as a whole.
 """
 
 from __future__ import annotations

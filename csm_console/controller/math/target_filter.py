@@ -12,7 +12,9 @@ any motion at all (:func:`motion_weight`): a still target's velocity estimate is
 measurement noise, which a controller should not feed forward. The consistency test of
 its innovations, which moves its bands (``adapt``), is
 :class:`csm_console.controller.math.consistency.BandAdapter`; the tremor's search,
-:func:`csm_console.controller.math.tremor.follow_tremor`.
+:func:`csm_console.controller.math.tremor.follow_tremor`; the still mode that may run
+beside the motion model (``stop_model``: a hand's dead stop without the third-order
+model's ringing), :mod:`csm_console.controller.math.imm`.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from numpy.typing import ArrayLike
 
-from csm_console.controller.arrays import FloatArray
+from csm_console.controller.arrays import BoolArray, FloatArray
 from csm_console.controller.math.consistency import BandAdapter
 from csm_console.controller.math.imm import StillMode
 from csm_console.controller.math.track_tests import (
@@ -296,7 +298,7 @@ def _carried(
 
 
 def joseph_update(
-    X: FloatArray, P: FloatArray, z: FloatArray, mask: FloatArray, H: FloatArray, r: FloatArray
+    X: FloatArray, P: FloatArray, z: FloatArray, mask: BoolArray, H: FloatArray, r: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Fuse the coordinates ``mask`` measures (z, px, shape (n,)) into predicted states
     and covariances X, P (shapes (d, n) and (n, d, d); updated copies are returned) with
