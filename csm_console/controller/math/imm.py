@@ -55,32 +55,29 @@ def switch_matrix(rate_per_s: float, dt: float) -> FloatArray:
 
 
 def mix(
-    mu: FloatArray, switch: FloatArray, X: list[FloatArray], P: list[FloatArray]
-) -> tuple[list[FloatArray], list[FloatArray], FloatArray]:
-    """The IMM's interaction: each mode's filter may restart from its mixture of every
-    mode's state.
+    mu: FloatArray, switch: FloatArray, X: list[FloatArray], P: list[FloatArray], j: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The IMM's interaction for mode ``j``: the mixture of every mode's state that its
+    filter restarts from.
 
     Args:
         mu: the modes' probabilities after the last frame, shape (m,).
         switch: Π, shape (m, m) (:func:`switch_matrix`).
         X: each mode's states, shape (d, n) each.
         P: each mode's covariances, shape (n, d, d) each.
+        j: the mode to mix for.
     Returns:
-        (the mixed states, the mixed covariances, the predicted mode probabilities c,
-        shape (m,)).
+        (mode j's mixed states, its mixed covariances, the predicted mode probabilities
+        c, shape (m,)).
     """
     c = switch.T @ mu  # c_j = Σ_i Π_ij μ_i                                  (I1)
-    weights = switch * mu[:, None] / np.maximum(c[None, :], 1e-300)  # μ_i|j    (I1)
-    X0, P0 = [], []
-    for j in range(len(X)):
-        x = sum(weights[i, j] * X[i] for i in range(len(X)))  # x0_j           (I2)
-        p = np.zeros_like(P[j])
-        for i in range(len(X)):
-            dx = (X[i] - x).T  # (n, d)
-            p += weights[i, j] * (P[i] + dx[:, :, None] * dx[:, None, :])  #   (I2)
-        X0.append(x)
-        P0.append(p)
-    return X0, P0, c
+    weights = switch[:, j] * mu / max(float(c[j]), 1e-300)  # μ_i|j            (I1)
+    x = sum(w * xi for w, xi in zip(weights, X, strict=True))  # x0_j         (I2)
+    p = np.zeros_like(P[j])
+    for w, xi, pi in zip(weights, X, P, strict=True):
+        dx = (xi - x).T  # (n, d)
+        p += w * (pi + dx[:, :, None] * dx[:, None, :])  #                     (I2)
+    return x, p, c
 
 
 def log_likelihood(nu: FloatArray, S: FloatArray, kappa: float = 1.0) -> float:
@@ -178,8 +175,8 @@ class StillMode:
         keeps its own state) and predict over dt (s) with the motion model's F and Q
         less the smooth motion's velocity and higher terms."""
         assert self.X is not None and self.P is not None
-        (_, Xs), (_, Ps), self._c = mix(
-            self.mu, switch_matrix(self.rate_per_s, dt), [X, self.X], [P, self.P]
+        Xs, Ps, self._c = mix(
+            self.mu, switch_matrix(self.rate_per_s, dt), [X, self.X], [P, self.P], 1
         )
         Fs, Qs = F * self.keep, Q * self.keep
         self.X, self.P = Fs @ Xs, Fs @ Ps @ Fs.T + Qs

@@ -43,14 +43,14 @@ def test_mixing_equal_states_changes_nothing_and_spreads_unequal_ones() -> None:
     P = A @ A.transpose(0, 2, 1)
     mu = np.array([0.7, 0.3])
     pi = switch_matrix(1.0, PERIOD)
-    (x0, x1), (p0, p1), c = mix(mu, pi, [X, X.copy()], [P, P.copy()])
-    np.testing.assert_allclose(c, pi.T @ mu)
-    for x, p in ((x0, p0), (x1, p1)):
+    for j in (0, 1):
+        x, p, c = mix(mu, pi, [X, X.copy()], [P, P.copy()], j)
+        np.testing.assert_allclose(c, pi.T @ mu)
         np.testing.assert_allclose(x, X)
         np.testing.assert_allclose(p, P)
     # unequal states: each mixture lies between them, its covariance grows by the spread
     Y = X + 1.0
-    (x0, _), (p0, _), _ = mix(mu, pi, [X, Y], [P, P])
+    x0, p0, _ = mix(mu, pi, [X, Y], [P, P], 0)
     assert np.all((x0 > X) & (x0 < Y))
     assert np.all(np.linalg.eigvalsh(p0 - P) >= -1e-12)
     x, p = combine(np.array([0.5, 0.5]), [X, Y], [P, P])
