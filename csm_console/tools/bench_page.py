@@ -22,9 +22,11 @@ from typing import Any
 
 from csm_console.tools.bench_console import _console, _post, _wait_started
 
-__all__ = ["TARGET_DRAWN_FPS", "PageResult", "format_report", "run"]
+__all__ = ["CHROMIUM_ARGS", "TARGET_DRAWN_FPS", "PageResult", "format_report", "run"]
 
 TARGET_DRAWN_FPS = 15.0
+# headless Chromium as the bench and the browser tests run it (software rendering, no
+# network of its own)
 CHROMIUM_ARGS = [
     "--headless",
     "--no-sandbox",

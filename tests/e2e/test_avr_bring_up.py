@@ -17,9 +17,11 @@ import pytest
 from tests.e2e.test_browser import (  # noqa: F401
     CHROMIUM,
     CHROMIUM_ARGS,
+    joint_angles,
     playwright_sync,
     server,
     shots,
+    wait_until,
 )
 from tests.firmware.conftest import (
     MCUWatch,
@@ -33,18 +35,6 @@ RIG_FILE = Path(__file__).resolve().parents[2] / "docs" / "rig-avr.toml"
 PLUS = "[data-testid=jog-joint0-plus]"
 ENDSTOP = 1.70  # the rig file's endstop angle (the firmware's default), rad
 BACKOFF = 0.15  # homed joints wait this far below it, rad
-
-
-def _theta(app) -> np.ndarray:
-    return np.asarray(app.state.runtime.snapshot.theta, dtype=np.float64)
-
-
-def _wait(predicate, what: str, timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} within {timeout} s")
-        time.sleep(0.05)
 
 
 @pytest.mark.parametrize("server", [{"rig_file": RIG_FILE}], indirect=True)
@@ -83,25 +73,25 @@ def _bring_up(url: str, app, shots: Path) -> None:  # noqa: F811
             " && !document.querySelector('#home-btn').disabled",
             timeout=10_000,
         )
-        _wait(lambda: robot.enabled, "the firmware did not enable")
+        wait_until(lambda: robot.enabled, "the firmware did not enable", 5.0)
         page.screenshot(path=str(shots / "avr-1-drives-on.png"))
 
         # jog joint 0 up while its button is held: the firmware's steps move it
-        start = _theta(app)
+        start = joint_angles(app)
         page.hover(PLUS)
         page.mouse.down()
-        _wait(lambda: rt.jog.active, "the jog did not start")
+        wait_until(lambda: rt.jog.active, "the jog did not start", 5.0)
         time.sleep(1.0)
         page.mouse.up()
-        _wait(lambda: not rt.jog.active, "the release did not end the jog", 2.0)
+        wait_until(lambda: not rt.jog.active, "the release did not end the jog", 2.0)
         time.sleep(0.5)
-        moved = _theta(app) - start
+        moved = joint_angles(app) - start
         assert moved[0] > 0.05 and np.all(np.abs(moved[1:]) < 2e-3), moved
         page.screenshot(path=str(shots / "avr-2-jogged.png"))
 
         # Home: the firmware seeks the endstops; the page shows it, then the robot is homed
         page.click("#home-btn")
-        _wait(lambda: rt.jog.homing(), "homing did not start")
+        wait_until(lambda: rt.jog.homing(), "homing did not start", 5.0)
         page.wait_for_function(
             "() => document.querySelector('#jog-answer').textContent.includes('homing')",
             timeout=5000,
@@ -109,17 +99,17 @@ def _bring_up(url: str, app, shots: Path) -> None:  # noqa: F811
         # no jog while homing (the buttons follow the status the page polls)
         page.wait_for_function(f"() => document.querySelector('{PLUS}').disabled", timeout=5000)
         page.screenshot(path=str(shots / "avr-3-homing.png"))
-        _wait(lambda: not rt.jog.homing(), "homing did not end", 90.0)
+        wait_until(lambda: not rt.jog.homing(), "homing did not end", 90.0)
         st = robot.status()
         assert st["homed"] and st["enabled"] and st["fault"] is None, st
         time.sleep(0.3)
-        np.testing.assert_allclose(_theta(app), ENDSTOP - BACKOFF, atol=0.005)
+        np.testing.assert_allclose(joint_angles(app), ENDSTOP - BACKOFF, atol=0.005)
         page.wait_for_function(f"() => !document.querySelector('{PLUS}').disabled", timeout=10_000)
         page.screenshot(path=str(shots / "avr-4-homed.png"))
 
         # the drives off
         page.click("#drives-off")
-        _wait(lambda: not robot.enabled, "the firmware did not disable")
+        wait_until(lambda: not robot.enabled, "the firmware did not disable", 5.0)
         page.wait_for_function(
             "() => document.querySelector('#jog-drives').dataset.enabled !== '1'", timeout=10_000
         )

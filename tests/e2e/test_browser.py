@@ -22,18 +22,9 @@ import uvicorn
 
 from csm_console.app.main import create_app
 from csm_console.app.settings import Settings
+from csm_console.tools.bench_page import CHROMIUM_ARGS
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 TARGET_MM = np.array([-20.0, 25.0, -370.0])
 
 if not Path(CHROMIUM).exists():
@@ -103,12 +94,18 @@ def _click_image_point(page, canvas: str, uv: np.ndarray) -> None:
     page.mouse.click(x0 + (uv[0] + 0.5) * scale, y0 + (uv[1] + 0.5) * scale)
 
 
-def _wait(predicate, what: str, timeout: float = 10.0) -> None:
+def wait_until(predicate, what: str, timeout: float) -> None:
+    """Poll ``predicate`` every 20 ms; AssertionError naming ``what`` after ``timeout`` s."""
     deadline = time.monotonic() + timeout
     while not predicate():
         if time.monotonic() > deadline:
-            raise AssertionError(f"{what} did not reach the console within {timeout} s")
-        time.sleep(0.05)
+            raise AssertionError(f"{what} (waited {timeout} s)")
+        time.sleep(0.02)
+
+
+def joint_angles(app) -> np.ndarray:
+    """The console's joint angles in its newest snapshot, shape (3,), rad."""
+    return np.asarray(app.state.runtime.snapshot.theta, dtype=np.float64)
 
 
 def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
@@ -184,12 +181,12 @@ def test_a_whole_trial_from_the_browser(server, shots: Path) -> None:
         # click the target in camera 0, then in camera 1 (where the cameras really see it)
         uv = runtime.world.true_image_points(TARGET_MM)
         _click_image_point(page, "#cam0", uv[0])
-        _wait(lambda: runtime.targets.target.pending is not None, "the first click")
+        wait_until(lambda: runtime.targets.target.pending is not None, "the first click", 10.0)
         assert runtime.targets.target.pending.camera == 0
         page.wait_for_timeout(500)
         page.screenshot(path=str(shots / "3-first-click.png"))
         _click_image_point(page, "#cam1", uv[1])
-        _wait(lambda: runtime.targets.target.mode == "pixels", "the second click")
+        wait_until(lambda: runtime.targets.target.mode == "pixels", "the second click", 10.0)
         assert np.linalg.norm(runtime.targets.target.point_mm - TARGET_MM) < 10.0
 
         # track until the camera-space error is below 1 px; the approach is planned, and
@@ -286,7 +283,9 @@ def test_the_next_page_shows_why_the_robot_stopped_after_a_lost_lease(server, sh
         # the page goes away without a pagehide (no release): its renderer crashes
         with contextlib.suppress(Exception):
             first.context.new_cdp_session(first).send("Page.crash", timeout=2000)
-        _wait(lambda: app.state.runtime.motion.stopped, "the halt after the lease expired", 10.0)
+        wait_until(
+            lambda: app.state.runtime.motion.stopped, "the halt after the lease expired", 10.0
+        )
         reason = app.state.runtime.motion.stop_reason
         assert reason.kind == "lease_expired" and reason.holder == holder
 
@@ -348,7 +347,7 @@ def test_three_cameras_from_the_browser(server, shots: Path) -> None:
         uv = runtime.world.true_image_points(TARGET_MM)
         assert uv.shape == (3, 2)
         _click_image_point(page, "#cam1", uv[1])
-        _wait(lambda: runtime.targets.target.pending is not None, "the first click")
+        wait_until(lambda: runtime.targets.target.pending is not None, "the first click", 10.0)
         # the epipolar lines of the first click, in the other two cameras
         page.wait_for_function(
             "() => ['#cam0', '#cam2'].every("
@@ -359,7 +358,7 @@ def test_three_cameras_from_the_browser(server, shots: Path) -> None:
         page.wait_for_timeout(300)
         page.screenshot(path=str(shots / "3cams-1-first-click.png"))
         _click_image_point(page, "#cam2", uv[2])
-        _wait(lambda: runtime.targets.target.mode == "pixels", "the second click")
+        wait_until(lambda: runtime.targets.target.mode == "pixels", "the second click", 10.0)
         assert np.linalg.norm(runtime.targets.target.point_mm - TARGET_MM) < 10.0
         s_star = runtime.targets.target.s_star
         assert s_star is not None and s_star.shape == (6,)

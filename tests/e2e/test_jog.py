@@ -13,31 +13,21 @@ import numpy as np
 from tests.e2e.test_browser import (  # noqa: F401
     CHROMIUM,
     CHROMIUM_ARGS,
+    joint_angles,
     playwright_sync,
     server,
     shots,
+    wait_until,
 )
 
 PLUS = "[data-testid=jog-joint0-plus]"
 
 
-def _theta(app) -> np.ndarray:
-    return np.asarray(app.state.runtime.snapshot.theta, dtype=np.float64)
-
-
-def _wait(predicate, what: str, timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} within {timeout} s")
-        time.sleep(0.02)
-
-
 def _rests(app, tol: float = 2e-4) -> bool:
     """The joints stay where they are for 0.3 s."""
-    before = _theta(app)
+    before = joint_angles(app)
     time.sleep(0.3)
-    return bool(np.all(np.abs(_theta(app) - before) < tol))
+    return bool(np.all(np.abs(joint_angles(app) - before) < tol))
 
 
 def _stopped_by(page, rt, event: str) -> None:
@@ -47,7 +37,7 @@ def _stopped_by(page, rt, event: str) -> None:
     while (why := page.get_attribute("#jog-info", "data-released")) != event:
         assert time.monotonic() < deadline, f"the page's jog ended by {why!r}, not {event}"
         time.sleep(0.05)
-    _wait(lambda: not rt.jog.active, f"{event} did not stop the jog", 1.0)
+    wait_until(lambda: not rt.jog.active, f"{event} did not stop the jog", 1.0)
     time.sleep(0.5)
     assert not rt.jog.active, f"the page jogs on after {event}"
 
@@ -85,10 +75,10 @@ def test_a_joint_jogs_while_its_button_is_held(server, shots: Path) -> None:  # 
         page.screenshot(path=str(shots / "jog-1-drives-on.png"))
 
         # hold: the joint moves, the others do not
-        start = _theta(app)
+        start = joint_angles(app)
         page.hover(PLUS)
         page.mouse.down()
-        _wait(lambda: rt.jog.active, "the jog did not start")
+        wait_until(lambda: rt.jog.active, "the jog did not start", 5.0)
         # refreshed while held (on a loaded 2-core VM a refresh may come late: the jog
         # then ends and the next refresh starts it again — safe, not smooth)
         held = []
@@ -96,7 +86,7 @@ def test_a_joint_jogs_while_its_button_is_held(server, shots: Path) -> None:  # 
             held.append(rt.jog.active)
             time.sleep(0.05)
         assert sum(held) >= 10, (held, rt.jog.note)
-        moved = _theta(app) - start
+        moved = joint_angles(app) - start
         assert moved[0] > 0.05 and np.all(np.abs(moved[1:]) < 1e-3), moved
         page.wait_for_function(
             "() => document.querySelector('#jog-info').dataset.active === '1'", timeout=3000
@@ -105,7 +95,7 @@ def test_a_joint_jogs_while_its_button_is_held(server, shots: Path) -> None:  # 
         # release: it stops
         page.mouse.up()
         _stopped_by(page, rt, "pointerup")
-        _wait(lambda: _rests(app), "the joint did not come to rest")
+        wait_until(lambda: _rests(app), "the joint did not come to rest", 5.0)
         assert not rt.motion.stopped  # a release is no STOP
         page.wait_for_function(
             "() => document.querySelector('#jog-info').textContent.includes('released')",
@@ -116,28 +106,28 @@ def test_a_joint_jogs_while_its_button_is_held(server, shots: Path) -> None:  # 
         # the pointer leaves the button: it stops
         page.hover("[data-testid=jog-joint1-minus]")
         page.mouse.down()
-        _wait(lambda: rt.jog.active, "the second jog did not start")
+        wait_until(lambda: rt.jog.active, "the second jog did not start", 5.0)
         page.mouse.move(5, 5)
         _stopped_by(page, rt, "pointerleave")
         page.mouse.up()
         # the window loses focus: it stops
         page.hover("[data-testid=jog-z-minus]")
         page.mouse.down()
-        _wait(lambda: rt.jog.active, "the z jog did not start")
+        wait_until(lambda: rt.jog.active, "the z jog did not start", 5.0)
         page.evaluate("() => window.dispatchEvent(new Event('blur'))")
         _stopped_by(page, rt, "blur")
         page.mouse.up()
         # the page is hidden: it stops
         page.hover("[data-testid=jog-x-plus]")
         page.mouse.down()
-        _wait(lambda: rt.jog.active, "the x jog did not start")
+        wait_until(lambda: rt.jog.active, "the x jog did not start", 5.0)
         page.evaluate(
             "() => { Object.defineProperty(document, 'visibilityState', {value: 'hidden',"
             " configurable: true}); document.dispatchEvent(new Event('visibilitychange')); }"
         )
         _stopped_by(page, rt, "visibilitychange")
         page.mouse.up()
-        _wait(lambda: _rests(app), "the robot did not come to rest")
+        wait_until(lambda: _rests(app), "the robot did not come to rest", 5.0)
 
         # another page, without the lease: its buttons are off and the API refuses a jog
         other = browser.new_context().new_page()
