@@ -18,7 +18,13 @@ from csm_console.app.main import create_app
 from csm_console.tools.replay import create_replay_app
 from tests.app.conftest import RIG_ID, console_settings, operator_client, save_preplan
 from tests.app.routes.test_recording import record_trial
-from tests.e2e.test_browser import CHROMIUM, CHROMIUM_ARGS, _free_port, _wait, server  # noqa: F401
+from tests.e2e.test_browser import (  # noqa: F401
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    _free_port,
+    server,
+    wait_until,
+)
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.timeout(300)
@@ -82,7 +88,7 @@ def test_a_replay_is_scrubbed_in_the_browser(replay_url: str, shots: Path) -> No
         assert not page.get_by_test_id("stop-btn").is_visible()
         assert not page.locator("#trial-form").is_visible()
         info = page.locator("#cam0-info")
-        _wait(lambda: "frame" in (info.text_content() or ""), "the first replayed frame")
+        wait_until(lambda: "frame" in (info.text_content() or ""), "the first replayed frame", 10.0)
         first_frame = info.text_content()
         first_time = page.get_by_test_id("replay-time").text_content()
         page.screenshot(path=str(shots / "replay-1-start.png"))
@@ -94,26 +100,32 @@ def test_a_replay_is_scrubbed_in_the_browser(replay_url: str, shots: Path) -> No
         box = slider.bounding_box()
         assert box is not None
         page.mouse.click(box["x"] + 0.66 * box["width"], box["y"] + 0.5 * box["height"])
-        _wait(lambda: int(bar.get_attribute("data-index") or 0) > n // 2, "the seek")
-        _wait(lambda: info.text_content() != first_frame, "a later frame")
+        wait_until(lambda: int(bar.get_attribute("data-index") or 0) > n // 2, "the seek", 10.0)
+        wait_until(lambda: info.text_content() != first_frame, "a later frame", 10.0)
         assert page.get_by_test_id("replay-time").text_content() != first_time
         # the plots hold the recording up to the cursor: ≈ two thirds of its cycles
         plot = page.locator("#plot-epx")
-        _wait(lambda: int(plot.get_attribute("data-points") or 0) >= n // 2, "the plots")
+        wait_until(lambda: int(plot.get_attribute("data-points") or 0) >= n // 2, "the plots", 10.0)
         # the command's steps are in the recorded telemetry too
         steps = page.locator("#plot-dq")
-        _wait(lambda: int(steps.get_attribute("data-points") or 0) >= n // 2, "the steps' plot")
+        wait_until(
+            lambda: int(steps.get_attribute("data-points") or 0) >= n // 2, "the steps' plot", 10.0
+        )
         page.screenshot(path=str(shots / "replay-2-scrubbed.png"))
 
         # back to the start: an earlier frame, fewer samples in the plots
         page.mouse.click(box["x"] + 2, box["y"] + 0.5 * box["height"])
-        _wait(lambda: int(bar.get_attribute("data-index") or 0) < n // 4, "the seek back")
-        _wait(lambda: int(plot.get_attribute("data-points") or n) < n // 3, "the plots refilled")
+        wait_until(
+            lambda: int(bar.get_attribute("data-index") or 0) < n // 4, "the seek back", 10.0
+        )
+        wait_until(
+            lambda: int(plot.get_attribute("data-points") or n) < n // 3, "the plots refilled", 10.0
+        )
 
         # play at 4×: the cursor runs on by itself, to the end
         page.get_by_test_id("replay-speed").select_option("4")
         page.get_by_test_id("replay-play").click()
-        _wait(lambda: int(bar.get_attribute("data-index") or 0) == n, "the end", 15)
+        wait_until(lambda: int(bar.get_attribute("data-index") or 0) == n, "the end", 15)
         assert page.get_by_test_id("replay-play").text_content() == "Play"
         page.screenshot(path=str(shots / "replay-3-played.png"))
         browser.close()
@@ -141,14 +153,14 @@ def test_the_record_button_records_free_tracking(server, shots: Path) -> None:  
             "() => document.querySelector('#record-btn').getAttribute('aria-pressed') === 'true'",
             timeout=10_000,
         )
-        _wait(lambda: app.state.recorder.stats.written_cycles >= 10, "recorded cycles")
+        wait_until(lambda: app.state.recorder.stats.written_cycles >= 10, "recorded cycles", 10.0)
         page.wait_for_function(
             "() => document.querySelector('#record-info').textContent.includes('free-')",
             timeout=10_000,
         )
         page.screenshot(path=str(shots / "record-on.png"))
         btn.click()
-        _wait(lambda: app.state.recorder.stats.recording is None, "the file closed")
+        wait_until(lambda: app.state.recorder.stats.recording is None, "the file closed", 10.0)
         browser.close()
     files = list((Path(app.state.settings.data_dir) / "recordings").glob("free-*.mcap"))
     assert len(files) == 1
